@@ -1,0 +1,24 @@
+"""The `client` command line: one Typer app, one module per command under client/commands."""
+
+from __future__ import annotations
+
+import typer
+
+from client.commands import domains
+
+app = typer.Typer(help="pandr client: drive the environments, talk to a pandr server over HTTP.",
+                  no_args_is_help=True, add_completion=False)
+
+
+
+@app.callback()
+def main() -> None:
+    """pandr client."""
+
+
+app.command("domains")(domains.domains)
+# Further commands (collect, train, run, bench) register here, one line each.
+
+
+if __name__ == "__main__":
+    app()
