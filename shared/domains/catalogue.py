@@ -36,6 +36,10 @@ class DomainSpec:
     description: str
     param_bounds: dict[str, tuple[float, float]]
     variants: tuple[Variant, ...] = field(default_factory=tuple)
+    # What a parameter is when neither a variant nor an explicit value sets it.
+    param_defaults: dict[str, float] = field(default_factory=dict)
+    # Fixed physical constants shared by every variant of the domain.
+    constants: dict[str, float] = field(default_factory=dict)
 
     @property
     def train_variants(self) -> list[int]:
@@ -63,6 +67,8 @@ class DomainSpec:
             "action_dim": self.action_dim,
             "episode_length": self.episode_length,
             "params": {k: list(b) for k, b in self.param_bounds.items()},
+            "defaults": dict(self.param_defaults),
+            "constants": dict(self.constants),
             "train_variants": self.train_variants,
             "test_variants": self.test_variants,
             "variants": [v.to_json() for v in self.variants],
@@ -122,6 +128,21 @@ DOMAINS: dict[str, DomainSpec] = {
                 "charge_angle_high_deg": (-3600.0, 3600.0),
             },
             variants=_charge_grid(),
+            param_defaults={"charge_angle_low_deg": 0.0, "charge_angle_high_deg": STEP_DEG},
+            constants={
+                "room_size": 5.0,
+                "start_x": 2.5,
+                "start_y": 0.2,
+                "door_x": 2.5,
+                "door_y": 5.0,
+                "max_thrust": 3.0,
+                "charge_strength": 1.5,
+                "field_softening": 0.1,
+                "field_gain": 5.0,
+                "step_scale": 0.3**2 / 2,
+                "charge_radius": 0.2,
+                "reward_decay": 3.0,
+            },
         ),
         DomainSpec(
             name="ant-wind",
@@ -133,6 +154,8 @@ DOMAINS: dict[str, DomainSpec] = {
             "blowing in a given direction.",
             param_bounds={"wind_angle_deg": (-3600.0, 3600.0)},
             variants=_angle_grid("wind_angle_deg"),
+            param_defaults={"wind_angle_deg": 0.0},
+            constants={"wind_speed": 4.0, "viscosity": 0.05},
         ),
         DomainSpec(
             name="swimmer-fluid",
@@ -144,6 +167,8 @@ DOMAINS: dict[str, DomainSpec] = {
             "viscosity 0.1) flowing at 0.1 in a given direction.",
             param_bounds={"fluid_angle_deg": (-3600.0, 3600.0)},
             variants=_angle_grid("fluid_angle_deg"),
+            param_defaults={"fluid_angle_deg": 0.0},
+            constants={"fluid_speed": 0.1, "density": 4000.0, "viscosity": 0.1},
         ),
         DomainSpec(
             name="halfcheetah-mass",
@@ -155,6 +180,7 @@ DOMAINS: dict[str, DomainSpec] = {
             "scaled (and optionally every body's mass).",
             param_bounds={"damping_scale": (0.05, 5.0), "mass_scale": (0.1, 5.0)},
             variants=_damping_grid(),
+            param_defaults={"damping_scale": 1.0, "mass_scale": 1.0},
         ),
     )
 }
