@@ -1,0 +1,217 @@
+"""A typed httpx wrapper over the pandr server's HTTP API (docs/api.md).
+
+Methods return the JSON the server sends (dicts and lists, wire field names, e.g.
+`"return"`), except where noted: ids as ints, episodes as dicts of float64 numpy
+arrays, weights as bytes. Any 4xx/5xx answer raises ApiError(status, detail).
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import httpx
+import numpy as np
+
+from shared.codec import CONTENT_TYPE, batch_from_episodes, decode_episodes, encode_batch
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+DEFAULT_TIMEOUT_S = 60.0
+DEFAULT_REQUEST_BYTES = 16 * 1024 * 1024
+"""post_episodes splits a list into requests of about this many bytes of arrays each."""
+
+Json = dict[str, Any]
+
+
+class ApiError(Exception):
+    """The server answered 4xx or 5xx; `detail` is its message (it names the field)."""
+
+    def __init__(self, status: int, detail: str, method: str = "", url: str = "") -> None:
+        super().__init__(f"{status} {method} {url}: {detail}".replace("  ", " "))
+        self.status = status
+        self.detail = detail
+
+
+class PandrClient:
+    def __init__(self, base_url: str = DEFAULT_URL, token: str | None = None,
+                 timeout: float = DEFAULT_TIMEOUT_S,
+                 transport: httpx.BaseTransport | None = None) -> None:
+        token = token if token is not None else os.environ.get("PANDR_TOKEN") or None
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self.base_url = base_url.rstrip("/")
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout,
+                                  transport=transport)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> PandrClient:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # Health and catalogue
+
+    def health(self) -> Json:
+        return self._json("GET", "/health")
+
+    def ready(self) -> Json:
+        return self._json("GET", "/ready")
+
+    def domains(self) -> list[Json]:
+        return self._json("GET", "/domains")
+
+    # Datasets
+
+    def create_dataset(self, name: str, domain: str, description: str | None = None) -> Json:
+        body = {"name": name, "domain": domain, "description": description}
+        return self._json("POST", "/datasets", json=body)
+
+    def get_or_create_dataset(self, name: str, domain: str,
+                              description: str | None = None) -> Json:
+        """The dataset `name`, created if missing; ValueError if it has another domain."""
+        try:
+            return self.create_dataset(name, domain, description)
+        except ApiError as error:
+            if error.status != 409:
+                raise
+        dataset = self.get_dataset(name)
+        if dataset["domain"] != domain:
+            raise ValueError(f"dataset {name!r} belongs to domain {dataset['domain']!r}, "
+                             f"not {domain!r}")
+        return dataset
+
+    def get_dataset(self, name: str) -> Json:
+        return self._json("GET", f"/datasets/{name}")
+
+    def list_datasets(self) -> list[Json]:
+        return self._json("GET", "/datasets")
+
+    def dataset_summary(self, name: str) -> Json:
+        return self._json("GET", f"/datasets/{name}/summary")
+
+    # Episodes
+
+    def post_episodes(self, dataset: str, episodes: Sequence[Mapping[str, Any]],
+                      binary: bool = True,
+                      max_request_bytes: int = DEFAULT_REQUEST_BYTES) -> list[int]:
+        """Store EPISODE dicts; returns their ids in order.
+
+        Lists larger than `max_request_bytes` of arrays go as several requests, each
+        stored in its own transaction: if one is refused, the earlier ones stay stored.
+        """
+        ids: list[int] = []
+        for chunk in _chunks(episodes, max_request_bytes):
+            if binary:
+                content = encode_batch(batch_from_episodes(chunk))
+                answer = self._json("POST", f"/datasets/{dataset}/episodes", content=content,
+                                    headers={"Content-Type": CONTENT_TYPE})
+            else:
+                answer = self._json("POST", f"/datasets/{dataset}/episodes",
+                                    json={"episodes": [_episode_json(e) for e in chunk]})
+            ids.extend(answer["ids"])
+        return ids
+
+    def list_episodes(self, dataset: str, variant: int | None = None,
+                      policy: int | None = None, limit: int | None = None,
+                      offset: int | None = None) -> Json:
+        """One page: `{"total", "limit", "offset", "episodes": [metadata, ...]}`."""
+        params = {key: value for key, value in
+                  (("variant", variant), ("policy", policy), ("limit", limit),
+                   ("offset", offset)) if value is not None}
+        return self._json("GET", f"/datasets/{dataset}/episodes", params=params)
+
+    def iter_episodes(self, dataset: str, variant: int | None = None,
+                      policy: int | None = None, page: int = 1000) -> Iterator[Json]:
+        """Every episode's metadata, page by page."""
+        offset = 0
+        while True:
+            answer = self.list_episodes(dataset, variant, policy, limit=page, offset=offset)
+            yield from answer["episodes"]
+            offset += len(answer["episodes"])
+            if not answer["episodes"] or offset >= answer["total"]:
+                return
+
+    def get_episode(self, episode_id: int, binary: bool = False) -> Json:
+        """EPISODE with float64 arrays, plus its `id`."""
+        if binary:
+            response = self._request("GET", f"/episodes/{episode_id}",
+                                     headers={"Accept": CONTENT_TYPE})
+            (episode,) = decode_episodes(response.content)
+            return {"id": episode_id, **episode}
+        answer = self._json("GET", f"/episodes/{episode_id}")
+        episode = {key: answer[key] for key in
+                   ("variant", "params", "policy", "seed", "terminated", "truncated")}
+        for key in ("observations", "actions", "rewards"):
+            episode[key] = np.asarray(answer[key], dtype=np.float64)
+        return {"id": episode_id, **episode}
+
+    # Collector policies
+
+    def create_policy(self, domain: str, variant: int | None, architecture: Mapping[str, Any],
+                      weights: bytes, stats: Mapping[str, Any] | None = None,
+                      name: str | None = None) -> int:
+        """Upload a collector policy; `weights` are safetensors bytes. Returns its id."""
+        body = {"domain": domain, "variant": variant, "name": name,
+                "architecture": dict(architecture), "stats": dict(stats or {}),
+                "weights": base64.b64encode(weights).decode("ascii")}
+        return int(self._json("POST", "/policies", json=body)["id"])
+
+    def list_policies(self, domain: str | None = None) -> list[Json]:
+        params = {"domain": domain} if domain is not None else {}
+        return self._json("GET", "/policies", params=params)
+
+    def get_policy(self, policy_id: int) -> Json:
+        return self._json("GET", f"/policies/{policy_id}")
+
+    def get_policy_weights(self, policy_id: int) -> bytes:
+        return self._request("GET", f"/policies/{policy_id}/weights").content
+
+    # Plumbing
+
+    def _json(self, method: str, path: str, **kwargs: Any) -> Any:
+        return self._request(method, path, **kwargs).json()
+
+    def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        response = self._http.request(method, path, **kwargs)
+        if response.status_code >= 400:
+            raise ApiError(response.status_code, _detail(response), method, path)
+        return response
+
+
+def _detail(response: httpx.Response) -> str:
+    try:
+        detail = response.json().get("detail")
+    except (ValueError, AttributeError):
+        detail = None
+    return str(detail) if detail is not None else response.text[:500]
+
+
+def _episode_json(episode: Mapping[str, Any]) -> Json:
+    body: Json = {key: None if episode.get(key) is None else int(episode[key])
+                  for key in ("variant", "policy", "seed")}
+    body["params"] = {name: float(value) for name, value in (episode.get("params") or {}).items()}
+    body["terminated"] = bool(episode.get("terminated", False))
+    body["truncated"] = bool(episode.get("truncated", False))
+    for key in ("observations", "actions", "rewards"):
+        body[key] = np.asarray(episode[key], dtype=np.float64).tolist()
+    return body
+
+
+def _chunks(episodes: Sequence[Mapping[str, Any]],
+            max_bytes: int) -> Iterator[list[Mapping[str, Any]]]:
+    chunk: list[Mapping[str, Any]] = []
+    size = 0
+    for episode in episodes:
+        episode_bytes = sum(np.asarray(episode[key]).size * 8
+                            for key in ("observations", "actions", "rewards"))
+        if chunk and size + episode_bytes > max_bytes:
+            yield chunk
+            chunk, size = [], 0
+        chunk.append(episode)
+        size += episode_bytes
+    if chunk or not episodes:
+        yield chunk

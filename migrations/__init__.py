@@ -1,0 +1,1 @@
+"""Alembic migrations of the pandr store (a package so that installs ship it)."""

@@ -1,0 +1,71 @@
+"""Episodes: post a batch (JSON or the binary format), list metadata, get one."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Depends, HTTPException, Request, Response
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+from sqlalchemy.orm import Session
+
+from server.api.common import JSON, media_type, raw_body
+from server.api.errors import describe_validation_errors
+from server.db import get_session
+from server.store import ingest, queries
+from server.store.errors import Invalid
+from shared.codec import CONTENT_TYPE, EpisodeBatch, decode_batch, encode_episodes
+from shared.schemas import EpisodeBatchIn, EpisodeIds, EpisodeOut, EpisodePage
+
+router = APIRouter(tags=["episodes"])
+_BODY_DOC = {"requestBody": {"required": True, "content": {
+    JSON: {"schema": EpisodeBatchIn.model_json_schema()},
+    CONTENT_TYPE: {"schema": {"type": "string", "format": "binary"}},
+}}}
+
+
+@router.post("/datasets/{name}/episodes", status_code=201, openapi_extra=_BODY_DOC,
+             responses={413: {"description": "body over the limit"},
+                        415: {"description": "neither JSON nor the binary format"}})
+def post_episodes(name: str, request: Request, body: bytes = Depends(raw_body),
+                  session: Session = Depends(get_session)) -> EpisodeIds:
+    episodes = parse_episodes(media_type(request), body)
+    return EpisodeIds(ids=ingest.insert_episodes(session, name, episodes))
+
+
+def parse_episodes(content_type: str, body: bytes) -> EpisodeBatch | list[dict[str, Any]]:
+    if content_type == CONTENT_TYPE:
+        return decode_batch(body)  # CodecError -> 422
+    if content_type == JSON:
+        try:
+            parsed = EpisodeBatchIn.model_validate_json(body)
+        except ValidationError as error:
+            raise Invalid(describe_validation_errors(error.errors())) from None
+        return [dict(episode) for episode in parsed.episodes]
+    raise HTTPException(
+        415, f"content-type: expected {JSON} or {CONTENT_TYPE}, got {content_type or 'none'!r}")
+
+
+@router.get("/datasets/{name}/episodes")
+def list_episodes(name: str, variant: int | None = None, policy: int | None = None,
+                  limit: int | None = None, offset: int | None = None,
+                  session: Session = Depends(get_session)) -> EpisodePage:
+    return queries.list_episodes(session, name, variant, policy, limit, offset)
+
+
+@router.get("/episodes/{episode_id}", response_model=EpisodeOut,
+            responses={200: {"content": {CONTENT_TYPE: {}},
+                             "description": f"JSON, or {CONTENT_TYPE} when Accept asks"}})
+def get_episode(episode_id: int, request: Request,
+                session: Session = Depends(get_session)) -> Response:
+    stored = queries.get_episode(session, episode_id)
+    if CONTENT_TYPE in request.headers.get("accept", ""):
+        return Response(encode_episodes([stored.episode_dict()]), media_type=CONTENT_TYPE)
+    meta = stored.meta
+    return JSONResponse({
+        "id": meta.id, "dataset": meta.dataset, "variant": meta.variant, "params": meta.params,
+        "policy": meta.policy, "seed": meta.seed, "length": meta.length,
+        "return": meta.return_, "observations": stored.observations.tolist(),
+        "actions": stored.actions.tolist(), "rewards": stored.rewards.tolist(),
+        "terminated": meta.terminated, "truncated": meta.truncated,
+    })

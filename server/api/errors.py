@@ -1,0 +1,53 @@
+"""Error answers: every 4xx carries `detail`, a message that starts with the field."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from server.store.errors import StoreError
+from shared.codec import CodecError
+
+_LOCATION_KINDS = {"body", "query", "path", "header", "cookie"}
+MAX_LISTED_ERRORS = 5
+
+
+def field_path(location: Sequence[Any]) -> str:
+    """('body', 'episodes', 0, 'observations', 3) -> 'episodes[0].observations[3]'."""
+    parts = list(location)
+    if parts and parts[0] in _LOCATION_KINDS:
+        parts = parts[1:]
+    path = ""
+    for part in parts:
+        path += f"[{part}]" if isinstance(part, int) else (f".{part}" if path else str(part))
+    return path or "body"
+
+
+def describe_validation_errors(errors: Sequence[dict[str, Any]]) -> str:
+    described = []
+    for error in errors[:MAX_LISTED_ERRORS]:
+        location = error.get("loc", ())
+        if error.get("type") == "json_invalid":
+            location = ("body",)
+        described.append(f"{field_path(location)}: {error.get('msg', 'invalid')}")
+    more = len(errors) - MAX_LISTED_ERRORS
+    return "; ".join(described) + (f"; and {more} more" if more > 0 else "")
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(StoreError)
+    async def _store_error(_request: Request, error: StoreError) -> JSONResponse:
+        return JSONResponse(status_code=error.status_code, content={"detail": str(error)})
+
+    @app.exception_handler(CodecError)
+    async def _codec_error(_request: Request, error: CodecError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": str(error)})
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(_request: Request, error: RequestValidationError) -> JSONResponse:
+        return JSONResponse(status_code=422,
+                            content={"detail": describe_validation_errors(error.errors())})

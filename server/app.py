@@ -1,0 +1,49 @@
+"""The FastAPI application factory."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, FastAPI
+
+from server.api import datasets, domains, episodes, health, policies
+from server.api.errors import install_error_handlers
+from server.db import make_engine, make_sessionmaker
+from server.middleware import BodySizeLimit
+from server.migrations import script_directory
+from server.settings import Settings
+
+# Each resource adds its router here, one line each.
+ROUTERS: list[APIRouter] = [
+    health.router,
+    domains.router,
+    datasets.router,
+    episodes.router,
+    policies.router,
+]
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The app over `settings` (default: from the environment). It does not migrate:
+    `server serve` / `server migrate` do, and `GET /ready` reports the schema state."""
+    settings = settings or Settings()
+    settings.ensure_dirs()
+    engine = make_engine(settings.resolved_database_url)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        yield
+        engine.dispose()
+
+    app = FastAPI(title="pandr", version="0.1.0", lifespan=lifespan,
+                  description="PAnDR as a service: offline experience store and training.")
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.sessionmaker = make_sessionmaker(engine)
+    app.state.scripts = script_directory()
+    for router in ROUTERS:
+        app.include_router(router)
+    install_error_handlers(app)
+    app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
+    return app

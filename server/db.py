@@ -1,0 +1,78 @@
+"""The database engine (SQLite pragmas, explicit BEGIN), sessions, the session dependency.
+
+pysqlite's own transaction handling is switched off and SQLAlchemy emits BEGIN itself
+(the SQLAlchemy SQLite docs' recipe), which makes DDL transactional and lets writers
+start with BEGIN IMMEDIATE: a writer then waits on the busy timeout for the write lock
+up front instead of failing with "database is locked" when a read transaction tries
+to upgrade.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from fastapi import Request
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.orm import Session, sessionmaker
+
+BUSY_TIMEOUT_S = 30.0
+BEGIN_MODE_OPTION = "pandr_begin_mode"
+_BEGIN_MODES = ("DEFERRED", "IMMEDIATE", "EXCLUSIVE")
+
+
+def make_engine(url: str, *, foreign_keys: bool = True) -> Engine:
+    """An engine for `url`; SQLite gets WAL, a busy timeout, synchronous=NORMAL and FKs.
+
+    Migrations pass foreign_keys=False: batch mode rebuilds tables, and dropping a
+    referenced table with foreign keys on would cascade into its children.
+    """
+    if not url.startswith("sqlite"):
+        return create_engine(url, pool_pre_ping=True)
+    engine = create_engine(
+        url,
+        connect_args={"check_same_thread": False, "timeout": BUSY_TIMEOUT_S},
+        pool_size=8,
+        max_overflow=32,
+    )
+    _install_sqlite_hooks(engine, foreign_keys)
+    return engine
+
+
+def _install_sqlite_hooks(engine: Engine, foreign_keys: bool) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection, _record) -> None:
+        dbapi_connection.isolation_level = None  # SQLAlchemy emits BEGIN (see _on_begin)
+        cursor = dbapi_connection.cursor()
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute(f"PRAGMA busy_timeout={int(BUSY_TIMEOUT_S * 1000)}")
+        cursor.execute("PRAGMA synchronous=NORMAL")
+        cursor.execute(f"PRAGMA foreign_keys={'ON' if foreign_keys else 'OFF'}")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection) -> None:
+        mode = connection.get_execution_options().get(BEGIN_MODE_OPTION, "DEFERRED")
+        if mode not in _BEGIN_MODES:
+            raise ValueError(f"{BEGIN_MODE_OPTION}: {mode!r} is not one of {_BEGIN_MODES}")
+        connection.exec_driver_sql(f"BEGIN {mode}")
+
+
+def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    return sessionmaker(engine, expire_on_commit=False)
+
+
+def begin_write(session: Session) -> None:
+    """Start the session's transaction as a writer (BEGIN IMMEDIATE on SQLite).
+
+    Call it before the first statement: a transaction that has already read cannot
+    be turned into an immediate one.
+    """
+    if session.in_transaction():
+        raise RuntimeError("begin_write: the session already has a transaction open")
+    session.connection(execution_options={BEGIN_MODE_OPTION: "IMMEDIATE"})
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """FastAPI dependency: one session per request, closed (rolled back) afterwards."""
+    with request.app.state.sessionmaker() as session:
+        yield session

@@ -1,0 +1,37 @@
+"""Server settings, read from `PANDR_*` environment variables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MIB = 1024 * 1024
+DATABASE_FILENAME = "pandr.sqlite3"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="PANDR_", extra="ignore")
+
+    data_dir: Path = Path("./pandr-data")
+    """Holds the SQLite file (unless `database_url` says otherwise) and checkpoint files."""
+    database_url: str | None = None
+    """An SQLAlchemy URL overriding `<data_dir>/pandr.sqlite3`."""
+    max_body_bytes: int = 64 * MIB
+    """Requests with a larger body are refused with 413."""
+    token: str | None = None
+    """Reserved for bearer-token authentication; the store routes do not check it yet."""
+
+    @property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / DATABASE_FILENAME).resolve()}"
+
+    @property
+    def checkpoints_dir(self) -> Path:
+        return self.data_dir / "checkpoints"
+
+    def ensure_dirs(self) -> None:
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.checkpoints_dir.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,1 @@
+"""The offline experience store: ORM models, queries, ingestion, arrays for learning."""

@@ -1,0 +1,119 @@
+"""Ingesting a batch of episodes: check it against the dataset's domain, then insert it.
+
+Everything is checked before the write transaction opens, and the whole batch goes in
+with one Core executemany in one BEGIN IMMEDIATE transaction: a rejected batch stores
+nothing, and the write lock is held only for the insert itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, insert, select
+from sqlalchemy.orm import Session
+
+from server.db import begin_write
+from server.store.errors import Invalid
+from server.store.models import Policy, episodes_table, utc_now
+from server.store.queries import check_variant, domain_spec, find_dataset
+from shared.codec import CodecError, EpisodeBatch, batch_from_episodes
+from shared.domains import DomainSpec
+
+
+def insert_episodes(session: Session, dataset_name: str,
+                    episodes: EpisodeBatch | Sequence[Mapping[str, Any]]) -> list[int]:
+    """Store a batch (decoded binary, or EPISODE dicts) in a dataset; returns the new ids."""
+    dataset = find_dataset(session, dataset_name)
+    spec = domain_spec(dataset.domain)
+    batch = _as_batch(episodes, spec)
+    check_against_domain(batch, spec)
+    _check_policies(session, batch, spec)
+    rows = episode_rows(batch, dataset.id)
+    session.rollback()  # end the read transaction; the write starts afresh below
+    begin_write(session)
+    first_id = session.scalar(select(func.coalesce(func.max(episodes_table.c.id), 0))) + 1
+    ids = list(range(first_id, first_id + len(rows)))
+    for episode_id, row in zip(ids, rows, strict=True):
+        row["id"] = episode_id
+    session.execute(insert(episodes_table), rows)
+    session.commit()
+    return ids
+
+
+def _as_batch(episodes: EpisodeBatch | Sequence[Mapping[str, Any]],
+              spec: DomainSpec) -> EpisodeBatch:
+    if isinstance(episodes, EpisodeBatch):
+        return episodes
+    try:
+        return batch_from_episodes(episodes, spec.observation_dim, spec.action_dim)
+    except CodecError as error:
+        raise Invalid(str(error)) from None
+
+
+def check_against_domain(batch: EpisodeBatch, spec: DomainSpec) -> None:
+    """Array widths, variant ids and parameter names/bounds of the dataset's domain."""
+    for name, expected in (("observations", spec.observation_dim),
+                           ("actions", spec.action_dim)):
+        width = getattr(batch, name).shape[1]
+        if width != expected:
+            raise Invalid(f"{name}: width {width}, expected {expected} "
+                          f"({name[:-1]} dimension of domain {spec.name})")
+    for i, meta in enumerate(batch.meta):
+        check_variant(spec, meta["variant"], f"episodes[{i}].variant")
+        _check_params(spec, meta["params"], f"episodes[{i}].params")
+
+
+def _check_params(spec: DomainSpec, params: Mapping[str, float], field: str) -> None:
+    for name, value in params.items():
+        bounds = spec.param_bounds.get(name)
+        if bounds is None:
+            raise Invalid(f"{field}.{name}: unknown parameter for domain {spec.name} "
+                          f"(known: {', '.join(spec.param_bounds)})")
+        low, high = bounds
+        if not low <= value <= high:
+            raise Invalid(f"{field}.{name}: {value} lies outside [{low}, {high}]")
+
+
+def _check_policies(session: Session, batch: EpisodeBatch, spec: DomainSpec) -> None:
+    wanted = {meta["policy"] for meta in batch.meta if meta["policy"] is not None}
+    if not wanted:
+        return
+    domains = dict(session.execute(
+        select(Policy.id, Policy.domain).where(Policy.id.in_(wanted))
+    ).tuples().all())
+    for i, meta in enumerate(batch.meta):
+        policy = meta["policy"]
+        if policy is None:
+            continue
+        if policy not in domains:
+            raise Invalid(f"episodes[{i}].policy: unknown policy {policy}")
+        if domains[policy] != spec.name:
+            raise Invalid(f"episodes[{i}].policy: policy {policy} belongs to domain "
+                          f"{domains[policy]}, the dataset to {spec.name}")
+
+
+def episode_rows(batch: EpisodeBatch, dataset_id: int) -> list[dict[str, Any]]:
+    """Insert parameters for `episodes_table`; blobs are zero-copy views of the batch."""
+    created = utc_now()
+    returns = np.add.reduceat(batch.rewards, batch.offsets[:-1])
+    rows = []
+    for i, (meta, (obs_rows, step_rows)) in enumerate(
+        zip(batch.meta, batch.episode_slices(), strict=True)
+    ):
+        rows.append({
+            "dataset_id": dataset_id, "variant": meta["variant"], "params": meta["params"],
+            "policy_id": meta["policy"], "seed": meta["seed"],
+            "length": int(batch.lengths[i]), "episode_return": float(returns[i]),
+            "terminated": meta["terminated"], "truncated": meta["truncated"],
+            "created": created,
+            "observations": _blob(batch.observations[obs_rows]),
+            "actions": _blob(batch.actions[step_rows]),
+            "rewards": _blob(batch.rewards[step_rows]),
+        })
+    return rows
+
+
+def _blob(rows: np.ndarray) -> memoryview:
+    return memoryview(np.ascontiguousarray(rows, dtype="<f8")).cast("B")
