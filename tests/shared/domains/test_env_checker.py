@@ -1,0 +1,49 @@
+"""Gymnasium's env checker on every grid variant of every domain, and one off-grid value each."""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import pytest
+from domain_helpers import OFF_GRID
+from gymnasium.utils.env_checker import check_env
+
+from shared.domains import DOMAINS, make_env
+
+# Warnings the checker is allowed to raise, and why:
+EXPECTED_WARNINGS = (
+    # MuJoCo v5 envs declare unbounded observation boxes (as Gymnasium ships them).
+    re.compile(r"Box observation space (minimum|maximum) value is -?infinity"),
+    # The spaceship keeps the reference's [-3, 3]^2 thrust box.
+    re.compile(r"For Box action spaces, we recommend using a symmetric and normalized space"),
+)
+
+GRID_CASES = [
+    pytest.param(name, v.id, {}, id=f"{name}-{v.id}")
+    for name, spec in DOMAINS.items()
+    for v in spec.variants
+]
+OFF_GRID_CASES = [
+    pytest.param(name, None, params, id=f"{name}-off-grid") for name, params in OFF_GRID.items()
+]
+
+
+@pytest.mark.parametrize(("domain_name", "variant", "params"), GRID_CASES + OFF_GRID_CASES)
+def test_env_passes_gymnasium_checker(
+    domain_name: str, variant: int | None, params: dict[str, float]
+) -> None:
+    env = make_env(domain_name, variant, **params)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    unexpected = [
+        str(w.message) for w in caught
+        if not any(p.search(str(w.message)) for p in EXPECTED_WARNINGS)
+    ]
+    assert unexpected == []
+    env.close()
+
+
+def test_grid_cases_cover_every_variant() -> None:
+    assert len(GRID_CASES) == sum(len(spec.variants) for spec in DOMAINS.values()) == 73
