@@ -7,6 +7,8 @@ noisy on a shared machine, so each figure is the best of R timed runs.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import tempfile
 import time
 
 import gymnasium as gym
@@ -18,6 +20,12 @@ STOCK_ENVS: dict[str, tuple[str, dict[str, object]]] = {
     "swimmer-fluid": ("Swimmer-v5", {}),
     "halfcheetah-mass": ("HalfCheetah-v5", {}),
 }
+
+
+def stock_env(env_id: str, kwargs: dict[str, object]) -> gym.Env:
+    # Stock HalfCheetah-v5 makes MuJoCo write MUJOCO_LOG.TXT into the working directory.
+    with tempfile.TemporaryDirectory() as scratch, contextlib.chdir(scratch):
+        return gym.make(env_id, **kwargs)
 
 
 def steps_per_second(env: gym.Env, steps: int, seed: int = 0) -> float:
@@ -48,7 +56,7 @@ def main() -> None:
         rows.append((f"{name} (unwrapped)", make_env(name, 1).unwrapped))
         if name in STOCK_ENVS:
             stock_id, kwargs = STOCK_ENVS[name]
-            rows.append((f"{stock_id} (gym.make)", gym.make(stock_id, **kwargs)))
+            rows.append((f"{stock_id} (gym.make)", stock_env(stock_id, kwargs)))
         for label, env in rows:
             rate = best_of(env, args.steps, args.repeats)
             print(f"{label:<36} {rate:>10.0f}")

@@ -12,6 +12,10 @@ from domain_helpers import MUJOCO_DOMAINS, STOCK_ENVS, rollout
 
 from shared.domains import get_domain, make_env
 
+# Stock HalfCheetah-v5 appends MuJoCo's settotalmass warning to MUJOCO_LOG.TXT in the
+# working directory: keep that out of the checkout.
+pytestmark = pytest.mark.usefixtures("in_tmp_dir")
+
 # Two grid variants per domain whose physics differ.
 DIFFERENT_VARIANTS = {"ant-wind": (0, 10), "swimmer-fluid": (0, 10), "halfcheetah-mass": (0, 7)}
 
@@ -105,8 +109,7 @@ def test_neutral_halfcheetah_is_bitwise_stock_halfcheetah() -> None:
     np.testing.assert_array_equal(ours[1], theirs[1])
 
 
-def test_halfcheetah_writes_no_mujoco_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(tmp_path)
+def test_halfcheetah_writes_no_mujoco_log(tmp_path: Path) -> None:
     make_env("halfcheetah-mass", 1)
     assert list(tmp_path.iterdir()) == []
 
