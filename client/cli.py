@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from client.commands import domains
+from client.commands import collect, domains
 
 app = typer.Typer(help="pandr client: drive the environments, talk to a pandr server over HTTP.",
                   no_args_is_help=True, add_completion=False)
@@ -17,6 +17,7 @@ def main() -> None:
 
 
 app.command("domains")(domains.domains)
+app.command("collect")(collect.collect)
 # Further commands (collect, train, run, bench) register here, one line each.
 
 

@@ -1,0 +1,132 @@
+"""The one table of collection presets, and the PPO settings of each domain's collectors.
+
+Every preset keeps the paper's structure (a collector for every variant, train and test;
+every train collector rolled out in every train variant); presets only shrink the PPO
+steps per collector and the episodes per pair. Measured costs on this machine (2 cores)
+are in docs/collection.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+from shared.domains import DOMAINS
+
+
+@dataclass(frozen=True)
+class PPOSettings:
+    """stable-baselines3 PPO hyper-parameters for one domain's collectors.
+
+    Batched for speed: many envs in one process (`n_envs`), a large rollout
+    (`n_steps * n_envs` samples per update), big minibatches and few epochs, so that the
+    gradient step costs little next to the env steps.
+    """
+
+    n_envs: int
+    n_steps: int
+    batch_size: int
+    n_epochs: int
+    learning_rate: float = 3e-4
+    linear_decay: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    log_std_init: float = 0.0
+    hidden: tuple[int, ...] = (64, 64)
+    # "gym": the domain's gymnasium env, n_envs of them stepped in one process;
+    # "spaceship": the natively batched numpy VecEnv of client/collect/vec_spaceship.py.
+    vec_env: Literal["gym", "spaceship"] = "gym"
+    # spaceship only: train on the end reward -3 * distance (stored episodes keep the paper's).
+    shaped_reward: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["hidden"] = list(self.hidden)
+        return data
+
+
+PPO_SETTINGS: dict[str, PPOSettings] = {
+    # The 50-step limit is reported as terminated by the env itself; the shaped end
+    # reward is what made PPO learn here at all.
+    "spaceship-charge": PPOSettings(
+        n_envs=128, n_steps=64, batch_size=1024, n_epochs=3, learning_rate=1e-3,
+        vec_env="spaceship", shaped_reward=True,
+    ),
+    # Swimmer needs a long horizon: gamma near 0.9999 (measured here and in the literature).
+    "swimmer-fluid": PPOSettings(
+        n_envs=16, n_steps=256, batch_size=1024, n_epochs=4, gamma=0.9999,
+    ),
+    "halfcheetah-mass": PPOSettings(
+        n_envs=16, n_steps=256, batch_size=1024, n_epochs=4,
+    ),
+    "ant-wind": PPOSettings(
+        n_envs=16, n_steps=256, batch_size=1024, n_epochs=4,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    description: str
+    # PPO env steps per collector, per domain.
+    ppo_steps: dict[str, int]
+    episodes_per_pair: int
+    # Episodes of the deterministic actor (and of a random policy) for each collector's stats.
+    eval_episodes: int = 5
+
+    def steps_for(self, domain: str) -> int:
+        return self.ppo_steps[domain]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "ppo_steps": dict(self.ppo_steps),
+                "episodes_per_pair": self.episodes_per_pair, "eval_episodes": self.eval_episodes}
+
+
+def _all_domains(steps: int) -> dict[str, int]:
+    return dict.fromkeys(DOMAINS, steps)
+
+
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in (
+        Preset(
+            "smoke", "seconds: for tests; collectors barely trained",
+            ppo_steps=_all_domains(4096), episodes_per_pair=2, eval_episodes=2,
+        ),
+        Preset(
+            "quick", "a few minutes on 2 cores (swimmer-fluid): for the demo",
+            ppo_steps={"spaceship-charge": 100_000, "swimmer-fluid": 40_000,
+                       "halfcheetah-mass": 40_000, "ant-wind": 20_000},
+            episodes_per_pair=3, eval_episodes=3,
+        ),
+        Preset(
+            "bench", "what benchmarks use: one domain within about an hour on 2 cores",
+            ppo_steps={"spaceship-charge": 1_000_000, "swimmer-fluid": 500_000,
+                       "halfcheetah-mass": 1_000_000, "ant-wind": 300_000},
+            episodes_per_pair=20, eval_episodes=5,
+        ),
+        Preset(
+            "paper", "the paper's scale, for a Ray cluster or a long run",
+            ppo_steps=_all_domains(3_000_000), episodes_per_pair=50, eval_episodes=10,
+        ),
+    )
+}
+
+
+def get_preset(name: str) -> Preset:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"preset: unknown {name!r} (known: {', '.join(PRESETS)})") from None
+
+
+def ppo_settings(domain: str) -> PPOSettings:
+    try:
+        return PPO_SETTINGS[domain]
+    except KeyError:
+        raise ValueError(f"domain: no PPO settings for {domain!r}") from None

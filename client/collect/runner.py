@@ -1,0 +1,263 @@
+"""Collection, end to end: train every collector, then roll out every (train variant,
+train collector) pair, posting each pair's episodes in one request as it finishes.
+
+Stage 1 trains one PPO collector per variant of the domain, train and test, and uploads
+each as `<dataset>/collector-v<variant>`; the test-variant collectors are the "PPO
+trained on the test environment" oracle and never feed the offline data. Stage 2 rolls
+out every train collector in every train variant.
+
+A rerun skips what the server already holds: collectors by name (their stats must carry
+the same preset and seed), pairs whose episode count is the preset's. Units run on an
+executor (process pool or Ray); only this process talks to the server, and a pair goes
+in one request, so an interrupted or failed unit leaves nothing partial behind.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from client.api import PandrClient
+from client.collect.executors import Executor, UnitOutcome
+from client.collect.presets import Preset
+from client.collect.rollout import PairJob, PairResult, collect_pair
+from client.collect.training import CollectorJob, CollectorResult, train_collector
+from shared.domains import DomainSpec, get_domain
+
+
+class CollectError(Exception):
+    """The collection cannot go on as asked (e.g. the dataset holds another preset's data)."""
+
+
+@dataclass(frozen=True)
+class CollectionPlan:
+    domain: str
+    preset: Preset
+    dataset: str
+    seed: int = 0
+
+    @property
+    def spec(self) -> DomainSpec:
+        return get_domain(self.domain)
+
+    @property
+    def collector_variants(self) -> list[int]:
+        return self.spec.train_variants + self.spec.test_variants
+
+    def collector_name(self, variant: int) -> str:
+        return f"{self.dataset}/collector-v{variant}"
+
+    def collector_job(self, variant: int) -> CollectorJob:
+        return CollectorJob(self.domain, variant, self.seed, self.preset.steps_for(self.domain),
+                            self.preset.eval_episodes, self.preset.name)
+
+
+@dataclass
+class Collector:
+    """A collector on the server: its id and what rollouts need to rebuild it."""
+
+    variant: int
+    policy_id: int
+    architecture: dict[str, Any]
+    stats: dict[str, Any]
+    weights: bytes | None = None
+
+
+@dataclass
+class CollectReport:
+    dataset: str
+    collectors: dict[int, Collector] = field(default_factory=dict)
+    collectors_trained: list[int] = field(default_factory=list)
+    collectors_skipped: list[int] = field(default_factory=list)
+    pairs_collected: list[tuple[int, int]] = field(default_factory=list)
+    pairs_skipped: list[tuple[int, int]] = field(default_factory=list)
+    # (variant, collector variant, episodes on the server) for pairs holding a wrong count.
+    pairs_partial: list[tuple[int, int, int]] = field(default_factory=list)
+    failures: list[str] = field(default_factory=list)
+    retried: list[str] = field(default_factory=list)
+    interrupted: bool = False
+    collector_steps: int = 0
+    rollout_steps: int = 0
+    wall_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not (self.failures or self.pairs_partial or self.interrupted)
+
+
+class CollectProgress:
+    """Rich progress bars: collectors trained, pairs collected, env steps and their rate."""
+
+    def __init__(self, console: Console | None = None, enabled: bool = True) -> None:
+        self._progress = Progress(
+            TextColumn("{task.description:<20}"), BarColumn(), MofNCompleteColumn(),
+            TimeElapsedColumn(), TextColumn("{task.fields[note]}"),
+            console=console or Console(stderr=True), disable=not enabled,
+        )
+        self._start = time.perf_counter()
+        self._steps = 0
+        self._collectors = self._progress.add_task("collectors trained", total=None, note="")
+        self._pairs = self._progress.add_task("pairs collected", total=None, note="")
+        self._env = self._progress.add_task("env steps", total=None, note="")
+
+    def __enter__(self) -> CollectProgress:
+        self._progress.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._progress.stop()
+
+    def collectors(self, total: int, done: int) -> None:
+        self._progress.update(self._collectors, total=total, completed=done)
+
+    def pairs(self, total: int, done: int) -> None:
+        self._progress.update(self._pairs, total=total, completed=done)
+
+    def unit_done(self, task: str, steps: int, note: str = "") -> None:
+        self._progress.advance(self._collectors if task == "collector" else self._pairs)
+        if note:
+            self._progress.update(self._collectors if task == "collector" else self._pairs,
+                                  note=note)
+        self._steps += steps
+        rate = self._steps / max(time.perf_counter() - self._start, 1e-9)
+        self._progress.update(self._env, completed=self._steps, note=f"{rate:,.0f} steps/s")
+
+
+def collect(client: PandrClient, plan: CollectionPlan, executor: Executor,
+            progress: CollectProgress) -> CollectReport:
+    """Run both stages; Ctrl-C stops the units and returns the report marked interrupted."""
+    report = CollectReport(plan.dataset)
+    start = time.perf_counter()
+    client.get_or_create_dataset(plan.dataset, plan.domain,
+                                 f"{plan.domain}, preset {plan.preset.name}, seed {plan.seed}")
+    try:
+        train_collectors(client, plan, executor, progress, report)
+        collect_pairs(client, plan, executor, progress, report)
+    except KeyboardInterrupt:
+        executor.cancel()
+        report.interrupted = True
+    report.wall_s = time.perf_counter() - start
+    return report
+
+
+def existing_collectors(client: PandrClient, plan: CollectionPlan) -> dict[int, Collector]:
+    """The plan's collectors already on the server (the lowest id wins for a name)."""
+    by_name = {plan.collector_name(v): v for v in plan.collector_variants}
+    found: dict[int, Collector] = {}
+    for policy in sorted(client.list_policies(plan.domain), key=lambda p: p["id"]):
+        variant = by_name.get(policy.get("name") or "")
+        if variant is None or variant in found:
+            continue
+        stats = policy.get("stats") or {}
+        if (stats.get("preset"), stats.get("seed")) != (plan.preset.name, plan.seed):
+            raise CollectError(
+                f"dataset {plan.dataset!r}: collector {policy['name']!r} (policy "
+                f"{policy['id']}) was trained with preset {stats.get('preset')!r}, seed "
+                f"{stats.get('seed')!r}, not {plan.preset.name!r}, {plan.seed}: pick another "
+                f"--dataset or the same preset and seed"
+            )
+        found[variant] = Collector(variant, int(policy["id"]), policy["architecture"], stats)
+    return found
+
+
+def train_collectors(client: PandrClient, plan: CollectionPlan, executor: Executor,
+                     progress: CollectProgress, report: CollectReport) -> None:
+    report.collectors = existing_collectors(client, plan)
+    report.collectors_skipped = sorted(report.collectors)
+    jobs = [plan.collector_job(v) for v in plan.collector_variants if v not in report.collectors]
+    progress.collectors(len(plan.collector_variants), len(report.collectors))
+    for outcome in executor.run(train_collector, jobs):
+        _note_retry(outcome, report)
+        if not outcome.ok:
+            report.failures.append(f"{outcome.job.label()}: {outcome.error}")
+            continue
+        result: CollectorResult = outcome.result
+        policy_id = client.create_policy(plan.domain, result.variant, result.architecture,
+                                         result.weights, result.stats,
+                                         name=plan.collector_name(result.variant))
+        report.collectors[result.variant] = Collector(result.variant, policy_id,
+                                                      result.architecture, result.stats,
+                                                      result.weights)
+        report.collectors_trained.append(result.variant)
+        report.collector_steps += result.steps
+        progress.unit_done("collector", result.steps,
+                           f"v{result.variant}: return {result.stats['return_mean']:.3g}")
+
+
+def collect_pairs(client: PandrClient, plan: CollectionPlan, executor: Executor,
+                  progress: CollectProgress, report: CollectReport) -> None:
+    train = plan.spec.train_variants
+    counts = _pair_counts(client, plan.dataset)
+    wanted = plan.preset.episodes_per_pair
+    jobs: list[PairJob] = []
+    for variant in train:
+        for index in train:
+            collector = report.collectors.get(index)
+            if collector is None:  # its training failed: reported already
+                continue
+            count = counts.get((variant, collector.policy_id), 0)
+            if count == wanted:
+                report.pairs_skipped.append((variant, index))
+            elif count:
+                report.pairs_partial.append((variant, index, count))
+            else:
+                jobs.append(_pair_job(client, plan, variant, collector))
+    progress.pairs(len(train) ** 2, len(report.pairs_skipped))
+    for outcome in executor.run(collect_pair, jobs):
+        _note_retry(outcome, report)
+        if not outcome.ok:
+            report.failures.append(f"{outcome.job.label()}: {outcome.error}")
+            continue
+        result: PairResult = outcome.result
+        with _sigint_deferred():
+            # One request, so a pair is stored whole or not at all.
+            client.post_episodes(plan.dataset, result.episodes, max_request_bytes=sys.maxsize)
+        report.pairs_collected.append((result.variant, result.policy_index))
+        report.rollout_steps += result.steps
+        progress.unit_done("pair", result.steps)
+
+
+def _pair_job(client: PandrClient, plan: CollectionPlan, variant: int,
+              collector: Collector) -> PairJob:
+    if collector.weights is None:
+        collector.weights = client.get_policy_weights(collector.policy_id)
+    return PairJob(plan.domain, variant, collector.variant, collector.policy_id,
+                   collector.weights, collector.architecture, plan.seed,
+                   plan.preset.episodes_per_pair)
+
+
+def _pair_counts(client: PandrClient, dataset: str) -> dict[tuple[int, int], int]:
+    summary = client.dataset_summary(dataset)
+    return {(p["variant"], p["policy"]): int(p["episodes"]) for p in summary["pairs"]
+            if p["variant"] is not None and p["policy"] is not None}
+
+
+def _note_retry(outcome: UnitOutcome, report: CollectReport) -> None:
+    if outcome.attempts > 1:
+        state = "failed again" if not outcome.ok else "succeeded on retry"
+        report.retried.append(f"{outcome.job.label()}: {state} (first: {outcome.errors[0]})")
+
+
+@contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold Ctrl-C until the block ends: a posted pair is then known to be stored."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[object] = []
+    previous = signal.signal(signal.SIGINT, lambda *args: pending.append(args))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if pending:
+            raise KeyboardInterrupt

@@ -1,0 +1,160 @@
+"""Networks both sides rebuild from safetensors: the collector actor.
+
+A collector is a PPO policy whose actor is an MLP (64-64 tanh by default) giving the
+mean of a Gaussian; its deterministic action is that mean clipped to the action box.
+It travels as safetensors (weights) plus `ActorConfig` JSON (the architecture), and is
+rebuilt here as plain numpy so that rollouts need neither torch nor stable-baselines3.
+
+Tensor names: `hidden.{i}.weight` / `hidden.{i}.bias` for the hidden layers and
+`mean.weight` / `mean.bias` for the output layer, each weight in torch's Linear layout
+(out_features, in_features), float32.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from safetensors.numpy import load as load_safetensors
+from safetensors.numpy import save as save_safetensors
+
+ACTOR_KIND = "gaussian-mlp-actor"
+_ACTIVATIONS = {
+    "tanh": np.tanh,
+    "relu": lambda x: np.maximum(x, 0.0),
+}
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """The architecture of a collector actor, as stored in a policy's `architecture` JSON."""
+
+    obs_dim: int
+    act_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+
+    def __post_init__(self) -> None:
+        if self.activation not in _ACTIVATIONS:
+            raise ValueError(
+                f"activation: unknown {self.activation!r} (known: {', '.join(_ACTIVATIONS)})"
+            )
+        if len(self.action_low) != self.act_dim or len(self.action_high) != self.act_dim:
+            raise ValueError(
+                f"action_low/action_high: expected {self.act_dim} bounds each, got "
+                f"{len(self.action_low)} and {len(self.action_high)}"
+            )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "kind": ACTOR_KIND,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+            "action_low": list(self.action_low),
+            "action_high": list(self.action_high),
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ActorConfig:
+        kind = data.get("kind", ACTOR_KIND)
+        if kind != ACTOR_KIND:
+            raise ValueError(f"kind: expected {ACTOR_KIND!r}, got {kind!r}")
+        return cls(
+            obs_dim=int(data["obs_dim"]),
+            act_dim=int(data["act_dim"]),
+            action_low=tuple(float(x) for x in data["action_low"]),
+            action_high=tuple(float(x) for x in data["action_high"]),
+            hidden=tuple(int(h) for h in data.get("hidden", (64, 64))),
+            activation=str(data.get("activation", "tanh")),
+        )
+
+    def layer_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Every tensor name with its expected shape."""
+        shapes: dict[str, tuple[int, ...]] = {}
+        width = self.obs_dim
+        for i, size in enumerate(self.hidden):
+            shapes[f"hidden.{i}.weight"] = (size, width)
+            shapes[f"hidden.{i}.bias"] = (size,)
+            width = size
+        shapes["mean.weight"] = (self.act_dim, width)
+        shapes["mean.bias"] = (self.act_dim,)
+        return shapes
+
+
+class Actor:
+    """The deterministic actor: clip(mean(obs)), batched over the leading axis."""
+
+    def __init__(self, config: ActorConfig, tensors: dict[str, np.ndarray]) -> None:
+        _check_tensors(config, tensors)
+        self.config = config
+        self.tensors = {name: np.asarray(t, dtype=np.float32) for name, t in tensors.items()}
+        # Kept transposed (in, out), float64. The forward pass uses einsum, not BLAS: its
+        # sums run in a fixed order, so a row's action does not depend on the batch it is
+        # in (BLAS kernels change with the batch size) nor on the machine's BLAS.
+        self._layers = [
+            (self._weight_t(f"hidden.{i}"), self.tensors[f"hidden.{i}.bias"].astype(np.float64))
+            for i in range(len(config.hidden))
+        ]
+        self._mean = (self._weight_t("mean"), self.tensors["mean.bias"].astype(np.float64))
+        self._activation = _ACTIVATIONS[config.activation]
+        self._low = np.asarray(config.action_low, dtype=np.float64)
+        self._high = np.asarray(config.action_high, dtype=np.float64)
+
+    def _weight_t(self, prefix: str) -> np.ndarray:
+        return np.ascontiguousarray(self.tensors[f"{prefix}.weight"].T, dtype=np.float64)
+
+    def mean(self, observations: np.ndarray) -> np.ndarray:
+        """The Gaussian mean for a batch (N, obs_dim) or one observation (obs_dim,)."""
+        h = np.asarray(observations, dtype=np.float64)
+        for weight_t, bias in self._layers:
+            h = self._activation(_linear(h, weight_t, bias))
+        weight_t, bias = self._mean
+        return _linear(h, weight_t, bias)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """The deterministic action: the mean clipped to the action box."""
+        return np.clip(self.mean(observations), self._low, self._high)
+
+
+def _linear(h: np.ndarray, weight_t: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    return np.einsum("...i,io->...o", h, weight_t) + bias
+
+
+def actor_to_safetensors(actor: Actor) -> tuple[bytes, ActorConfig]:
+    """The actor as (safetensors bytes, config); `actor_from_safetensors` inverts it."""
+    return save_safetensors(dict(actor.tensors), metadata={"kind": ACTOR_KIND}), actor.config
+
+
+def actor_from_safetensors(data: bytes, config: ActorConfig | dict[str, Any]) -> Actor:
+    if isinstance(config, dict):
+        config = ActorConfig.from_json(config)
+    return Actor(config, load_safetensors(data))
+
+
+def box_bounds(space: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(low, high) of a Box action space as tuples of floats (for ActorConfig)."""
+    return _floats(space.low), _floats(space.high)
+
+
+def _floats(values: Sequence[float] | np.ndarray) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(values).ravel())
+
+
+def _check_tensors(config: ActorConfig, tensors: dict[str, np.ndarray]) -> None:
+    expected = config.layer_shapes()
+    if set(tensors) != set(expected):
+        missing = sorted(set(expected) - set(tensors))
+        extra = sorted(set(tensors) - set(expected))
+        raise ValueError(f"weights: tensors do not match the config (missing {missing}, "
+                         f"unexpected {extra})")
+    for name, shape in expected.items():
+        if tuple(tensors[name].shape) != shape:
+            raise ValueError(
+                f"weights: {name} has shape {tuple(tensors[name].shape)}, expected {shape}"
+            )

@@ -1,0 +1,68 @@
+"""The local executor: real spawned worker processes, retries, failures, a killed worker."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import collect_units
+import pytest
+
+from client.collect.executors import LocalExecutor, make_executor
+
+
+@pytest.fixture(scope="module")
+def executor():
+    with LocalExecutor(workers=2) as pool:
+        yield pool
+
+
+def test_runs_every_unit_once(executor: LocalExecutor) -> None:
+    outcomes = list(executor.run(collect_units.square, range(7)))
+    assert sorted(o.result for o in outcomes) == [x * x for x in range(7)]
+    assert all(o.ok and o.attempts == 1 and o.errors == [] for o in outcomes)
+
+
+def test_a_failing_unit_is_retried_once_then_reported_and_others_carry_on(
+    executor: LocalExecutor,
+) -> None:
+    outcomes = {o.job: o for o in executor.run(collect_units.fail_on_negative, [1, -2, 3, 4])}
+    assert [outcomes[x].result for x in (1, 3, 4)] == [1, 3, 4]
+    failed = outcomes[-2]
+    assert not failed.ok and failed.result is None and failed.attempts == 2
+    assert failed.error == "ValueError: negative input -2" == failed.errors[0]
+
+
+def test_a_unit_failing_once_succeeds_on_its_retry(executor: LocalExecutor,
+                                                   tmp_path: Path) -> None:
+    (outcome,) = executor.run(collect_units.fail_once, [str(tmp_path / "marker")])
+    assert outcome.ok and outcome.result == "second attempt" and outcome.attempts == 2
+    assert "first attempt fails" in outcome.errors[0]
+
+
+def test_a_killed_worker_costs_one_retry(tmp_path: Path) -> None:
+    with LocalExecutor(workers=2) as pool:
+        jobs = [str(tmp_path / "marker")]
+        outcomes = list(pool.run(collect_units.die_once, jobs))
+        assert [o.result for o in outcomes] == ["recovered"]
+        assert outcomes[0].attempts == 2 and "BrokenProcessPool" in outcomes[0].errors[0]
+        # The pool was rebuilt: later units run normally.
+        assert sorted(o.result for o in pool.run(collect_units.square, [2, 3])) == [4, 9]
+
+
+def test_cancel_stops_running_units_at_once() -> None:
+    pool = LocalExecutor(workers=2)
+    outcomes = pool.run(collect_units.sleep_then, [0.0, 60.0, 60.0, 60.0])
+    assert next(outcomes).result == 0.0
+    start = time.monotonic()
+    pool.cancel()
+    assert time.monotonic() - start < 10
+
+
+def test_make_executor_checks_its_arguments() -> None:
+    with pytest.raises(ValueError, match="executor"):
+        make_executor("threads")
+    with pytest.raises(ValueError, match="ray-address"):
+        make_executor("local", ray_address="10.0.0.1:6379")
+    with pytest.raises(ValueError, match="workers"):
+        LocalExecutor(workers=0)

@@ -1,0 +1,56 @@
+"""One collector's training unit: real PPO on real envs, tiny budgets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from client.collect.presets import PPO_SETTINGS
+from client.collect.training import CollectorJob, LeanDummyVecEnv, train_collector
+from shared.domains import make_env
+from shared.policy import actor_from_safetensors
+
+TINY_SHIP = dataclasses.replace(PPO_SETTINGS["spaceship-charge"], n_envs=16, n_steps=32,
+                                batch_size=256)
+
+
+def test_collector_unit_returns_a_loadable_actor_and_its_stats() -> None:
+    job = CollectorJob("spaceship-charge", 3, seed=1, ppo_steps=1000, eval_episodes=3,
+                       preset="smoke", settings=TINY_SHIP)
+    result = train_collector(job)
+    actor = actor_from_safetensors(result.weights, result.architecture)
+    assert actor.act(np.zeros((5, 2))).shape == (5, 2)
+    stats = result.stats
+    assert (stats["preset"], stats["seed"], stats["variant"]) == ("smoke", 1, 3)
+    assert stats["training_steps"] == 1024  # whole rollouts of 16 envs x 32 steps
+    assert stats["train_steps_per_s"] > 0 and stats["eval_episodes"] == 3
+    assert 0.0 <= stats["random_return_mean"] <= 1.0 and 0.0 <= stats["return_mean"] <= 1.0
+    assert stats["ppo"]["vec_env"] == "spaceship" and stats["ppo"]["shaped_reward"]
+    again = train_collector(job)
+    assert again.weights == result.weights  # same seed, same collector
+    other = train_collector(dataclasses.replace(job, seed=2))
+    assert other.weights != result.weights
+
+
+def test_lean_vec_env_steps_like_dummy_vec_env() -> None:
+    def fns():
+        return [lambda: make_env("halfcheetah-mass", 2) for _ in range(3)]
+
+    lean, dummy = LeanDummyVecEnv(fns()), DummyVecEnv(fns())
+    lean.seed(5)
+    dummy.seed(5)
+    np.testing.assert_array_equal(lean.reset(), dummy.reset())
+    rng = np.random.default_rng(0)
+    for _ in range(1005):  # through a time-limit reset
+        actions = rng.uniform(-1, 1, size=(3, 6)).astype(np.float32)
+        a, b = lean.step(actions), dummy.step(actions)
+        for x, y in zip(a[:3], b[:3], strict=True):
+            np.testing.assert_array_equal(x, y)
+        for info_a, info_b in zip(a[3], b[3], strict=True):
+            if "terminal_observation" in info_b:
+                np.testing.assert_array_equal(info_a["terminal_observation"],
+                                              info_b["terminal_observation"])
+                assert info_a["TimeLimit.truncated"] == info_b["TimeLimit.truncated"] is True
+    assert b[2].sum() == 0  # episodes ran on after the reset
