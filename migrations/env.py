@@ -14,9 +14,10 @@ from alembic import context
 from sqlalchemy import text
 
 from server.db import BEGIN_MODE_OPTION, make_engine
-from server.store.models import Base
+from server.store.models import Base, import_all_models
 
 config = context.config
+import_all_models()
 target_metadata = Base.metadata
 
 

@@ -63,6 +63,7 @@ class LiveServer:
     def start(self, timeout_s: float = READY_TIMEOUT_S) -> LiveServer:
         if self.process is not None and self.process.poll() is None:
             raise RuntimeError(f"server on {self.url} is already running")
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
         log = open(self.log_path, "ab")  # noqa: SIM115 - the child process owns it
         try:
             self.process = subprocess.Popen(self.command(), cwd=REPO_ROOT, env=self.env,

@@ -82,7 +82,7 @@ def _check_policies(session: Session, batch: EpisodeBatch, spec: DomainSpec) -> 
         return
     domains = dict(session.execute(
         select(Policy.id, Policy.domain).where(Policy.id.in_(wanted))
-    ).tuples().all())
+    ).all())
     for i, meta in enumerate(batch.meta):
         policy = meta["policy"]
         if policy is None:

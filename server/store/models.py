@@ -110,3 +110,15 @@ class Episode(Base):
 
 
 episodes_table = Episode.__table__
+
+
+def import_all_models() -> None:
+    """Import every module of server.store, so Base.metadata holds every table
+    (migrations' autogenerate and the models-match-migrations test need them all)."""
+    import importlib
+    import pkgutil
+
+    import server.store
+
+    for module in pkgutil.iter_modules(server.store.__path__):
+        importlib.import_module(f"server.store.{module.name}")

@@ -1,0 +1,115 @@
+"""Migrations: up, down, up again; the models match them; a newer schema is refused."""
+
+from __future__ import annotations
+
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from sqlalchemy import inspect
+
+from server.db import make_engine
+from server.migrations import (
+    SchemaTooNewError,
+    downgrade,
+    head_revision,
+    schema_status,
+    upgrade,
+)
+from server.settings import DATABASE_FILENAME
+from server.store.models import Base, import_all_models
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+STORE_TABLES = {"datasets", "policies", "episodes"}
+
+
+def tables(url: str) -> set[str]:
+    engine = make_engine(url)
+    try:
+        return set(inspect(engine).get_table_names())
+    finally:
+        engine.dispose()
+
+
+def test_upgrade_downgrade_upgrade(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'store.sqlite3'}"
+    assert upgrade(url).at_head
+    assert STORE_TABLES <= tables(url)
+    status = downgrade(url, "base")
+    assert status.current is None
+    assert tables(url) & STORE_TABLES == set()
+    again = upgrade(url)
+    assert again.current == head_revision() and again.at_head
+    assert STORE_TABLES <= tables(url)
+
+
+def test_models_match_the_migrations(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'store.sqlite3'}"
+    upgrade(url)
+    import_all_models()
+    engine = make_engine(url)
+    try:
+        with engine.connect() as connection:
+            differences = compare_metadata(MigrationContext.configure(connection), Base.metadata)
+    finally:
+        engine.dispose()
+    assert differences == []
+
+
+def test_database_is_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'store.sqlite3'}"
+    upgrade(url)
+    engine = make_engine(url)
+    try:
+        with engine.connect() as connection:
+            assert connection.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+            assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+            assert connection.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 1000
+    finally:
+        engine.dispose()
+
+
+def stamp_future_revision(path: Path) -> None:
+    with sqlite3.connect(path) as connection:
+        connection.execute("UPDATE alembic_version SET version_num = 'ffff_from_the_future'")
+
+
+def test_newer_schema_is_refused_in_code(tmp_path: Path) -> None:
+    path = tmp_path / "store.sqlite3"
+    upgrade(f"sqlite:///{path}")
+    stamp_future_revision(path)
+    with pytest.raises(SchemaTooNewError, match="ffff_from_the_future.*newer pandr"):
+        upgrade(f"sqlite:///{path}")
+    engine = make_engine(f"sqlite:///{path}")
+    try:
+        with pytest.raises(SchemaTooNewError):
+            schema_status(engine)
+    finally:
+        engine.dispose()
+
+
+@pytest.mark.parametrize("command", [["migrate"], ["serve", "--port", "1"]])
+def test_server_commands_refuse_a_newer_schema(tmp_path: Path, command: list[str]) -> None:
+    data_dir = tmp_path / "data"
+    data_dir.mkdir()
+    upgrade(f"sqlite:///{data_dir / DATABASE_FILENAME}")
+    stamp_future_revision(data_dir / DATABASE_FILENAME)
+    result = subprocess.run([sys.executable, "-m", "server.cli", *command], cwd=REPO_ROOT,
+                            env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode != 0
+    assert "refusing to start" in result.stderr
+    assert "ffff_from_the_future" in result.stderr and "newer pandr" in result.stderr
+
+
+def test_migrate_command_creates_the_schema(tmp_path: Path) -> None:
+    data_dir = tmp_path / "fresh"
+    result = subprocess.run([sys.executable, "-m", "server.cli", "migrate"], cwd=REPO_ROOT,
+                            env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert STORE_TABLES <= tables(f"sqlite:///{data_dir / DATABASE_FILENAME}")
