@@ -1,0 +1,136 @@
+"""`client collect` against a real server: the smoke preset end to end.
+
+Every (train variant, train collector) pair holds the preset's episodes, a rerun adds
+nothing, Ctrl-C leaves no partial pair, and the Ray executor reproduces the local one.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from client.api import PandrClient
+from client.collect.presets import get_preset
+from shared.domains import get_domain
+
+DOMAIN = "spaceship-charge"
+SPEC = get_domain(DOMAIN)
+SMOKE = get_preset("smoke")
+
+
+def run_collect(url: str, dataset: str, *extra: str, timeout: float = 180) -> str:
+    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN,
+               "--preset", "smoke", "--dataset", dataset, "--server", url, "--quiet", *extra]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done.stdout + done.stderr
+
+
+def collectors(client: PandrClient, dataset: str) -> dict[int, dict]:
+    """Collector variant -> policy, for the dataset's collectors."""
+    prefix = f"{dataset}/collector-v"
+    return {int(p["name"][len(prefix):]): p for p in client.list_policies(DOMAIN)
+            if (p["name"] or "").startswith(prefix)}
+
+
+def pair_returns(client: PandrClient, dataset: str) -> dict[tuple[int, int], tuple[int, float]]:
+    """(variant, collector variant) -> (episodes, mean return)."""
+    variant_of = {p["id"]: v for v, p in collectors(client, dataset).items()}
+    return {(pair["variant"], variant_of[pair["policy"]]): (pair["episodes"], pair["return_mean"])
+            for pair in client.dataset_summary(dataset)["pairs"]}
+
+
+@pytest.fixture(scope="module")
+def local_run(live_server) -> dict:
+    dataset = "collect-local-smoke"
+    started = time.monotonic()
+    output = run_collect(live_server.url, dataset)
+    return {"dataset": dataset, "output": output, "wall_s": time.monotonic() - started}
+
+
+def test_smoke_fills_every_pair_and_uploads_every_collector(live_server, local_run) -> None:
+    client = live_server.client()
+    dataset = local_run["dataset"]
+    policies = collectors(client, dataset)
+    assert sorted(policies) == SPEC.train_variants + SPEC.test_variants
+    for variant, policy in policies.items():
+        assert policy["variant"] == variant
+        assert policy["architecture"]["obs_dim"] == 2 and policy["architecture"]["act_dim"] == 2
+        assert policy["stats"]["preset"] == "smoke" and policy["stats"]["seed"] == 0
+        assert policy["stats"]["training_steps"] >= SMOKE.steps_for(DOMAIN)
+        assert len(client.get_policy_weights(policy["id"])) == policy["weights_bytes"]
+    pairs = pair_returns(client, dataset)
+    train = SPEC.train_variants
+    assert sorted(pairs) == [(v, p) for v in train for p in train]
+    assert {count for count, _ in pairs.values()} == {SMOKE.episodes_per_pair}
+    # Test-variant collectors (the oracle) feed no offline data.
+    test_ids = {policies[v]["id"] for v in SPEC.test_variants}
+    assert not test_ids & {p["policy"] for p in client.dataset_summary(dataset)["pairs"]}
+    assert local_run["wall_s"] < 60
+
+
+def test_a_second_run_adds_nothing(live_server, local_run) -> None:
+    client = live_server.client()
+    dataset = local_run["dataset"]
+    before_ids = {v: p["id"] for v, p in collectors(client, dataset).items()}
+    before = client.dataset_summary(dataset)
+    output = run_collect(live_server.url, dataset)
+    after = client.dataset_summary(dataset)
+    assert (after["episodes"], after["transitions"]) == (before["episodes"], before["transitions"])
+    assert after["episodes"] == len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair
+    assert {v: p["id"] for v, p in collectors(client, dataset).items()} == before_ids
+    assert "│ collectors │    0 │                       20 │" in output
+
+
+def test_ray_executor_gives_the_same_returns(live_server, local_run) -> None:
+    pytest.importorskip("ray")
+    client = live_server.client()
+    run_collect(live_server.url, "collect-ray-smoke", "--executor", "ray", "--workers", "2")
+    local = pair_returns(client, local_run["dataset"])
+    ray = pair_returns(client, "collect-ray-smoke")
+    assert ray.keys() == local.keys()
+    for key, (count, mean) in local.items():
+        assert ray[key][0] == count
+        assert ray[key][1] == pytest.approx(mean, rel=1e-9, abs=1e-15), key
+    local_stats = {v: p["stats"]["return_mean"]
+                   for v, p in collectors(client, local_run["dataset"]).items()}
+    ray_stats = {v: p["stats"]["return_mean"]
+                 for v, p in collectors(client, "collect-ray-smoke").items()}
+    assert ray_stats == local_stats
+
+
+def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
+    client = live_server.client()
+    dataset = "collect-interrupted"
+    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
+               "smoke", "--dataset", dataset, "--server", live_server.url, "--quiet"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if _episodes(client, dataset) > 0:  # stage 2 has begun
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 130, output
+    assert "interrupted" in output
+    counts = {count for count, _ in pair_returns(client, dataset).values()}
+    assert counts <= {SMOKE.episodes_per_pair}
+    stored = _episodes(client, dataset)
+    assert 0 < stored < len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair
+    run_collect(live_server.url, dataset)
+    pairs = pair_returns(client, dataset)
+    assert len(pairs) == len(SPEC.train_variants) ** 2
+    assert {count for count, _ in pairs.values()} == {SMOKE.episodes_per_pair}
+
+
+def _episodes(client: PandrClient, dataset: str) -> int:
+    try:
+        return client.dataset_summary(dataset)["episodes"]
+    except Exception:  # the dataset does not exist yet
+        return 0
