@@ -1,0 +1,169 @@
+"""Policy adaptation in embedding space (paper Sec. 3.3): gradient ascent on z_pi (Eq. 8)
+and PDVF's closed-form optimum of the quadratic value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from server.learning.value import NeuralValue, QuadraticValue
+
+
+class Objective:
+    """z_pi (S, d) -> (S,) predicted value per start; `value_and_grad` gives both at once.
+
+    The default gradient is one autograd.grad call for the whole batch: the starts are
+    independent, so the gradient of the sum over starts is each start's own gradient.
+    """
+
+    def __init__(self, function: Callable[[torch.Tensor], torch.Tensor]):
+        self.function = function
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.function(z)
+
+    def value_and_grad(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.enable_grad():
+            z = z.detach().requires_grad_(True)
+            values = self.function(z)
+            (gradient,) = torch.autograd.grad(values.sum(), z)
+        return values.detach(), gradient
+
+
+class NeuralObjective(Objective):
+    """Mean over initial states of the neural V, its [s, z_e] part of the first layer
+    computed once. The gradient is the ReLU MLP's exact backward pass written out (equal
+    to autograd's, see tests): 3-5x faster than autograd for 100 small steps."""
+
+    def __init__(self, value: NeuralValue, initial_states: torch.Tensor, z_e: torch.Tensor):
+        first, hidden, last = value.net[0], value.net[2], value.net[4]
+        self.context = value.context_part(initial_states, z_e)  # (N, H)
+        self.policy_weight = first.weight[:, value.obs_dim + value.env_dim :].detach()
+        self.hidden_weight, self.hidden_bias = hidden.weight.detach(), hidden.bias.detach()
+        self.last_weight, self.last_bias = last.weight.detach(), last.bias.detach()
+        super().__init__(lambda z: self._forward(z)[0])
+
+    def _forward(self, z: torch.Tensor):
+        h1 = torch.relu(self.context[None] + (z @ self.policy_weight.T)[:, None, :])
+        h2 = torch.relu(F.linear(h1, self.hidden_weight, self.hidden_bias))
+        values = F.linear(h2, self.last_weight, self.last_bias).squeeze(-1).mean(dim=1)
+        return values, h1, h2
+
+    def value_and_grad(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            values, h1, h2 = self._forward(z)
+            grad_h2 = self.last_weight * (h2 > 0)  # (S, N, H2)
+            grad_h1 = (grad_h2 @ self.hidden_weight) * (h1 > 0)  # (S, N, H1)
+            gradient = grad_h1.mean(dim=1) @ self.policy_weight
+        return values, gradient
+
+
+class QuadraticObjective(Objective):
+    """z^T A z with A averaged over the initial states; gradient 2 A z (A symmetric)."""
+
+    def __init__(self, value: QuadraticValue, initial_states: torch.Tensor, z_e: torch.Tensor):
+        with torch.no_grad():
+            self.matrix = value.matrix(initial_states, z_e).mean(dim=0)
+        super().__init__(lambda z: ((z @ self.matrix) * z).sum(dim=-1))
+
+    def value_and_grad(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            projected = z @ self.matrix
+            return (projected * z).sum(dim=-1), 2 * projected
+
+
+@dataclass(frozen=True)
+class AscentTrace:
+    """Every iterate of a batched ascent: iterates (steps + 1, S, d), values (steps + 1, S)
+    the objective (mean V over the initial states) at each iterate."""
+
+    iterates: torch.Tensor
+    values: torch.Tensor
+
+    def best(self) -> tuple[int, int]:
+        """(step, start) of the highest predicted value over the whole trajectory."""
+        flat = int(torch.argmax(self.values))
+        return divmod(flat, self.values.shape[1])
+
+
+def value_objective(
+    value: NeuralValue | QuadraticValue, initial_states: torch.Tensor, z_e: torch.Tensor
+) -> Objective:
+    """z_pi (S, d) -> (S,) mean over initial states (N, obs) of V(s, z_e, z_pi); everything
+    that does not depend on z_pi is computed once here."""
+    if isinstance(value, QuadraticValue):
+        return QuadraticObjective(value, initial_states, z_e)
+    return NeuralObjective(value, initial_states, z_e)
+
+
+def gradient_ascent(
+    objective: Objective, z_init: torch.Tensor, steps: int, lr: float
+) -> AscentTrace:
+    """Eq. 8, z <- z + lr * grad_z V(s, z_e, z), for S starts at once (z_init (S, d)).
+
+    V is the mean over the given initial states (so lr means the same for one state or
+    many). No renormalisation of z, as in the paper.
+    """
+    z = z_init.detach().clone()
+    iterates, values = [z], []
+    for _ in range(steps):
+        value, gradient = objective.value_and_grad(z)
+        values.append(value)
+        z = z + lr * gradient
+        iterates.append(z)
+    values.append(objective(z))
+    return AscentTrace(iterates=torch.stack(iterates), values=torch.stack(values))
+
+
+def quadratic_optimum(
+    value: QuadraticValue, initial_states: torch.Tensor, z_e: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """PDVF's closed form: the unit top eigenvector u1 of A averaged over the initial
+    states; returns candidates (2, d) = [+u1, -u1] and their values (2,), best first.
+
+    V is even in z (V(u) = V(-u)), so both are equally good under the model; PDVF rolls
+    both out and keeps the better.
+    """
+    with torch.no_grad():
+        mean_matrix = value.matrix(initial_states, z_e).mean(dim=0)
+        eigenvalues, eigenvectors = torch.linalg.eigh(mean_matrix.double())
+        top = eigenvectors[:, -1].float()
+        candidates = torch.stack([top, -top])
+        values = ((candidates @ mean_matrix) * candidates).sum(dim=-1)
+        order = torch.argsort(values, descending=True, stable=True)
+    return candidates[order], values[order]
+
+
+def initial_embeddings(
+    init: str,
+    starts: int,
+    generator: torch.Generator,
+    policy_embeddings: torch.Tensor,
+    given: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Starting points (starts, d) for gradient ascent.
+
+    - "random": seeded normal with the per-dimension mean and std of the training
+      collectors' embeddings (policy_embeddings (O, d)), so starts lie where V was fitted;
+    - "policies": the collectors' embeddings, cycled to `starts` rows;
+    - "given": the rows of `given`.
+    """
+    if init == "random":
+        mean = policy_embeddings.mean(dim=0)
+        spread = policy_embeddings.std(dim=0) if policy_embeddings.shape[0] > 1 else None
+        spread = torch.ones_like(mean) if spread is None else spread.clamp_min(1e-3)
+        noise = torch.randn(starts, mean.shape[0], generator=generator)
+        return mean + spread * noise
+    if init == "policies":
+        rows = torch.arange(starts) % policy_embeddings.shape[0]
+        return policy_embeddings[rows].clone()
+    if init == "given":
+        if given is None or given.ndim != 2:
+            raise ValueError("adaptation: init 'given' needs a (starts, d) tensor of embeddings")
+        return given.clone()
+    raise ValueError(f"adaptation: unknown init {init!r} (known: random, policies, given)")

@@ -1,0 +1,68 @@
+"""The one table of switches behind every algorithm name (the paper's ablation table).
+
+One training path reads these switches; no algorithm has its own copy of the code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+EnvRepresentation = Literal["contrastive", "dynamics"]
+ValueKind = Literal["neural", "quadratic"]
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    name: str
+    env_representation: EnvRepresentation  # Eq. 1 contrast, or PDVF's dynamics prediction
+    value: ValueKind  # neural V + gradient ascent (Eq. 7, 8), or PDVF quadratic + closed form
+    min_mi: bool  # CLUB decoupling, Eq. 3 and 4
+    max_mi: bool  # completeness with a pretrained phi_b, Eq. 5
+    description: str
+
+    @property
+    def normalize_env_embedding(self) -> bool:
+        """PDVF's dynamics embeddings are L2-normalised; contrastive ones are not."""
+        return self.env_representation == "dynamics"
+
+    @property
+    def normalize_policy_embedding(self) -> bool:
+        """The quadratic value's closed-form optimum lives on the unit sphere, so z_pi is
+        L2-normalised whenever the value is quadratic (as in PDVF)."""
+        return self.value == "quadratic"
+
+    @property
+    def adaptation(self) -> Literal["gradient_ascent", "closed_form"]:
+        return "closed_form" if self.value == "quadratic" else "gradient_ascent"
+
+    def to_json(self) -> dict:
+        return {
+            **asdict(self),
+            "normalize_env_embedding": self.normalize_env_embedding,
+            "normalize_policy_embedding": self.normalize_policy_embedding,
+            "adaptation": self.adaptation,
+        }
+
+
+_TABLE = (
+    AlgorithmSpec("pandr", "contrastive", "neural", True, True, "PAnDR"),
+    AlgorithmSpec("pdvf", "dynamics", "quadratic", False, False, "PDVF, first stage"),
+    AlgorithmSpec("pdvf-cer", "contrastive", "quadratic", False, False, "PDVF with CER"),
+    AlgorithmSpec("pdvf-naga", "dynamics", "neural", False, False, "PDVF with NA-GA"),
+    AlgorithmSpec("pandr-no-mi", "contrastive", "neural", False, False, "PAnDR without MI"),
+    AlgorithmSpec("pandr-qa", "contrastive", "quadratic", True, True, "PAnDR with QA"),
+    AlgorithmSpec("pandr-no-min-mi", "contrastive", "neural", False, True, "without MIN MI"),
+    AlgorithmSpec("pandr-no-max-mi", "contrastive", "neural", True, False, "without MAX MI"),
+)
+
+ALGORITHMS: dict[str, AlgorithmSpec] = {spec.name: spec for spec in _TABLE}
+
+
+def get_algorithm(name: str) -> AlgorithmSpec:
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise ValueError(
+            f"algorithm: unknown algorithm {name!r} (known: {', '.join(ALGORITHMS)})"
+        ) from None

@@ -1,0 +1,103 @@
+"""Model <-> safetensors bytes + a JSON config. Pure functions; no pickle anywhere.
+
+Tensor names are "<module>.<state-dict key>" for env_encoder, policy_encoder,
+policy_decoder and value, plus "env_centroids" and "policy_centroids". The JSON config
+carries the architecture (spec), the train config, the return normaliser, the id lists,
+metrics (NaN written as null) and info.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import safetensors.torch
+import torch
+
+from server.learning.model import ModelSpec, TrainedModel, build_inference_modules
+from server.learning.presets import TrainConfig
+from server.learning.value import ReturnNormaliser
+
+MODEL_FORMAT = "pandr-model"
+DECODER_FORMAT = "pandr-policy-decoder"
+FORMAT_VERSION = 1
+CENTROIDS = ("env_centroids", "policy_centroids")
+
+
+def _json_number(value: float) -> float | None:
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def model_to_safetensors(model: TrainedModel) -> tuple[bytes, dict[str, Any]]:
+    tensors = {
+        f"{name}.{key}": tensor.detach().contiguous().clone()
+        for name, module in model.modules().items()
+        for key, tensor in module.state_dict().items()
+    }
+    for name in CENTROIDS:
+        tensors[name] = getattr(model, name).detach().contiguous().clone()
+    config = {
+        "format": MODEL_FORMAT,
+        "version": FORMAT_VERSION,
+        "algorithm": model.algorithm,
+        "spec": model.spec.to_json(),
+        "train_config": model.config.to_json(),
+        "normaliser": model.normaliser.to_json(),
+        "variant_ids": list(model.variant_ids),
+        "policy_ids": list(model.policy_ids),
+        "metrics": {key: _json_number(value) for key, value in model.metrics.items()},
+        "info": model.info,
+    }
+    return safetensors.torch.save(tensors), config
+
+
+def model_from_safetensors(blob: bytes, config: dict[str, Any]) -> TrainedModel:
+    if config.get("format") != MODEL_FORMAT or config.get("version") != FORMAT_VERSION:
+        raise ValueError(
+            f"checkpoint: expected format {MODEL_FORMAT!r} version {FORMAT_VERSION}, got "
+            f"{config.get('format')!r} version {config.get('version')!r}"
+        )
+    tensors = safetensors.torch.load(blob)
+    spec = ModelSpec.from_json(config["spec"])
+    modules = build_inference_modules(spec)
+    for name, module in modules.items():
+        prefix = f"{name}."
+        state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+        module.load_state_dict(state, strict=True)
+    metrics = {
+        key: float("nan") if value is None else float(value)
+        for key, value in config.get("metrics", {}).items()
+    }
+    return TrainedModel(
+        algorithm=config["algorithm"],
+        config=TrainConfig.from_json(config["train_config"]),
+        spec=spec,
+        normaliser=ReturnNormaliser(**config["normaliser"]),
+        variant_ids=[int(v) for v in config["variant_ids"]],
+        policy_ids=[int(v) for v in config["policy_ids"]],
+        env_centroids=tensors["env_centroids"],
+        policy_centroids=tensors["policy_centroids"],
+        metrics=metrics,
+        info=dict(config.get("info", {})),
+        **modules,
+    ).eval()
+
+
+def decoder_to_safetensors(model: TrainedModel) -> tuple[bytes, dict[str, Any]]:
+    """The policy decoder alone, for clients: state dict keys as documented in
+    encoders.PolicyDecoder, config = its constructor arguments plus format fields."""
+    state = {
+        k: v.detach().contiguous().clone() for k, v in model.policy_decoder.state_dict().items()
+    }
+    config = {
+        "format": DECODER_FORMAT,
+        "version": FORMAT_VERSION,
+        **model.policy_decoder.config,
+        "activation": "relu",
+        "output": "tanh_bounded",
+    }
+    return safetensors.torch.save(state), config
+
+
+def decoder_state_from_safetensors(blob: bytes) -> dict[str, torch.Tensor]:
+    return safetensors.torch.load(blob)

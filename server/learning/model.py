@@ -1,0 +1,136 @@
+"""What training produces: the inference modules, their architecture as JSON and the
+domain-free metadata the adaptation service needs."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from server.learning.algorithms import AlgorithmSpec, get_algorithm
+from server.learning.encoders import PolicyDecoder, SetEncoder
+from server.learning.presets import TrainConfig
+from server.learning.value import NeuralValue, QuadraticValue, ReturnNormaliser
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything needed to rebuild the inference modules before loading weights."""
+
+    obs_dim: int
+    act_dim: int
+    env_dim: int
+    policy_dim: int
+    encoder_hidden: int
+    decoder_hidden: tuple[int, ...]
+    value_hidden: int
+    value_kind: str
+    normalize_env: bool
+    normalize_policy: bool
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+
+    @classmethod
+    def build(
+        cls,
+        algorithm: AlgorithmSpec,
+        config: TrainConfig,
+        obs_dim: int,
+        act_dim: int,
+        action_low: tuple[float, ...],
+        action_high: tuple[float, ...],
+    ) -> ModelSpec:
+        return cls(
+            obs_dim=obs_dim,
+            act_dim=act_dim,
+            env_dim=config.env_dim,
+            policy_dim=config.policy_dim,
+            encoder_hidden=config.encoder_hidden,
+            decoder_hidden=tuple(config.decoder_hidden),
+            value_hidden=config.value_hidden,
+            value_kind=algorithm.value,
+            normalize_env=algorithm.normalize_env_embedding,
+            normalize_policy=algorithm.normalize_policy_embedding,
+            action_low=tuple(action_low),
+            action_high=tuple(action_high),
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            key: list(value) if isinstance(value, tuple) else value
+            for key, value in asdict(self).items()
+        }
+
+    @classmethod
+    def from_json(cls, payload: dict[str, Any]) -> ModelSpec:
+        values = dict(payload)
+        for key in ("decoder_hidden", "action_low", "action_high"):
+            values[key] = tuple(values[key])
+        return cls(**values)
+
+    def decoder_config(self) -> dict[str, Any]:
+        return {
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "z_dim": self.policy_dim,
+            "hidden": list(self.decoder_hidden),
+            "action_low": list(self.action_low),
+            "action_high": list(self.action_high),
+        }
+
+
+def build_inference_modules(spec: ModelSpec) -> dict[str, nn.Module]:
+    """Fresh env encoder, policy encoder, policy decoder and value net for a spec."""
+    context_dim = 2 * spec.obs_dim + spec.act_dim
+    behaviour_dim = spec.obs_dim + spec.act_dim
+    value_class = QuadraticValue if spec.value_kind == "quadratic" else NeuralValue
+    return {
+        "env_encoder": SetEncoder(
+            context_dim, spec.env_dim, spec.encoder_hidden, normalize=spec.normalize_env
+        ),
+        "policy_encoder": SetEncoder(
+            behaviour_dim, spec.policy_dim, spec.encoder_hidden, normalize=spec.normalize_policy
+        ),
+        "policy_decoder": PolicyDecoder.from_config(spec.decoder_config()),
+        "value": value_class(spec.obs_dim, spec.env_dim, spec.policy_dim, spec.value_hidden),
+    }
+
+
+@dataclass
+class TrainedModel:
+    """The modules and metadata a finished training job hands to the server."""
+
+    algorithm: str
+    config: TrainConfig
+    spec: ModelSpec
+    env_encoder: SetEncoder
+    policy_encoder: SetEncoder
+    policy_decoder: PolicyDecoder
+    value: NeuralValue | QuadraticValue
+    normaliser: ReturnNormaliser
+    variant_ids: list[int]
+    policy_ids: list[int]
+    env_centroids: torch.Tensor  # (M, env_dim): mean z_e per training variant
+    policy_centroids: torch.Tensor  # (O, policy_dim): mean z_pi per collector policy
+    metrics: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def algorithm_spec(self) -> AlgorithmSpec:
+        return get_algorithm(self.algorithm)
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {
+            "env_encoder": self.env_encoder,
+            "policy_encoder": self.policy_encoder,
+            "policy_decoder": self.policy_decoder,
+            "value": self.value,
+        }
+
+    def eval(self) -> TrainedModel:
+        for module in self.modules().values():
+            module.eval()
+            module.requires_grad_(False)
+        return self

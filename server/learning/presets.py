@@ -1,0 +1,150 @@
+"""Training configuration: one frozen dataclass, three presets, per-job overrides.
+
+`paper` copies the paper's appendix tables (Tables 5, 6) where they give a value and the
+authors' code elsewhere (1500 phi_b pretraining steps, K = 50, CLUB hidden 15). "Training
+episodes 3000" is read as 3000 optimisation steps per stage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # data
+    segment_length: int = 50
+    heldout_fraction: float = 0.15
+    gamma: float = 1.0
+    value_target: str = "initial"  # "initial": G(s_0) of each episode; "sampled": G(s_t)
+    return_low: float | None = None  # fixed return range for normalisation; None: data min
+    return_high: float | None = None
+    action_low: tuple[float, ...] | None = None  # decoder bounds; None: data min/max
+    action_high: tuple[float, ...] | None = None
+    # sizes
+    env_dim: int = 8
+    policy_dim: int = 8
+    joint_dim: int = 8
+    encoder_hidden: int = 64
+    decoder_hidden: tuple[int, ...] = (64, 64)
+    dynamics_hidden: tuple[int, ...] = (32, 32)
+    club_hidden: int = 15
+    completeness_hidden: tuple[int, ...] = (64, 64)
+    value_hidden: int = 128
+    # representation stage
+    joint_pretrain_steps: int = 1500
+    representation_steps: int = 3000
+    batch_pairs: int = 64
+    lr_env: float = 0.001
+    lr_policy: float = 0.01
+    lr_dynamics: float = 0.001
+    lr_joint: float = 0.001
+    lr_club: float = 0.005
+    lr_completeness: float = 0.005
+    alpha: float = 1000.0
+    beta: float = 1.0
+    momentum_tau: float = 0.01
+    club_q_steps: int = 1
+    # value stage
+    value_steps: int = 3000
+    value_batch: int = 128
+    lr_value: float = 0.005
+    value_samples_per_episode: int = 4
+    # metrics
+    metric_segments_per_episode: int = 2
+    metric_club_steps: int = 300
+    # adaptation defaults (the service may override per request)
+    adapt_steps: int = 100
+    adapt_lr: float = 0.01
+    adapt_starts: int = 16
+    adapt_record_every: int = 10
+    # runtime
+    progress_every: int = 10
+    num_threads: int = 1
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
+
+    @classmethod
+    def from_json(cls, payload: dict[str, Any]) -> TrainConfig:
+        return _build(cls(), payload)
+
+
+def _jsonable(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+_TUPLE_FIELDS = {f.name for f in fields(TrainConfig) if "tuple" in str(f.type)}
+
+
+def _build(base: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+    known = {f.name for f in fields(TrainConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"train config: unknown keys {unknown} (known: {sorted(known)})")
+    values = {
+        key: tuple(value) if key in _TUPLE_FIELDS and value is not None else value
+        for key, value in overrides.items()
+    }
+    config = dataclasses.replace(base, **values)
+    _validate(config)
+    return config
+
+
+def _validate(config: TrainConfig) -> None:
+    checks = {
+        "segment_length must be >= 1": config.segment_length >= 1,
+        "heldout_fraction must lie in [0, 0.9]": 0.0 <= config.heldout_fraction <= 0.9,
+        "gamma must lie in (0, 1]": 0.0 < config.gamma <= 1.0,
+        "value_target must be 'initial' or 'sampled'": config.value_target
+        in ("initial", "sampled"),
+        "batch_pairs must be >= 2": config.batch_pairs >= 2,
+        "step counts must be >= 0": min(
+            config.joint_pretrain_steps, config.representation_steps, config.value_steps
+        )
+        >= 0,
+        "progress_every must be >= 1": config.progress_every >= 1,
+    }
+    failed = [message for message, ok in checks.items() if not ok]
+    if failed:
+        raise ValueError(f"train config: {'; '.join(failed)}")
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "smoke": {
+        "joint_pretrain_steps": 10,
+        "representation_steps": 30,
+        "value_steps": 30,
+        "batch_pairs": 16,
+        "value_batch": 32,
+        "encoder_hidden": 32,
+        "value_samples_per_episode": 2,
+        "metric_club_steps": 30,
+        "alpha": 1.0,
+        "progress_every": 5,
+    },
+    "bench": {
+        "joint_pretrain_steps": 300,
+        "representation_steps": 1000,
+        "value_steps": 1000,
+        "batch_pairs": 64,
+        "alpha": 1.0,
+        "progress_every": 25,
+    },
+    "paper": {},
+}
+
+
+def make_config(preset: str = "paper", overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """A preset's values, then the job's overrides, as a validated frozen config."""
+    if preset not in PRESETS:
+        raise ValueError(f"train config: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    base = _build(TrainConfig(), PRESETS[preset])
+    return _build(base, overrides or {})
+
+
+def config_from_json_text(text: str) -> TrainConfig:
+    return TrainConfig.from_json(json.loads(text))

@@ -1,0 +1,610 @@
+"""The training job: phi_b pretraining (MAX MI only), representation training (Eq. 6,
+CLUB alternating with Eq. 4), value training (Eq. 7) on frozen embeddings, metrics.
+
+Pure torch on in-memory tensors; one code path configured by the algorithm's switches.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from server.learning.algorithms import AlgorithmSpec, get_algorithm
+from server.learning.contrast import (
+    BilinearCritic,
+    context_contrast_loss,
+    joint_contrast_loss,
+    momentum_copy,
+    momentum_update,
+)
+from server.learning.data import (
+    OfflineData,
+    Segments,
+    SegmentSampler,
+    TransitionTable,
+    heldout_split,
+)
+from server.learning.encoders import DynamicsDecoder, PolicyDecoder, SetEncoder
+from server.learning.metrics import club_mi, identification_accuracy, r_squared
+from server.learning.mi import (
+    GaussianCLUB,
+    GaussianCompleteness,
+    club_mle_loss,
+    club_upper_bound,
+    completeness_loss,
+    total_representation_loss,
+)
+from server.learning.model import ModelSpec, TrainedModel, build_inference_modules
+from server.learning.presets import TrainConfig
+from server.learning.representations import dynamics_prediction_loss, policy_recovery_loss
+from server.learning.value import NeuralValue, QuadraticValue, ReturnNormaliser, value_mse_loss
+
+Progress = Callable[[dict], None]
+ShouldStop = Callable[[], bool]
+EMBED_CHUNK = 1024
+
+
+class Cancelled(Exception):
+    """Raised inside `train` when `should_stop()` returns True."""
+
+
+@dataclass(frozen=True)
+class FeatureStats:
+    """Per-dimension mean/std of s, a and s' - s over the training transitions."""
+
+    obs_mean: torch.Tensor
+    obs_std: torch.Tensor
+    act_mean: torch.Tensor
+    act_std: torch.Tensor
+    delta_mean: torch.Tensor
+    delta_std: torch.Tensor
+    act_min: torch.Tensor
+    act_max: torch.Tensor
+
+    @classmethod
+    def measure(cls, table: TransitionTable, rows: torch.Tensor) -> FeatureStats:
+        states, actions = table.states[rows], table.actions[rows]
+        delta = table.next_states[rows] - states
+
+        def std(x: torch.Tensor) -> torch.Tensor:
+            spread = x.std(dim=0, unbiased=False)
+            return torch.where(spread > 1e-6, spread, torch.ones_like(spread))
+
+        return cls(
+            obs_mean=states.mean(0),
+            obs_std=std(states),
+            act_mean=actions.mean(0),
+            act_std=std(actions),
+            delta_mean=delta.mean(0),
+            delta_std=std(delta),
+            act_min=actions.min(0).values,
+            act_max=actions.max(0).values,
+        )
+
+    def context(self) -> tuple[torch.Tensor, torch.Tensor]:
+        mean = torch.cat([self.obs_mean, self.act_mean, self.delta_mean])
+        return mean, torch.cat([self.obs_std, self.act_std, self.delta_std])
+
+    def behaviour(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.cat([self.obs_mean, self.act_mean]), torch.cat([self.obs_std, self.act_std])
+
+
+@dataclass
+class TrainingModules:
+    """Inference modules plus the parts only training uses (None where switched off)."""
+
+    env_encoder: SetEncoder
+    policy_encoder: SetEncoder
+    policy_decoder: PolicyDecoder
+    value: NeuralValue | QuadraticValue
+    env_key_encoder: SetEncoder | None = None
+    env_critic: BilinearCritic | None = None
+    dynamics: DynamicsDecoder | None = None
+    club: GaussianCLUB | None = None
+    joint_encoder: SetEncoder | None = None
+    joint_key_encoder: SetEncoder | None = None
+    joint_critic: BilinearCritic | None = None
+    completeness: GaussianCompleteness | None = None
+
+
+def build_training_modules(
+    algorithm: AlgorithmSpec, config: TrainConfig, spec: ModelSpec, stats: FeatureStats
+) -> TrainingModules:
+    modules = TrainingModules(**build_inference_modules(spec))
+    modules.env_encoder.set_input_stats(*stats.context())
+    modules.policy_encoder.set_input_stats(*stats.behaviour())
+    for net in (modules.policy_decoder, modules.value):
+        net.obs_mean.copy_(stats.obs_mean)
+        net.obs_std.copy_(stats.obs_std)
+    if algorithm.env_representation == "contrastive":
+        modules.env_critic = BilinearCritic(config.env_dim)
+        modules.env_key_encoder = momentum_copy(modules.env_encoder)
+    else:
+        modules.dynamics = _dynamics_decoder(config, spec, stats)
+    if algorithm.min_mi:
+        modules.club = GaussianCLUB(config.env_dim, config.policy_dim, config.club_hidden)
+    if algorithm.max_mi:
+        context_dim = 2 * spec.obs_dim + spec.act_dim
+        modules.joint_encoder = SetEncoder(context_dim, config.joint_dim, config.encoder_hidden)
+        modules.joint_encoder.set_input_stats(*stats.context())
+        modules.joint_key_encoder = momentum_copy(modules.joint_encoder)
+        modules.joint_critic = BilinearCritic(config.joint_dim)
+        modules.completeness = GaussianCompleteness(
+            config.env_dim, config.policy_dim, config.joint_dim, config.completeness_hidden
+        )
+    return modules
+
+
+def _dynamics_decoder(config: TrainConfig, spec: ModelSpec, stats: FeatureStats) -> DynamicsDecoder:
+    decoder = DynamicsDecoder(spec.obs_dim, spec.act_dim, config.env_dim, config.dynamics_hidden)
+    for name in ("obs_mean", "obs_std", "act_mean", "act_std", "delta_mean", "delta_std"):
+        getattr(decoder, name).copy_(getattr(stats, name))
+    return decoder
+
+
+# ----------------------------------------------------------------------------- batches
+
+
+@dataclass(frozen=True)
+class RepresentationBatch:
+    """B rows, one (variant i, policy k) pair each (paper Sec. 3.1, 3.2)."""
+
+    pairs: torch.Tensor  # (B,) pair label
+    variants: torch.Tensor  # (B,) variant index i
+    context: Segments  # from D_{i,k}: z_e (anchor of Eq. 1; joint sample of Eq. 3, 5)
+    positive: Segments  # from D_{i,.}, another policy: key of Eq. 1 / dynamics targets
+    behaviour: Segments  # from D_{i,k}: z_pi
+    recovery: Segments  # (s, a) from D_{.,k}, another episode: targets of Eq. 2
+    joint: Segments | None  # from D_{i,k}, its own draw: z_b of Eq. 5 (MAX MI only)
+
+
+def sample_representation_batch(
+    sampler: SegmentSampler, table: TransitionTable, size: int, joint: bool = False
+) -> RepresentationBatch:
+    pairs = sampler.random_pairs(size)
+    context_episodes = sampler.from_pairs(pairs)
+    behaviour_episodes = sampler.from_pairs(pairs)
+
+    def segments(episodes: np.ndarray) -> Segments:
+        return table.gather(*sampler.segment_rows(episodes))
+
+    return RepresentationBatch(
+        pairs=torch.from_numpy(pairs),
+        variants=torch.from_numpy(sampler.pair_variant[pairs]),
+        context=segments(context_episodes),
+        positive=segments(sampler.from_variants_other_policy(pairs)),
+        behaviour=segments(behaviour_episodes),
+        recovery=segments(sampler.from_policies_other_episode(pairs, behaviour_episodes)),
+        joint=segments(sampler.from_pairs(pairs)) if joint else None,
+    )
+
+
+def sample_joint_batch(
+    sampler: SegmentSampler, table: TransitionTable, size: int
+) -> tuple[torch.Tensor, Segments, Segments]:
+    """Anchor and positive both from D_{i,k}: the phi_b pretraining batch."""
+    pairs = sampler.random_pairs(size)
+    anchor = table.gather(*sampler.segment_rows(sampler.from_pairs(pairs)))
+    positive = table.gather(*sampler.segment_rows(sampler.from_pairs(pairs)))
+    return torch.from_numpy(pairs), anchor, positive
+
+
+# ----------------------------------------------------------------------------- steps
+
+
+class JointPretrainer:
+    """phi_b by the context-behaviour joint contrast (Sec. 3.2)."""
+
+    def __init__(self, modules: TrainingModules, config: TrainConfig):
+        self.modules, self.config = modules, config
+        params = [*modules.joint_encoder.parameters(), *modules.joint_critic.parameters()]
+        self.optimiser = torch.optim.Adam(params, lr=config.lr_joint)
+
+    def step(self, batch: tuple[torch.Tensor, Segments, Segments]) -> dict[str, float]:
+        pairs, anchor, positive = batch
+        m = self.modules
+        z_anchor = m.joint_encoder(anchor.context(), anchor.mask)
+        with torch.no_grad():
+            z_keys = m.joint_key_encoder(positive.context(), positive.mask)
+        loss = joint_contrast_loss(z_anchor, z_keys, m.joint_critic, pairs)
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimiser.step()
+        momentum_update(m.joint_key_encoder, m.joint_encoder, self.config.momentum_tau)
+        return {"joint_contrast": loss.item()}
+
+
+class RepresentationTrainer:
+    """One step of Eq. 6 (with Eq. 4 steps on q_psi1 first when MIN MI is on)."""
+
+    def __init__(self, modules: TrainingModules, algorithm: AlgorithmSpec, config: TrainConfig):
+        self.modules, self.algorithm, self.config = modules, algorithm, config
+        m = modules
+        groups = [
+            {"params": list(m.env_encoder.parameters()), "lr": config.lr_env},
+            {
+                "params": [*m.policy_encoder.parameters(), *m.policy_decoder.parameters()],
+                "lr": config.lr_policy,
+            },
+        ]
+        if m.env_critic is not None:
+            groups.append({"params": list(m.env_critic.parameters()), "lr": config.lr_env})
+        if m.dynamics is not None:
+            groups.append({"params": list(m.dynamics.parameters()), "lr": config.lr_dynamics})
+        if m.completeness is not None:
+            groups.append(
+                {"params": list(m.completeness.parameters()), "lr": config.lr_completeness}
+            )
+        self.optimiser = torch.optim.Adam(groups)
+        self.club_optimiser = (
+            torch.optim.Adam(m.club.parameters(), lr=config.lr_club) if m.club else None
+        )
+        if m.joint_encoder is not None:
+            m.joint_encoder.requires_grad_(False)
+
+    def env_loss(self, z_e: torch.Tensor, batch: RepresentationBatch) -> torch.Tensor:
+        m, positive = self.modules, batch.positive
+        if m.env_critic is not None:
+            with torch.no_grad():
+                keys = m.env_key_encoder(positive.context(), positive.mask)
+            return context_contrast_loss(z_e, keys, m.env_critic, batch.variants)
+        return dynamics_prediction_loss(
+            m.dynamics, z_e, positive.states, positive.actions, positive.next_states, positive.mask
+        )
+
+    def fit_club(self, z_e: torch.Tensor, z_pi: torch.Tensor) -> float:
+        """Eq. 4 on detached embeddings: q follows the current encoders."""
+        loss = torch.zeros(())
+        self.modules.club.requires_grad_(True)
+        for _ in range(self.config.club_q_steps):
+            loss = club_mle_loss(self.modules.club, z_e.detach(), z_pi.detach())
+            self.club_optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            self.club_optimiser.step()
+        self.modules.club.requires_grad_(False)
+        return loss.item()
+
+    def step(self, batch: RepresentationBatch) -> dict[str, float]:
+        m, config = self.modules, self.config
+        z_e = m.env_encoder(batch.context.context(), batch.context.mask)
+        z_pi = m.policy_encoder(batch.behaviour.behaviour(), batch.behaviour.mask)
+        env = self.env_loss(z_e, batch)
+        recovery = policy_recovery_loss(
+            m.policy_decoder,
+            z_pi,
+            batch.recovery.states,
+            batch.recovery.actions,
+            batch.recovery.mask,
+        )
+        logged: dict[str, float] = {}
+        decoupling = completeness = None
+        if m.club is not None:
+            logged["club_mle"] = self.fit_club(z_e, z_pi)
+            decoupling = club_upper_bound(m.club, z_e, z_pi)
+        if m.completeness is not None:
+            with torch.no_grad():
+                z_b = m.joint_encoder(batch.joint.context(), batch.joint.mask)
+            completeness = completeness_loss(m.completeness, z_e, z_pi, z_b)
+        total = total_representation_loss(
+            env, recovery, decoupling, completeness, config.alpha, config.beta
+        )
+        self.optimiser.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimiser.step()
+        if m.env_key_encoder is not None:
+            momentum_update(m.env_key_encoder, m.env_encoder, config.momentum_tau)
+        logged.update(env=env.item(), recovery=recovery.item(), total=total.item())
+        if decoupling is not None:
+            logged["decoupling"] = decoupling.item()
+        if completeness is not None:
+            logged["completeness"] = completeness.item()
+        return logged
+
+
+@dataclass(frozen=True)
+class EmbeddingBank:
+    """Frozen-encoder embeddings of training data: the value stage's dataset."""
+
+    states: torch.Tensor  # (N, obs)
+    z_e: torch.Tensor  # (N, d_e)
+    z_pi: torch.Tensor  # (N, d_pi)
+    returns: torch.Tensor  # (N,) raw Monte-Carlo returns
+    variants: torch.Tensor  # (N,) variant index
+    policies: torch.Tensor  # (N,) policy index
+
+
+class ValueTrainer:
+    """Eq. 7 on an embedding bank, normalised targets, minibatches drawn with replacement."""
+
+    def __init__(self, value: nn.Module, config: TrainConfig, bank: EmbeddingBank, targets):
+        self.value, self.bank, self.targets = value, bank, targets
+        self.batch = config.value_batch
+        self.optimiser = torch.optim.Adam(value.parameters(), lr=config.lr_value)
+
+    def step(self, rows: torch.Tensor) -> dict[str, float]:
+        b = self.bank
+        loss = value_mse_loss(
+            self.value, b.states[rows], b.z_e[rows], b.z_pi[rows], self.targets[rows]
+        )
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimiser.step()
+        return {"value": loss.item()}
+
+
+# ----------------------------------------------------------------------------- embedding
+
+
+@torch.no_grad()
+def embed_segments(encoder: SetEncoder, segments: Segments, kind: str) -> torch.Tensor:
+    features = segments.context() if kind == "context" else segments.behaviour()
+    return encoder(features, segments.mask)
+
+
+@torch.no_grad()
+def embed_episodes(
+    encoder: SetEncoder,
+    sampler: SegmentSampler,
+    table: TransitionTable,
+    episodes: np.ndarray,
+    kind: str,
+) -> torch.Tensor:
+    """One random K-step segment per listed episode, encoded in chunks -> (N, d)."""
+    parts = []
+    for start in range(0, episodes.shape[0], EMBED_CHUNK):
+        chunk = episodes[start : start + EMBED_CHUNK]
+        parts.append(embed_segments(encoder, table.gather(*sampler.segment_rows(chunk)), kind))
+    return torch.cat(parts) if parts else torch.zeros(0, encoder.out.out_features)
+
+
+def build_value_bank(
+    modules: TrainingModules,
+    sampler: SegmentSampler,
+    table: TransitionTable,
+    data: OfflineData,
+    episodes: np.ndarray,
+    config: TrainConfig,
+) -> EmbeddingBank:
+    """Per training episode of D_{i,k}, `value_samples_per_episode` rows: z_e and z_pi from
+    segments of random episodes of the same D_{i,k}, the episode's s_0 and G(s_0) (or a
+    random s_t and its return-to-go with value_target='sampled')."""
+    repeated = np.repeat(episodes, config.value_samples_per_episode)
+    pair_of_episode = _pair_labels(sampler, data, repeated)
+    z_e = embed_episodes(
+        modules.env_encoder, sampler, table, sampler.from_pairs(pair_of_episode), "context"
+    )
+    z_pi = embed_episodes(
+        modules.policy_encoder, sampler, table, sampler.from_pairs(pair_of_episode), "behaviour"
+    )
+    states, returns = _value_targets(data, repeated, config, sampler.rng)
+    return EmbeddingBank(
+        states=states,
+        z_e=z_e,
+        z_pi=z_pi,
+        returns=returns,
+        variants=torch.from_numpy(data.variant_index[repeated]),
+        policies=torch.from_numpy(data.policy_index[repeated]),
+    )
+
+
+def _pair_labels(sampler: SegmentSampler, data: OfflineData, episodes: np.ndarray) -> np.ndarray:
+    keys = data.variant_index[episodes] * sampler.num_policies + data.policy_index[episodes]
+    return np.searchsorted(sampler.pair_keys, keys)
+
+
+def _value_targets(
+    data: OfflineData, episodes: np.ndarray, config: TrainConfig, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    if config.value_target == "initial":
+        states = data.initial_states()[episodes]
+        returns = data.episode_returns(config.gamma)[episodes]
+    else:
+        local = (rng.random(episodes.shape[0]) * data.lengths[episodes]).astype(np.int64)
+        rows = data.offsets[episodes] + local
+        states = data.observations[rows + episodes]
+        returns = data.returns_to_go(config.gamma)[rows]
+    return torch.from_numpy(np.ascontiguousarray(states)), torch.from_numpy(returns).float()
+
+
+def class_means(embeddings: torch.Tensor, labels: torch.Tensor, classes: int) -> torch.Tensor:
+    """(classes, d) mean embedding per label (zeros for a label with no rows)."""
+    sums = torch.zeros(classes, embeddings.shape[1]).index_add_(0, labels, embeddings)
+    counts = torch.bincount(labels, minlength=classes).clamp_min(1)
+    return sums / counts[:, None].to(embeddings.dtype)
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+class _Reporter:
+    """Progress callbacks and cancellation checks, with an overall fraction."""
+
+    def __init__(self, totals: dict[str, int], every: int, progress, should_stop):
+        self.totals, self.every = totals, every
+        self.progress, self.should_stop = progress, should_stop
+        self.done_before: dict[str, int] = {}
+        running = 0
+        for stage, total in totals.items():
+            self.done_before[stage] = running
+            running += total
+        self.grand_total = max(running, 1)
+
+    def tick(self, stage: str, step: int, losses: dict[str, float]) -> None:
+        if self.should_stop is not None and self.should_stop():
+            raise Cancelled(f"training cancelled during {stage} at step {step}")
+        total = self.totals[stage]
+        if self.progress is not None and (step % self.every == 0 or step == total):
+            fraction = (self.done_before[stage] + step) / self.grand_total
+            self.progress(
+                {
+                    "stage": stage,
+                    "step": step,
+                    "total": total,
+                    "fraction": fraction,
+                    "losses": dict(losses),
+                }
+            )
+
+
+def _action_bounds(config: TrainConfig, stats: FeatureStats) -> tuple[tuple[float, ...], ...]:
+    low = config.action_low or tuple(float(v) for v in stats.act_min)
+    high = config.action_high or tuple(float(v) for v in stats.act_max)
+    if len(low) != stats.act_min.shape[0] or len(high) != stats.act_min.shape[0]:
+        raise ValueError("train config: action_low/action_high must have act_dim entries")
+    high = tuple(max(h, lo + 1e-3) for lo, h in zip(low, high, strict=True))
+    return tuple(low), high
+
+
+def train(
+    data: OfflineData,
+    algorithm: str,
+    config: TrainConfig,
+    seed: int,
+    progress: Progress | None = None,
+    should_stop: ShouldStop | None = None,
+) -> TrainedModel:
+    """Train `algorithm` on `data`; same data, config and seed give identical weights.
+
+    The progress callback receives {"stage", "step", "total", "fraction", "losses"} every
+    `config.progress_every` steps (fraction over all stages); `should_stop()` is polled
+    every step and a True raises `Cancelled`.
+    """
+    spec = get_algorithm(algorithm)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.num_threads)
+    try:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            return _train(data, spec, config, seed, progress, should_stop)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
+    started = time.perf_counter()
+    train_episodes, heldout_episodes = heldout_split(data, config.heldout_fraction, seed)
+    table = TransitionTable(data)
+    sampler = SegmentSampler(data, train_episodes, config.segment_length, seed)
+    rows = torch.from_numpy(np.flatnonzero(np.isin(data.step_episode(), train_episodes)))
+    stats = FeatureStats.measure(table, rows)
+    low, high = _action_bounds(config, stats)
+    model_spec = ModelSpec.build(spec, config, data.obs_dim, data.act_dim, low, high)
+    modules = build_training_modules(spec, config, model_spec, stats)
+    totals = {
+        "joint_pretraining": config.joint_pretrain_steps if spec.max_mi else 0,
+        "representation": config.representation_steps,
+        "value": config.value_steps,
+    }
+    reporter = _Reporter(totals, config.progress_every, progress, should_stop)
+    timings: dict[str, float] = {}
+    last: dict[str, dict[str, float]] = {}
+
+    mark = time.perf_counter()
+    if spec.max_mi:
+        pretrainer = JointPretrainer(modules, config)
+        for step in range(1, totals["joint_pretraining"] + 1):
+            losses = pretrainer.step(sample_joint_batch(sampler, table, config.batch_pairs))
+            reporter.tick("joint_pretraining", step, losses)
+            last["joint_pretraining"] = losses
+    timings["joint_pretraining"] = time.perf_counter() - mark
+
+    mark = time.perf_counter()
+    trainer = RepresentationTrainer(modules, spec, config)
+    for step in range(1, config.representation_steps + 1):
+        batch = sample_representation_batch(sampler, table, config.batch_pairs, spec.max_mi)
+        losses = trainer.step(batch)
+        reporter.tick("representation", step, losses)
+        last["representation"] = losses
+    timings["representation"] = time.perf_counter() - mark
+
+    mark = time.perf_counter()
+    for module in (modules.env_encoder, modules.policy_encoder):
+        module.eval()
+    bank = build_value_bank(modules, sampler, table, data, train_episodes, config)
+    normaliser = _normaliser(config, bank.returns)
+    value_trainer = ValueTrainer(modules.value, config, bank, normaliser.normalise(bank.returns))
+    generator = torch.Generator().manual_seed(seed)
+    for step in range(1, config.value_steps + 1):
+        batch_rows = torch.randint(
+            0, bank.returns.shape[0], (config.value_batch,), generator=generator
+        )
+        losses = value_trainer.step(batch_rows)
+        reporter.tick("value", step, losses)
+        last["value"] = losses
+    timings["value"] = time.perf_counter() - mark
+
+    model = TrainedModel(
+        algorithm=spec.name,
+        config=config,
+        spec=model_spec,
+        env_encoder=modules.env_encoder,
+        policy_encoder=modules.policy_encoder,
+        policy_decoder=modules.policy_decoder,
+        value=modules.value,
+        normaliser=normaliser,
+        variant_ids=list(data.variant_ids),
+        policy_ids=list(data.policy_ids),
+        env_centroids=class_means(bank.z_e, bank.variants, data.num_variants),
+        policy_centroids=class_means(bank.z_pi, bank.policies, data.num_policies),
+    ).eval()
+
+    mark = time.perf_counter()
+    model.metrics = evaluate(model, bank, sampler, table, data, heldout_episodes, seed)
+    timings["metrics"] = time.perf_counter() - mark
+    timings["total"] = time.perf_counter() - started
+    model.info = {
+        "seed": seed,
+        "train_episodes": int(train_episodes.size),
+        "heldout_episodes": int(heldout_episodes.size),
+        "unusable_episodes": int(data.num_episodes - data.usable_episodes().size),
+        "pairs": sampler.num_pairs,
+        "final_losses": last,
+        "timings_s": timings,
+    }
+    return model
+
+
+def _normaliser(config: TrainConfig, returns: torch.Tensor) -> ReturnNormaliser:
+    fitted = ReturnNormaliser.fit(returns)
+    low = fitted.low if config.return_low is None else config.return_low
+    high = fitted.high if config.return_high is None else config.return_high
+    return ReturnNormaliser(low=low, high=high if high > low else low + 1.0)
+
+
+@torch.no_grad()
+def evaluate(
+    model: TrainedModel,
+    bank: EmbeddingBank,
+    sampler: SegmentSampler,
+    table: TransitionTable,
+    data: OfflineData,
+    heldout: np.ndarray,
+    seed: int,
+) -> dict[str, float]:
+    """The metrics of metrics.py on held-out episodes (see docs/learner.md)."""
+    config = model.config
+    episodes = np.repeat(heldout, config.metric_segments_per_episode)
+    segments = table.gather(*sampler.segment_rows(episodes)) if episodes.size else None
+    if segments is None:
+        nan = float("nan")
+        return {"env_id_accuracy": nan, "policy_id_accuracy": nan, "club_mi": nan, "value_r2": nan}
+    z_e = embed_segments(model.env_encoder, segments, "context")
+    z_pi = embed_segments(model.policy_encoder, segments, "behaviour")
+    variants = torch.from_numpy(data.variant_index[episodes])
+    policies = torch.from_numpy(data.policy_index[episodes])
+    states = torch.from_numpy(np.ascontiguousarray(data.initial_states()[episodes]))
+    returns = torch.from_numpy(data.episode_returns(config.gamma)[episodes]).float()
+    predicted = model.normaliser.denormalise(model.value(states, z_e, z_pi))
+    with torch.enable_grad():
+        mi = club_mi(bank.z_e, bank.z_pi, z_e, z_pi, config.metric_club_steps, seed + 1)
+    return {
+        "env_id_accuracy": identification_accuracy(z_e, variants, model.env_centroids),
+        "policy_id_accuracy": identification_accuracy(z_pi, policies, model.policy_centroids),
+        "club_mi": mi,
+        "value_r2": r_squared(predicted, returns),
+    }

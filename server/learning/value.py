@@ -1,0 +1,109 @@
+"""Policy-dynamics value functions (paper Sec. 3.3, Eq. 7): PAnDR's neural V and PDVF's
+quadratic V, both on normalised Monte-Carlo returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from server.learning.encoders import mlp
+
+
+@dataclass(frozen=True)
+class ReturnNormaliser:
+    """Fixed affine map of returns to [0, 1] on the training range (as PDVF/PAnDR do)."""
+
+    low: float
+    high: float
+
+    @classmethod
+    def fit(cls, returns: torch.Tensor) -> ReturnNormaliser:
+        low, high = float(returns.min()), float(returns.max())
+        return cls(low=low, high=high if high > low else low + 1.0)
+
+    def normalise(self, returns: torch.Tensor) -> torch.Tensor:
+        return (returns - self.low) / (self.high - self.low)
+
+    def denormalise(self, values: torch.Tensor) -> torch.Tensor:
+        return values * (self.high - self.low) + self.low
+
+    def to_json(self) -> dict[str, float]:
+        return {"low": self.low, "high": self.high}
+
+
+class NeuralValue(nn.Module):
+    """V_theta(s, z_e, z_pi): MLP [s, z_e, z_pi] -> 128 -> 128 (ReLU) -> 1."""
+
+    def __init__(self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128):
+        super().__init__()
+        self.obs_dim, self.env_dim, self.policy_dim = obs_dim, env_dim, policy_dim
+        self.register_buffer("obs_mean", torch.zeros(obs_dim))
+        self.register_buffer("obs_std", torch.ones(obs_dim))
+        self.net = mlp(obs_dim + env_dim + policy_dim, [hidden, hidden], 1)
+
+    def forward(self, states: torch.Tensor, z_e: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
+        """(N, obs), (N, d_e), (N, d_pi) -> (N,)."""
+        s = (states - self.obs_mean) / self.obs_std
+        return self.net(torch.cat([s, z_e, z_pi], dim=-1)).squeeze(-1)
+
+    @torch.no_grad()
+    def context_part(self, states: torch.Tensor, z_e: torch.Tensor) -> torch.Tensor:
+        """The first layer's pre-activation from [s, z_e] plus bias, (N, hidden): constant
+        during adaptation, so gradient ascent only pays for the z_pi columns."""
+        first = self.net[0]
+        s = (states - self.obs_mean) / self.obs_std
+        context = torch.cat([s, z_e.expand(s.shape[0], -1)], dim=-1)
+        return context @ first.weight[:, : self.obs_dim + self.env_dim].T + first.bias
+
+    def from_context(self, context: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
+        """context (N, hidden), z_pi (S, d) -> values (S, N), equal to forward()."""
+        policy_weight = self.net[0].weight[:, self.obs_dim + self.env_dim :]
+        h = context[None, :, :] + (z_pi @ policy_weight.T)[:, None, :]
+        return self.net[1:](h).squeeze(-1)
+
+
+class QuadraticValue(nn.Module):
+    """PDVF's V = z_pi^T A(s, z_e) z_pi with A = L L^T, L (d x d) from an MLP on [s, z_e]
+    (128 ReLU, 128 tanh). V >= 0, matching returns normalised to [0, 1]."""
+
+    def __init__(self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128):
+        super().__init__()
+        self.obs_dim, self.env_dim, self.policy_dim = obs_dim, env_dim, policy_dim
+        self.register_buffer("obs_mean", torch.zeros(obs_dim))
+        self.register_buffer("obs_std", torch.ones(obs_dim))
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim + env_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.Tanh(),
+            nn.Linear(hidden, policy_dim * policy_dim),
+        )
+
+    def factor(self, states: torch.Tensor, z_e: torch.Tensor) -> torch.Tensor:
+        """L (N, d, d)."""
+        s = (states - self.obs_mean) / self.obs_std
+        out = self.net(torch.cat([s, z_e.expand(s.shape[0], -1)], dim=-1))
+        return out.view(-1, self.policy_dim, self.policy_dim)
+
+    def matrix(self, states: torch.Tensor, z_e: torch.Tensor) -> torch.Tensor:
+        """A = L L^T (N, d, d), symmetric positive semi-definite."""
+        factor = self.factor(states, z_e)
+        return factor @ factor.transpose(1, 2)
+
+    def forward(self, states: torch.Tensor, z_e: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
+        projected = (self.factor(states, z_e).transpose(1, 2) @ z_pi[:, :, None]).squeeze(-1)
+        return projected.pow(2).sum(dim=-1)
+
+
+def value_mse_loss(
+    value: NeuralValue | QuadraticValue,
+    states: torch.Tensor,
+    z_e: torch.Tensor,
+    z_pi: torch.Tensor,
+    targets: torch.Tensor,
+) -> torch.Tensor:
+    """L_V of Eq. 7: E (G(s) - V(s, z_e, z_pi))^2, targets the normalised MC returns."""
+    return (value(states, z_e, z_pi) - targets).pow(2).mean()
