@@ -267,6 +267,8 @@ def _episode_array(episode: Mapping[str, Any], index: int, name: str) -> np.ndar
     except (TypeError, ValueError) as error:
         raise CodecError(f"{field}: not a rectangular array of numbers ({error})") from None
     ndim = 1 if name == "rewards" else 2
+    if name != "observations" and array.size == 0:
+        raise CodecError(f"{field}: an episode needs at least one step")
     if array.ndim != ndim:
         raise CodecError(f"{field}: {array.ndim}-D, expected {ndim}-D")
     return array

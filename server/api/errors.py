@@ -8,6 +8,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError
 
 from server.store.errors import StoreError
 from shared.codec import CodecError
@@ -46,6 +47,12 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(CodecError)
     async def _codec_error(_request: Request, error: CodecError) -> JSONResponse:
         return JSONResponse(status_code=422, content={"detail": str(error)})
+
+    @app.exception_handler(OperationalError)
+    async def _database_error(_request: Request, error: OperationalError) -> JSONResponse:
+        # e.g. "database is locked" after the busy timeout, or a full disk: retryable
+        return JSONResponse(status_code=503, headers={"Retry-After": "1"},
+                            content={"detail": f"database: {error.orig}"})
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_request: Request, error: RequestValidationError) -> JSONResponse:

@@ -57,7 +57,9 @@ def test_models_match_the_migrations(tmp_path: Path) -> None:
             differences = compare_metadata(MigrationContext.configure(connection), Base.metadata)
     finally:
         engine.dispose()
-    assert differences == []
+    assert differences == [], (
+        "the ORM models and migrations/ disagree: add a migration "
+        "(`.venv/bin/alembic revision --autogenerate -m ...` from the repo root, then review it)")
 
 
 def test_database_is_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
