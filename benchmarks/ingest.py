@@ -6,8 +6,10 @@ same episodes straight into SQLite in process.
 Episodes are Swimmer-sized (8-d observations, 2-d actions). Both paths write batches of
 `--batch` episodes, one transaction per batch, into a fresh SQLite file with the same
 schema and pragmas. "direct" is SQLAlchemy Core executemany of the rows (blobs from
-ndarray.tobytes()); "http" is PandrClient.post_episodes against a `server serve` process
-on loopback, with encoding, transfer, decoding, validation and the insert all timed.
+ndarray.tobytes()); "http" is one PandrClient.post_episodes call (it sends the batches
+one after the other, encoding the next while the current one is in flight) against a
+`server serve` process on loopback, with encoding, transfer, decoding, validation and
+the insert all timed.
 MB are 10^6 bytes of float64 array payload. Prints a table and writes JSON
 (default benchmarks/results/ingest.json).
 """
@@ -101,12 +103,12 @@ def time_direct(url: str, episodes: list[dict], batch_size: int, name: str) -> f
 def time_http(url: str, episodes: list[dict], batch_size: int, name: str) -> float:
     with PandrClient(url, timeout=300.0) as client:
         client.create_dataset(name, DOMAIN)
+        request_bytes = payload_bytes(episodes[:batch_size])  # so requests hold batch_size each
         start = time.perf_counter()
-        for batch in batches(episodes, batch_size):
-            client.post_episodes(name, batch, binary=True, max_request_bytes=1 << 62)
+        ids = client.post_episodes(name, episodes, binary=True, max_request_bytes=request_bytes)
         elapsed = time.perf_counter() - start
         stored = client.get_dataset(name)["episodes"]
-    if stored != len(episodes):
+    if stored != len(episodes) or len(ids) != len(episodes):
         raise RuntimeError(f"http: {stored} episodes stored, expected {len(episodes)}")
     return elapsed
 

@@ -10,12 +10,13 @@ from __future__ import annotations
 import base64
 import os
 from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import httpx
 import numpy as np
 
-from shared.codec import CONTENT_TYPE, batch_from_episodes, decode_episodes, encode_batch
+from shared.codec import CONTENT_TYPE, decode_episodes, encode_episodes
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 DEFAULT_TIMEOUT_S = 60.0
@@ -100,19 +101,33 @@ class PandrClient:
                       max_request_bytes: int = DEFAULT_REQUEST_BYTES) -> list[int]:
         """Store EPISODE dicts; returns their ids in order.
 
-        Lists larger than `max_request_bytes` of arrays go as several requests, each
-        stored in its own transaction: if one is refused, the earlier ones stay stored.
+        Lists larger than `max_request_bytes` of arrays go as several requests, one after
+        the other, each stored in its own transaction: if one is refused, the earlier ones
+        stay stored. In binary, the next request is encoded while the current one is sent.
         """
+        chunks = list(_chunks(episodes, max_request_bytes))
+        path = f"/datasets/{dataset}/episodes"
+        if not binary:
+            ids: list[int] = []
+            for chunk in chunks:
+                body = {"episodes": [_episode_json(e) for e in chunk]}
+                ids.extend(self._json("POST", path, json=body)["ids"])
+            return ids
+        return self._post_binary_chunks(path, chunks)
+
+    def _post_binary_chunks(self, path: str, chunks: list[list[Mapping[str, Any]]]) -> list[int]:
+        headers = {"Content-Type": CONTENT_TYPE}
+        if len(chunks) == 1:
+            return self._json("POST", path, content=encode_episodes(chunks[0]),
+                              headers=headers)["ids"]
         ids: list[int] = []
-        for chunk in _chunks(episodes, max_request_bytes):
-            if binary:
-                content = encode_batch(batch_from_episodes(chunk))
-                answer = self._json("POST", f"/datasets/{dataset}/episodes", content=content,
-                                    headers={"Content-Type": CONTENT_TYPE})
-            else:
-                answer = self._json("POST", f"/datasets/{dataset}/episodes",
-                                    json={"episodes": [_episode_json(e) for e in chunk]})
-            ids.extend(answer["ids"])
+        with ThreadPoolExecutor(1, thread_name_prefix="pandr-encode") as encoder:
+            pending = encoder.submit(encode_episodes, chunks[0])
+            for index in range(len(chunks)):
+                content = pending.result()
+                if index + 1 < len(chunks):
+                    pending = encoder.submit(encode_episodes, chunks[index + 1])
+                ids.extend(self._json("POST", path, content=content, headers=headers)["ids"])
         return ids
 
     def list_episodes(self, dataset: str, variant: int | None = None,
@@ -214,4 +229,4 @@ def _chunks(episodes: Sequence[Mapping[str, Any]],
         chunk.append(episode)
         size += episode_bytes
     if chunk or not episodes:
-        yield chunk
+        yield chunk  # an empty list: JSON sends it (the server refuses it), encoding refuses it

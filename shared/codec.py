@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 import safetensors
-import safetensors.numpy
 
 CONTENT_TYPE = "application/vnd.pandr.episodes+safetensors"
 FORMAT_NAME = "pandr.episodes"
@@ -91,23 +90,13 @@ def batch_from_episodes(episodes: Sequence[Mapping[str, Any]],
     With `observation_dim` / `action_dim` each episode's widths are checked against them
     (so an error names the episode); without, every episode must match episode 0.
     """
-    if not episodes:
-        raise CodecError("episodes: the batch is empty")
-    observations, actions, rewards = [], [], []
-    for i, episode in enumerate(episodes):
-        obs, act, rew = (_episode_array(episode, i, name) for name in ARRAY_FIELDS)
-        _check_lengths(obs, act, rew, i)
-        observations.append(obs)
-        actions.append(act)
-        rewards.append(rew)
-    _check_widths(observations, "observations", observation_dim)
-    _check_widths(actions, "actions", action_dim)
+    observations, actions, rewards, meta = _checked_parts(episodes, observation_dim, action_dim)
     batch = EpisodeBatch(
         observations=np.concatenate(observations),
         actions=np.concatenate(actions),
         rewards=np.concatenate(rewards),
         lengths=np.array([len(r) for r in rewards], dtype=np.int64),
-        meta=[_episode_meta(episode, i) for i, episode in enumerate(episodes)],
+        meta=meta,
     )
     check_batch(batch)
     return batch
@@ -115,20 +104,69 @@ def batch_from_episodes(episodes: Sequence[Mapping[str, Any]],
 
 def encode_batch(batch: EpisodeBatch) -> bytes:
     """Serialise a batch to safetensors bytes."""
-    tensors = {
-        "observations": np.ascontiguousarray(batch.observations, dtype="<f8"),
-        "actions": np.ascontiguousarray(batch.actions, dtype="<f8"),
-        "rewards": np.ascontiguousarray(batch.rewards, dtype="<f8"),
-        "lengths": np.ascontiguousarray(batch.lengths, dtype="<i8"),
-    }
-    header = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "episodes": batch.meta}
-    metadata = {METADATA_KEY: json.dumps(header, allow_nan=False, separators=(",", ":"))}
-    return safetensors.numpy.save(tensors, metadata=metadata)
+    check_batch(batch)
+    return _safetensors_bytes([batch.observations], [batch.actions], [batch.rewards],
+                              batch.lengths, batch.meta)
 
 
 def encode_episodes(episodes: Sequence[Mapping[str, Any]]) -> bytes:
-    """EPISODE dicts -> safetensors bytes (see the module docstring)."""
-    return encode_batch(batch_from_episodes(episodes))
+    """EPISODE dicts -> safetensors bytes (see the module docstring), checked as
+    batch_from_episodes checks them, written with one copy of the arrays."""
+    observations, actions, rewards, meta = _checked_parts(episodes)
+    lengths = np.array([len(r) for r in rewards], dtype=np.int64)
+    return _safetensors_bytes(observations, actions, rewards, lengths, meta)
+
+
+def _checked_parts(episodes: Sequence[Mapping[str, Any]], observation_dim: int | None = None,
+                   action_dim: int | None = None) -> tuple[list[np.ndarray], list[np.ndarray],
+                                                           list[np.ndarray], list[dict]]:
+    if not episodes:
+        raise CodecError("episodes: the batch is empty")
+    observations, actions, rewards = [], [], []
+    for i, episode in enumerate(episodes):
+        obs, act, rew = (_episode_array(episode, i, name) for name in ARRAY_FIELDS)
+        _check_lengths(obs, act, rew, i)
+        _check_finite_episode(i, obs=obs, act=act, rew=rew)
+        observations.append(obs)
+        actions.append(act)
+        rewards.append(rew)
+    _check_widths(observations, "observations", observation_dim)
+    _check_widths(actions, "actions", action_dim)
+    meta = [_episode_meta(episode, i) for i, episode in enumerate(episodes)]
+    return observations, actions, rewards, meta
+
+
+def _safetensors_bytes(observations: list[np.ndarray], actions: list[np.ndarray],
+                       rewards: list[np.ndarray], lengths: np.ndarray,
+                       meta: list[dict[str, Any]]) -> bytes:
+    """The safetensors layout written directly: header, then each tensor's parts in turn.
+
+    The header is padded with spaces to a multiple of 8 bytes, as the reference writer
+    does, so the data after it stays 8-byte aligned for zero-copy reads.
+    """
+    tensors = [
+        ("observations", "F64", (sum(len(o) for o in observations), observations[0].shape[1]),
+         [np.ascontiguousarray(o, dtype="<f8") for o in observations]),
+        ("actions", "F64", (sum(len(a) for a in actions), actions[0].shape[1]),
+         [np.ascontiguousarray(a, dtype="<f8") for a in actions]),
+        ("rewards", "F64", (sum(len(r) for r in rewards),),
+         [np.ascontiguousarray(r, dtype="<f8") for r in rewards]),
+        ("lengths", "I64", (len(lengths),), [np.ascontiguousarray(lengths, dtype="<i8")]),
+    ]
+    body = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "episodes": meta}
+    header: dict[str, Any] = {
+        "__metadata__": {METADATA_KEY: json.dumps(body, allow_nan=False, separators=(",", ":"))}
+    }
+    offset = 0
+    for name, dtype, shape, parts in tensors:
+        size = sum(part.nbytes for part in parts)
+        header[name] = {"dtype": dtype, "shape": list(shape),
+                        "data_offsets": [offset, offset + size]}
+        offset += size
+    header_bytes = json.dumps(header, separators=(",", ":")).encode()
+    header_bytes += b" " * (-len(header_bytes) % 8)
+    data = [part.reshape(-1).view(np.uint8) for _, _, _, parts in tensors for part in parts]
+    return b"".join([struct.pack("<Q", len(header_bytes)), header_bytes, *data])
 
 
 def decode_batch(data: bytes) -> EpisodeBatch:
@@ -285,6 +323,15 @@ def _check_lengths(obs: np.ndarray, act: np.ndarray, rew: np.ndarray, index: int
             f"episodes[{index}].observations: {len(obs)} observations for {len(act)} actions "
             "(there must be exactly one more observation than actions)"
         )
+
+
+def _check_finite_episode(index: int, obs: np.ndarray, act: np.ndarray, rew: np.ndarray) -> None:
+    for name, array in zip(ARRAY_FIELDS, (obs, act, rew), strict=True):
+        finite = np.isfinite(array)
+        if not finite.all():
+            row = int(np.flatnonzero(~finite.reshape(len(array), -1).all(axis=1))[0])
+            raise CodecError(
+                f"episodes[{index}].{name}: NaN or infinity is not allowed (row {row})")
 
 
 def _check_widths(arrays: list[np.ndarray], name: str, expected: int | None) -> None:

@@ -192,3 +192,16 @@ def test_decoding_refuses_missing_metadata_and_truncation() -> None:
     whole = raw_file(tensors, header)
     with pytest.raises(CodecError, match="malformed safetensors"):
         decode_batch(whole[:-8])
+
+
+def test_the_reference_safetensors_reader_agrees() -> None:
+    rng = np.random.default_rng(6)
+    episodes = [make_episode(rng, steps=s) for s in (2, 5)]
+    data = encode_episodes(episodes)
+    (header_size,) = struct.unpack("<Q", data[:8])
+    assert header_size % 8 == 0  # the arrays start 8-byte aligned
+    tensors = safetensors.numpy.load(data)
+    assert tensors["lengths"].tolist() == [2, 5]
+    assert same_bits(tensors["observations"],
+                     np.concatenate([e["observations"] for e in episodes]))
+    assert same_bits(tensors["rewards"], np.concatenate([e["rewards"] for e in episodes]))
