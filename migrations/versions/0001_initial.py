@@ -67,8 +67,9 @@ def upgrade() -> None:
                                 name=op.f("fk_episodes_policy_id_policies")),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_episodes")),
     )
+    # length and episode_return ride along so that counts and summaries read the index only
     op.create_index("ix_episodes_dataset_variant_policy", "episodes",
-                    ["dataset_id", "variant", "policy_id"])
+                    ["dataset_id", "variant", "policy_id", "length", "episode_return"])
 
 
 def downgrade() -> None:
