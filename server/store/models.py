@@ -25,7 +25,7 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, deferred, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 NAMING_CONVENTION = {  # stable constraint names, which Alembic's batch mode needs on SQLite
     "ix": "ix_%(column_0_label)s",
@@ -85,7 +85,7 @@ class Policy(Base):
     weights_bytes: Mapped[int] = mapped_column(Integer)
     weights_sha256: Mapped[str] = mapped_column(String(64))
     created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
-    weights: Mapped[bytes] = deferred(mapped_column(LargeBinary))
+    weights: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
 
 
 class Episode(Base):
@@ -105,9 +105,9 @@ class Episode(Base):
     terminated: Mapped[bool] = mapped_column(Boolean)
     truncated: Mapped[bool] = mapped_column(Boolean)
     created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
-    observations: Mapped[bytes] = deferred(mapped_column(LargeBinary))
-    actions: Mapped[bytes] = deferred(mapped_column(LargeBinary))
-    rewards: Mapped[bytes] = deferred(mapped_column(LargeBinary))
+    observations: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    actions: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    rewards: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
 
 
 episodes_table = Episode.__table__
