@@ -30,7 +30,8 @@ class ApiError(Exception):
     """The server answered 4xx or 5xx; `detail` is its message (it names the field)."""
 
     def __init__(self, status: int, detail: str, method: str = "", url: str = "") -> None:
-        super().__init__(f"{status} {method} {url}: {detail}".replace("  ", " "))
+        where = " ".join(part for part in (method, url) if part)
+        super().__init__(f"{status} {where}: {detail}" if where else f"{status}: {detail}")
         self.status = status
         self.detail = detail
 
@@ -185,6 +186,67 @@ class PandrClient:
     def get_policy_weights(self, policy_id: int) -> bytes:
         return self._request("GET", f"/policies/{policy_id}/weights").content
 
+    # Training jobs and models
+
+    def submit_job(self, dataset: str, algorithm: str, seed: int = 0, preset: str = "bench",
+                   config: Mapping[str, Any] | None = None) -> Json:
+        body = {"dataset": dataset, "algorithm": algorithm, "seed": seed, "preset": preset,
+                "config": dict(config or {})}
+        return self._json("POST", "/jobs", json=body)
+
+    def get_job(self, job_id: int) -> Json:
+        return self._json("GET", f"/jobs/{job_id}")
+
+    def list_jobs(self, state: str | None = None) -> list[Json]:
+        return self._json("GET", "/jobs", params={"state": state} if state else {})
+
+    def cancel_job(self, job_id: int) -> Json:
+        return self._json("DELETE", f"/jobs/{job_id}")
+
+    def list_models(self, domain: str | None = None, dataset: str | None = None,
+                    algorithm: str | None = None) -> list[Json]:
+        params = {k: v for k, v in (("domain", domain), ("dataset", dataset),
+                                    ("algorithm", algorithm)) if v is not None}
+        return self._json("GET", "/models", params=params)
+
+    def get_model(self, model_id: int) -> Json:
+        return self._json("GET", f"/models/{model_id}")
+
+    def get_model_weights(self, model_id: int) -> bytes:
+        return self._request("GET", f"/models/{model_id}/weights").content
+
+    # Adaptation
+
+    def get_decoder(self, model_id: int) -> bytes:
+        """The model's policy decoder: safetensors with its JSON config in the metadata."""
+        return self._request("GET", f"/models/{model_id}/decoder").content
+
+    def infer_context(self, model: int, context: Mapping[str, Any],
+                      domain: str | None = None) -> Json:
+        body = {"model": model, "domain": domain, "context": _context_json(context)}
+        return self._json("POST", "/infer-context", json=body)
+
+    def adapt(self, model: int, initial_states: Any, z_e: Sequence[float] | None = None,
+              context: Mapping[str, Any] | None = None, domain: str | None = None,
+              **options: Any) -> Json:
+        """`POST /adapt`; options: steps, lr, starts, init, record_every, seed."""
+        body: Json = {"model": model, "domain": domain,
+                      "initial_states": np.asarray(initial_states, np.float64).tolist(),
+                      **{k: v for k, v in options.items() if v is not None}}
+        if z_e is not None:
+            body["z_e"] = [float(v) for v in z_e]
+        if context is not None:
+            body["context"] = _context_json(context)
+        return self._json("POST", "/adapt", json=body)
+
+    def record_outcome(self, adaptation: int, returns: Sequence[float],
+                       selection: str = "predicted") -> Json:
+        body = {"returns": [float(r) for r in returns], "selection": selection}
+        return self._json("POST", f"/adaptations/{adaptation}/outcome", json=body)
+
+    def list_adaptations(self, model: int | None = None) -> list[Json]:
+        return self._json("GET", "/adaptations", params={"model": model} if model else {})
+
     # Plumbing
 
     def _json(self, method: str, path: str, **kwargs: Any) -> Any:
@@ -230,3 +292,8 @@ def _chunks(episodes: Sequence[Mapping[str, Any]],
         size += episode_bytes
     if chunk or not episodes:
         yield chunk  # an empty list: JSON sends it (the server refuses it), encoding refuses it
+
+
+def _context_json(context: Mapping[str, Any]) -> Json:
+    return {key: np.asarray(context[key], dtype=np.float64).tolist()
+            for key in ("observations", "actions", "rewards", "next_observations")}

@@ -17,7 +17,7 @@ DRAIN_FACTOR = 16
 
 def too_large_detail(limit: int, what: str) -> str:
     return (f"body: the request body exceeds the limit of {limit} bytes ({what}); "
-            "send smaller batches")
+            "split it into smaller requests")
 
 
 class BodyTooLarge(HTTPException):

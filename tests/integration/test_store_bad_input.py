@@ -300,7 +300,11 @@ def test_oversized_bodies_get_413_and_store_nothing(server_factory, unique_name)
     streamed = httpx.post(f"{server.url}/datasets/{name}/episodes", content=chunks,
                           headers={"content-type": CONTENT_TYPE})
     as_json = post(server.url, name, JSON, json_body([episode(rng, steps=1000)]))
-    for response in (declared, streamed, as_json):
+    policy = json.dumps({"domain": DOMAIN, "architecture": {}, "weights": "A" * limit}).encode()
+    policy_chunks = (policy[i : i + 8192] for i in range(0, len(policy), 8192))
+    policy_streamed = httpx.post(f"{server.url}/policies", headers={"content-type": JSON},
+                                 content=policy_chunks)
+    for response in (declared, streamed, as_json, policy_streamed):
         assert response.status_code == 413, response.text
         assert response.json()["detail"].startswith(f"body: the request body exceeds the limit "
                                                     f"of {limit} bytes")
