@@ -115,3 +115,14 @@ def test_migrate_command_creates_the_schema(tmp_path: Path) -> None:
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert STORE_TABLES <= tables(f"sqlite:///{data_dir / DATABASE_FILENAME}")
+
+
+def test_database_url_overrides_the_data_dir(tmp_path: Path) -> None:
+    data_dir, elsewhere = tmp_path / "data", tmp_path / "elsewhere.sqlite3"
+    result = subprocess.run([sys.executable, "-m", "server.cli", "migrate"], cwd=REPO_ROOT,
+                            env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir),
+                                 "PANDR_DATABASE_URL": f"sqlite:///{elsewhere}"},
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert STORE_TABLES <= tables(f"sqlite:///{elsewhere}")
+    assert not (data_dir / DATABASE_FILENAME).exists()
