@@ -49,23 +49,21 @@ class PPOSettings:
         return data
 
 
+# MuJoCo domains: 16 envs x 256 steps per update, minibatches of 1024, 4 epochs. Wider
+# batches (32-64 envs, minibatches of 2048) ran faster here but learned less per env step.
 PPO_SETTINGS: dict[str, PPOSettings] = {
-    # The 50-step limit is reported as terminated by the env itself; the shaped end
-    # reward is what made PPO learn here at all.
+    # The env itself ends the 50-step limit as terminated (it pays the end reward); the
+    # shaped end reward is what made PPO learn here at all. 128 envs of the batched numpy
+    # env; minibatches of 1024 and lr 1e-3 learned on every variant tried (0, 7, 13).
     "spaceship-charge": PPOSettings(
         n_envs=128, n_steps=64, batch_size=1024, n_epochs=3, learning_rate=1e-3,
         vec_env="spaceship", shaped_reward=True,
     ),
     # Swimmer needs a long horizon: gamma near 0.9999 (measured here and in the literature).
-    "swimmer-fluid": PPOSettings(
-        n_envs=16, n_steps=256, batch_size=1024, n_epochs=4, gamma=0.9999,
-    ),
-    "halfcheetah-mass": PPOSettings(
-        n_envs=16, n_steps=256, batch_size=1024, n_epochs=4,
-    ),
-    "ant-wind": PPOSettings(
-        n_envs=16, n_steps=256, batch_size=1024, n_epochs=4,
-    ),
+    "swimmer-fluid": PPOSettings(n_envs=16, n_steps=256, batch_size=1024, n_epochs=4,
+                                 gamma=0.9999),
+    "halfcheetah-mass": PPOSettings(n_envs=16, n_steps=256, batch_size=1024, n_epochs=4),
+    "ant-wind": PPOSettings(n_envs=16, n_steps=256, batch_size=1024, n_epochs=4),
 }
 
 
@@ -94,24 +92,26 @@ def _all_domains(steps: int) -> dict[str, int]:
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
+        # One PPO update per collector (SB3 trains whole rollouts: 8192 spaceship steps).
         Preset(
             "smoke", "seconds: for tests; collectors barely trained",
-            ppo_steps=_all_domains(4096), episodes_per_pair=2, eval_episodes=2,
+            ppo_steps={**_all_domains(4096), "spaceship-charge": 8192},
+            episodes_per_pair=2, eval_episodes=2,
         ),
         Preset(
             "quick", "a few minutes on 2 cores (swimmer-fluid): for the demo",
-            ppo_steps={"spaceship-charge": 100_000, "swimmer-fluid": 40_000,
+            ppo_steps={"spaceship-charge": 200_000, "swimmer-fluid": 40_000,
                        "halfcheetah-mass": 40_000, "ant-wind": 20_000},
             episodes_per_pair=3, eval_episodes=3,
         ),
         Preset(
             "bench", "what benchmarks use: one domain within about an hour on 2 cores",
-            ppo_steps={"spaceship-charge": 1_000_000, "swimmer-fluid": 500_000,
+            ppo_steps={"spaceship-charge": 1_000_000, "swimmer-fluid": 1_000_000,
                        "halfcheetah-mass": 1_000_000, "ant-wind": 300_000},
             episodes_per_pair=20, eval_episodes=5,
         ),
         Preset(
-            "paper", "the paper's scale, for a Ray cluster or a long run",
+            "paper", "the paper's scale (3e6 steps as in the reference), for a Ray cluster",
             ppo_steps=_all_domains(3_000_000), episodes_per_pair=50, eval_episodes=10,
         ),
     )
