@@ -167,13 +167,17 @@ def main() -> None:
     direct = row("direct (in-process Core executemany)", direct_s, args.episodes, megabytes)
     http = row("http (binary, PandrClient -> server serve)", http_s, args.episodes, megabytes)
     ratio = http["episodes_per_s"] / direct["episodes_per_s"]
+    # each repeat runs direct then http back to back: their ratio is less exposed to drift
+    pair_ratios = [d / h for d, h in zip(direct_s, http_s, strict=True)]
     print(f"{args.episodes} episodes x {args.steps} steps ({DOMAIN}), {megabytes:.1f} MB, "
           f"batches of {args.batch}, median of {args.repeats}")
     print(f"{'path':<44} {'episodes/s':>11} {'MB/s':>8} {'median s':>9}")
     for result in (direct, http):
         print(f"{result['path']:<44} {result['episodes_per_s']:>11.0f} "
               f"{result['mb_per_s']:>8.1f} {result['seconds_median']:>9.3f}")
-    print(f"http / direct: {ratio:.2f} (target >= 0.50)")
+    print(f"http / direct: {ratio:.2f} (target >= 0.50); per repeat: "
+          f"{', '.join(f'{r:.2f}' for r in pair_ratios)} "
+          f"(median {statistics.median(pair_ratios):.2f})")
     args.output.parent.mkdir(parents=True, exist_ok=True)
     report = {
         "measured": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -182,6 +186,8 @@ def main() -> None:
         "episodes": args.episodes, "steps": args.steps, "batch": args.batch,
         "repeats": args.repeats, "payload_mb": megabytes,
         "direct": direct, "http": http, "ratio_http_over_direct": ratio,
+        "ratio_per_repeat": pair_ratios,
+        "load_average": os.getloadavg(),
     }
     tmp_output = args.output.with_suffix(".json.tmp")
     tmp_output.write_text(json.dumps(report, indent=2) + "\n")
