@@ -279,37 +279,65 @@ class SegmentSampler:
 
 @dataclass(frozen=True)
 class Segments:
-    """A batch of B segments of K transitions; padded steps have mask False."""
+    """A batch of B segments of K transitions; padded steps have mask False.
 
-    states: torch.Tensor  # (B, K, obs_dim)
-    actions: torch.Tensor  # (B, K, act_dim)
-    next_states: torch.Tensor  # (B, K, obs_dim)
+    Stored as one (B, K, obs + act + obs) tensor of (s, a, s' - s) rows, so a batch is a
+    single gather and the encoders' inputs are views.
+    """
+
+    features: torch.Tensor  # (B, K, 2 * obs_dim + act_dim)
     mask: torch.Tensor  # (B, K) bool
+    obs_dim: int
+    act_dim: int
+
+    @property
+    def states(self) -> torch.Tensor:
+        return self.features[..., : self.obs_dim]
+
+    @property
+    def actions(self) -> torch.Tensor:
+        return self.features[..., self.obs_dim : self.obs_dim + self.act_dim]
+
+    @property
+    def next_states(self) -> torch.Tensor:
+        return self.states + self.features[..., self.obs_dim + self.act_dim :]
 
     def context(self) -> torch.Tensor:
         """(s, a, s' - s): the env encoder's and the joint encoder's input."""
-        return torch.cat([self.states, self.actions, self.next_states - self.states], dim=-1)
+        return self.features
 
     def behaviour(self) -> torch.Tensor:
         """(s, a): the policy encoder's input."""
-        return torch.cat([self.states, self.actions], dim=-1)
+        return self.features[..., : self.obs_dim + self.act_dim]
 
 
 class TransitionTable:
-    """Every transition (s_t, a_t, s_{t+1}) of a dataset as flat tensors in memory."""
+    """Every transition of a dataset as (s_t, a_t, s_{t+1} - s_t) rows in memory."""
 
     def __init__(self, data: OfflineData) -> None:
-        obs_rows = np.arange(data.actions.shape[0]) + data.step_episode()
+        obs_rows = torch.from_numpy(np.arange(data.actions.shape[0]) + data.step_episode())
         observations = torch.from_numpy(data.observations)
-        self.states = observations[torch.from_numpy(obs_rows)]
-        self.next_states = observations[torch.from_numpy(obs_rows + 1)]
-        self.actions = torch.from_numpy(data.actions)
+        states = observations[obs_rows]
+        delta = observations[obs_rows + 1] - states
+        self.rows = torch.cat([states, torch.from_numpy(data.actions), delta], dim=1)
+        self.obs_dim, self.act_dim = data.obs_dim, data.act_dim
+
+    @property
+    def states(self) -> torch.Tensor:
+        return self.rows[:, : self.obs_dim]
+
+    @property
+    def actions(self) -> torch.Tensor:
+        return self.rows[:, self.obs_dim : self.obs_dim + self.act_dim]
+
+    @property
+    def next_states(self) -> torch.Tensor:
+        return self.states + self.rows[:, self.obs_dim + self.act_dim :]
 
     def gather(self, rows: np.ndarray, mask: np.ndarray) -> Segments:
-        index = torch.from_numpy(rows)
         return Segments(
-            states=self.states[index],
-            actions=self.actions[index],
-            next_states=self.next_states[index],
+            features=self.rows[torch.from_numpy(rows)],
             mask=torch.from_numpy(mask),
+            obs_dim=self.obs_dim,
+            act_dim=self.act_dim,
         )

@@ -34,9 +34,7 @@ class SetEncoder(nn.Module):
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """x (B, K, in_dim), mask (B, K) bool -> (B, out_dim)."""
         h = F.relu(self.embed((x - self.input_mean) / self.input_std))
-        query, key, value = self.qkv(h).chunk(3, dim=-1)
-        attend = None if mask is None else mask[:, None, :]
-        h = self.norm(h + F.scaled_dot_product_attention(query, key, value, attn_mask=attend))
+        h = self.norm(h + self.attend(h, mask))
         if mask is None:
             pooled = h.mean(dim=1)
         else:
@@ -44,6 +42,18 @@ class SetEncoder(nn.Module):
             pooled = (h * weights).sum(dim=1) / weights.sum(dim=1).clamp_min(1.0)
         z = self.out(pooled)
         return F.normalize(z, dim=-1) if self.normalize else z
+
+    def attend(self, h: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        """Single-head scaled dot-product self-attention; padded keys get no weight.
+
+        Written out: scaled_dot_product_attention with a boolean mask spent more time
+        validating the mask than attending on CPU here.
+        """
+        query, key, value = self.qkv(h).chunk(3, dim=-1)
+        scores = query @ key.transpose(1, 2) * (query.shape[-1] ** -0.5)
+        if mask is not None:
+            scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
+        return torch.softmax(scores, dim=-1) @ value
 
     def set_input_stats(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         self.input_mean.copy_(mean)

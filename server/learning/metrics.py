@@ -54,7 +54,7 @@ def club_mi(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         q = GaussianCLUB(train_z_e.shape[1], train_z_pi.shape[1])
-    optimiser = torch.optim.Adam(q.parameters(), lr=lr)
+    optimiser = torch.optim.Adam(q.parameters(), lr=lr, fused=True)
     for _ in range(steps):
         rows = torch.randint(0, x_train.shape[0], (batch,), generator=generator)
         optimiser.zero_grad(set_to_none=True)

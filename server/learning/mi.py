@@ -55,11 +55,30 @@ def club_mle_loss(q: GaussianCLUB, z_e: torch.Tensor, z_pi: torch.Tensor) -> tor
     return (((mu - z_e).pow(2) * torch.exp(-logvar) + logvar).sum(dim=-1)).mean() / 2
 
 
-class GaussianCompleteness(nn.Module):
-    """q_psi2(z_b | z_e, z_pi): a 64-64 ReLU trunk, a mean head and a softplus scale head."""
+def standardise_batch(z: torch.Tensor) -> torch.Tensor:
+    """(z - batch mean) / batch std per dimension, differentiable.
 
-    def __init__(self, env_dim: int, policy_dim: int, joint_dim: int, hidden: Sequence[int]):
+    Applied to z_e and z_pi before Eq. 3 and 4 (config `club_standardize`): q's
+    log-variance is tanh-bounded, so on raw embeddings the encoders can lower the CLUB
+    estimate just by rescaling, without removing any information.
+    """
+    return (z - z.mean(dim=0)) / z.std(dim=0, unbiased=False).clamp_min(1e-6)
+
+
+class GaussianCompleteness(nn.Module):
+    """q_psi2(z_b | z_e, z_pi): a 64-64 ReLU trunk, a mean head and a softplus scale head
+    (plus `min_scale`, which bounds how sharp, and so how steep, the likelihood gets)."""
+
+    def __init__(
+        self,
+        env_dim: int,
+        policy_dim: int,
+        joint_dim: int,
+        hidden: Sequence[int],
+        min_scale: float = 1e-4,
+    ):
         super().__init__()
+        self.min_scale = min_scale
         width = hidden[-1]
         self.trunk = nn.Sequential(mlp(env_dim + policy_dim, hidden[:-1], width), nn.ReLU())
         self.mean = nn.Linear(width, joint_dim)
@@ -67,7 +86,7 @@ class GaussianCompleteness(nn.Module):
 
     def forward(self, z_e: torch.Tensor, z_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.trunk(torch.cat([z_e, z_pi], dim=-1))
-        return self.mean(h), F.softplus(self.scale(h)) + 1e-4
+        return self.mean(h), F.softplus(self.scale(h)) + self.min_scale
 
 
 def completeness_loss(

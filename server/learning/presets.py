@@ -48,6 +48,9 @@ class TrainConfig:
     beta: float = 1.0
     momentum_tau: float = 0.01
     club_q_steps: int = 1
+    club_standardize: bool = True  # Eq. 3, 4 on batch-standardised embeddings (ours)
+    joint_standardize: bool = True  # z_b standardised with fixed post-pretraining stats
+    completeness_min_scale: float = 1e-4
     # value stage
     value_steps: int = 3000
     value_batch: int = 128
@@ -113,6 +116,10 @@ def _validate(config: TrainConfig) -> None:
         raise ValueError(f"train config: {'; '.join(failed)}")
 
 
+# Picked on the synthetic dataset (docs/learner.md, "MI weights"): with standardised CLUB
+# inputs, alpha 1000 / beta 1 let the MI terms swamp L_CC and L_PR at our loss scales.
+_MI_WEIGHTS = {"alpha": 0.3, "beta": 0.01, "club_q_steps": 5}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "joint_pretrain_steps": 10,
@@ -123,7 +130,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "encoder_hidden": 32,
         "value_samples_per_episode": 2,
         "metric_club_steps": 30,
-        "alpha": 1.0,
+        **_MI_WEIGHTS,
         "progress_every": 5,
     },
     "bench": {
@@ -131,7 +138,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "representation_steps": 1000,
         "value_steps": 1000,
         "batch_pairs": 64,
-        "alpha": 1.0,
+        **_MI_WEIGHTS,
         "progress_every": 25,
     },
     "paper": {},

@@ -37,6 +37,7 @@ from server.learning.mi import (
     club_mle_loss,
     club_upper_bound,
     completeness_loss,
+    standardise_batch,
     total_representation_loss,
 )
 from server.learning.model import ModelSpec, TrainedModel, build_inference_modules
@@ -135,7 +136,11 @@ def build_training_modules(
         modules.joint_key_encoder = momentum_copy(modules.joint_encoder)
         modules.joint_critic = BilinearCritic(config.joint_dim)
         modules.completeness = GaussianCompleteness(
-            config.env_dim, config.policy_dim, config.joint_dim, config.completeness_hidden
+            config.env_dim,
+            config.policy_dim,
+            config.joint_dim,
+            config.completeness_hidden,
+            config.completeness_min_scale,
         )
     return modules
 
@@ -203,7 +208,7 @@ class JointPretrainer:
     def __init__(self, modules: TrainingModules, config: TrainConfig):
         self.modules, self.config = modules, config
         params = [*modules.joint_encoder.parameters(), *modules.joint_critic.parameters()]
-        self.optimiser = torch.optim.Adam(params, lr=config.lr_joint)
+        self.optimiser = torch.optim.Adam(params, lr=config.lr_joint, fused=True)
 
     def step(self, batch: tuple[torch.Tensor, Segments, Segments]) -> dict[str, float]:
         pairs, anchor, positive = batch
@@ -240,12 +245,18 @@ class RepresentationTrainer:
             groups.append(
                 {"params": list(m.completeness.parameters()), "lr": config.lr_completeness}
             )
-        self.optimiser = torch.optim.Adam(groups)
+        self.optimiser = torch.optim.Adam(groups, fused=True)
         self.club_optimiser = (
-            torch.optim.Adam(m.club.parameters(), lr=config.lr_club) if m.club else None
+            torch.optim.Adam(m.club.parameters(), lr=config.lr_club, fused=True) if m.club else None
         )
+        self.joint_mean, self.joint_std = torch.zeros(()), torch.ones(())
         if m.joint_encoder is not None:
             m.joint_encoder.requires_grad_(False)
+
+    def set_joint_stats(self, z_b: torch.Tensor) -> None:
+        """Fixed standardisation of the frozen phi_b's outputs (config joint_standardize)."""
+        self.joint_mean = z_b.mean(dim=0)
+        self.joint_std = z_b.std(dim=0).clamp_min(1e-6)
 
     def env_loss(self, z_e: torch.Tensor, batch: RepresentationBatch) -> torch.Tensor:
         m, positive = self.modules, batch.positive
@@ -284,11 +295,17 @@ class RepresentationTrainer:
         logged: dict[str, float] = {}
         decoupling = completeness = None
         if m.club is not None:
-            logged["club_mle"] = self.fit_club(z_e, z_pi)
-            decoupling = club_upper_bound(m.club, z_e, z_pi)
+            x, y = (
+                (standardise_batch(z_e), standardise_batch(z_pi))
+                if config.club_standardize
+                else (z_e, z_pi)
+            )
+            logged["club_mle"] = self.fit_club(x, y)
+            decoupling = club_upper_bound(m.club, x, y)
         if m.completeness is not None:
             with torch.no_grad():
                 z_b = m.joint_encoder(batch.joint.context(), batch.joint.mask)
+                z_b = (z_b - self.joint_mean) / self.joint_std
             completeness = completeness_loss(m.completeness, z_e, z_pi, z_b)
         total = total_representation_loss(
             env, recovery, decoupling, completeness, config.alpha, config.beta
@@ -324,7 +341,7 @@ class ValueTrainer:
     def __init__(self, value: nn.Module, config: TrainConfig, bank: EmbeddingBank, targets):
         self.value, self.bank, self.targets = value, bank, targets
         self.batch = config.value_batch
-        self.optimiser = torch.optim.Adam(value.parameters(), lr=config.lr_value)
+        self.optimiser = torch.optim.Adam(value.parameters(), lr=config.lr_value, fused=True)
 
     def step(self, rows: torch.Tensor) -> dict[str, float]:
         b = self.bank
@@ -421,7 +438,7 @@ def class_means(embeddings: torch.Tensor, labels: torch.Tensor, classes: int) ->
 # ----------------------------------------------------------------------------- driver
 
 
-class _Reporter:
+class Reporter:
     """Progress callbacks and cancellation checks, with an overall fraction."""
 
     def __init__(self, totals: dict[str, int], every: int, progress, should_stop):
@@ -485,63 +502,138 @@ def train(
         torch.set_num_threads(threads)
 
 
-def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
-    started = time.perf_counter()
+@dataclass
+class TrainingSetup:
+    """Everything the stages share: the split, the data in memory, the modules."""
+
+    data: OfflineData
+    algorithm: AlgorithmSpec
+    config: TrainConfig
+    seed: int
+    train_episodes: np.ndarray
+    heldout_episodes: np.ndarray
+    table: TransitionTable
+    sampler: SegmentSampler
+    model_spec: ModelSpec
+    modules: TrainingModules
+
+    def stage_totals(self) -> dict[str, int]:
+        return {
+            "joint_pretraining": self.config.joint_pretrain_steps if self.algorithm.max_mi else 0,
+            "representation": self.config.representation_steps,
+            "value": self.config.value_steps,
+        }
+
+
+def prepare_training(
+    data: OfflineData, algorithm: AlgorithmSpec, config: TrainConfig, seed: int
+) -> TrainingSetup:
+    """Split, load the transitions, measure normalisers, build the modules (seeded by the
+    caller's torch seed)."""
     train_episodes, heldout_episodes = heldout_split(data, config.heldout_fraction, seed)
     table = TransitionTable(data)
     sampler = SegmentSampler(data, train_episodes, config.segment_length, seed)
     rows = torch.from_numpy(np.flatnonzero(np.isin(data.step_episode(), train_episodes)))
     stats = FeatureStats.measure(table, rows)
     low, high = _action_bounds(config, stats)
-    model_spec = ModelSpec.build(spec, config, data.obs_dim, data.act_dim, low, high)
-    modules = build_training_modules(spec, config, model_spec, stats)
-    totals = {
-        "joint_pretraining": config.joint_pretrain_steps if spec.max_mi else 0,
-        "representation": config.representation_steps,
-        "value": config.value_steps,
-    }
-    reporter = _Reporter(totals, config.progress_every, progress, should_stop)
-    timings: dict[str, float] = {}
+    model_spec = ModelSpec.build(algorithm, config, data.obs_dim, data.act_dim, low, high)
+    return TrainingSetup(
+        data=data,
+        algorithm=algorithm,
+        config=config,
+        seed=seed,
+        train_episodes=train_episodes,
+        heldout_episodes=heldout_episodes,
+        table=table,
+        sampler=sampler,
+        model_spec=model_spec,
+        modules=build_training_modules(algorithm, config, model_spec, stats),
+    )
+
+
+def run_joint_pretraining(setup: TrainingSetup, reporter: Reporter) -> dict[str, float]:
+    config, losses = setup.config, {}
+    pretrainer = JointPretrainer(setup.modules, config)
+    for step in range(1, setup.stage_totals()["joint_pretraining"] + 1):
+        losses = pretrainer.step(sample_joint_batch(setup.sampler, setup.table, config.batch_pairs))
+        reporter.tick("joint_pretraining", step, losses)
+    return losses
+
+
+def representation_trainer(setup: TrainingSetup) -> RepresentationTrainer:
+    trainer = RepresentationTrainer(setup.modules, setup.algorithm, setup.config)
+    if setup.algorithm.max_mi and setup.config.joint_standardize:
+        episodes = setup.train_episodes
+        sample = episodes[setup.sampler.rng.integers(0, episodes.size, 1024)]
+        z_b = embed_episodes(
+            setup.modules.joint_encoder, setup.sampler, setup.table, sample, "context"
+        )
+        trainer.set_joint_stats(z_b)
+    return trainer
+
+
+def run_representation(setup: TrainingSetup, reporter: Reporter) -> dict[str, float]:
+    config, losses = setup.config, {}
+    trainer = representation_trainer(setup)
+    for step in range(1, config.representation_steps + 1):
+        batch = sample_representation_batch(
+            setup.sampler, setup.table, config.batch_pairs, setup.algorithm.max_mi
+        )
+        losses = trainer.step(batch)
+        reporter.tick("representation", step, losses)
+    return losses
+
+
+def value_trainer(setup: TrainingSetup) -> tuple[ValueTrainer, EmbeddingBank, ReturnNormaliser]:
+    """Freeze the encoders, embed the training data, set up Eq. 7 on it."""
+    modules = setup.modules
+    for module in (modules.env_encoder, modules.policy_encoder):
+        module.eval()
+    bank = build_value_bank(
+        modules, setup.sampler, setup.table, setup.data, setup.train_episodes, setup.config
+    )
+    normaliser = _normaliser(setup.config, bank.returns)
+    trainer = ValueTrainer(modules.value, setup.config, bank, normaliser.normalise(bank.returns))
+    return trainer, bank, normaliser
+
+
+def run_value(setup: TrainingSetup, trainer: ValueTrainer, reporter: Reporter) -> dict[str, float]:
+    config, losses = setup.config, {}
+    generator = torch.Generator().manual_seed(setup.seed)
+    rows = trainer.bank.returns.shape[0]
+    for step in range(1, config.value_steps + 1):
+        batch = torch.randint(0, rows, (config.value_batch,), generator=generator)
+        losses = trainer.step(batch)
+        reporter.tick("value", step, losses)
+    return losses
+
+
+def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
+    started = time.perf_counter()
+    setup = prepare_training(data, spec, config, seed)
+    reporter = Reporter(setup.stage_totals(), config.progress_every, progress, should_stop)
+    timings: dict[str, float] = {"setup": time.perf_counter() - started}
     last: dict[str, dict[str, float]] = {}
 
     mark = time.perf_counter()
     if spec.max_mi:
-        pretrainer = JointPretrainer(modules, config)
-        for step in range(1, totals["joint_pretraining"] + 1):
-            losses = pretrainer.step(sample_joint_batch(sampler, table, config.batch_pairs))
-            reporter.tick("joint_pretraining", step, losses)
-            last["joint_pretraining"] = losses
+        last["joint_pretraining"] = run_joint_pretraining(setup, reporter)
     timings["joint_pretraining"] = time.perf_counter() - mark
 
     mark = time.perf_counter()
-    trainer = RepresentationTrainer(modules, spec, config)
-    for step in range(1, config.representation_steps + 1):
-        batch = sample_representation_batch(sampler, table, config.batch_pairs, spec.max_mi)
-        losses = trainer.step(batch)
-        reporter.tick("representation", step, losses)
-        last["representation"] = losses
+    last["representation"] = run_representation(setup, reporter)
     timings["representation"] = time.perf_counter() - mark
 
     mark = time.perf_counter()
-    for module in (modules.env_encoder, modules.policy_encoder):
-        module.eval()
-    bank = build_value_bank(modules, sampler, table, data, train_episodes, config)
-    normaliser = _normaliser(config, bank.returns)
-    value_trainer = ValueTrainer(modules.value, config, bank, normaliser.normalise(bank.returns))
-    generator = torch.Generator().manual_seed(seed)
-    for step in range(1, config.value_steps + 1):
-        batch_rows = torch.randint(
-            0, bank.returns.shape[0], (config.value_batch,), generator=generator
-        )
-        losses = value_trainer.step(batch_rows)
-        reporter.tick("value", step, losses)
-        last["value"] = losses
+    trainer, bank, normaliser = value_trainer(setup)
+    last["value"] = run_value(setup, trainer, reporter)
     timings["value"] = time.perf_counter() - mark
 
+    modules = setup.modules
     model = TrainedModel(
         algorithm=spec.name,
         config=config,
-        spec=model_spec,
+        spec=setup.model_spec,
         env_encoder=modules.env_encoder,
         policy_encoder=modules.policy_encoder,
         policy_decoder=modules.policy_decoder,
@@ -554,15 +646,17 @@ def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
     ).eval()
 
     mark = time.perf_counter()
-    model.metrics = evaluate(model, bank, sampler, table, data, heldout_episodes, seed)
+    model.metrics = evaluate(
+        model, bank, setup.sampler, setup.table, data, setup.heldout_episodes, seed
+    )
     timings["metrics"] = time.perf_counter() - mark
     timings["total"] = time.perf_counter() - started
     model.info = {
         "seed": seed,
-        "train_episodes": int(train_episodes.size),
-        "heldout_episodes": int(heldout_episodes.size),
+        "train_episodes": int(setup.train_episodes.size),
+        "heldout_episodes": int(setup.heldout_episodes.size),
         "unusable_episodes": int(data.num_episodes - data.usable_episodes().size),
-        "pairs": sampler.num_pairs,
+        "pairs": setup.sampler.num_pairs,
         "final_losses": last,
         "timings_s": timings,
     }

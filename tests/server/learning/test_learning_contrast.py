@@ -48,8 +48,8 @@ def test_same_group_keys_are_not_negatives():
     variants = torch.tensor([0, 0, 1, 2])
     loss = context_contrast_loss(anchors, keys, critic, variants)
     expected = (2 * math.log(3) + 2 * math.log(4)) / 4  # rows 0, 1: 3 candidates; 2, 3: 4
-    assert float(loss) == pytest.approx(expected, abs=1e-6)
-    assert float(joint_contrast_loss(anchors, keys, critic, variants)) == pytest.approx(expected)
+    assert loss.item() == pytest.approx(expected, abs=1e-6)
+    assert joint_contrast_loss(anchors, keys, critic, variants).item() == pytest.approx(expected)
 
 
 def test_contrast_gradients_reach_anchor_and_critic():

@@ -74,8 +74,8 @@ def test_segments_stay_in_one_episode_and_mask_padding(tiny_data):
     assert np.all(step_episode[rows] == episodes[:, None])
     # Within a segment, s' of step j is s of step j + 1 (valid steps only).
     valid_pairs = mask[:, 1:]
-    np.testing.assert_array_equal(
-        segments.next_states[:, :-1][valid_pairs], segments.states[:, 1:][valid_pairs]
+    np.testing.assert_allclose(
+        segments.next_states[:, :-1][valid_pairs], segments.states[:, 1:][valid_pairs], atol=1e-5
     )
 
 

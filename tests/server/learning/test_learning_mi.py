@@ -55,7 +55,7 @@ def test_club_matches_the_pairwise_definition():
     mu, logvar = q(y)
     log_q = -((mu[:, None, :] - x[None, :, :]) ** 2 / (2 * logvar.exp()[:, None, :])).sum(-1)
     literal = (log_q.diagonal() - log_q.mean(dim=1)).mean()
-    assert float(club_upper_bound(q, x, y)) == pytest.approx(float(literal), abs=1e-5)
+    assert club_upper_bound(q, x, y).item() == pytest.approx(literal.item(), abs=1e-5)
 
 
 def test_completeness_loss_is_the_gaussian_nll_and_trains():
