@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import typer
 
-from client.commands import collect, domains
+from client.commands import collect, domains, train
 
 app = typer.Typer(help="pandr client: drive the environments, talk to a pandr server over HTTP.",
                   no_args_is_help=True, add_completion=False)
-
 
 
 @app.callback()
@@ -18,6 +17,7 @@ def main() -> None:
 
 app.command("domains")(domains.domains)
 app.command("collect")(collect.collect)
+app.command("train")(train.train)
 # Further commands (collect, train, run, bench) register here, one line each.
 
 

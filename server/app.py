@@ -5,11 +5,14 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+import torch
 from fastapi import APIRouter, FastAPI
 
-from server.api import datasets, domains, episodes, health, policies
+from server.api import adaptation, datasets, domains, episodes, health, jobs, models, policies
 from server.api.errors import install_error_handlers
 from server.db import make_engine, make_sessionmaker
+from server.inference import ModelCache
+from server.jobs import JobRunner, mark_unfinished_interrupted
 from server.middleware import BodySizeLimit
 from server.migrations import script_directory
 from server.settings import Settings
@@ -21,6 +24,9 @@ ROUTERS: list[APIRouter] = [
     datasets.router,
     episodes.router,
     policies.router,
+    jobs.router,
+    models.router,
+    adaptation.router,
 ]
 
 
@@ -31,16 +37,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings.ensure_dirs()
     engine = make_engine(settings.resolved_database_url)
 
+    sessions = make_sessionmaker(engine)
+    runner = JobRunner(settings, sessions, max_jobs=settings.max_jobs)
+
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        torch.set_num_threads(1)
+        if settings.run_jobs:
+            mark_unfinished_interrupted(sessions)
+            runner.start()
         yield
+        runner.stop()
         engine.dispose()
 
     app = FastAPI(title="pandr", version="0.1.0", lifespan=lifespan,
                   description="PAnDR as a service: offline experience store and training.")
     app.state.settings = settings
     app.state.engine = engine
-    app.state.sessionmaker = make_sessionmaker(engine)
+    app.state.sessionmaker = sessions
+    app.state.job_runner = runner
+    app.state.model_cache = ModelCache(settings.checkpoints_dir, settings.model_cache_size)
     app.state.scripts = script_directory()
     for router in ROUTERS:
         app.include_router(router)

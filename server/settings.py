@@ -19,6 +19,12 @@ class Settings(BaseSettings):
     """An SQLAlchemy URL overriding `<data_dir>/pandr.sqlite3`."""
     max_body_bytes: int = 64 * MIB
     """Requests with a larger body are refused with 413."""
+    max_jobs: int = 1
+    """Training jobs run at the same time (each in its own worker process)."""
+    run_jobs: bool = True
+    """Start the job runner; off only for processes that serve reads (tests, tools)."""
+    model_cache_size: int = 8
+    """Trained models kept loaded for /infer-context and /adapt."""
     token: str | None = None
     """Reserved for bearer-token authentication; the store routes do not check it yet."""
 

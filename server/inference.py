@@ -1,0 +1,183 @@
+"""The adaptation service: probe context -> z_e, z_e -> adapted z_pi, decoders for clients.
+
+It bridges the store (model rows, checkpoint files, adaptation rows) and learning's
+inference functions. Loaded models stay in a small LRU cache; the server never touches
+an environment.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+import safetensors.torch
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.checkpoints import read_verified
+from server.db import begin_write
+from server.learning import inference
+from server.learning.checkpoint import decoder_to_safetensors, model_from_safetensors
+from server.learning.model import TrainedModel
+from server.store.errors import Invalid, NotFound
+from server.store.models import utc_now
+from server.store.training import Adaptation, Model
+from server.store.training_queries import find_model
+from shared.training_schemas import (
+    AdaptationOut,
+    AdaptIn,
+    AdaptOut,
+    Candidate,
+    Context,
+    InferContextIn,
+    InferContextOut,
+    NearestVariant,
+    OutcomeIn,
+)
+
+NEAREST = 5
+DECODER_CONFIG_KEY = "pandr_decoder_config"
+
+
+class ModelCache:
+    """Loaded models by id, least recently used evicted first; safe across threads."""
+
+    def __init__(self, checkpoints_dir: Path, capacity: int = 8) -> None:
+        self.checkpoints_dir = checkpoints_dir
+        self.capacity = capacity
+        self._models: OrderedDict[int, TrainedModel] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, row: Model) -> TrainedModel:
+        with self._lock:
+            if row.id in self._models:
+                self._models.move_to_end(row.id)
+                return self._models[row.id]
+        blob = read_verified(self.checkpoints_dir, row.weights_file, row.weights_sha256)
+        model = model_from_safetensors(blob, row.config)
+        with self._lock:
+            self._models[row.id] = model
+            while len(self._models) > self.capacity:
+                self._models.popitem(last=False)
+        return model
+
+
+def _model_for(session: Session, cache: ModelCache, model_id: int,
+               domain: str | None) -> tuple[Model, TrainedModel]:
+    row = find_model(session, model_id)
+    if domain is not None and domain != row.domain:
+        raise Invalid(f"model: model {model_id} belongs to domain {row.domain!r}, "
+                      f"not {domain!r}")
+    return row, cache.get(row)
+
+
+def _matrix(rows: list[list[float]], field: str, columns: int) -> np.ndarray:
+    widths = {len(r) for r in rows}
+    if widths != {columns}:
+        bad = next(i for i, r in enumerate(rows) if len(r) != columns)
+        raise Invalid(f"{field}[{bad}]: expected {columns} numbers, got {len(rows[bad])}")
+    return np.asarray(rows, dtype=np.float32)
+
+
+def _context_arrays(model: TrainedModel, context: Context, field: str) -> tuple[np.ndarray, ...]:
+    spec = model.spec
+    steps = len(context.actions)
+    for name in ("observations", "rewards", "next_observations"):
+        if len(getattr(context, name)) != steps:
+            raise Invalid(f"{field}.{name}: has {len(getattr(context, name))} rows but "
+                          f"actions has {steps}; every field needs one row per transition")
+    return (_matrix(context.observations, f"{field}.observations", spec.obs_dim),
+            _matrix(context.actions, f"{field}.actions", spec.act_dim),
+            _matrix(context.next_observations, f"{field}.next_observations", spec.obs_dim))
+
+
+def _embed_context(model: TrainedModel, context: Context, field: str) -> np.ndarray:
+    obs, act, next_obs = _context_arrays(model, context, field)
+    return inference.encode_context(model, obs, act, next_obs)
+
+
+def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
+    centroids = model.env_centroids.numpy()
+    distances = np.linalg.norm(centroids - z_e[None, :], axis=1)
+    order = np.argsort(distances)[:NEAREST]
+    return [NearestVariant(variant=model.variant_ids[i], distance=float(distances[i]))
+            for i in order]
+
+
+def infer_context(session: Session, cache: ModelCache, request: InferContextIn) -> InferContextOut:
+    row, model = _model_for(session, cache, request.model, request.domain)
+    z_e = _embed_context(model, request.context, "context")
+    return InferContextOut(model=row.id, z_e=z_e.tolist(), nearest=_nearest(model, z_e))
+
+
+def adapt(session: Session, cache: ModelCache, request: AdaptIn) -> AdaptOut:
+    row, model = _model_for(session, cache, request.model, request.domain)
+    z_e = _resolve_z_e(model, request)
+    states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
+    result = inference.adapt(model, z_e, states, steps=request.steps, lr=request.lr,
+                             starts=request.starts, init=request.init,
+                             record_every=request.record_every, seed=request.seed)
+    candidates = [Candidate(step=c["step"], z_pi=c["z_pi"],
+                            predicted_value=c["predicted_value"]) for c in result["candidates"]]
+    begin_write(session)
+    adaptation = Adaptation(
+        model_id=row.id, request=request.model_dump(exclude={"context", "initial_states"}),
+        z_e=z_e.tolist(), z_pi=result["z_pi"], predicted_value=result["predicted_value"],
+        candidates=[c.model_dump() for c in candidates], created=utc_now())
+    session.add(adaptation)
+    session.commit()
+    return AdaptOut(adaptation=adaptation.id, model=row.id, method=result["method"],
+                    z_e=z_e.tolist(), z_pi=result["z_pi"],
+                    predicted_value=result["predicted_value"], step=result["step"],
+                    candidates=candidates)
+
+
+def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:
+    if (request.z_e is None) == (request.context is None):
+        raise Invalid("z_e: give exactly one of z_e and context")
+    if request.context is not None:
+        return _embed_context(model, request.context, "context")
+    if len(request.z_e) != model.spec.env_dim:
+        raise Invalid(f"z_e: expected {model.spec.env_dim} numbers, got {len(request.z_e)}")
+    return np.asarray(request.z_e, dtype=np.float32)
+
+
+def decoder_file(session: Session, cache: ModelCache, model_id: int) -> bytes:
+    """The policy decoder as safetensors, its JSON config in the header metadata."""
+    _, model = _model_for(session, cache, model_id, None)
+    blob, config = decoder_to_safetensors(model)
+    tensors = safetensors.torch.load(blob)
+    return safetensors.torch.save(tensors, metadata={DECODER_CONFIG_KEY: json.dumps(config)})
+
+
+def record_outcome(session: Session, adaptation_id: int, outcome: OutcomeIn) -> AdaptationOut:
+    begin_write(session)
+    adaptation = session.get(Adaptation, adaptation_id)
+    if adaptation is None:
+        raise NotFound(f"adaptation: no adaptation with id {adaptation_id}")
+    adaptation.returns = list(outcome.returns)
+    adaptation.selection = outcome.selection
+    adaptation.outcome_recorded = utc_now()
+    session.commit()
+    return adaptation_out(adaptation)
+
+
+def list_adaptations(session: Session, model_id: int | None) -> list[AdaptationOut]:
+    query = select(Adaptation).order_by(Adaptation.id)
+    if model_id is not None:
+        query = query.where(Adaptation.model_id == model_id)
+    return [adaptation_out(a) for a in session.scalars(query)]
+
+
+def adaptation_out(adaptation: Adaptation) -> AdaptationOut:
+    returns = adaptation.returns
+    return AdaptationOut(
+        id=adaptation.id, model=adaptation.model_id, z_e=adaptation.z_e, z_pi=adaptation.z_pi,
+        predicted_value=adaptation.predicted_value,
+        candidates=[Candidate(**c) for c in adaptation.candidates], returns=returns,
+        selection=adaptation.selection,
+        return_mean=float(np.mean(returns)) if returns else None,
+        created=adaptation.created, outcome_recorded=adaptation.outcome_recorded)

@@ -1,0 +1,120 @@
+"""Store queries of training: submitting, reading and cancelling jobs; listing models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.db import begin_write
+from server.store.errors import Conflict, Invalid, NotFound
+from server.store.models import Dataset, Episode, utc_now
+from server.store.queries import find_dataset
+from server.store.training import UNFINISHED_STATES, Job, Model
+from shared.training_schemas import JobIn, JobOut, ModelOut
+
+
+def submit_job(session: Session, request: JobIn) -> JobOut:
+    # learning is imported here so that the store's import stays light for the routes
+    from server.learning.algorithms import get_algorithm
+    from server.learning.presets import make_config
+
+    dataset = find_dataset(session, request.dataset)
+    try:
+        get_algorithm(request.algorithm)
+    except ValueError as error:
+        raise Invalid(str(error)) from None
+    try:
+        make_config(request.preset, request.config)
+    except ValueError as error:
+        field = "preset" if "preset" in str(error) else "config"
+        raise Invalid(f"{field}: {error}") from None
+    if _episode_count(session, dataset.id) == 0:
+        raise Invalid(f"dataset: dataset {dataset.name!r} holds no episodes to train on")
+    begin_write(session)
+    job = Job(dataset_id=dataset.id, algorithm=request.algorithm, seed=request.seed,
+              preset=request.preset, config=request.config, state="queued", progress={},
+              losses={}, created=utc_now())
+    session.add(job)
+    session.commit()
+    return job_out(job, dataset.name)
+
+
+def _episode_count(session: Session, dataset_id: int) -> int:
+    return session.scalar(select(func.count(Episode.id)).where(Episode.dataset_id == dataset_id))
+
+
+def get_job(session: Session, job_id: int) -> JobOut:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFound(f"job: no job with id {job_id}")
+    return job_out(job, session.get(Dataset, job.dataset_id).name)
+
+
+def list_jobs(session: Session, state: str | None = None) -> list[JobOut]:
+    query = select(Job, Dataset.name).join(Dataset, Dataset.id == Job.dataset_id).order_by(Job.id)
+    if state is not None:
+        query = query.where(Job.state == state)
+    return [job_out(job, name) for job, name in session.execute(query)]
+
+
+def cancel_job(session: Session, job_id: int) -> JobOut:
+    """A queued job is cancelled at once; a running one is asked to stop (its worker obeys)."""
+    begin_write(session)
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFound(f"job: no job with id {job_id}")
+    if job.state not in UNFINISHED_STATES:
+        raise Conflict(f"job: job {job_id} already finished ({job.state})")
+    job.cancel_requested = True
+    if job.state == "queued":
+        job.state = "cancelled"
+        job.finished = utc_now()
+    session.commit()
+    return job_out(job, session.get(Dataset, job.dataset_id).name)
+
+
+def job_out(job: Job, dataset_name: str) -> JobOut:
+    return JobOut(id=job.id, state=job.state, dataset=dataset_name, algorithm=job.algorithm,
+                  seed=job.seed, preset=job.preset, config=job.config,
+                  progress=job.progress or {}, losses=job.losses or {}, model=job.model_id,
+                  error=job.error, created=job.created, started=job.started,
+                  finished=job.finished)
+
+
+def find_model(session: Session, model_id: int) -> Model:
+    model = session.get(Model, model_id)
+    if model is None:
+        raise NotFound(f"model: no model with id {model_id}")
+    return model
+
+
+def get_model(session: Session, model_id: int) -> ModelOut:
+    model = find_model(session, model_id)
+    return model_out(model, session.get(Dataset, model.dataset_id).name)
+
+
+def list_models(session: Session, domain: str | None = None, dataset: str | None = None,
+                algorithm: str | None = None) -> list[ModelOut]:
+    query = (select(Model, Dataset.name).join(Dataset, Dataset.id == Model.dataset_id)
+             .order_by(Model.id))
+    if domain is not None:
+        query = query.where(Model.domain == domain)
+    if dataset is not None:
+        query = query.where(Dataset.name == dataset)
+    if algorithm is not None:
+        query = query.where(Model.algorithm == algorithm)
+    return [model_out(model, name) for model, name in session.execute(query)]
+
+
+def model_weights_path(session: Session, model_id: int, checkpoints_dir: Path) -> tuple[Path, str]:
+    model = find_model(session, model_id)
+    return checkpoints_dir / model.weights_file, model.weights_sha256
+
+
+def model_out(model: Model, dataset_name: str) -> ModelOut:
+    return ModelOut(id=model.id, domain=model.domain, dataset=dataset_name,
+                    algorithm=model.algorithm, seed=model.seed, job=model.job_id,
+                    config=model.config, metrics=model.metrics,
+                    weights_sha256=model.weights_sha256, created=model.created)

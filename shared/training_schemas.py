@@ -1,0 +1,142 @@
+"""Request and response bodies of the training API (jobs, models), shared by both sides."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from shared.schemas import DATASET_NAME_PATTERN
+
+JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
+
+
+class JobIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    dataset: str = Field(pattern=DATASET_NAME_PATTERN)
+    algorithm: str = Field(description="pandr, pdvf, pdvf-cer, pdvf-naga, pandr-no-mi, "
+                           "pandr-qa, pandr-no-min-mi or pandr-no-max-mi")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    preset: str = Field(default="bench", description="smoke, bench or paper")
+    config: dict[str, Any] = Field(default_factory=dict,
+                                   description="overrides of the preset's training config")
+
+
+class JobOut(BaseModel):
+    id: int
+    state: JobState
+    dataset: str
+    algorithm: str
+    seed: int
+    preset: str
+    config: dict[str, Any]
+    progress: dict[str, Any]
+    losses: dict[str, Any]
+    model: int | None
+    error: str | None
+    created: datetime
+    started: datetime | None
+    finished: datetime | None
+
+
+class ModelOut(BaseModel):
+    id: int
+    domain: str
+    dataset: str
+    algorithm: str
+    seed: int
+    job: int | None
+    config: dict[str, Any]
+    metrics: dict[str, Any]
+    weights_sha256: str
+    created: datetime
+
+
+# Adaptation: probe context -> z_e; z_e -> adapted z_pi
+
+MAX_CONTEXT_STEPS = 1000
+MAX_INITIAL_STATES = 64
+MAX_ADAPT_STEPS = 1000
+MAX_ADAPT_STARTS = 256
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Context(_Strict):
+    """K transitions of a probe: s_t, a_t, r_t, s_{t+1} (1 <= K <= MAX_CONTEXT_STEPS)."""
+
+    observations: list[list[float]] = Field(min_length=1, max_length=MAX_CONTEXT_STEPS)
+    actions: list[list[float]] = Field(min_length=1, max_length=MAX_CONTEXT_STEPS)
+    rewards: list[float] = Field(min_length=1, max_length=MAX_CONTEXT_STEPS)
+    next_observations: list[list[float]] = Field(min_length=1, max_length=MAX_CONTEXT_STEPS)
+
+
+class InferContextIn(_Strict):
+    model: int
+    domain: str | None = Field(default=None, description="if given, must be the model's domain")
+    context: Context
+
+
+class NearestVariant(BaseModel):
+    variant: int
+    distance: float
+
+
+class InferContextOut(BaseModel):
+    model: int
+    z_e: list[float]
+    nearest: list[NearestVariant]
+
+
+class AdaptIn(_Strict):
+    model: int
+    domain: str | None = Field(default=None, description="if given, must be the model's domain")
+    z_e: list[float] | None = Field(default=None, description="the env embedding, or give context")
+    context: Context | None = None
+    initial_states: list[list[float]] = Field(min_length=1, max_length=MAX_INITIAL_STATES)
+    steps: int = Field(default=100, ge=0, le=MAX_ADAPT_STEPS)
+    lr: float | None = Field(default=None, gt=0, le=1e4)
+    starts: int | None = Field(default=None, ge=1, le=MAX_ADAPT_STARTS)
+    init: Literal["random", "policies"] = "random"
+    record_every: int | None = Field(default=None, ge=1, le=MAX_ADAPT_STEPS)
+    seed: int = Field(default=0, ge=0, le=2**31 - 1)
+
+
+class Candidate(BaseModel):
+    step: int
+    z_pi: list[float]
+    predicted_value: float
+
+
+class AdaptOut(BaseModel):
+    adaptation: int
+    model: int
+    method: Literal["gradient_ascent", "closed_form"]
+    z_e: list[float]
+    z_pi: list[float]
+    predicted_value: float
+    step: int
+    candidates: list[Candidate]
+
+
+class OutcomeIn(_Strict):
+    returns: list[float] = Field(min_length=1, max_length=10_000)
+    selection: Literal["predicted", "online"] = "predicted"
+
+
+class AdaptationOut(BaseModel):
+    id: int
+    model: int
+    z_e: list[float]
+    z_pi: list[float]
+    predicted_value: float
+    candidates: list[Candidate]
+    returns: list[float] | None
+    selection: str | None
+    return_mean: float | None
+    created: datetime
+    outcome_recorded: datetime | None
