@@ -66,13 +66,13 @@ def test_completeness_loss_is_the_gaussian_nll_and_trains():
     mean, scale = q(z_e, z_pi)
     expected = -torch.distributions.Normal(mean, scale).log_prob(z_b).sum(-1).mean()
     first = completeness_loss(q, z_e, z_pi, z_b)
-    assert float(first) == pytest.approx(float(expected), rel=1e-5)
+    assert first.item() == pytest.approx(expected.item(), rel=1e-5)
     optimiser = torch.optim.Adam(q.parameters(), lr=0.005)
     for _ in range(200):
         optimiser.zero_grad()
         completeness_loss(q, z_e, z_pi, z_b).backward()
         optimiser.step()
-    assert float(completeness_loss(q, z_e, z_pi, z_b)) < float(first) - 2.0
+    assert completeness_loss(q, z_e, z_pi, z_b).item() < first.item() - 2.0
 
 
 def test_total_loss_weights_terms():

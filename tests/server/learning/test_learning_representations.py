@@ -30,7 +30,7 @@ def test_policy_recovery_ignores_padded_steps():
     actions = torch.tensor([[[0.5], [0.5], [100.0]]])
     mask = torch.tensor([[True, True, False]])
     # The decoder outputs 0 (midpoint of [-1, 1]); the padded 100 must not count.
-    assert float(policy_recovery_loss(decoder, z, states, actions, mask)) == 0.25
+    assert policy_recovery_loss(decoder, z, states, actions, mask).item() == 0.25
 
 
 def test_decoder_respects_action_bounds():
@@ -51,12 +51,12 @@ def test_dynamics_prediction_learns_a_linear_system():
     z = torch.zeros(8, 4)
     mask = torch.ones(8, 16, dtype=torch.bool)
     optimiser = torch.optim.Adam(decoder.parameters(), lr=0.01)
-    first = float(dynamics_prediction_loss(decoder, z, states, actions, next_states, mask))
+    first = dynamics_prediction_loss(decoder, z, states, actions, next_states, mask).item()
     for _ in range(300):
         optimiser.zero_grad()
         dynamics_prediction_loss(decoder, z, states, actions, next_states, mask).backward()
         optimiser.step()
-    last = float(dynamics_prediction_loss(decoder, z, states, actions, next_states, mask))
+    last = dynamics_prediction_loss(decoder, z, states, actions, next_states, mask).item()
     assert last < 0.1 * first
 
 

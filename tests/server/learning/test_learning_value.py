@@ -34,7 +34,7 @@ def test_value_mse_and_normaliser():
         value.net[4].bias.fill_(0.5)
     x = torch.zeros(4, 1)
     targets = torch.tensor([0.5, 1.5, 0.5, -0.5])
-    assert float(value_mse_loss(value, x, x, x, targets)) == pytest.approx(0.5)
+    assert value_mse_loss(value, x, x, x, targets).item() == pytest.approx(0.5)
     normaliser = ReturnNormaliser.fit(torch.tensor([-200.0, 1000.0, 400.0]))
     assert float(normaliser.normalise(torch.tensor(400.0))) == pytest.approx(0.5)
     assert float(normaliser.denormalise(torch.tensor(1.0))) == pytest.approx(1000.0)
