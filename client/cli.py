@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from client.commands import collect, domains, train
+from client.commands import collect, domains, run, train
 
 app = typer.Typer(help="pandr client: drive the environments, talk to a pandr server over HTTP.",
                   no_args_is_help=True, add_completion=False)
@@ -18,6 +18,7 @@ def main() -> None:
 app.command("domains")(domains.domains)
 app.command("collect")(collect.collect)
 app.command("train")(train.train)
+app.command("run")(run.run_command)
 # Further commands (collect, train, run, bench) register here, one line each.
 
 

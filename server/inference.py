@@ -122,6 +122,7 @@ def adapt(session: Session, cache: ModelCache, request: AdaptIn) -> AdaptOut:
                              record_every=request.record_every, seed=request.seed)
     candidates = [Candidate(step=c["step"], z_pi=c["z_pi"],
                             predicted_value=c["predicted_value"]) for c in result["candidates"]]
+    session.commit()  # end the read transaction: a writer must start with BEGIN IMMEDIATE
     begin_write(session)
     adaptation = Adaptation(
         model_id=row.id, request=request.model_dump(exclude={"context", "initial_states"}),

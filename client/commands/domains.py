@@ -11,7 +11,9 @@ from rich.table import Table
 from shared.domains import catalogue_json
 
 
-def domains(as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")) -> None:
+def domains(
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
     """List the domains: dimensions, episode length, train and test variants."""
     catalogue = catalogue_json()
     if as_json:
@@ -23,7 +25,8 @@ def domains(as_json: bool = typer.Option(False, "--json", help="Print JSON inste
         summary.add_column(column)
     for d in catalogue:
         summary.add_row(d["name"], str(d["observation_dim"]), str(d["action_dim"]),
-                        str(d["episode_length"]), _ids(d["train_variants"]), _ids(d["test_variants"]))
+                        str(d["episode_length"]), _ids(d["train_variants"]),
+                        _ids(d["test_variants"]))
     console.print(summary)
     for d in catalogue:
         grid = Table(title=f"{d['name']} variants")
@@ -37,4 +40,6 @@ def domains(as_json: bool = typer.Option(False, "--json", help="Print JSON inste
 
 
 def _ids(ids: list[int]) -> str:
-    return f"{ids[0]}..{ids[-1]}" if ids == list(range(ids[0], ids[-1] + 1)) else ",".join(map(str, ids))
+    if ids == list(range(ids[0], ids[-1] + 1)):
+        return f"{ids[0]}..{ids[-1]}"
+    return ",".join(map(str, ids))

@@ -32,6 +32,7 @@ def submit_job(session: Session, request: JobIn) -> JobOut:
         raise Invalid(f"{field}: {error}") from None
     if _episode_count(session, dataset.id) == 0:
         raise Invalid(f"dataset: dataset {dataset.name!r} holds no episodes to train on")
+    session.commit()  # end the read transaction: a writer must start with BEGIN IMMEDIATE
     begin_write(session)
     job = Job(dataset_id=dataset.id, algorithm=request.algorithm, seed=request.seed,
               preset=request.preset, config=request.config, state="queued", progress={},
