@@ -133,6 +133,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         **_MI_WEIGHTS,
         "progress_every": 5,
     },
+    "quick": {  # the demo's: about a minute on 2 cores
+        "joint_pretrain_steps": 100,
+        "representation_steps": 400,
+        "value_steps": 400,
+        "batch_pairs": 32,
+        "alpha": 1.0,
+        "progress_every": 10,
+    },
     "bench": {
         "joint_pretrain_steps": 300,
         "representation_steps": 1000,
