@@ -3,7 +3,9 @@
 For each algorithm: (1) `train()` as the server runs it, (2) the same networks built the
 same way, stepped the same number of times on one batch sampled up front (no sampling,
 no progress callbacks, no embedding bank, no metrics). Overhead = train / compute - 1;
-the target is <= 30 %.
+the target is <= 30 %. Because this machine is shared and noisy, the table also gives
+the in-run overhead: train wall time against the seconds train() itself spent inside the
+optimisation steps (interleaved with the sampling, so load hits both alike).
 
 Data: a synthetic OfflineData (server.learning.synthetic: linear dynamics per variant,
 linear-tanh policies; sizes below) unless --arrays points at an .npz holding the arrays
@@ -98,11 +100,14 @@ def measure(data: OfflineData, algorithm: str, config, seed: int) -> dict:
     wall = time.perf_counter() - started
     compute = compute_only(data, algorithm, config, seed)
     stages = model.info["timings_s"]
+    in_run = sum(model.info["step_s"].values())
     return {
         "algorithm": algorithm,
         "train_wall_s": wall,
         "train_stages_s": stages,
         "compute_stages_s": compute,
+        "train_step_s": model.info["step_s"],
+        "overhead_in_run": wall / in_run - 1.0,
         "overhead": wall / compute["total"] - 1.0,
         "stage_overhead": {
             stage: stages[stage] / compute[stage] - 1.0
@@ -116,13 +121,17 @@ def measure(data: OfflineData, algorithm: str, config, seed: int) -> dict:
 
 
 def print_table(rows: list[dict]) -> None:
-    header = f"{'algorithm':<16}{'train s':>9}{'compute s':>11}{'overhead':>10}{'repr ms/step':>14}"
+    header = (
+        f"{'algorithm':<16}{'train s':>9}{'steps in run s':>16}{'in-run ovh':>12}"
+        f"{'compute-only s':>16}{'ovh':>8}{'repr ms/step':>14}"
+    )
     print(header)
     print("-" * len(header))
     for row in rows:
         print(
             f"{row['algorithm']:<16}{row['train_wall_s']:>9.2f}"
-            f"{row['compute_stages_s']['total']:>11.2f}{100 * row['overhead']:>9.1f}%"
+            f"{sum(row['train_step_s'].values()):>16.2f}{100 * row['overhead_in_run']:>11.1f}%"
+            f"{row['compute_stages_s']['total']:>16.2f}{100 * row['overhead']:>7.1f}%"
             f"{row['ms_per_representation_step']:>14.2f}"
         )
 

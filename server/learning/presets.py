@@ -49,6 +49,7 @@ class TrainConfig:
     momentum_tau: float = 0.01
     club_q_steps: int = 1
     club_standardize: bool = True  # Eq. 3, 4 on batch-standardised embeddings (ours)
+    club_gradient: str = "both"  # Eq. 3 trains phi_e and phi_pi ("both") or phi_e only ("env")
     joint_standardize: bool = True  # z_b standardised with fixed post-pretraining stats
     completeness_min_scale: float = 1e-4
     # value stage
@@ -104,6 +105,7 @@ def _validate(config: TrainConfig) -> None:
         "gamma must lie in (0, 1]": 0.0 < config.gamma <= 1.0,
         "value_target must be 'initial' or 'sampled'": config.value_target
         in ("initial", "sampled"),
+        "club_gradient must be 'both' or 'env'": config.club_gradient in ("both", "env"),
         "batch_pairs must be >= 2": config.batch_pairs >= 2,
         "step counts must be >= 0": min(
             config.joint_pretrain_steps, config.representation_steps, config.value_steps

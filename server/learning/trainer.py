@@ -301,7 +301,10 @@ class RepresentationTrainer:
                 else (z_e, z_pi)
             )
             logged["club_mle"] = self.fit_club(x, y)
-            decoupling = club_upper_bound(m.club, x, y)
+            # "env": only phi_e sheds what z_e shares with z_pi (ours, off by default).
+            decoupling = club_upper_bound(
+                m.club, x, y.detach() if config.club_gradient == "env" else y
+            )
         if m.completeness is not None:
             with torch.no_grad():
                 z_b = m.joint_encoder(batch.joint.context(), batch.joint.mask)
@@ -450,6 +453,15 @@ class Reporter:
             self.done_before[stage] = running
             running += total
         self.grand_total = max(running, 1)
+        self.step_seconds = dict.fromkeys(totals, 0.0)
+
+    def timed_step(self, stage: str, step_fn, batch) -> dict[str, float]:
+        """Run one optimisation step, adding its time to the stage's pure-step seconds
+        (what benchmarks/train.py compares the stage's wall time against)."""
+        started = time.perf_counter()
+        losses = step_fn(batch)
+        self.step_seconds[stage] += time.perf_counter() - started
+        return losses
 
     def tick(self, stage: str, step: int, losses: dict[str, float]) -> None:
         if self.should_stop is not None and self.should_stop():
@@ -555,7 +567,8 @@ def run_joint_pretraining(setup: TrainingSetup, reporter: Reporter) -> dict[str,
     config, losses = setup.config, {}
     pretrainer = JointPretrainer(setup.modules, config)
     for step in range(1, setup.stage_totals()["joint_pretraining"] + 1):
-        losses = pretrainer.step(sample_joint_batch(setup.sampler, setup.table, config.batch_pairs))
+        batch = sample_joint_batch(setup.sampler, setup.table, config.batch_pairs)
+        losses = reporter.timed_step("joint_pretraining", pretrainer.step, batch)
         reporter.tick("joint_pretraining", step, losses)
     return losses
 
@@ -579,7 +592,7 @@ def run_representation(setup: TrainingSetup, reporter: Reporter) -> dict[str, fl
         batch = sample_representation_batch(
             setup.sampler, setup.table, config.batch_pairs, setup.algorithm.max_mi
         )
-        losses = trainer.step(batch)
+        losses = reporter.timed_step("representation", trainer.step, batch)
         reporter.tick("representation", step, losses)
     return losses
 
@@ -603,7 +616,7 @@ def run_value(setup: TrainingSetup, trainer: ValueTrainer, reporter: Reporter) -
     rows = trainer.bank.returns.shape[0]
     for step in range(1, config.value_steps + 1):
         batch = torch.randint(0, rows, (config.value_batch,), generator=generator)
-        losses = trainer.step(batch)
+        losses = reporter.timed_step("value", trainer.step, batch)
         reporter.tick("value", step, losses)
     return losses
 
@@ -659,6 +672,7 @@ def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
         "pairs": setup.sampler.num_pairs,
         "final_losses": last,
         "timings_s": timings,
+        "step_s": dict(reporter.step_seconds),
     }
     return model
 

@@ -64,3 +64,9 @@ def test_bad_overrides_are_rejected():
         make_config("smoke", {"gamma": 0.0})
     with pytest.raises(ValueError, match="unknown preset"):
         make_config("huge")
+
+
+def test_club_gradient_switch_is_validated():
+    assert make_config("smoke", {"club_gradient": "env"}).club_gradient == "env"
+    with pytest.raises(ValueError, match="club_gradient"):
+        make_config("smoke", {"club_gradient": "policy"})

@@ -101,3 +101,9 @@ def test_unknown_labels_are_left_out(tiny_arrays):
     model = train(OfflineData.from_arrays(arrays), "pdvf", make_config("smoke", SMOKE), seed=0)
     assert model.info["unusable_episodes"] == 3
     assert np.isfinite(model.metrics["env_id_accuracy"])
+
+
+def test_env_only_club_gradient_trains(tiny_data):
+    config = make_config("smoke", {**SMOKE, "club_gradient": "env"})
+    model = train(tiny_data, "pandr-no-max-mi", config, seed=0)
+    assert math.isfinite(model.info["final_losses"]["representation"]["decoupling"])
