@@ -6,10 +6,11 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 import torch
-from fastapi import APIRouter, FastAPI
+from fastapi import APIRouter, Depends, FastAPI
 
 from server.api import adaptation, datasets, domains, episodes, health, jobs, models, policies
 from server.api.errors import install_error_handlers
+from server.auth import authorize, install_openapi_security
 from server.db import make_engine, make_sessionmaker
 from server.inference import ModelCache
 from server.jobs import JobRunner, mark_unfinished_interrupted
@@ -51,7 +52,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine.dispose()
 
     app = FastAPI(title="pandr", version="0.1.0", lifespan=lifespan,
-                  description="PAnDR as a service: offline experience store and training.")
+                  description="PAnDR as a service: offline experience store and training.",
+                  dependencies=[Depends(authorize)])
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = sessions
@@ -61,5 +63,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in ROUTERS:
         app.include_router(router)
     install_error_handlers(app)
+    install_openapi_security(app, settings)
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
     return app

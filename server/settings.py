@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from pydantic import SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 MIB = 1024 * 1024
@@ -25,8 +26,15 @@ class Settings(BaseSettings):
     """Start the job runner; off only for processes that serve reads (tests, tools)."""
     model_cache_size: int = 8
     """Trained models kept loaded for /infer-context and /adapt."""
-    token: str | None = None
-    """Reserved for bearer-token authentication; the store routes do not check it yet."""
+    token: SecretStr | None = None
+    """When set, writes need `Authorization: Bearer <token>` (server/auth.py); empty = unset."""
+    read_requires_token: bool = False
+    """With a token set, reads (GET) need it too; /health and /ready stay open."""
+
+    @field_validator("token", mode="before")
+    @classmethod
+    def _empty_token_is_none(cls, value: object) -> object:
+        return None if value in ("", None) else value
 
     @property
     def resolved_database_url(self) -> str:

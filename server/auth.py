@@ -1,0 +1,90 @@
+"""Bearer-token authentication: a global FastAPI dependency and its OpenAPI description.
+
+With `PANDR_TOKEN` set, every request that is not a read (any method but GET, HEAD and
+OPTIONS: datasets, episodes, policies, jobs, /infer-context, /adapt, outcomes) needs
+`Authorization: Bearer <token>`, and reads need it too when `PANDR_READ_REQUIRES_TOKEN`
+is on. `/health`, `/ready`, the OpenAPI schema and the docs pages stay open, so probes
+and proxies work without the secret. The comparison runs in constant time, and neither
+the token nor what a client sent is ever put in a log line or an error message.
+"""
+
+from __future__ import annotations
+
+import hmac
+from typing import Any
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.openapi.utils import get_openapi
+from starlette.requests import ClientDisconnect
+
+from server.settings import Settings
+
+READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+OPEN_PATHS = frozenset({"/health", "/ready"})
+SCHEME_NAME = "bearer"
+_CHALLENGE = {"WWW-Authenticate": "Bearer"}
+_UNAUTHORIZED = {"description": "a bearer token is required (PANDR_TOKEN is set)",
+                 "content": {"application/json": {"schema": {
+                     "type": "object", "required": ["detail"],
+                     "properties": {"detail": {"type": "string"}}}}}}
+
+
+def requires_token(settings: Settings, method: str, path: str) -> bool:
+    if settings.token is None or path in OPEN_PATHS:
+        return False
+    return method.upper() not in READ_METHODS or settings.read_requires_token
+
+
+def token_matches(expected: str, authorization: str | None) -> bool:
+    """True when `authorization` is `Bearer <expected>` (the scheme in any case)."""
+    scheme, _, given = (authorization or "").partition(" ")
+    # compare_digest on bytes: its time does not depend on where the two first differ.
+    matches = hmac.compare_digest(given.strip().encode(), expected.encode())
+    return scheme.lower() == "bearer" and matches
+
+
+async def authorize(request: Request) -> None:
+    """Dependency of every route: 401 unless the request may go on."""
+    settings: Settings = request.app.state.settings
+    if not requires_token(settings, request.method, request.url.path):
+        return
+    authorization = request.headers.get("authorization")
+    if authorization is not None and token_matches(settings.token.get_secret_value(),
+                                                   authorization):
+        return
+    await _drain(request)
+    detail = ("authorization: this request needs an 'Authorization: Bearer <token>' header"
+              if authorization is None else "authorization: the bearer token is not valid")
+    raise HTTPException(401, detail, headers=_CHALLENGE)
+
+
+async def _drain(request: Request) -> None:
+    """Read an unread body to its end (the size limit still applies) and drop it: a
+    client still uploading when the 401 goes out would see a reset instead of it."""
+    try:
+        async for _chunk in request.stream():
+            pass
+    except (RuntimeError, ClientDisconnect):  # read already (parsed JSON), or client gone
+        pass
+
+
+def install_openapi_security(app: FastAPI, settings: Settings) -> None:
+    """Declare the bearer scheme, and a 401 answer, on each operation that checks it."""
+    if settings.token is None:
+        return
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = get_openapi(title=app.title, version=app.version,
+                                 description=app.description, routes=app.routes)
+            schema.setdefault("components", {}).setdefault("securitySchemes", {})[
+                SCHEME_NAME] = {"type": "http", "scheme": "bearer"}
+            for path, operations in schema.get("paths", {}).items():
+                for method, operation in operations.items():
+                    if requires_token(settings, method, path):
+                        operation["security"] = [{SCHEME_NAME: []}]
+                        operation.setdefault("responses", {})["401"] = _UNAUTHORIZED
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
