@@ -140,7 +140,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "representation_steps": 400,
         "value_steps": 400,
         "batch_pairs": 32,
-        "alpha": 1.0,
+        **_MI_WEIGHTS,
         "progress_every": 10,
     },
     "bench": {
