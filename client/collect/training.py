@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from client.collect.presets import PPOSettings, ppo_settings
@@ -87,7 +88,7 @@ def make_training_env(domain: str, variant: int, settings: PPOSettings, seed: in
 def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
     base_lr = settings.learning_rate
     learning_rate = (lambda progress: base_lr * progress) if settings.linear_decay else base_lr
-    return PPO(
+    model = PPO(
         "MlpPolicy", env, learning_rate=learning_rate, n_steps=settings.n_steps,
         batch_size=settings.batch_size, n_epochs=settings.n_epochs, gamma=settings.gamma,
         gae_lambda=settings.gae_lambda, clip_range=settings.clip_range,
@@ -99,6 +100,9 @@ def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
             "log_std_init": settings.log_std_init,
         },
     )
+    # SB3's default logger makes a folder under /tmp for every model, even at verbose=0.
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def actor_from_sb3(policy: Any, action_space: Any) -> Actor:
