@@ -91,7 +91,10 @@ class Executor(ABC):
     def __enter__(self) -> Executor:
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: object, *_exc: object) -> None:
+        # On an error, running units are not waited for: their results would go nowhere.
+        if exc_type is not None:
+            self.cancel()
         self.close()
 
 

@@ -53,11 +53,13 @@ class PPOSettings:
 # batches (32-64 envs, minibatches of 2048) ran faster here but learned less per env step.
 PPO_SETTINGS: dict[str, PPOSettings] = {
     # The env itself ends the 50-step limit as terminated (it pays the end reward); the
-    # shaped end reward is what made PPO learn here at all. 128 envs of the batched numpy
-    # env; minibatches of 1024 and lr 1e-3 learned on every variant tried (0, 7, 13).
+    # shaped end reward is what made PPO learn here at all. The shaped reward is negative,
+    # so with gamma 0.99 a later end costs less: variants 3 and 4 learned to hover at the
+    # floor for 50 steps (return 6e-7). gamma 0.999 (episodes last <= 50 steps) learned
+    # 0.88-0.92 on variants 3, 4 and 13. 128 envs of the batched numpy env.
     "spaceship-charge": PPOSettings(
         n_envs=128, n_steps=64, batch_size=1024, n_epochs=3, learning_rate=1e-3,
-        vec_env="spaceship", shaped_reward=True,
+        gamma=0.999, vec_env="spaceship", shaped_reward=True,
     ),
     # Swimmer needs a long horizon: gamma near 0.9999 (measured here and in the literature).
     "swimmer-fluid": PPOSettings(n_envs=16, n_steps=256, batch_size=1024, n_epochs=4,

@@ -28,7 +28,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from client.api import PandrClient
 from client.collect.executors import Executor, UnitOutcome
-from client.collect.presets import Preset
+from client.collect.presets import Preset, ppo_settings
 from client.collect.rollout import PairJob, PairResult, collect_pair
 from client.collect.training import CollectorJob, CollectorResult, train_collector
 from shared.domains import DomainSpec, get_domain
@@ -158,15 +158,26 @@ def existing_collectors(client: PandrClient, plan: CollectionPlan) -> dict[int, 
         if variant is None or variant in found:
             continue
         stats = policy.get("stats") or {}
-        if (stats.get("preset"), stats.get("seed")) != (plan.preset.name, plan.seed):
+        mismatch = _training_mismatch(plan, variant, stats)
+        if mismatch:
             raise CollectError(
                 f"dataset {plan.dataset!r}: collector {policy['name']!r} (policy "
-                f"{policy['id']}) was trained with preset {stats.get('preset')!r}, seed "
-                f"{stats.get('seed')!r}, not {plan.preset.name!r}, {plan.seed}: pick another "
-                f"--dataset or the same preset and seed"
+                f"{policy['id']}) was trained with another {mismatch}: pick another --dataset, "
+                f"or the preset and seed it was collected with"
             )
         found[variant] = Collector(variant, int(policy["id"]), policy["architecture"], stats)
     return found
+
+
+def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]) -> str | None:
+    """What differs between a stored collector's training and the plan's, if anything."""
+    job = plan.collector_job(variant)
+    expected = {"preset": job.preset, "seed": job.seed, "requested_steps": job.ppo_steps,
+                "ppo": ppo_settings(plan.domain).to_json()}
+    for key, value in expected.items():
+        if stats.get(key) != value:
+            return f"{key} ({stats.get(key)!r}, not {value!r})"
+    return None
 
 
 def train_collectors(client: PandrClient, plan: CollectionPlan, executor: Executor,

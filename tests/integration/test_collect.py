@@ -86,6 +86,14 @@ def test_a_second_run_adds_nothing(live_server, local_run) -> None:
     assert "│ collectors │    0 │                       20 │" in output
 
 
+def test_a_rerun_with_another_preset_is_refused(live_server, local_run) -> None:
+    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
+               "quick", "--dataset", local_run["dataset"], "--server", live_server.url, "--quiet"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert "trained with another preset ('smoke', not 'quick')" in done.stdout + done.stderr
+
+
 def test_ray_executor_gives_the_same_returns(live_server, local_run) -> None:
     pytest.importorskip("ray")
     client = live_server.client()
