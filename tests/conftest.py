@@ -4,6 +4,9 @@
   datasets unique names (`unique_name`).
 - `server_factory` (function): `server_factory(env={...})` starts a fresh server with
   its own data dir; all are stopped when the test ends.
+- `smoke_dataset`, `smoke_models` (session): a smoke collection of spaceship-charge on
+  `live_server` and one smoke model each of pandr and pdvf (seed 0), shared by every test
+  that asks (helpers in tests/integration/conftest.py).
 
 A LiveServer has `.url`, `.data_dir`, `.env`, `.client()`, `.stop()`, `.kill()` (SIGKILL),
 `.start()`, `.restart()` (same port and data dir) and `.log()`.
@@ -26,6 +29,7 @@ import httpx
 import pytest
 
 from client.api import PandrClient
+from tests.integration.conftest import DOMAIN, SMOKE_DATASET, run_client, wait_for_job
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.1"
@@ -164,3 +168,20 @@ def unique_name(request: pytest.FixtureRequest):
         test = re.sub(r"[^A-Za-z0-9._-]+", "-", request.node.name)[:40]
         return f"{prefix}-{test}-{uuid.uuid4().hex[:8]}"
     return make
+
+
+@pytest.fixture(scope="session")
+def smoke_dataset(live_server) -> str:
+    done = run_client("collect", "--domain", DOMAIN, "--preset", "smoke", "--dataset",
+                      SMOKE_DATASET, "--server", live_server.url, "--quiet")
+    assert done.returncode == 0, done.stdout + done.stderr
+    return SMOKE_DATASET
+
+
+@pytest.fixture(scope="session")
+def smoke_models(live_server, smoke_dataset) -> dict[str, dict]:
+    """One finished smoke model per algorithm name in ("pandr", "pdvf"), by job."""
+    client = live_server.client()
+    jobs = {algo: client.submit_job(smoke_dataset, algo, seed=0, preset="smoke")
+            for algo in ("pandr", "pdvf")}
+    return {algo: wait_for_job(client, job["id"]) for algo, job in jobs.items()}

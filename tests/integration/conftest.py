@@ -1,12 +1,11 @@
-"""Fixtures shared by the end-to-end tests: a smoke dataset and trained smoke models."""
+"""Helpers of the end-to-end tests. The session fixtures `smoke_dataset` and `smoke_models`
+that use them live in tests/conftest.py, so tests outside tests/integration share them."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 import time
-
-import pytest
 
 DOMAIN = "spaceship-charge"
 SMOKE_DATASET = "e2e-spaceship-smoke"
@@ -26,20 +25,3 @@ def wait_for_job(client, job_id: int, timeout_s: float = 240) -> dict:
             return job
         time.sleep(0.3)
     raise AssertionError(f"job {job_id} did not finish in {timeout_s} s: {job}")
-
-
-@pytest.fixture(scope="session")
-def smoke_dataset(live_server) -> str:
-    done = run_client("collect", "--domain", DOMAIN, "--preset", "smoke", "--dataset",
-                      SMOKE_DATASET, "--server", live_server.url, "--quiet")
-    assert done.returncode == 0, done.stdout + done.stderr
-    return SMOKE_DATASET
-
-
-@pytest.fixture(scope="session")
-def smoke_models(live_server, smoke_dataset) -> dict[str, dict]:
-    """One finished smoke model per algorithm name in ("pandr", "pdvf"), by job."""
-    client = live_server.client()
-    jobs = {algo: client.submit_job(smoke_dataset, algo, seed=0, preset="smoke")
-            for algo in ("pandr", "pdvf")}
-    return {algo: wait_for_job(client, job["id"]) for algo, job in jobs.items()}
