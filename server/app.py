@@ -10,12 +10,13 @@ from fastapi import APIRouter, Depends, FastAPI
 
 from server.api import adaptation, datasets, domains, episodes, health, jobs, models, policies
 from server.api.errors import install_error_handlers
-from server.auth import authorize, install_openapi_security
+from server.auth import authorize
 from server.db import make_engine, make_sessionmaker
 from server.inference import ModelCache
 from server.jobs import JobRunner, mark_unfinished_interrupted
 from server.middleware import BodySizeLimit
 from server.migrations import script_directory
+from server.openapi import install_openapi
 from server.settings import Settings
 
 # Each resource adds its router here, one line each.
@@ -63,6 +64,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in ROUTERS:
         app.include_router(router)
     install_error_handlers(app)
-    install_openapi_security(app, settings)
+    install_openapi(app, settings)
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
     return app

@@ -13,20 +13,16 @@ from __future__ import annotations
 import hmac
 from typing import Any
 
-from fastapi import FastAPI, HTTPException, Request
-from fastapi.openapi.utils import get_openapi
+from fastapi import HTTPException, Request
 from starlette.requests import ClientDisconnect
 
+from server.api.errors import ERROR_SCHEMA
 from server.settings import Settings
 
 READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 OPEN_PATHS = frozenset({"/health", "/ready"})
 SCHEME_NAME = "bearer"
 _CHALLENGE = {"WWW-Authenticate": "Bearer"}
-_UNAUTHORIZED = {"description": "a bearer token is required (PANDR_TOKEN is set)",
-                 "content": {"application/json": {"schema": {
-                     "type": "object", "required": ["detail"],
-                     "properties": {"detail": {"type": "string"}}}}}}
 
 
 def requires_token(settings: Settings, method: str, path: str) -> bool:
@@ -68,23 +64,16 @@ async def _drain(request: Request) -> None:
         pass
 
 
-def install_openapi_security(app: FastAPI, settings: Settings) -> None:
+def secure_schema(schema: dict[str, Any], settings: Settings) -> None:
     """Declare the bearer scheme, and a 401 answer, on each operation that checks it."""
     if settings.token is None:
         return
-
-    def openapi() -> dict[str, Any]:
-        if app.openapi_schema is None:
-            schema = get_openapi(title=app.title, version=app.version,
-                                 description=app.description, routes=app.routes)
-            schema.setdefault("components", {}).setdefault("securitySchemes", {})[
-                SCHEME_NAME] = {"type": "http", "scheme": "bearer"}
-            for path, operations in schema.get("paths", {}).items():
-                for method, operation in operations.items():
-                    if requires_token(settings, method, path):
-                        operation["security"] = [{SCHEME_NAME: []}]
-                        operation.setdefault("responses", {})["401"] = _UNAUTHORIZED
-            app.openapi_schema = schema
-        return app.openapi_schema
-
-    app.openapi = openapi  # type: ignore[method-assign]
+    schema.setdefault("components", {}).setdefault("securitySchemes", {})[SCHEME_NAME] = {
+        "type": "http", "scheme": "bearer"}
+    for path, operations in schema.get("paths", {}).items():
+        for method, operation in operations.items():
+            if requires_token(settings, method, path):
+                operation["security"] = [{SCHEME_NAME: []}]
+                operation.setdefault("responses", {})["401"] = {
+                    "description": "a bearer token is required (PANDR_TOKEN is set)",
+                    "content": {"application/json": {"schema": ERROR_SCHEMA}}}

@@ -15,6 +15,9 @@ from shared.codec import CodecError
 
 _LOCATION_KINDS = {"body", "query", "path", "header", "cookie"}
 MAX_LISTED_ERRORS = 5
+ERROR_SCHEMA = {"type": "object", "title": "Error", "required": ["detail"],
+                "properties": {"detail": {"type": "string"}}}
+"""The body of every error answer, as the OpenAPI schema documents it."""
 
 
 def field_path(location: Sequence[Any]) -> str:
@@ -53,6 +56,12 @@ def install_error_handlers(app: FastAPI) -> None:
         # e.g. "database is locked" after the busy timeout, or a full disk: retryable
         return JSONResponse(status_code=503, headers={"Retry-After": "1"},
                             content={"detail": f"database: {error.orig}"})
+
+    @app.exception_handler(OverflowError)
+    async def _integer_out_of_range(_request: Request, _error: OverflowError) -> JSONResponse:
+        # SQLite stores 64-bit integers: a larger id, seed or offset cannot match anything
+        return JSONResponse(status_code=422, content={
+            "detail": "integer: a number in the request is outside -2**63 .. 2**63-1"})
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_request: Request, error: RequestValidationError) -> JSONResponse:
