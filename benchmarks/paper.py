@@ -307,7 +307,7 @@ class Harness:
         collectors = self.collectors()
         train = {v: collectors[v] for v in self.spec.train_variants}
         tests = self.spec.test_variants
-        oracle, random_returns = {}, {}
+        oracle, random_returns, oracle_ids = {}, {}, {}
         train_returns: dict[int, dict[int, list[float]]] = {p["id"]: {} for p in train.values()}
         env = make_env(self.plan.domain, tests[0])
         low, high = env.action_space.low, env.action_space.high
@@ -324,14 +324,15 @@ class Harness:
 
             got = self.returns(v, [*policies, random_key], build, seeds)
             keys = list(policies)
-            oracle[v] = got[keys[0]]
+            oracle[v], oracle_ids[str(v)] = got[keys[0]], collectors[v]["id"]
             for key in keys[1:]:
                 train_returns[policies[key]["id"]][v] = got[key]
             random_returns[v] = got[random_key]
             log.info("baselines v%d: oracle %.4g, train mean %.4g, random %.4g", v,
                      np.mean(oracle[v]), np.mean([np.mean(r[v]) for r in train_returns.values()]),
                      np.mean(random_returns[v]))
-        return {"oracle": oracle, "train": train_returns, "random": random_returns}
+        return {"oracle": oracle, "train": train_returns, "random": random_returns,
+                "oracle_policies": oracle_ids}
 
     # Adaptation
 
@@ -506,6 +507,7 @@ def train_seconds(job: Mapping[str, Any] | None) -> float | None:
 def baseline_results(raw: Mapping[str, Any], probes: Mapping[int, int],
                      variants: Sequence[int]) -> dict[str, Any]:
     oracle = paper_scores.fixed_policy(raw["oracle"])
+    oracle["policies"] = raw["oracle_policies"]
     random_ = paper_scores.fixed_policy(raw["random"])
     train = paper_scores.train_collectors(raw["train"], variants)
     by_seed = {s: {v: float(np.mean(raw["train"][p][v])) for v in variants}
@@ -601,15 +603,27 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--online-every", type=int, default=1,
                    help="K of the main online selection (1: every GA iterate, as the paper)")
     p.add_argument("--pca-probes", type=int, default=5, help="z_e probes per variant")
-    p.add_argument("--results-dir", type=Path, default=REPO / "benchmarks" / "results")
-    p.add_argument("--doc", type=Path, default=REPO / "docs" / "results.md")
+    p.add_argument("--results-dir", type=Path,
+                   help="default benchmarks/results (--smoke: <state-dir>/results)")
+    p.add_argument("--doc", type=Path,
+                   help="default docs/results.md (--smoke: <state-dir>/results.md)")
     p.add_argument("--smoke", action="store_true",
-                   help="tiny: smoke presets, 1 seed, 2 episodes, pandr/pdvf/pandr-no-mi")
+                   help="tiny: smoke presets, 1 seed, 2 episodes, pandr/pdvf/pandr-no-mi; "
+                        "state under benchmarks/runs/<domain>-smoke, nothing committed touched")
     p.add_argument("--report-only", action="store_true",
                    help="only write the doc from the JSONs in --results-dir")
     args = p.parse_args(argv)
     if not args.report_only and not args.domain:
         p.error("--domain is required unless --report-only")
+    runs = REPO / "benchmarks" / "runs"
+    if args.smoke:
+        args.state_dir = args.state_dir or runs / f"{args.domain}-smoke"
+        args.results_dir = args.results_dir or args.state_dir / "results"
+        args.doc = args.doc or args.state_dir / "results.md"
+    elif args.domain:
+        args.state_dir = args.state_dir or runs / args.domain
+    args.results_dir = args.results_dir or REPO / "benchmarks" / "results"
+    args.doc = args.doc or REPO / "docs" / "results.md"
     return args
 
 
@@ -652,8 +666,8 @@ def run_benchmark(args: argparse.Namespace, plan: Plan, state_dir: Path) -> dict
             if algorithm in MAIN and seed == 0 and plan.pca_probes > 0:
                 z_e[algorithm] = {"model": run.model["id"], "points": harness.z_e_points(run)}
     variants = harness.spec.test_variants
-    probes = {s: e[variants[0]].probe_policy
-              for s, e in evaluated[plan.algorithms[0]].items()}
+    most = max(plan.algorithms, key=lambda a: len(evaluated[a]))
+    probes = {s: e[variants[0]].probe_policy for s, e in evaluated[most].items()}
     results: dict[str, Any] = {
         "domain": plan.domain, "mode": plan.mode, "dataset": plan.dataset,
         "test_variants": variants,
@@ -723,7 +737,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         setup_logging(None)
         paper_report.write_doc(args.results_dir, args.doc)
         return 0
-    state_dir = args.state_dir or REPO / "benchmarks" / "runs" / args.domain
+    state_dir = args.state_dir
     setup_logging(state_dir)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the finally blocks
     plan = make_plan(args)

@@ -348,10 +348,11 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
               f"+- {fmt(head['gap_se'], scale)} (s.e., evaluation noise), "
               f"{fmt(head['share_of_oracle_minus_random'], 1.0)} of oracle - random "
               f"({fmt(head['random'], scale)}). "
-              + ("The gap is more than 2 s.e.: the variant decides which policy is right."
+              + ("The gap is more than 2 s.e. from zero (evaluation noise only, not PPO's)."
                  if head["significant"] else
-                 "The gap is within 2 s.e. of zero: picking a policy blindly is about as "
-                 "good as the oracle here, so gains over the train collectors mean little."),
+                 "The gap is within 2 s.e. of zero: on these seeds a blind pick of a train "
+                 "collector is about as good as the oracle, so gains over the train "
+                 "collectors mean little here."),
               "", "Zero-shot (selection by predicted value):", "",
               *selection_table(results, "zero_shot"),
               "Online (the paper's selection: best measured candidate):", "",
