@@ -13,6 +13,8 @@ thread like the server. Each measured request is paired: the in-process call, th
 HTTP call through one persistent httpx client, so load drift hits both alike. The HTTP
 side includes the client's JSON encoding and decoding, the transfer, validation, the
 model-row read and, for /adapt, the Adaptation row written before the answer.
+CPU columns (ms per call, means): the in-process call's thread CPU, and, with its own
+server, the server process's CPU per request (/proc; the load-independent cost).
 Prints a table and writes JSON (default benchmarks/results/serve.json).
 """
 
@@ -170,20 +172,40 @@ def check_same_answer(case: Case) -> None:
         raise RuntimeError(f"{case.name}: HTTP and in-process answers differ")
 
 
-def time_pairs(case: Case, requests: int, warmup: int) -> tuple[list[float], list[float]]:
+def process_cpu_s(pid: int | None) -> float | None:
+    """User + system CPU seconds of process `pid` (all its threads), from /proc."""
+    if pid is None:
+        return None
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class Timings:
+    local_ms: list[float]
+    http_ms: list[float]
+    local_cpu_ms: float  # mean thread CPU of one in-process call
+    server_cpu_ms: float | None  # mean server-process CPU per HTTP request (own server only)
+
+
+def time_pairs(case: Case, requests: int, warmup: int, server_pid: int | None) -> Timings:
     for _ in range(warmup):
         case.local()
         case.http()
-    local_ms, http_ms = [], []
+    local_ms, http_ms, local_cpu = [], [], 0.0
+    server_start = process_cpu_s(server_pid)
     for _ in range(requests):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         case.local()
         middle = time.perf_counter()
+        local_cpu += time.thread_time() - cpu
         case.http()
         end = time.perf_counter()
         local_ms.append((middle - start) * 1e3)
         http_ms.append((end - middle) * 1e3)
-    return local_ms, http_ms
+    server_end = process_cpu_s(server_pid)
+    server_cpu = None if server_start is None else (server_end - server_start) / requests * 1e3
+    return Timings(local_ms, http_ms, local_cpu / requests * 1e3, server_cpu)
 
 
 def percentiles(ms: list[float]) -> dict[str, float]:
@@ -203,27 +225,32 @@ def floor_ms(http: httpx.Client, requests: int) -> dict[str, float]:
     return percentiles(samples)
 
 
-def measure(case: Case, requests: int, warmup: int) -> dict[str, Any]:
+def measure(case: Case, requests: int, warmup: int, server_pid: int | None) -> dict[str, Any]:
     check_same_answer(case)
-    local_ms, http_ms = time_pairs(case, requests, warmup)
-    local, remote = percentiles(local_ms), percentiles(http_ms)
-    pair_ratios = [h / max(loc, 1e-9) for h, loc in zip(http_ms, local_ms, strict=True)]
+    timings = time_pairs(case, requests, warmup, server_pid)
+    local, remote = percentiles(timings.local_ms), percentiles(timings.http_ms)
+    pairs = zip(timings.http_ms, timings.local_ms, strict=True)
+    pair_ratios = [h / max(loc, 1e-9) for h, loc in pairs]
     return {"endpoint": case.name, "requests": requests, "in_process": local, "http": remote,
             "ratio_p50": remote["p50_ms"] / local["p50_ms"],
-            "ratio_per_pair_median": statistics.median(pair_ratios)}
+            "ratio_per_pair_median": statistics.median(pair_ratios),
+            "in_process_cpu_ms": timings.local_cpu_ms,
+            "server_cpu_ms_per_request": timings.server_cpu_ms}
 
 
 def print_table(rows: list[dict[str, Any]], floor: dict[str, float], requests: int) -> None:
     print(f"{requests} paired requests per endpoint (in process, then HTTP), one torch thread; "
           f"load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     header = (f"{'endpoint':<42} {'in-proc p50':>11} {'p99':>7} {'HTTP p50':>9} {'p99':>7} "
-              f"{'ratio p50':>9} {'pair med':>8}")
+              f"{'ratio p50':>9} {'pair med':>8} {'CPU in-proc':>11} {'CPU server':>10}")
     print(header)
     for row in rows:
         local, remote = row["in_process"], row["http"]
+        server_cpu = row["server_cpu_ms_per_request"]
         print(f"{row['endpoint']:<42} {local['p50_ms']:>11.2f} {local['p99_ms']:>7.2f} "
               f"{remote['p50_ms']:>9.2f} {remote['p99_ms']:>7.2f} {row['ratio_p50']:>9.2f} "
-              f"{row['ratio_per_pair_median']:>8.2f}")
+              f"{row['ratio_per_pair_median']:>8.2f} {row['in_process_cpu_ms']:>11.2f} "
+              f"{'-' if server_cpu is None else f'{server_cpu:.2f}':>10}")
     print(f"{'GET /health (HTTP floor)':<42} {'':>11} {'':>7} {floor['p50_ms']:>9.2f} "
           f"{floor['p99_ms']:>7.2f}")
 
@@ -241,7 +268,8 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return result
 
 
-def run(url: str, model_id: int, args: argparse.Namespace) -> dict[str, Any]:
+def run(url: str, model_id: int, args: argparse.Namespace,
+        server_pid: int | None = None) -> dict[str, Any]:
     torch.set_num_threads(1)  # as the server (server/app.py lifespan)
     with PandrClient(url) as api:
         model = load_model(api, model_id)
@@ -253,7 +281,8 @@ def run(url: str, model_id: int, args: argparse.Namespace) -> dict[str, Any]:
             selected = cases(http, model, model_id, inputs, args.steps, args.starts)
             if rows:  # /infer-context does not depend on the initial states: once is enough
                 selected = selected[1:]
-            rows.extend(measure(case, args.requests, args.warmup) for case in selected)
+            rows.extend(measure(case, args.requests, args.warmup, server_pid)
+                        for case in selected)
         floor = floor_ms(http, args.requests)
     print_table(rows, floor, args.requests)
     return {"model": model_id, "rows": rows, "health_floor": floor, "verdict": verdict(rows),
@@ -264,6 +293,8 @@ def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--server", help="benchmark this server instead of starting one")
     parser.add_argument("--model", type=int, help="with --server: the pandr model to use")
+    parser.add_argument("--server-pid", type=int,
+                        help="with --server: its process id, for the server CPU column")
     parser.add_argument("--requests", type=int, default=300)
     parser.add_argument("--warmup", type=int, default=30)
     parser.add_argument("--steps", type=int, default=100, help="gradient-ascent steps")
@@ -281,7 +312,7 @@ def parse_args() -> argparse.Namespace:
 def main() -> None:
     args = parse_args()
     if args.server is not None:
-        report = run(args.server, args.model, args)
+        report = run(args.server, args.model, args, args.server_pid)
     else:
         with tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp:
             process, url = start_server(Path(tmp) / "data")
@@ -289,7 +320,7 @@ def main() -> None:
                 collect(url)
                 with PandrClient(url) as api:
                     model_id = train(api)
-                report = run(url, model_id, args)
+                report = run(url, model_id, args, process.pid)
             finally:
                 process.terminate()
                 process.wait(30)

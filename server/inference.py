@@ -3,6 +3,10 @@
 It bridges the store (model rows, checkpoint files, adaptation rows) and learning's
 inference functions. Loaded models stay in a small LRU cache; the server never touches
 an environment.
+
+`infer_context_json` and `adapt_json` are what the routes call, each in one worker
+thread: session, model lookup, computation, the Adaptation row and the JSON answer in
+one go (benchmarks/serve.py; docs/api.md, "Serving latency").
 """
 
 from __future__ import annotations
@@ -10,12 +14,13 @@ from __future__ import annotations
 import json
 import threading
 from collections import OrderedDict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import safetensors.torch
-from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy import bindparam, select
+from sqlalchemy.orm import Session, sessionmaker
 
 from server.checkpoints import read_verified
 from server.db import begin_write
@@ -25,7 +30,6 @@ from server.learning.model import TrainedModel
 from server.store.errors import Invalid, NotFound
 from server.store.models import utc_now
 from server.store.training import Adaptation, Model
-from server.store.training_queries import find_model
 from shared.training_schemas import (
     AdaptationOut,
     AdaptIn,
@@ -42,36 +46,61 @@ NEAREST = 5
 DECODER_CONFIG_KEY = "pandr_decoder_config"
 
 
+@dataclass(frozen=True)
+class ModelRef:
+    """What serving needs of a model row (its config is read only to load it)."""
+
+    id: int
+    domain: str
+    weights_file: str
+    weights_sha256: str
+
+
 class ModelCache:
-    """Loaded models by id, least recently used evicted first; safe across threads."""
+    """Loaded models by id and weights digest, least recently used evicted first; safe
+    across threads."""
 
     def __init__(self, checkpoints_dir: Path, capacity: int = 8) -> None:
         self.checkpoints_dir = checkpoints_dir
         self.capacity = capacity
-        self._models: OrderedDict[int, TrainedModel] = OrderedDict()
+        self._models: OrderedDict[tuple[int, str], TrainedModel] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, row: Model) -> TrainedModel:
+    def get(self, session: Session, ref: ModelRef) -> TrainedModel:
+        key = (ref.id, ref.weights_sha256)
         with self._lock:
-            if row.id in self._models:
-                self._models.move_to_end(row.id)
-                return self._models[row.id]
-        blob = read_verified(self.checkpoints_dir, row.weights_file, row.weights_sha256)
-        model = model_from_safetensors(blob, row.config)
+            if key in self._models:
+                self._models.move_to_end(key)
+                return self._models[key]
+        config = session.connection().scalar(_MODEL_CONFIG, {"id": ref.id})
+        blob = read_verified(self.checkpoints_dir, ref.weights_file, ref.weights_sha256)
+        model = model_from_safetensors(blob, config)
         with self._lock:
-            self._models[row.id] = model
+            self._models[key] = model
             while len(self._models) > self.capacity:
                 self._models.popitem(last=False)
         return model
 
 
+# Core statements built once, on the tables: the per-request SQL skips the ORM's
+# statement building and unit of work (about a third of a steps=0 /adapt's CPU).
+_MODELS, _ADAPTATIONS = Model.__table__, Adaptation.__table__
+_MODEL_REF = select(_MODELS.c.id, _MODELS.c.domain, _MODELS.c.weights_file,
+                    _MODELS.c.weights_sha256).where(_MODELS.c.id == bindparam("id"))
+_MODEL_CONFIG = select(_MODELS.c.config).where(_MODELS.c.id == bindparam("id"))
+_INSERT_ADAPTATION = _ADAPTATIONS.insert().returning(_ADAPTATIONS.c.id)
+
+
 def _model_for(session: Session, cache: ModelCache, model_id: int,
-               domain: str | None) -> tuple[Model, TrainedModel]:
-    row = find_model(session, model_id)
-    if domain is not None and domain != row.domain:
-        raise Invalid(f"model: model {model_id} belongs to domain {row.domain!r}, "
+               domain: str | None) -> tuple[ModelRef, TrainedModel]:
+    found = session.connection().execute(_MODEL_REF, {"id": model_id}).one_or_none()
+    if found is None:
+        raise NotFound(f"model: no model with id {model_id}")
+    ref = ModelRef(*found)
+    if domain is not None and domain != ref.domain:
+        raise Invalid(f"model: model {model_id} belongs to domain {ref.domain!r}, "
                       f"not {domain!r}")
-    return row, cache.get(row)
+    return ref, cache.get(session, ref)
 
 
 def _matrix(rows: list[list[float]], field: str, columns: int) -> np.ndarray:
@@ -114,26 +143,39 @@ def infer_context(session: Session, cache: ModelCache, request: InferContextIn) 
 
 
 def adapt(session: Session, cache: ModelCache, request: AdaptIn) -> AdaptOut:
+    """Adapt z_pi, record the Adaptation row (committed before this returns), answer."""
     row, model = _model_for(session, cache, request.model, request.domain)
     z_e = _resolve_z_e(model, request)
     states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
     result = inference.adapt(model, z_e, states, steps=request.steps, lr=request.lr,
                              starts=request.starts, init=request.init,
                              record_every=request.record_every, seed=request.seed)
-    candidates = [Candidate(step=c["step"], z_pi=c["z_pi"],
-                            predicted_value=c["predicted_value"]) for c in result["candidates"]]
+    candidates = [{"step": c["step"], "z_pi": c["z_pi"], "predicted_value": c["predicted_value"]}
+                  for c in result["candidates"]]
     session.commit()  # end the read transaction: a writer must start with BEGIN IMMEDIATE
     begin_write(session)
-    adaptation = Adaptation(
-        model_id=row.id, request=request.model_dump(exclude={"context", "initial_states"}),
-        z_e=z_e.tolist(), z_pi=result["z_pi"], predicted_value=result["predicted_value"],
-        candidates=[c.model_dump() for c in candidates], created=utc_now())
-    session.add(adaptation)
+    adaptation_id = session.connection().scalar(_INSERT_ADAPTATION, {
+        "model_id": row.id, "request": request.model_dump(exclude={"context", "initial_states"}),
+        "z_e": z_e.tolist(), "z_pi": result["z_pi"], "predicted_value": result["predicted_value"],
+        "candidates": candidates, "created": utc_now()})  # returns etc. stay SQL NULL
     session.commit()
-    return AdaptOut(adaptation=adaptation.id, model=row.id, method=result["method"],
+    return AdaptOut(adaptation=adaptation_id, model=row.id, method=result["method"],
                     z_e=z_e.tolist(), z_pi=result["z_pi"],
                     predicted_value=result["predicted_value"], step=result["step"],
-                    candidates=candidates)
+                    candidates=[Candidate(**c) for c in candidates])
+
+
+def infer_context_json(sessions: sessionmaker[Session], cache: ModelCache,
+                       request: InferContextIn) -> bytes:
+    """infer_context in a session of its own, answered as JSON bytes."""
+    with sessions() as session:
+        return infer_context(session, cache, request).model_dump_json().encode()
+
+
+def adapt_json(sessions: sessionmaker[Session], cache: ModelCache, request: AdaptIn) -> bytes:
+    """adapt in a session of its own, answered as JSON bytes."""
+    with sessions() as session:
+        return adapt(session, cache, request).model_dump_json().encode()
 
 
 def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:

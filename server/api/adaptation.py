@@ -1,7 +1,17 @@
-"""`/infer-context`, `/adapt`, `/models/{id}/decoder`, `/adaptations`: the adaptation service."""
+"""`/infer-context`, `/adapt`, `/models/{id}/decoder`, `/adaptations`: the adaptation service.
+
+`/infer-context` and `/adapt` are async routes that hand the whole request (session,
+computation, the Adaptation row, JSON encoding) to one worker thread and send its bytes:
+sync routes with a sync session dependency cost five thread hops a request (dependency,
+session enter, endpoint, response validation, session exit), each a wake-up that waits
+for a core on a loaded machine (docs/api.md, "Serving latency").
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import anyio.to_thread
 from fastapi import APIRouter, Depends, Query, Request, status
 from fastapi.responses import Response
 from sqlalchemy.orm import Session
@@ -19,22 +29,31 @@ from shared.training_schemas import (
 
 router = APIRouter(tags=["adaptation"])
 DECODER_MEDIA_TYPE = "application/vnd.pandr.decoder+safetensors"
+JSON_MEDIA_TYPE = "application/json"
 
 
-def model_cache(request: Request) -> inference.ModelCache:
+async def model_cache(request: Request) -> inference.ModelCache:
     return request.app.state.model_cache
 
 
+async def _in_worker(request: Request, service: Callable[..., bytes],
+                     body: InferContextIn | AdaptIn) -> Response:
+    """Run `service(sessions, cache, body)` in one worker thread; its bytes are the answer
+    (already the response model's JSON, so FastAPI does not validate it again)."""
+    state = request.app.state
+    content = await anyio.to_thread.run_sync(service, state.sessionmaker, state.model_cache,
+                                             body)
+    return Response(content, media_type=JSON_MEDIA_TYPE)
+
+
 @router.post("/infer-context", response_model=InferContextOut)
-def infer_context(body: InferContextIn, session: Session = Depends(get_session),
-                  cache: inference.ModelCache = Depends(model_cache)) -> InferContextOut:
-    return inference.infer_context(session, cache, body)
+async def infer_context(body: InferContextIn, request: Request) -> Response:
+    return await _in_worker(request, inference.infer_context_json, body)
 
 
 @router.post("/adapt", response_model=AdaptOut)
-def adapt(body: AdaptIn, session: Session = Depends(get_session),
-          cache: inference.ModelCache = Depends(model_cache)) -> AdaptOut:
-    return inference.adapt(session, cache, body)
+async def adapt(body: AdaptIn, request: Request) -> Response:
+    return await _in_worker(request, inference.adapt_json, body)
 
 
 @router.get("/models/{model_id}/decoder", response_class=Response,

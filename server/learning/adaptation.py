@@ -8,7 +8,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
 from server.learning.value import NeuralValue, QuadraticValue
 
@@ -38,29 +37,51 @@ class Objective:
 class NeuralObjective(Objective):
     """Mean over initial states of the neural V, its [s, z_e] part of the first layer
     computed once. The gradient is the ReLU MLP's exact backward pass written out (equal
-    to autograd's, see tests): 3-5x faster than autograd for 100 small steps."""
+    to autograd's, see tests): 3-5x faster than autograd for 100 small steps.
+
+    At these sizes a step costs torch's per-call overhead, not arithmetic, so the S starts
+    x N states are laid out as rows of N * H and the mean over states is folded into
+    tiled weights: a step is five matrix products and four elementwise calls, whatever N."""
 
     def __init__(self, value: NeuralValue, initial_states: torch.Tensor, z_e: torch.Tensor):
         first, hidden, last = value.net[0], value.net[2], value.net[4]
-        self.context = value.context_part(initial_states, z_e)  # (N, H)
-        self.policy_weight = first.weight[:, value.obs_dim + value.env_dim :].detach()
-        self.hidden_weight, self.hidden_bias = hidden.weight.detach(), hidden.bias.detach()
-        self.last_weight, self.last_bias = last.weight.detach(), last.bias.detach()
+        with torch.no_grad():
+            context = value.context_part(initial_states, z_e)  # (N, H1)
+            states = context.shape[0]
+            policy_weight = first.weight[:, value.obs_dim + value.env_dim :]  # (H1, d)
+            self.states = states
+            self.context = context.reshape(1, -1)  # (1, N * H1): state n in block n
+            self.policy_weight_t = policy_weight.T.repeat(1, states)  # (d, N * H1)
+            self.policy_weight_mean = policy_weight.repeat(states, 1) / states  # (N * H1, d)
+            self.hidden_weight = hidden.weight.detach().contiguous()  # (H2, H1)
+            self.hidden_weight_t = self.hidden_weight.T.contiguous()
+            self.hidden_bias = hidden.bias.detach()
+            self.last_weight = last.weight.detach().reshape(-1)  # (H2,)
+            self.last_weight_mean = self.last_weight.repeat(states) / states  # (N * H2,)
+            self.last_bias = last.bias.detach()
         super().__init__(lambda z: self._forward(z)[0])
 
     def _forward(self, z: torch.Tensor):
-        h1 = torch.relu(self.context[None] + (z @ self.policy_weight.T)[:, None, :])
-        h2 = torch.relu(F.linear(h1, self.hidden_weight, self.hidden_bias))
-        values = F.linear(h2, self.last_weight, self.last_bias).squeeze(-1).mean(dim=1)
+        """values (S,), h1 (S * N, H1) and h2 (S * N, H2) of the starts z (S, d)."""
+        starts = z.shape[0]
+        h1 = torch.addmm(self.context, z, self.policy_weight_t).relu_()  # (S, N * H1)
+        h1 = h1.view(starts * self.states, -1)
+        h2 = torch.addmm(self.hidden_bias, h1, self.hidden_weight_t).relu_()
+        values = torch.addmv(self.last_bias, h2.view(starts, -1), self.last_weight_mean)
         return values, h1, h2
 
     def value_and_grad(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
             values, h1, h2 = self._forward(z)
-            grad_h2 = self.last_weight * (h2 > 0)  # (S, N, H2)
-            grad_h1 = (grad_h2 @ self.hidden_weight) * (h1 > 0)  # (S, N, H1)
-            gradient = grad_h1.mean(dim=1) @ self.policy_weight
+            grad_h2 = _relu_backward(self.last_weight.expand_as(h2), h2)  # (S * N, H2)
+            grad_h1 = _relu_backward(grad_h2 @ self.hidden_weight, h1)  # (S * N, H1)
+            gradient = grad_h1.view(z.shape[0], -1) @ self.policy_weight_mean
         return values, gradient
+
+
+def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
+    """grad where the ReLU's output is positive, else 0 (one fused call)."""
+    return torch.ops.aten.threshold_backward(grad, output, 0)
 
 
 class QuadraticObjective(Objective):
@@ -114,7 +135,7 @@ def gradient_ascent(
     for _ in range(steps):
         value, gradient = objective.value_and_grad(z)
         values.append(value)
-        z = z + lr * gradient
+        z = torch.add(z, gradient, alpha=lr)
         iterates.append(z)
     values.append(objective(z))
     return AscentTrace(iterates=torch.stack(iterates), values=torch.stack(values))
