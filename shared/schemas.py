@@ -7,12 +7,36 @@ parses responses into them. Field names are the wire names (docs/api.md), except
 
 from __future__ import annotations
 
+import math
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 DATASET_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+MAX_JSON_DEPTH = 32
+"""Objects and lists nested in one free-form JSON field (architecture, stats, config)."""
+
+
+def _check_plain_json(value: Any, depth: int = 0) -> None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError("NaN or infinity is not allowed")
+    if not isinstance(value, dict | list):
+        return
+    if depth + 1 > MAX_JSON_DEPTH:
+        raise ValueError(f"nested deeper than {MAX_JSON_DEPTH} levels")
+    for child in value.values() if isinstance(value, dict) else value:
+        _check_plain_json(child, depth + 1)
+
+
+def _plain_json(value: dict[str, Any]) -> dict[str, Any]:
+    _check_plain_json(value)
+    return value
+
+
+JsonObject = Annotated[dict[str, Any], AfterValidator(_plain_json)]
+"""A free-form JSON object that stores and serves back as it came: finite numbers only,
+nested at most MAX_JSON_DEPTH levels (a deeper one could be stored but not answered)."""
 
 
 class _Request(BaseModel):
@@ -119,8 +143,8 @@ class PolicyIn(_Request):
     domain: str
     variant: int | None = Field(default=None, description="the variant it was trained on")
     name: str | None = Field(default=None, max_length=200)
-    architecture: dict[str, Any]
-    stats: dict[str, Any] = Field(default_factory=dict, description="training statistics")
+    architecture: JsonObject
+    stats: JsonObject = Field(default_factory=dict, description="training statistics")
     weights: str = Field(description="the safetensors file, base64-encoded (RFC 4648)")
 
 

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.schemas import DATASET_NAME_PATTERN
+from shared.schemas import DATASET_NAME_PATTERN, JsonObject
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
 
@@ -20,8 +20,8 @@ class JobIn(BaseModel):
                            "pandr-qa, pandr-no-min-mi or pandr-no-max-mi")
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     preset: str = Field(default="bench", description="smoke, bench or paper")
-    config: dict[str, Any] = Field(default_factory=dict,
-                                   description="overrides of the preset's training config")
+    config: JsonObject = Field(default_factory=dict,
+                               description="overrides of the preset's training config")
 
 
 class JobOut(BaseModel):

@@ -6,9 +6,11 @@ from collections.abc import Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from sqlalchemy.exc import OperationalError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.store.errors import StoreError
 from shared.codec import CodecError
@@ -56,6 +58,17 @@ def install_error_handlers(app: FastAPI) -> None:
         # e.g. "database is locked" after the busy timeout, or a full disk: retryable
         return JSONResponse(status_code=503, headers={"Retry-After": "1"},
                             content={"detail": f"database: {error.orig}"})
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, error: StarletteHTTPException) -> Response:
+        # FastAPI answers 400 "There was an error parsing the body" when json.loads fails
+        # with anything but a JSONDecodeError; name the problem, as for malformed JSON.
+        cause = error.__cause__
+        if error.status_code == 400 and isinstance(cause, RecursionError | UnicodeDecodeError):
+            problem = ("nested too deeply to parse" if isinstance(cause, RecursionError)
+                       else "not valid UTF-8")
+            return JSONResponse(status_code=422, content={"detail": f"body: {problem}"})
+        return await http_exception_handler(request, error)
 
     @app.exception_handler(OverflowError)
     async def _integer_out_of_range(_request: Request, _error: OverflowError) -> JSONResponse:
