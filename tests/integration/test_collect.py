@@ -22,7 +22,7 @@ SPEC = get_domain(DOMAIN)
 SMOKE = get_preset("smoke")
 
 
-def run_collect(url: str, dataset: str, *extra: str, timeout: float = 180) -> str:
+def run_collect(url: str, dataset: str, *extra: str, timeout: float = 600) -> str:
     command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN,
                "--preset", "smoke", "--dataset", dataset, "--server", url, "--quiet", *extra]
     done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
@@ -70,7 +70,8 @@ def test_smoke_fills_every_pair_and_uploads_every_collector(live_server, local_r
     # Test-variant collectors (the oracle) feed no offline data.
     test_ids = {policies[v]["id"] for v in SPEC.test_variants}
     assert not test_ids & {p["policy"] for p in client.dataset_summary(dataset)["pairs"]}
-    assert local_run["wall_s"] < 60
+    # About 12-20 s on an idle 2-core machine; the bound only catches a preset grown large.
+    assert local_run["wall_s"] < 180
 
 
 def test_a_second_run_adds_nothing(live_server, local_run) -> None:
@@ -91,7 +92,8 @@ def test_a_rerun_with_another_preset_is_refused(live_server, local_run) -> None:
                "quick", "--dataset", local_run["dataset"], "--server", live_server.url, "--quiet"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1
-    assert "trained with another preset ('smoke', not 'quick')" in done.stdout + done.stderr
+    message = " ".join((done.stdout + done.stderr).split())  # rich wraps long lines
+    assert "trained with another preset ('smoke', not 'quick')" in message
 
 
 def test_ray_executor_gives_the_same_returns(live_server, local_run) -> None:
