@@ -126,9 +126,19 @@ class LocalExecutor(Executor):
                                    initializer=_init_worker)
 
     def _submit(self, fn: Callable[[Any], Any], job: Any) -> Future:
-        future = self._pool.submit(fn, job)
+        try:
+            future = self._pool.submit(fn, job)
+        except BrokenProcessPool:
+            # A worker died after the last wait saw its unit done: the units still in
+            # flight fail with the old pool (and are retried); new ones go to a fresh pool.
+            self._replace_pool()
+            future = self._pool.submit(fn, job)
         self._owner[future] = self._pool
         return future
+
+    def _replace_pool(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = self._new_pool()
 
     def _wait_any(self, handles: list[Future]) -> list[tuple[Any, Any, str | None]]:
         done, _ = wait(handles, return_when=FIRST_COMPLETED)
@@ -145,8 +155,7 @@ class LocalExecutor(Executor):
         if broken:
             # A worker died (killed, out of memory): every unit in flight failed with it.
             # A fresh pool runs the retries.
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = self._new_pool()
+            self._replace_pool()
         return outcomes
 
     def cancel(self) -> None:

@@ -1,0 +1,297 @@
+"""kill -9 at the worst moments, on a real server started with a token:
+
+- a collector worker process of `client collect`, then a rerun: the dataset is complete,
+  every pair once, no episode twice;
+- the server while a job trains (and, apart, the job's worker): the job ends
+  `interrupted` (or `failed`), no model row, no checkpoint file of the job;
+- the server in the middle of a large batch upload: after the restart the database
+  passes `PRAGMA integrity_check` and the batch is wholly present or wholly absent.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from client.api import PandrClient
+from client.collect.presets import get_preset
+from shared.codec import CONTENT_TYPE, encode_episodes
+from shared.domains import get_domain
+from tests.conftest import LiveServer, ServerFactory
+from tests.integration.conftest import DOMAIN, wait_for_job
+
+TOKEN = f"crash-{secrets.token_hex(16)}"
+SMOKE = get_preset("smoke")
+SPEC = get_domain(DOMAIN)
+COLLECTED = "crash-collect"
+LONG_CONFIG = {"representation_steps": 200_000}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    factory = ServerFactory(tmp_path_factory.mktemp("crashes"))
+    try:
+        yield factory(env={"PANDR_TOKEN": TOKEN})
+    finally:
+        factory.stop_all()
+
+
+def client_of(server: LiveServer) -> PandrClient:
+    return PandrClient(server.url, token=TOKEN)
+
+
+# /proc, so that no psutil is needed
+
+
+def parent_pid(pid: int) -> int | None:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[1])
+
+
+def command_line(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def children(pid: int, marker: str) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and parent_pid(int(entry.name)) == pid:
+            if marker in command_line(int(entry.name)):
+                found.append(int(entry.name))
+    return sorted(found)
+
+
+def is_gone(pid: int) -> bool:
+    stat = Path(f"/proc/{pid}/stat")
+    try:
+        return stat.read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except OSError:
+        return True
+
+
+def wait_until(condition, timeout_s: float, poll_s: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(poll_s)
+    return False
+
+
+def episode_count(client: PandrClient, dataset: str) -> int:
+    try:
+        return client.dataset_summary(dataset)["episodes"]
+    except Exception:  # no dataset yet
+        return 0
+
+
+def collect_command(server: LiveServer) -> list[str]:
+    return [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
+            "smoke", "--dataset", COLLECTED, "--server", server.url, "--quiet"]
+
+
+def process_state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "X"
+
+
+def kill_a_pool_worker(collector: subprocess.Popen) -> int:
+    """SIGKILL one of the client's process-pool workers (not the resource tracker), one
+    that is running (busy with a unit) if one shows up within a few seconds."""
+    workers: list[int] = []
+
+    def find(running_only: bool) -> bool:
+        workers[:] = [pid for pid in children(collector.pid, "multiprocessing.spawn")
+                      if not running_only or process_state(pid) == "R"]
+        return bool(workers) or collector.poll() is not None
+
+    assert wait_until(lambda: find(False), 120), "the collector started no worker"
+    wait_until(lambda: find(True), 10, poll_s=0.002)
+    if not workers:
+        find(False)
+    assert workers, "the collection ended before a worker could be killed"
+    os.kill(workers[-1], signal.SIGKILL)
+    return workers[-1]
+
+
+@pytest.fixture(scope="module")
+def collected(server: LiveServer) -> dict:
+    """`client collect` (token from PANDR_TOKEN) with one pool worker killed while it
+    trains a collector and one while it rolls out a pair, then a rerun."""
+    client = client_of(server)
+    env = {**os.environ, "PANDR_TOKEN": TOKEN}
+    first = subprocess.Popen(collect_command(server), env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+    killed = [kill_a_pool_worker(first)]
+    if wait_until(lambda: episode_count(client, COLLECTED) > 0 or first.poll() is not None, 180):
+        if first.poll() is None:
+            killed.append(kill_a_pool_worker(first))
+    first_output, _ = first.communicate(timeout=300)
+    assert all(wait_until(lambda pid=pid: is_gone(pid), 10) for pid in killed)
+    rerun = subprocess.run(collect_command(server), env=env, capture_output=True, text=True,
+                           timeout=300)
+    return {"first": (first.returncode, first_output), "killed": killed,
+            "rerun": (rerun.returncode, rerun.stdout + rerun.stderr)}
+
+
+def test_a_killed_collector_worker_and_a_rerun_complete_the_dataset(server, collected) -> None:
+    code, output = collected["first"]
+    print(f"killed pool workers {collected['killed']}; first run exit {code}:\n{output}")
+    assert code in (0, 1), output  # 0: the retries succeeded; 1: a unit failed twice
+    assert "retried: collector" in output, output  # the first kill hit a training unit
+    assert "Traceback" not in output, output
+    assert collected["rerun"][0] == 0, collected["rerun"][1]
+    client = client_of(server)
+    pairs = {(p["variant"], p["policy"]): p["episodes"]
+             for p in client.dataset_summary(COLLECTED)["pairs"]}
+    train = SPEC.train_variants
+    assert len(pairs) == len(train) ** 2
+    assert set(pairs.values()) == {SMOKE.episodes_per_pair}
+    episodes = list(client.iter_episodes(COLLECTED))
+    assert len(episodes) == len(train) ** 2 * SMOKE.episodes_per_pair
+    keys = [(e["variant"], e["policy"], e["seed"]) for e in episodes]
+    assert len(set(keys)) == len(keys), "an episode was stored twice"
+    prefix = f"{COLLECTED}/collector-v"
+    names = [p["name"] for p in client.list_policies(DOMAIN) if p["name"].startswith(prefix)]
+    assert sorted(names) == sorted(f"{prefix}{v}" for v in train + SPEC.test_variants)
+
+
+def worker_of(server: LiveServer, job_id: int) -> int:
+    pids: list[int] = []
+    assert wait_until(lambda: bool(pids.extend(
+        children(server.process.pid, f"server.worker {job_id} ")) or pids), 30)
+    return pids[0]
+
+
+def start_long_job(server: LiveServer) -> dict:
+    client = client_of(server)
+    job = client.submit_job(COLLECTED, "pandr", preset="smoke", config=LONG_CONFIG)
+    assert wait_until(lambda: client.get_job(job["id"])["state"] == "running", 60, 0.2)
+    # Past the data load: the worker has reported training progress.
+    assert wait_until(lambda: bool(client.get_job(job["id"])["progress"]), 120, 0.2)
+    return job
+
+
+def job_files(server: LiveServer, job_id: int) -> list[str]:
+    """Checkpoint files (final or temporary) of the job, `model-<job>-*` by name."""
+    return sorted(p.name for p in (server.data_dir / "checkpoints").iterdir()
+                  if p.name.lstrip(".").startswith(f"model-{job_id}-"))
+
+
+def test_kill_9_of_the_server_during_training(server, collected) -> None:
+    job = start_long_job(server)
+    worker = worker_of(server, job["id"])
+    server.kill()
+    # The orphaned worker notices that its server is gone and stops on its own.
+    assert wait_until(lambda: is_gone(worker), 30), "the worker outlived its server"
+    server.start()
+    client = client_of(server)
+    after = client.get_job(job["id"])
+    assert after["state"] == "interrupted", after
+    assert after["model"] is None
+    assert client.list_models(dataset=COLLECTED) == []
+    assert job_files(server, job["id"]) == []
+
+
+def test_kill_9_of_a_training_worker(server, collected) -> None:
+    job = start_long_job(server)
+    os.kill(worker_of(server, job["id"]), signal.SIGKILL)
+    client = client_of(server)
+    final = wait_for_job(client, job["id"], timeout_s=30)
+    assert final["state"] == "failed", final
+    assert "worker exited with code -9" in final["error"]
+    assert final["model"] is None
+    assert client.list_models(dataset=COLLECTED) == []
+    assert job_files(server, job["id"]) == []
+
+
+UPLOAD_DOMAIN = "swimmer-fluid"
+UPLOAD_EPISODES = 300  # about 26 MB of float64 arrays: a request that takes a while
+KILL_AT = (0.5, 0.8, 0.95)  # fractions of a whole upload's time
+
+
+def big_batch() -> bytes:
+    spec = get_domain(UPLOAD_DOMAIN)
+    rng = np.random.default_rng(7)
+    steps = spec.episode_length
+    return encode_episodes([
+        {"variant": 0, "params": {}, "policy": None, "seed": i,
+         "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
+         "actions": rng.standard_normal((steps, spec.action_dim)),
+         "rewards": rng.standard_normal(steps), "terminated": False, "truncated": True}
+        for i in range(UPLOAD_EPISODES)])
+
+
+def post_batch(server: LiveServer, dataset: str, body: bytes) -> httpx.Response:
+    return httpx.post(f"{server.url}/datasets/{dataset}/episodes", content=body, timeout=120,
+                      headers={"Content-Type": CONTENT_TYPE, "Authorization": f"Bearer {TOKEN}"})
+
+
+def upload_and_kill(server: LiveServer, dataset: str, body: bytes,
+                    delay_s: float) -> list[int | str]:
+    """Post `body` in a thread, SIGKILL the server `delay_s` later; the client's answer."""
+    answers: list[int | str] = []
+
+    def upload() -> None:
+        try:
+            answers.append(post_batch(server, dataset, body).status_code)
+        except httpx.TransportError as error:
+            answers.append(type(error).__name__)
+
+    thread = threading.Thread(target=upload)
+    thread.start()
+    time.sleep(delay_s)
+    server.kill()
+    thread.join(60)
+    return answers
+
+
+def check_database(server: LiveServer) -> None:
+    with sqlite3.connect(server.data_dir / "pandr.sqlite3") as db:
+        assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+        assert db.execute("PRAGMA foreign_key_check").fetchall() == []
+
+
+def test_kill_9_during_a_batch_upload_leaves_all_or_nothing(server) -> None:
+    body = big_batch()
+    client = client_of(server)
+    client.create_dataset("upload-whole", UPLOAD_DOMAIN)
+    started = time.perf_counter()
+    assert post_batch(server, "upload-whole", body).status_code == 201
+    whole_s = time.perf_counter() - started
+    outcomes = {}
+    for fraction in KILL_AT:
+        dataset = f"upload-killed-{int(fraction * 100)}"
+        client_of(server).create_dataset(dataset, UPLOAD_DOMAIN)
+        answers = upload_and_kill(server, dataset, body, fraction * whole_s)
+        server.start()
+        check_database(server)
+        stored = client_of(server).dataset_summary(dataset)["episodes"]
+        assert stored in (0, UPLOAD_EPISODES), (fraction, stored)
+        if answers == [201]:
+            assert stored == UPLOAD_EPISODES, "an acknowledged batch was lost"
+        listed = len(client_of(server).list_episodes(dataset, limit=10_000)["episodes"])
+        assert listed == stored
+        outcomes[fraction] = (answers, stored)
+    print(f"whole upload {whole_s:.2f} s; killed at fraction -> (answer, stored): {outcomes}")
+    assert client_of(server).dataset_summary("upload-whole")["episodes"] == UPLOAD_EPISODES
