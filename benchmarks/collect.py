@@ -1,10 +1,12 @@
 """Collector training speed: PPO env steps/s against the raw env step rate, per domain.
 
-For each domain, in the same run: the raw rate of one env from `make_env` under random
-actions (sampled beforehand, reset at episode ends), then one collector's training unit
-with the domain's PPO settings (client/collect/presets.py), counting env steps over the
-time `PPO.learn` takes (gradient updates included), then the raw rate again. The ratio is
-training steps/s over the mean of the two raw rates; the target is >= 50%.
+For each domain, in the same run: one collector's training with the domain's PPO settings
+(client/collect/presets.py), counting env steps over the time `PPO.learn` takes (gradient
+updates included), against the raw rate of one env from `make_env` under random actions
+(sampled beforehand, reset at episode ends). This machine is shared and its load swings
+within seconds, so the two are interleaved: one PPO update's rollout and training, then a
+slice of raw steps, and so on; each rate is total steps over total time of its slices. The
+target is training >= 50% of raw.
 
 Run: `python benchmarks/collect.py [--domains a,b] [--steps N] [--set key=value ...]`.
 Prints a table and writes benchmarks/results/collect.json.
@@ -20,7 +22,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from client.collect.presets import PPO_SETTINGS, PPOSettings
@@ -33,46 +34,59 @@ DEFAULT_STEPS = {"spaceship-charge": 500_000, "swimmer-fluid": 100_000,
                  "halfcheetah-mass": 100_000, "ant-wind": 50_000}
 
 
-def raw_steps_per_second(domain: str, steps: int, seed: int = 0) -> float:
-    env = make_env(domain, 1)
-    env.action_space.seed(seed)
-    actions = [env.action_space.sample() for _ in range(steps)]
-    env.reset(seed=seed)
-    start = time.perf_counter()
-    for action in actions:
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset()
-    elapsed = time.perf_counter() - start
-    env.close()
-    return steps / elapsed
+class RawStepper:
+    """One env stepped with pre-sampled random actions, timed slice by slice."""
+
+    def __init__(self, domain: str, seed: int = 0) -> None:
+        self.env = make_env(domain, 1)
+        self.env.action_space.seed(seed)
+        self.actions = [self.env.action_space.sample() for _ in range(10_000)]
+        self.env.reset(seed=seed)
+        self.steps = 0
+        self.seconds = 0.0
+
+    def run(self, steps: int) -> None:
+        env, actions = self.env, self.actions
+        start = time.perf_counter()
+        for i in range(steps):
+            _, _, terminated, truncated, _ = env.step(actions[(self.steps + i) % len(actions)])
+            if terminated or truncated:
+                env.reset()
+        self.seconds += time.perf_counter() - start
+        self.steps += steps
+
+    @property
+    def rate(self) -> float:
+        return self.steps / self.seconds
 
 
-def training_steps_per_second(domain: str, settings: PPOSettings, steps: int) -> dict[str, Any]:
+def measure(domain: str, steps: int, settings: PPOSettings, raw_fraction: float) -> dict[str, Any]:
+    """Interleave PPO updates and raw slices of `raw_fraction` of an update's env steps."""
+    raw = RawStepper(domain)
     env = make_training_env(domain, 1, settings, seed=0)
     model = build_ppo(env, settings, seed=0)
-    start = time.perf_counter()
-    model.learn(total_timesteps=steps)
-    elapsed = time.perf_counter() - start
+    per_update = settings.n_envs * settings.n_steps
+    raw_slice = max(1, int(per_update * raw_fraction))
+    train_seconds = 0.0
+    updates = 0
+    while model.num_timesteps < steps:
+        start = time.perf_counter()
+        model.learn(total_timesteps=per_update, reset_num_timesteps=updates == 0)
+        train_seconds += time.perf_counter() - start
+        updates += 1
+        raw.run(raw_slice)
     env.close()
-    return {"steps": int(model.num_timesteps), "wall_s": elapsed,
-            "steps_per_s": model.num_timesteps / elapsed}
-
-
-def measure(domain: str, steps: int, settings: PPOSettings, raw_steps: int) -> dict[str, Any]:
-    raw_before = raw_steps_per_second(domain, raw_steps)
-    training = training_steps_per_second(domain, settings, steps)
-    raw_after = raw_steps_per_second(domain, raw_steps, seed=1)
-    raw = float(np.mean([raw_before, raw_after]))
+    train_rate = model.num_timesteps / train_seconds
     return {
         "domain": domain,
-        "raw_steps_per_s": raw,
-        "raw_steps_per_s_before_after": [raw_before, raw_after],
-        "train_steps_per_s": training["steps_per_s"],
-        "train_steps": training["steps"],
-        "train_wall_s": training["wall_s"],
-        "ratio": training["steps_per_s"] / raw,
-        "meets_target": training["steps_per_s"] / raw >= TARGET,
+        "raw_steps_per_s": raw.rate,
+        "raw_steps": raw.steps,
+        "train_steps_per_s": train_rate,
+        "train_steps": int(model.num_timesteps),
+        "train_wall_s": train_seconds,
+        "updates": updates,
+        "ratio": train_rate / raw.rate,
+        "meets_target": train_rate / raw.rate >= TARGET,
         "ppo": settings.to_json(),
     }
 
@@ -91,7 +105,8 @@ def main() -> None:
     parser.add_argument("--domains", default=",".join(DOMAINS))
     parser.add_argument("--steps", type=int, default=None,
                         help="PPO steps per domain (default: a per-domain figure)")
-    parser.add_argument("--raw-steps", type=int, default=20_000)
+    parser.add_argument("--raw-fraction", type=float, default=0.25,
+                        help="raw env steps per slice, as a fraction of one update's")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=JSON", help="override a PPO setting, e.g. n_envs=64")
     parser.add_argument("--output", type=Path, default=RESULTS)
@@ -102,7 +117,7 @@ def main() -> None:
     for domain in args.domains.split(","):
         settings = dataclasses.replace(PPO_SETTINGS[domain], **overrides)
         steps = args.steps or DEFAULT_STEPS[domain]
-        rows.append(measure(domain, steps, settings, args.raw_steps))
+        rows.append(measure(domain, steps, settings, args.raw_fraction))
         print_row(rows[-1])
     report = {"machine": platform.node(), "python": platform.python_version(),
               "torch_threads": torch.get_num_threads(), "target_ratio": TARGET,

@@ -159,7 +159,9 @@ class LocalExecutor(Executor):
         return outcomes
 
     def cancel(self) -> None:
-        processes = list(getattr(self._pool, "_processes", {}).values())
+        # The pool has no public way to stop a running unit (terminate_workers() came in
+        # Python 3.14): terminate its worker processes, which ignore SIGINT themselves.
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
         self._pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             process.terminate()

@@ -55,10 +55,11 @@ PPO_SETTINGS: dict[str, PPOSettings] = {
     # The env itself ends the 50-step limit as terminated (it pays the end reward); the
     # shaped end reward is what made PPO learn here at all. The shaped reward is negative,
     # so with gamma 0.99 a later end costs less: variants 3 and 4 learned to hover at the
-    # floor for 50 steps (return 6e-7). gamma 0.999 (episodes last <= 50 steps) learned
-    # 0.88-0.92 on variants 3, 4 and 13. 128 envs of the batched numpy env.
+    # floor for 50 steps (return 6e-7). With gamma 0.999 (episodes last <= 50 steps) they
+    # learned 0.88. 256 ships of the batched numpy env per process; the env costs nothing
+    # next to the gradient steps, so 2 epochs (1.5-2x faster than 3 epochs of 128 x 64).
     "spaceship-charge": PPOSettings(
-        n_envs=128, n_steps=64, batch_size=1024, n_epochs=3, learning_rate=1e-3,
+        n_envs=256, n_steps=32, batch_size=1024, n_epochs=2, learning_rate=2e-3,
         gamma=0.999, vec_env="spaceship", shaped_reward=True,
     ),
     # Swimmer needs a long horizon: gamma near 0.9999 (measured here and in the literature).
