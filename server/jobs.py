@@ -70,6 +70,7 @@ class JobRunner:
         self._wake.set()
 
     def stop(self) -> None:
+        """Stop the runner; the jobs it was running end `interrupted` (the server stopped)."""
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
@@ -81,7 +82,7 @@ class JobRunner:
                 running.process.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 running.process.kill()
-            self._reap(running)
+            self._reap(running, state="interrupted")
 
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -138,13 +139,14 @@ class JobRunner:
                 self._reap(running)
                 del self._running[job_id]
 
-    def _reap(self, running: _Running) -> None:
-        """A worker that exited without settling its job (crash, OOM kill) fails the job."""
+    def _reap(self, running: _Running, state: str = "failed") -> None:
+        """A worker that exited without settling its job fails it (a crash, an OOM kill), or
+        leaves it `interrupted` when the server itself is stopping."""
         with self.sessions() as session:
             begin_write(session)
             job = session.get(Job, running.job_id)
             if job is not None and job.state in UNFINISHED_STATES:
-                job.state = "failed"
+                job.state = state
                 job.finished = utc_now()
                 job.error = (f"worker exited with code {running.process.returncode}: "
                              f"{_tail(running.stderr_path)}")
