@@ -81,6 +81,7 @@ class Plan:
     online_every: int
     pca_probes: int
     mode: str
+    init: str = "random"  # GA starting points: random, or the training collectors' z_pi
 
     def seeds(self, algorithm: str) -> list[int]:
         return list(range(self.seeds_main if algorithm in MAIN else self.seeds_ablation))
@@ -339,6 +340,8 @@ class Harness:
     def adapt_cell(self, run: ModelRun, variant: int) -> dict[str, Any]:
         steps = self.plan.ga_steps_for(run.algorithm)
         key = f"adapt|{run.key}|v{variant}|steps{steps}"
+        if self.plan.init != "random":
+            key += f"|init-{self.plan.init}"
         if key in self.cells:
             return self.cells.get(key)
         make = self.make(variant)
@@ -349,7 +352,7 @@ class Harness:
         starts = rollout.initial_states(make, Seeds.starts(variant))
         answer = self.api.adapt(run.model["id"], starts, z_e=inferred["z_e"],
                                 domain=self.plan.domain, steps=steps, record_every=1,
-                                init="random", seed=run.seed)
+                                init=self.plan.init, seed=run.seed)
         value = {"probe_policy": policy["id"], "z_e": inferred["z_e"],
                  "nearest": inferred["nearest"][:3], "method": answer["method"],
                  "candidates": [{"step": c["step"], "z_pi": c["z_pi"],
@@ -602,6 +605,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="episodes per candidate in online selection")
     p.add_argument("--online-every", type=int, default=1,
                    help="K of the main online selection (1: every GA iterate, as the paper)")
+    p.add_argument("--init", choices=("random", "policies"), default="policies",
+                   help="GA starting points: the training collectors' z_pi (default; close to "
+                   "the paper's Alg. 3, which starts from the probe's z_pi) or random (its text)")
     p.add_argument("--pca-probes", type=int, default=5, help="z_e probes per variant")
     p.add_argument("--results-dir", type=Path,
                    help="default benchmarks/results (--smoke: <state-dir>/results)")
@@ -643,7 +649,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
                 algorithms=algorithms, seeds_main=args.seeds_main,
                 seeds_ablation=args.seeds_ablation, tables=tables, episodes=args.episodes,
                 online_episodes=args.online_episodes, online_every=args.online_every,
-                pca_probes=args.pca_probes, mode="smoke" if args.smoke else "full")
+                pca_probes=args.pca_probes, mode="smoke" if args.smoke else "full",
+                init=args.init)
 
 
 def run_benchmark(args: argparse.Namespace, plan: Plan, state_dir: Path) -> dict[str, Any]:
@@ -687,6 +694,7 @@ def protocol(plan: Plan) -> dict[str, Any]:
             "table_steps": list(TABLE_STEPS), "eval_every": list(EVAL_EVERY),
             "episodes": plan.episodes, "online_episodes": plan.online_episodes,
             "online_every": plan.online_every, "start_states": START_STATES,
+            "init": plan.init,
             "collect_preset": plan.collect_preset, "train_preset": plan.train_preset,
             "seeds_main": plan.seeds_main, "seeds_ablation": plan.seeds_ablation,
             "tables": list(plan.tables),

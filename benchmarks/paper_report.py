@@ -338,7 +338,8 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
               f"`{results['protocol']['collect_preset']}`, training preset "
               f"`{results['protocol']['train_preset']}`; {results['protocol']['episodes']} "
               f"evaluation episodes per test variant, {results['protocol']['online_episodes']} "
-              "per online candidate.", "",
+              "per online candidate; GA starts: "
+              f"{results['protocol'].get('init', 'random')}.", "",
               f"Command: `{run['command']}`. Wall time: {run['wall_s_total']:.0f} s over "
               f"{run['invocations']} invocation(s) ({collection_words(run)}; training jobs "
               f"ran on the server meanwhile: {fmt(training_total(results), 100.0)} s in all). "

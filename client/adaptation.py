@@ -33,7 +33,7 @@ class RunOptions:
     starts: int = 16
     record_every: int = 10
     lr: float | None = None
-    init: str = "random"
+    init: str = "policies"  # GA starts from the training collectors' z_pi (see docs/results.md)
     online_episodes: int = 1
     seed: int = 0
     probe_policy: int | None = None

@@ -39,6 +39,8 @@ def run_command(
     steps: int = typer.Option(100, min=0, help="Gradient-ascent steps."),
     starts: int = typer.Option(16, min=1, help="Gradient-ascent starting points."),
     record_every: int = typer.Option(10, min=1, help="Record a candidate every N GA steps."),
+    init: str = typer.Option("policies", help="GA starting points: policies (the training "
+                             "collectors' z_pi) or random."),
     seed: int = typer.Option(0, min=0, help="Seed of the probe, the starts and the episodes."),
     server: str = server_option(),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
@@ -47,7 +49,7 @@ def run_command(
     if variant is not None and param:
         raise typer.BadParameter("give --variant or --param, not both", param_hint="--param")
     options = RunOptions(episodes=episodes, select=select, ga_steps=steps, starts=starts,
-                         record_every=record_every, seed=seed)
+                         record_every=record_every, init=init, seed=seed)
     with PandrClient(server) as api:
         try:
             report = run(api, domain, variant, _parse_params(param), model, options)

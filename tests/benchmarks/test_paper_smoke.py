@@ -141,11 +141,11 @@ def test_zero_shot_after_100_steps_is_what_adapt_answers(live_server, smoke_run)
     variant = SPEC.test_variants[1]
     model = smoke_run["first"]["algorithms"]["pandr"]["models"]["0"]
     (key,) = [k for k in cells if k.startswith("adapt|pandr/s0/")
-              and k.endswith(f"|v{variant}|steps200")]
+              and k.endswith(f"|v{variant}|steps200|init-policies")]
     cell = cells[key]
     starts = rollout.initial_states(lambda: make_env(DOMAIN, variant), Seeds.starts(variant))
     answer = live_server.client().adapt(model, starts, z_e=cell["z_e"], domain=DOMAIN,
-                                        steps=100, record_every=100, init="random", seed=0)
+                                        steps=100, record_every=100, init="policies", seed=0)
     chosen = cell["candidates"][paper_scores.best_predicted(cell["candidates"], 100)]
     assert answer["z_pi"] == chosen["z_pi"]
     assert answer["step"] == chosen["step"]
