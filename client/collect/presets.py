@@ -49,8 +49,11 @@ class PPOSettings:
         return data
 
 
-# MuJoCo domains: 16 envs x 256 steps per update, minibatches of 1024, 4 epochs. Wider
-# batches (32-64 envs, minibatches of 2048) ran faster here but learned less per env step.
+# MuJoCo domains: 32 envs x 128 steps per update, minibatches of 1024, 4 epochs: as many
+# gradient steps per env step as SB3-like 16 x 256, with the policy's forward pass spread
+# over twice the envs (swimmer 55% of the raw step rate against 43%, halfcheetah 42%
+# against 33%, same run). Wider updates (8192 steps, minibatches of 2048) ran faster but
+# learned less per env step; 64 envs made each MuJoCo step slower (cache).
 PPO_SETTINGS: dict[str, PPOSettings] = {
     # The env itself ends the 50-step limit as terminated (it pays the end reward); the
     # shaped end reward is what made PPO learn here at all. The shaped reward is negative,
@@ -63,10 +66,10 @@ PPO_SETTINGS: dict[str, PPOSettings] = {
         gamma=0.999, vec_env="spaceship", shaped_reward=True,
     ),
     # Swimmer needs a long horizon: gamma near 0.9999 (measured here and in the literature).
-    "swimmer-fluid": PPOSettings(n_envs=16, n_steps=256, batch_size=1024, n_epochs=4,
+    "swimmer-fluid": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
                                  gamma=0.9999),
-    "halfcheetah-mass": PPOSettings(n_envs=16, n_steps=256, batch_size=1024, n_epochs=4),
-    "ant-wind": PPOSettings(n_envs=16, n_steps=256, batch_size=1024, n_epochs=4),
+    "halfcheetah-mass": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4),
+    "ant-wind": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4),
 }
 
 
