@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import pytest
@@ -40,8 +41,6 @@ def test_client_train_prints_the_model_resource(live_server, smoke_dataset) -> N
     done = run_client("train", "--domain", DOMAIN, "--dataset", smoke_dataset, "--algo",
                       "pandr-no-mi", "--preset", "smoke", "--server", live_server.url, "--json")
     assert done.returncode == 0, done.stderr
-    import json
-
     model = json.loads(done.stdout)
     assert model["algorithm"] == "pandr-no-mi"
     assert set(METRICS) <= set(model["metrics"])
