@@ -137,6 +137,15 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     pairs = pair_returns(client, dataset)
     assert len(pairs) == len(SPEC.train_variants) ** 2
     assert {count for count, _ in pairs.values()} == {SMOKE.episodes_per_pair}
+    # A pair holding another count (not something collect makes) is reported, left alone.
+    first = client.list_episodes(dataset, limit=1)["episodes"][0]
+    episode = client.get_episode(first["id"], binary=True)
+    client.post_episodes(dataset, [{k: v for k, v in episode.items() if k != "id"}])
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    message = " ".join((done.stdout + done.stderr).split())
+    assert done.returncode == 1, message
+    assert f"holds {SMOKE.episodes_per_pair + 1} episodes, not {SMOKE.episodes_per_pair}" in message
+    assert _episodes(client, dataset) == len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair + 1
 
 
 def _episodes(client: PandrClient, dataset: str) -> int:
