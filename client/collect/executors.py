@@ -192,8 +192,11 @@ class RayExecutor(Executor):
         if address is None:
             # Short path: Ray's unix sockets live under it.
             self._temp_dir = tempfile.TemporaryDirectory(prefix="pandr-ray-", dir="/tmp")
+            # Ray nices its workers to 15 by default: on a machine busy with other work
+            # they then got a tenth of a core each (training ran 15x slower than locally).
             self._ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                           _temp_dir=self._temp_dir.name, runtime_env={"env_vars": env_vars})
+                           _temp_dir=self._temp_dir.name, runtime_env={"env_vars": env_vars},
+                           _system_config={"worker_niceness": 0})
             self.capacity = workers
         else:
             self._ray.init(address=address, log_to_driver=False,
