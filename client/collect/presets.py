@@ -112,7 +112,8 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "bench", "what benchmarks use: one domain within about an hour on 2 cores",
-            ppo_steps={"spaceship-charge": 1_000_000, "swimmer-fluid": 1_000_000,
+            # spaceship: with 1M steps 3 of 20 collectors stayed at 0.55-0.61 (2M: 0.79-0.85).
+            ppo_steps={"spaceship-charge": 2_000_000, "swimmer-fluid": 1_000_000,
                        "halfcheetah-mass": 1_000_000, "ant-wind": 300_000},
             episodes_per_pair=20, eval_episodes=5,
         ),
