@@ -15,6 +15,8 @@ import secrets
 import signal
 import sys
 import tempfile
+import threading
+import time
 import traceback
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Iterator
@@ -98,12 +100,21 @@ class Executor(ABC):
         self.close()
 
 
-def _init_worker() -> None:
+def _init_worker(driver_pid: int) -> None:
     # Ctrl-C reaches the whole process group; the driver alone decides what stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_driver, args=(driver_pid,), daemon=True).start()
     import torch
 
     torch.set_num_threads(1)
+
+
+def _exit_with_driver(driver_pid: int, every_s: float = 1.0) -> None:
+    """A worker whose driver died (kill -9, OOM) would finish its unit for nobody: the
+    pool only notices between units. Exit as soon as the worker is re-parented."""
+    while os.getppid() == driver_pid:
+        time.sleep(every_s)
+    os._exit(1)
 
 
 class LocalExecutor(Executor):
@@ -123,7 +134,7 @@ class LocalExecutor(Executor):
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(max_workers=self.capacity,
                                    mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker)
+                                   initializer=_init_worker, initargs=(os.getpid(),))
 
     def _submit(self, fn: Callable[[Any], Any], job: Any) -> Future:
         try:

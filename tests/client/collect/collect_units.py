@@ -37,3 +37,9 @@ def fail_once(marker: str) -> str:
 def sleep_then(x: float) -> float:
     time.sleep(x)
     return x
+
+
+def record_pid_then_sleep(path: str) -> None:
+    """Write the worker's pid, then work for a minute (a unit that outlives its driver)."""
+    Path(path).write_text(str(os.getpid()))
+    time.sleep(60)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -9,6 +12,8 @@ import collect_units
 import pytest
 
 from client.collect.executors import LocalExecutor, make_executor
+
+REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
@@ -66,3 +71,43 @@ def test_make_executor_checks_its_arguments() -> None:
         make_executor("local", ray_address="10.0.0.1:6379")
     with pytest.raises(ValueError, match="workers"):
         LocalExecutor(workers=0)
+
+
+DRIVER = """
+import sys, time
+sys.path.insert(0, {units!r})
+import collect_units
+from client.collect.executors import LocalExecutor
+pool = LocalExecutor(workers=1)
+for outcome in pool.run(collect_units.record_pid_then_sleep, [{marker!r}]):
+    pass
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    stat = Path(f"/proc/{pid}/stat")
+    return not stat.exists() or stat.read_text().split()[2] != "Z"  # a zombie has exited
+
+
+def test_workers_exit_when_the_driver_is_killed(tmp_path: Path) -> None:
+    marker = tmp_path / "worker.pid"
+    script = DRIVER.format(units=str(Path(collect_units.__file__).parent), marker=str(marker))
+    driver = subprocess.Popen([sys.executable, "-c", script], cwd=REPO_ROOT)
+    try:
+        deadline = time.monotonic() + 60
+        while not marker.exists() or not marker.read_text():
+            assert time.monotonic() < deadline, "the worker never started its unit"
+            time.sleep(0.1)
+        worker = int(marker.read_text())
+        driver.kill()
+        driver.wait()
+        deadline = time.monotonic() + 10
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _alive(worker), "the worker outlived its killed driver"
+    finally:
+        driver.kill()
