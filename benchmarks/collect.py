@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from client.collect.presets import PPO_SETTINGS, PPOSettings
-from client.collect.training import build_ppo, make_training_env
+from client.collect.training import build_ppo, learn, make_training_env
 from shared.domains import DOMAINS, make_env
 
 RESULTS = Path(__file__).resolve().parent / "results" / "collect.json"
@@ -71,7 +71,7 @@ def measure(domain: str, steps: int, settings: PPOSettings, raw_fraction: float)
     updates = 0
     while model.num_timesteps < steps:
         start = time.perf_counter()
-        model.learn(total_timesteps=per_update, reset_num_timesteps=updates == 0)
+        learn(model, settings, per_update, first=updates == 0)
         train_seconds += time.perf_counter() - start
         updates += 1
         raw.run(raw_slice)

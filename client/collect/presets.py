@@ -42,10 +42,17 @@ class PPOSettings:
     vec_env: Literal["gym", "spaceship"] = "gym"
     # spaceship only: train on the end reward -3 * distance (stored episodes keep the paper's).
     shaped_reward: bool = False
+    # "lean": the same PPO with cheaper kernels (client/collect/training.py): tanh as
+    # 2 sigmoid(2x) - 1 (torch.tanh ran 5x slower than sigmoid here), fused Adam, no
+    # argument validation in torch.distributions. "torch": SB3 as shipped.
+    kernels: Literal["torch", "lean"] = "torch"
 
     def to_json(self) -> dict[str, Any]:
         data = asdict(self)
         data["hidden"] = list(self.hidden)
+        if self.kernels == "torch":
+            # Collectors stored before the field existed ran SB3 as shipped: same JSON.
+            del data["kernels"]
         return data
 
 
@@ -61,9 +68,13 @@ PPO_SETTINGS: dict[str, PPOSettings] = {
     # floor for 50 steps (return 6e-7). With gamma 0.999 (episodes last <= 50 steps) they
     # learned 0.88. 256 ships of the batched numpy env per process; the env costs nothing
     # next to the gradient steps, so 2 epochs (1.5-2x faster than 3 epochs of 128 x 64).
+    # The rest is PPO's own compute, so: lean kernels, 32-32 MLPs (the observation is 2-d)
+    # and minibatches of 4096 at lr 4e-3 (4 gradient steps per update): 64% of the raw env
+    # rate against 32% with SB3's kernels, 64-64 and minibatches of 1024 at lr 2e-3, and as
+    # good on the hardest variants at 2M steps (6, 8, 9, 10: 0.80 against 0.80).
     "spaceship-charge": PPOSettings(
-        n_envs=256, n_steps=32, batch_size=1024, n_epochs=2, learning_rate=2e-3,
-        gamma=0.999, vec_env="spaceship", shaped_reward=True,
+        n_envs=256, n_steps=32, batch_size=4096, n_epochs=2, learning_rate=4e-3,
+        gamma=0.999, vec_env="spaceship", shaped_reward=True, kernels="lean", hidden=(32, 32),
     ),
     # Swimmer needs a long horizon: gamma near 0.9999 (measured here and in the literature).
     "swimmer-fluid": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,

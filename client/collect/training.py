@@ -8,6 +8,8 @@ its own variant next to a random policy's (the paper's reward, over a few episod
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -77,6 +79,46 @@ class LeanDummyVecEnv(DummyVecEnv):
         return self.buf_obs[None].copy(), self.buf_rews.copy(), self.buf_dones.copy(), infos
 
 
+class _SigmoidTanhFunction(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return grad * (1.0 - y * y)
+
+
+class SigmoidTanh(torch.nn.Module):
+    """tanh computed as 2 sigmoid(2x) - 1 (equal to 2e-7 in float32), d/dx = 1 - y^2.
+
+    torch.tanh took 390 us on a 1024 x 64 batch on this CPU against 60 us for sigmoid;
+    in PPO's small MLPs that was the largest single kernel. The exported actor is the
+    same function (numpy tanh in shared.policy).
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _SigmoidTanhFunction.apply(x)
+
+
+TANH_MODULES = ("Tanh", "SigmoidTanh")
+
+
+@contextmanager
+def distribution_validation(enabled: bool) -> Iterator[None]:
+    """torch.distributions argument checks on or off (they cost a quarter of a small PPO
+    update here); restored afterwards, since the switch is process-wide."""
+    before = torch.distributions.Distribution._validate_args
+    torch.distributions.Distribution.set_default_validate_args(enabled)
+    try:
+        yield
+    finally:
+        torch.distributions.Distribution.set_default_validate_args(before)
+
+
 def make_training_env(domain: str, variant: int, settings: PPOSettings, seed: int) -> VecEnv:
     if settings.vec_env == "spaceship":
         return SpaceshipVecEnv(settings.n_envs, variant, shaped=settings.shaped_reward, seed=seed)
@@ -88,6 +130,9 @@ def make_training_env(domain: str, variant: int, settings: PPOSettings, seed: in
 def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
     base_lr = settings.learning_rate
     learning_rate = (lambda progress: base_lr * progress) if settings.linear_decay else base_lr
+    lean = settings.kernels == "lean"
+    # SB3's default optimizer is Adam with eps 1e-5; "lean" keeps it and fuses its kernels.
+    optimizer_kwargs = {"eps": 1e-5, "fused": True} if lean else None
     model = PPO(
         "MlpPolicy", env, learning_rate=learning_rate, n_steps=settings.n_steps,
         batch_size=settings.batch_size, n_epochs=settings.n_epochs, gamma=settings.gamma,
@@ -96,8 +141,9 @@ def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
         max_grad_norm=settings.max_grad_norm, seed=seed, device="cpu", verbose=0,
         policy_kwargs={
             "net_arch": {"pi": list(settings.hidden), "vf": list(settings.hidden)},
-            "activation_fn": torch.nn.Tanh,
+            "activation_fn": SigmoidTanh if lean else torch.nn.Tanh,
             "log_std_init": settings.log_std_init,
+            "optimizer_kwargs": optimizer_kwargs,
         },
     )
     # SB3's default logger makes a folder under /tmp for every model, even at verbose=0.
@@ -105,12 +151,18 @@ def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
     return model
 
 
+def learn(model: PPO, settings: PPOSettings, steps: int, *, first: bool = True) -> None:
+    """`model.learn` under the settings' kernels (`first=False` continues the count)."""
+    with distribution_validation(settings.kernels != "lean"):
+        model.learn(total_timesteps=steps, reset_num_timesteps=first)
+
+
 def actor_from_sb3(policy: Any, action_space: Any) -> Actor:
     """The actor of an SB3 ActorCriticPolicy: mlp_extractor.policy_net, then action_net."""
     linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     activations = {type(m).__name__ for m in policy.mlp_extractor.policy_net
                    if not isinstance(m, torch.nn.Linear)}
-    if activations != {"Tanh"}:
+    if len(activations) != 1 or not activations <= set(TANH_MODULES):
         raise ValueError(f"policy: expected Tanh activations, got {sorted(activations)}")
     tensors: dict[str, np.ndarray] = {}
     for i, layer in enumerate(linears):
@@ -138,7 +190,7 @@ def train_collector(job: CollectorJob) -> CollectorResult:
     env = make_training_env(job.domain, job.variant, settings, seed)
     model = build_ppo(env, settings, seed)
     start = time.perf_counter()
-    model.learn(total_timesteps=job.ppo_steps)
+    learn(model, settings, job.ppo_steps)
     wall = time.perf_counter() - start
     actor = actor_from_sb3(model.policy, env.action_space)
     env.close()

@@ -5,10 +5,20 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import torch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from client.collect.presets import PPO_SETTINGS
-from client.collect.training import CollectorJob, LeanDummyVecEnv, train_collector
+from client.collect.training import (
+    CollectorJob,
+    LeanDummyVecEnv,
+    SigmoidTanh,
+    actor_from_sb3,
+    build_ppo,
+    learn,
+    make_training_env,
+    train_collector,
+)
 from shared.domains import make_env
 from shared.policy import actor_from_safetensors
 
@@ -54,3 +64,33 @@ def test_lean_vec_env_steps_like_dummy_vec_env() -> None:
                                               info_b["terminal_observation"])
                 assert info_a["TimeLimit.truncated"] == info_b["TimeLimit.truncated"] is True
     assert b[2].sum() == 0  # episodes ran on after the reset
+
+
+def test_sigmoid_tanh_is_tanh_with_its_gradient() -> None:
+    x = torch.linspace(-8, 8, 2001, dtype=torch.float64, requires_grad=True)
+    y = SigmoidTanh()(x)
+    torch.testing.assert_close(y, torch.tanh(x), atol=1e-12, rtol=0)
+    (grad,) = torch.autograd.grad(y.sum(), x)
+    torch.testing.assert_close(grad, 1 - torch.tanh(x.detach()) ** 2, atol=1e-12, rtol=0)
+    assert torch.autograd.gradcheck(SigmoidTanh(), (x[::97].detach().requires_grad_(),))
+
+
+def test_lean_kernels_train_the_same_actor_family() -> None:
+    """The lean settings build SB3 PPO with SigmoidTanh and fused Adam; the exported numpy
+    actor (tanh) acts as the SB3 policy's deterministic action does; validation is
+    restored after training."""
+    settings = dataclasses.replace(TINY_SHIP, kernels="lean")
+    assert settings.to_json()["kernels"] == "lean"
+    assert "kernels" not in dataclasses.replace(settings, kernels="torch").to_json()
+    env = make_training_env("spaceship-charge", 3, settings, seed=0)
+    model = build_ppo(env, settings, seed=0)
+    assert {type(m).__name__ for m in model.policy.mlp_extractor.policy_net
+            if not isinstance(m, torch.nn.Linear)} == {"SigmoidTanh"}
+    assert model.policy.optimizer.defaults["fused"] is True
+    validating = torch.distributions.Distribution._validate_args
+    learn(model, settings, 512)
+    assert torch.distributions.Distribution._validate_args == validating
+    actor = actor_from_sb3(model.policy, env.action_space)
+    observations = np.random.default_rng(1).uniform(-1, 1, size=(64, 2)).astype(np.float32)
+    expected, _ = model.predict(observations, deterministic=True)
+    np.testing.assert_allclose(actor.act(observations), expected, atol=1e-5)
