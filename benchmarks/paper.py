@@ -481,6 +481,7 @@ def algorithm_results(plan: Plan, algorithm: str, evaluated: Mapping[int, Mappin
         "zero_shot": paper_scores.aggregate(per_seed(lambda e: e.zero_shot), variants),
         "online": online,
         "train_s": {str(s): train_seconds(runs[s].job) for s in sorted(evaluated)},
+        "train_steps": stage_steps(runs[min(evaluated)].model),
     }
     first = next(iter(next(iter(evaluated.values())).values()))
     if first.ga_online:
@@ -497,6 +498,15 @@ def algorithm_results(plan: Plan, algorithm: str, evaluated: Mapping[int, Mappin
             every[k]["extra_episodes"] = first.every_extra[k]
         result["eval_every"] = {"ga_steps": max(TABLE_STEPS), "K": every}
     return result
+
+
+STAGE_STEPS = ("joint_pretrain_steps", "representation_steps", "value_steps")
+
+
+def stage_steps(model: Mapping[str, Any]) -> dict[str, int | None]:
+    """Optimisation steps per training stage, as the model's config records them."""
+    config = (model.get("config") or {}).get("train_config") or {}
+    return {name: config.get(name) for name in STAGE_STEPS}
 
 
 def train_seconds(job: Mapping[str, Any] | None) -> float | None:

@@ -339,7 +339,7 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
               f"`{results['protocol']['train_preset']}`; {results['protocol']['episodes']} "
               f"evaluation episodes per test variant, {results['protocol']['online_episodes']} "
               "per online candidate; GA starts: "
-              f"{results['protocol'].get('init', 'random')}.", "",
+              f"{results['protocol'].get('init', 'random')}.{stage_words(results)}", "",
               f"Command: `{run['command']}`. Wall time: {run['wall_s_total']:.0f} s over "
               f"{run['invocations']} invocation(s) ({collection_words(run)}; training jobs "
               f"ran on the server meanwhile: {fmt(training_total(results), 100.0)} s in all). "
@@ -362,6 +362,19 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
     for title, path in plots.items():
         lines += [f"![{title}]({path})", ""]
     return lines
+
+
+def stage_words(results: Mapping[str, Any]) -> str:
+    """The training steps per stage the models recorded (presets change between runs)."""
+    steps = {name: entry["train_steps"] for name, entry in results["algorithms"].items()
+             if entry.get("train_steps")}
+    distinct = {tuple(sorted(s.items())) for s in steps.values()}
+    if len(distinct) != 1:
+        return ""
+    (pairs,) = distinct
+    words = ", ".join(f"{value} {name.removesuffix('_steps').replace('_', ' ')}"
+                      for name, value in pairs if value is not None)
+    return f" Training steps per stage: {words}."
 
 
 def collection_words(run: Mapping[str, Any]) -> str:
