@@ -51,6 +51,9 @@ class TrainConfig:
     club_standardize: bool = True  # Eq. 3, 4 on batch-standardised embeddings (ours)
     club_gradient: str = "both"  # Eq. 3 trains phi_e and phi_pi ("both") or phi_e only ("env")
     joint_standardize: bool = True  # z_b standardised with fixed post-pretraining stats
+    # z_e on the unit sphere for contrastive encoders too (PDVF's dynamics z_e always is):
+    # Euclidean centroids of unnormalised InfoNCE embeddings mix norm and direction.
+    contrastive_unit_env: bool = False
     completeness_min_scale: float = 1e-4
     # value stage
     value_steps: int = 3000
@@ -121,6 +124,9 @@ def _validate(config: TrainConfig) -> None:
 # Picked on the synthetic dataset (docs/learner.md, "MI weights"): with standardised CLUB
 # inputs, alpha 1000 / beta 1 let the MI terms swamp L_CC and L_PR at our loss scales.
 _MI_WEIGHTS = {"alpha": 0.3, "beta": 0.01, "club_q_steps": 5}
+# Measured on spaceship-charge bench data (docs/learner.md): unit-norm contrastive z_e
+# raised pandr's nearest-centroid env_id from 0.815 / 0.804 to 0.879 / 0.904 (seeds 0, 1).
+_UNIT_ENV = {"contrastive_unit_env": True}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
@@ -133,6 +139,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "value_samples_per_episode": 2,
         "metric_club_steps": 30,
         **_MI_WEIGHTS,
+        **_UNIT_ENV,
         "progress_every": 5,
     },
     "quick": {  # the demo's: about a minute on 2 cores
@@ -141,6 +148,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "value_steps": 400,
         "batch_pairs": 32,
         **_MI_WEIGHTS,
+        **_UNIT_ENV,
         "progress_every": 10,
     },
     "bench": {
@@ -149,9 +157,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "value_steps": 1000,
         "batch_pairs": 64,
         **_MI_WEIGHTS,
+        **_UNIT_ENV,
         "progress_every": 25,
     },
-    "paper": {},
+    "paper": {**_UNIT_ENV},
 }
 
 

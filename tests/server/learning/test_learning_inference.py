@@ -67,3 +67,14 @@ def test_quadratic_models_use_the_closed_form(quadratic, tiny_data):
     assert result["method"] == "closed_form" and len(result["candidates"]) == 2
     first, second = (np.array(c["z_pi"]) for c in result["candidates"])
     assert np.allclose(first, -second) and np.linalg.norm(first) == pytest.approx(1.0, abs=1e-5)
+
+
+@pytest.mark.parametrize("unit", [False, True])
+def test_contrastive_unit_env_puts_z_e_on_the_sphere(tiny_data, unit):
+    config = make_config("smoke", {"segment_length": 20, "contrastive_unit_env": unit})
+    model = train(tiny_data, "pandr-no-mi", config, seed=0)
+    assert model.spec.normalize_env is unit
+    z_e = encode_context(model, *first_episode(tiny_data))
+    assert (abs(float(np.linalg.norm(z_e)) - 1.0) < 1e-5) is unit
+    # PDVF's dynamics z_e is on the sphere whatever the switch says.
+    assert train(tiny_data, "pdvf", config, seed=0).spec.normalize_env
