@@ -26,6 +26,10 @@ class Settings(BaseSettings):
     """Start the job runner; off only for processes that serve reads (tests, tools)."""
     model_cache_size: int = 8
     """Trained models kept loaded for /infer-context and /adapt."""
+    inline_adapt_work: int = 3200
+    """/adapt requests of at most this many steps x starts x states (about 12 ms of work
+    here) run on the event loop itself; larger ones, and every request when 0, in a worker
+    thread, so the loop stays free for other requests while they compute."""
     token: SecretStr | None = None
     """When set, writes need `Authorization: Bearer <token>` (server/auth.py); empty = unset."""
     read_requires_token: bool = False

@@ -1,7 +1,9 @@
 """`/infer-context`, `/adapt`, `/models/{id}/decoder`, `/adaptations`: the adaptation service.
 
-`/infer-context` and `/adapt` are async routes that hand the whole request (session,
-computation, the Adaptation row, JSON encoding) to one worker thread and send its bytes:
+`/infer-context` and `/adapt` are async routes that run the whole request (session,
+computation, the Adaptation row, JSON encoding) in one go, on the loop when it is short
+(`/infer-context`, and `/adapt` up to `inline_adapt_work`) and otherwise in one worker
+thread, and send its bytes:
 sync routes with a sync session dependency cost five thread hops a request (dependency,
 session enter, endpoint, response validation, session exit), each a wake-up that waits
 for a core on a loaded machine (docs/api.md, "Serving latency").
@@ -36,24 +38,35 @@ async def model_cache(request: Request) -> inference.ModelCache:
     return request.app.state.model_cache
 
 
-async def _in_worker(request: Request, service: Callable[..., bytes],
-                     body: InferContextIn | AdaptIn) -> Response:
-    """Run `service(sessions, cache, body)` in one worker thread; its bytes are the answer
-    (already the response model's JSON, so FastAPI does not validate it again)."""
+async def _serve(request: Request, service: Callable[..., bytes],
+                 body: InferContextIn | AdaptIn, inline: bool) -> Response:
+    """`service(sessions, cache, body)` on the loop (`inline`) or in one worker thread; its
+    bytes are the answer (already the response model's JSON, so FastAPI does not validate
+    it again). Inline saves the hand-over to a thread, which on a busy machine waits for a
+    core; only requests known to be short run inline."""
     state = request.app.state
-    content = await anyio.to_thread.run_sync(service, state.sessionmaker, state.model_cache,
-                                             body)
+    args = (state.sessionmaker, state.model_cache, body)
+    content = service(*args) if inline else await anyio.to_thread.run_sync(service, *args)
     return Response(content, media_type=JSON_MEDIA_TYPE)
+
+
+def adapt_work(body: AdaptIn) -> int:
+    """Gradient-ascent work of a request: steps x starts x initial states."""
+    starts = body.starts if body.starts is not None else 16  # the presets' adapt_starts
+    return body.steps * starts * max(1, len(body.initial_states))
 
 
 @router.post("/infer-context", response_model=InferContextOut)
 async def infer_context(body: InferContextIn, request: Request) -> Response:
-    return await _in_worker(request, inference.infer_context_json, body)
+    # One set-encoder pass over at most MAX_CONTEXT_STEPS transitions: about a millisecond.
+    return await _serve(request, inference.infer_context_json, body, inline=True)
 
 
 @router.post("/adapt", response_model=AdaptOut)
 async def adapt(body: AdaptIn, request: Request) -> Response:
-    return await _in_worker(request, inference.adapt_json, body)
+    limit = request.app.state.settings.inline_adapt_work
+    return await _serve(request, inference.adapt_json, body,
+                        inline=adapt_work(body) <= limit if limit > 0 else False)
 
 
 @router.get("/models/{model_id}/decoder", response_class=Response,
