@@ -20,26 +20,31 @@ from shared.domains import get_domain
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
 SMOKE = get_preset("smoke")
+# Its pairs are 1000-step episodes, so the pair stage lasts long enough (seconds) to be
+# interrupted in; spaceship's smoke pairs can all land between two polls of a busy machine.
+SLOW_DOMAIN = "halfcheetah-mass"
 
 
-def run_collect(url: str, dataset: str, *extra: str, timeout: float = 600) -> str:
-    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN,
+def run_collect(url: str, dataset: str, *extra: str, timeout: float = 600,
+                domain: str = DOMAIN) -> str:
+    command = [sys.executable, "-m", "client.cli", "collect", "--domain", domain,
                "--preset", "smoke", "--dataset", dataset, "--server", url, "--quiet", *extra]
     done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, done.stdout + done.stderr
     return done.stdout + done.stderr
 
 
-def collectors(client: PandrClient, dataset: str) -> dict[int, dict]:
+def collectors(client: PandrClient, dataset: str, domain: str = DOMAIN) -> dict[int, dict]:
     """Collector variant -> policy, for the dataset's collectors."""
     prefix = f"{dataset}/collector-v"
-    return {int(p["name"][len(prefix):]): p for p in client.list_policies(DOMAIN)
+    return {int(p["name"][len(prefix):]): p for p in client.list_policies(domain)
             if (p["name"] or "").startswith(prefix)}
 
 
-def pair_returns(client: PandrClient, dataset: str) -> dict[tuple[int, int], tuple[int, float]]:
+def pair_returns(client: PandrClient, dataset: str,
+                 domain: str = DOMAIN) -> dict[tuple[int, int], tuple[int, float]]:
     """(variant, collector variant) -> (episodes, mean return)."""
-    variant_of = {p["id"]: v for v, p in collectors(client, dataset).items()}
+    variant_of = {p["id"]: v for v, p in collectors(client, dataset, domain).items()}
     return {(pair["variant"], variant_of[pair["policy"]]): (pair["episodes"], pair["return_mean"])
             for pair in client.dataset_summary(dataset)["pairs"]}
 
@@ -116,11 +121,12 @@ def test_ray_executor_gives_the_same_returns(live_server, local_run) -> None:
 def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     client = live_server.client()
     dataset = "collect-interrupted"
-    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
+    spec = get_domain(SLOW_DOMAIN)
+    command = [sys.executable, "-m", "client.cli", "collect", "--domain", SLOW_DOMAIN, "--preset",
                "smoke", "--dataset", dataset, "--server", live_server.url, "--quiet"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.poll() is None:
         if _episodes(client, dataset) > 0:  # stage 2 has begun
             break
@@ -129,13 +135,13 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     output, _ = process.communicate(timeout=60)
     assert process.returncode == 130, output
     assert "interrupted" in output
-    counts = {count for count, _ in pair_returns(client, dataset).values()}
+    counts = {count for count, _ in pair_returns(client, dataset, SLOW_DOMAIN).values()}
     assert counts <= {SMOKE.episodes_per_pair}
     stored = _episodes(client, dataset)
-    assert 0 < stored < len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair
-    run_collect(live_server.url, dataset)
-    pairs = pair_returns(client, dataset)
-    assert len(pairs) == len(SPEC.train_variants) ** 2
+    assert 0 < stored < len(spec.train_variants) ** 2 * SMOKE.episodes_per_pair
+    run_collect(live_server.url, dataset, domain=SLOW_DOMAIN)
+    pairs = pair_returns(client, dataset, SLOW_DOMAIN)
+    assert len(pairs) == len(spec.train_variants) ** 2
     assert {count for count, _ in pairs.values()} == {SMOKE.episodes_per_pair}
     # A pair holding another count (not something collect makes) is reported, left alone.
     first = client.list_episodes(dataset, limit=1)["episodes"][0]
@@ -145,7 +151,7 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     message = " ".join((done.stdout + done.stderr).split())
     assert done.returncode == 1, message
     assert f"holds {SMOKE.episodes_per_pair + 1} episodes, not {SMOKE.episodes_per_pair}" in message
-    assert _episodes(client, dataset) == len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair + 1
+    assert _episodes(client, dataset) == len(spec.train_variants) ** 2 * SMOKE.episodes_per_pair + 1
 
 
 def _episodes(client: PandrClient, dataset: str) -> int:
