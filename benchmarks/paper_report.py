@@ -244,7 +244,9 @@ def anchor_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
             row += [fmt(every[k]["mean"], scale) for k in PAPER_EVERY]
             lines.append(f"| {domain} | ours (online) | " + " | ".join(row) + " |")
         else:
-            lines.append(f"| {domain} | ours | no results yet |" + " |" * 10)
+            missing = ("no results yet" if domain not in all_results
+                       else "not in this run (`--tables` left pandr out)")
+            lines.append(f"| {domain} | ours | {missing} |" + " |" * 10)
     return [*lines, ""]
 
 
