@@ -351,7 +351,12 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
               f"+- {fmt(head['gap_se'], scale)} (s.e., evaluation noise), "
               f"{fmt(head['share_of_oracle_minus_random'], 1.0)} of oracle - random "
               f"({fmt(head['random'], scale)}). "
-              + ("The gap is more than 2 s.e. from zero (evaluation noise only, not PPO's)."
+              + ("The oracle is below the mean train collector: its PPO run learned less "
+                 "than the average train collector did, so the oracle is no ceiling here, "
+                 "normalised scores above 1 say little and the captured share (a ratio to a "
+                 "negative gap) is not meaningful."
+                 if head["significant"] and head["gap"] < 0 else
+                 "The gap is more than 2 s.e. from zero (evaluation noise only, not PPO's)."
                  if head["significant"] else
                  "The gap is within 2 s.e. of zero: on these seeds a blind pick of a train "
                  "collector is about as good as the oracle, so gains over the train "
