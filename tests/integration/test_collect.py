@@ -124,8 +124,10 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     spec = get_domain(SLOW_DOMAIN)
     command = [sys.executable, "-m", "client.cli", "collect", "--domain", SLOW_DOMAIN, "--preset",
                "smoke", "--dataset", dataset, "--server", live_server.url, "--quiet"]
+    # A shell starting a job in the background (`cmd &`) hands it SIGINT ignored, and Python
+    # then installs no Ctrl-C handler: give the child the terminal's default, as a user has.
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True)
+                               text=True, preexec_fn=_default_sigint)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.poll() is None:
         if _episodes(client, dataset) > 0:  # stage 2 has begun
@@ -152,6 +154,10 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     assert done.returncode == 1, message
     assert f"holds {SMOKE.episodes_per_pair + 1} episodes, not {SMOKE.episodes_per_pair}" in message
     assert _episodes(client, dataset) == len(spec.train_variants) ** 2 * SMOKE.episodes_per_pair + 1
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _episodes(client: PandrClient, dataset: str) -> int:
