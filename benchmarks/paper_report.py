@@ -375,6 +375,9 @@ def stage_words(results: Mapping[str, Any]) -> str:
     """The training steps per stage the models recorded (presets change between runs)."""
     steps = {name: entry["train_steps"] for name, entry in results["algorithms"].items()
              if entry.get("train_steps")}
+    if not steps:
+        return (" This run predates the record of training settings in the JSON: its models'"
+                " configs on the benchmark's server hold them.")
     distinct = {tuple(sorted(s.items())) for s in steps.values()}
     if len(distinct) != 1:
         return ""
