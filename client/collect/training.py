@@ -104,7 +104,7 @@ class SigmoidTanh(torch.nn.Module):
         return _SigmoidTanhFunction.apply(x)
 
 
-TANH_MODULES = ("Tanh", "SigmoidTanh")
+TANH_MODULES = ({"Tanh"}, {"SigmoidTanh"})  # one kind of tanh throughout an actor
 
 
 @contextmanager
@@ -162,7 +162,7 @@ def actor_from_sb3(policy: Any, action_space: Any) -> Actor:
     linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     activations = {type(m).__name__ for m in policy.mlp_extractor.policy_net
                    if not isinstance(m, torch.nn.Linear)}
-    if len(activations) != 1 or not activations <= set(TANH_MODULES):
+    if activations not in TANH_MODULES:
         raise ValueError(f"policy: expected Tanh activations, got {sorted(activations)}")
     tensors: dict[str, np.ndarray] = {}
     for i, layer in enumerate(linears):

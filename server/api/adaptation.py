@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session
 
 from server import inference
 from server.db import get_session
+from server.learning.presets import TrainConfig
 from shared.training_schemas import (
     AdaptationOut,
     AdaptIn,
@@ -52,7 +53,7 @@ async def _serve(request: Request, service: Callable[..., bytes],
 
 def adapt_work(body: AdaptIn) -> int:
     """Gradient-ascent work of a request: steps x starts x initial states."""
-    starts = body.starts if body.starts is not None else 16  # the presets' adapt_starts
+    starts = body.starts if body.starts is not None else TrainConfig.adapt_starts
     return body.steps * starts * max(1, len(body.initial_states))
 
 
@@ -66,7 +67,7 @@ async def infer_context(body: InferContextIn, request: Request) -> Response:
 async def adapt(body: AdaptIn, request: Request) -> Response:
     limit = request.app.state.settings.inline_adapt_work
     return await _serve(request, inference.adapt_json, body,
-                        inline=adapt_work(body) <= limit if limit > 0 else False)
+                        inline=limit > 0 and adapt_work(body) <= limit)
 
 
 @router.get("/models/{model_id}/decoder", response_class=Response,

@@ -21,10 +21,10 @@ class AlgorithmSpec:
     max_mi: bool  # completeness with a pretrained phi_b, Eq. 5
     description: str
 
-    @property
-    def normalize_env_embedding(self) -> bool:
-        """PDVF's dynamics embeddings are L2-normalised; contrastive ones are not."""
-        return self.env_representation == "dynamics"
+    def normalizes_env(self, contrastive_unit_env: bool) -> bool:
+        """PDVF's dynamics embeddings are always L2-normalised; contrastive ones when the
+        training config asks for it (`contrastive_unit_env`)."""
+        return self.env_representation == "dynamics" or contrastive_unit_env
 
     @property
     def normalize_policy_embedding(self) -> bool:
@@ -39,7 +39,6 @@ class AlgorithmSpec:
     def to_json(self) -> dict:
         return {
             **asdict(self),
-            "normalize_env_embedding": self.normalize_env_embedding,
             "normalize_policy_embedding": self.normalize_policy_embedding,
             "adaptation": self.adaptation,
         }

@@ -51,8 +51,7 @@ class ModelSpec:
             decoder_hidden=tuple(config.decoder_hidden),
             value_hidden=config.value_hidden,
             value_kind=algorithm.value,
-            normalize_env=algorithm.normalize_env_embedding
-            or (config.contrastive_unit_env and algorithm.env_representation == "contrastive"),
+            normalize_env=algorithm.normalizes_env(config.contrastive_unit_env),
             normalize_policy=algorithm.normalize_policy_embedding,
             action_low=tuple(action_low),
             action_high=tuple(action_high),
