@@ -12,15 +12,17 @@ from server.api import adaptation, datasets, domains, episodes, health, jobs, mo
 from server.api.errors import install_error_handlers
 from server.auth import authorize
 from server.db import make_engine, make_sessionmaker
-from server.inference import ModelCache
+from server.inference import AdaptationService, ModelCache
 from server.jobs import JobRunner, mark_unfinished_interrupted
 from server.middleware import BodySizeLimit
 from server.migrations import script_directory
 from server.openapi import install_openapi
 from server.settings import Settings
 
-# Each resource adds its router here, one line each.
+# Each resource adds its router here, one line each. The adaptation service comes first:
+# a request is matched against the routes in order, and its two POSTs are the hot path.
 ROUTERS: list[APIRouter] = [
+    adaptation.router,
     health.router,
     domains.router,
     datasets.router,
@@ -28,7 +30,6 @@ ROUTERS: list[APIRouter] = [
     policies.router,
     jobs.router,
     models.router,
-    adaptation.router,
 ]
 
 
@@ -59,7 +60,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.sessionmaker = sessions
     app.state.job_runner = runner
-    app.state.model_cache = ModelCache(settings.checkpoints_dir, settings.model_cache_size)
+    app.state.adaptation_service = AdaptationService(
+        engine, ModelCache(settings.checkpoints_dir, settings.model_cache_size))
     app.state.scripts = script_directory()
     for router in ROUTERS:
         app.include_router(router)

@@ -4,9 +4,11 @@ It bridges the store (model rows, checkpoint files, adaptation rows) and learnin
 inference functions. Loaded models stay in a small LRU cache; the server never touches
 an environment.
 
-`infer_context_json` and `adapt_json` are what the routes call, each in one worker
-thread: session, model lookup, computation, the Adaptation row and the JSON answer in
-one go (benchmarks/serve.py; docs/api.md, "Serving latency").
+`AdaptationService.infer_context_json` and `.adapt_json` are what the routes call (on
+the event loop or in one worker thread): model lookup, computation, the Adaptation row
+and the JSON answer in one go, their SQL straight on one pooled DBAPI connection
+(server/store/serving_queries.py). Everything around the computation is on the
+request's critical path: docs/api.md, "Serving latency", has what each part costs.
 """
 
 from __future__ import annotations
@@ -14,22 +16,26 @@ from __future__ import annotations
 import json
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import safetensors.torch
-from sqlalchemy import bindparam, select
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy import Engine, select
+from sqlalchemy.engine.interfaces import DBAPIConnection
+from sqlalchemy.orm import Session
 
 from server.checkpoints import read_verified
 from server.db import begin_write
 from server.learning import inference
 from server.learning.checkpoint import decoder_to_safetensors, model_from_safetensors
 from server.learning.model import TrainedModel
+from server.store.direct import pooled_connection
 from server.store.errors import Invalid, NotFound
 from server.store.models import utc_now
-from server.store.training import Adaptation, Model
+from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
+from server.store.training import Adaptation
 from shared.training_schemas import (
     AdaptationOut,
     AdaptIn,
@@ -46,16 +52,6 @@ NEAREST = 5
 DECODER_CONFIG_KEY = "pandr_decoder_config"
 
 
-@dataclass(frozen=True)
-class ModelRef:
-    """What serving needs of a model row (its config is read only to load it)."""
-
-    id: int
-    domain: str
-    weights_file: str
-    weights_sha256: str
-
-
 class ModelCache:
     """Loaded models by id and weights digest, least recently used evicted first; safe
     across threads."""
@@ -66,15 +62,15 @@ class ModelCache:
         self._models: OrderedDict[tuple[int, str], TrainedModel] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, session: Session, ref: ModelRef) -> TrainedModel:
+    def get(self, ref: ModelRef, read_config: Callable[[], dict[str, Any]]) -> TrainedModel:
+        """The model of `ref`, loaded (config from `read_config()`) if not cached."""
         key = (ref.id, ref.weights_sha256)
         with self._lock:
             if key in self._models:
                 self._models.move_to_end(key)
                 return self._models[key]
-        config = session.connection().scalar(_MODEL_CONFIG, {"id": ref.id})
         blob = read_verified(self.checkpoints_dir, ref.weights_file, ref.weights_sha256)
-        model = model_from_safetensors(blob, config)
+        model = model_from_safetensors(blob, read_config())
         with self._lock:
             self._models[key] = model
             while len(self._models) > self.capacity:
@@ -82,25 +78,69 @@ class ModelCache:
         return model
 
 
-# Core statements built once, on the tables: the per-request SQL skips the ORM's
-# statement building and unit of work (about a third of a steps=0 /adapt's CPU).
-_MODELS, _ADAPTATIONS = Model.__table__, Adaptation.__table__
-_MODEL_REF = select(_MODELS.c.id, _MODELS.c.domain, _MODELS.c.weights_file,
-                    _MODELS.c.weights_sha256).where(_MODELS.c.id == bindparam("id"))
-_MODEL_CONFIG = select(_MODELS.c.config).where(_MODELS.c.id == bindparam("id"))
-_INSERT_ADAPTATION = _ADAPTATIONS.insert().returning(_ADAPTATIONS.c.id)
+class AdaptationService:
+    """`/infer-context`, `/adapt` and the decoder file over one engine and model cache."""
 
+    def __init__(self, engine: Engine, cache: ModelCache) -> None:
+        self.engine = engine
+        self.cache = cache
+        self.queries = ServingQueries(engine)
 
-def _model_for(session: Session, cache: ModelCache, model_id: int,
-               domain: str | None) -> tuple[ModelRef, TrainedModel]:
-    found = session.connection().execute(_MODEL_REF, {"id": model_id}).one_or_none()
-    if found is None:
-        raise NotFound(f"model: no model with id {model_id}")
-    ref = ModelRef(*found)
-    if domain is not None and domain != ref.domain:
-        raise Invalid(f"model: model {model_id} belongs to domain {ref.domain!r}, "
-                      f"not {domain!r}")
-    return ref, cache.get(session, ref)
+    def _model_for(self, connection: DBAPIConnection, model_id: int,
+                   domain: str | None) -> tuple[ModelRef, TrainedModel]:
+        ref = self.queries.model_ref(connection, model_id)
+        if ref is None:
+            raise NotFound(f"model: no model with id {model_id}")
+        if domain is not None and domain != ref.domain:
+            raise Invalid(f"model: model {model_id} belongs to domain {ref.domain!r}, "
+                          f"not {domain!r}")
+        return ref, self.cache.get(ref, lambda: self.queries.model_config(connection, ref.id))
+
+    def infer_context(self, request: InferContextIn) -> InferContextOut:
+        with pooled_connection(self.engine) as connection:
+            ref, model = self._model_for(connection, request.model, request.domain)
+        z_e = _embed_context(model, request.context, "context")
+        return InferContextOut(model=ref.id, z_e=z_e.tolist(), nearest=_nearest(model, z_e))
+
+    def adapt(self, request: AdaptIn) -> AdaptOut:
+        """Adapt z_pi, record the Adaptation row (committed before this returns), answer."""
+        with pooled_connection(self.engine) as connection:
+            ref, model = self._model_for(connection, request.model, request.domain)
+            z_e = _resolve_z_e(model, request)
+            states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
+            result = inference.adapt(model, z_e, states, steps=request.steps, lr=request.lr,
+                                     starts=request.starts, init=request.init,
+                                     record_every=request.record_every, seed=request.seed)
+            candidates = [{"step": c["step"], "z_pi": c["z_pi"],
+                           "predicted_value": c["predicted_value"]}
+                          for c in result["candidates"]]
+            adaptation_id = self.queries.insert_adaptation(connection, NewAdaptation(
+                model_id=ref.id, request=request.model_dump(exclude={"context",
+                                                                     "initial_states"}),
+                z_e=z_e.tolist(), z_pi=result["z_pi"],
+                predicted_value=result["predicted_value"], candidates=candidates,
+                created=utc_now()))
+        return AdaptOut(adaptation=adaptation_id, model=ref.id, method=result["method"],
+                        z_e=z_e.tolist(), z_pi=result["z_pi"],
+                        predicted_value=result["predicted_value"], step=result["step"],
+                        candidates=[Candidate(**c) for c in candidates])
+
+    def infer_context_json(self, request: InferContextIn) -> bytes:
+        """infer_context answered as JSON bytes."""
+        return self.infer_context(request).model_dump_json().encode()
+
+    def adapt_json(self, request: AdaptIn) -> bytes:
+        """adapt answered as JSON bytes."""
+        return self.adapt(request).model_dump_json().encode()
+
+    def decoder_file(self, model_id: int) -> bytes:
+        """The policy decoder as safetensors, its JSON config in the header metadata."""
+        with pooled_connection(self.engine) as connection:
+            _, model = self._model_for(connection, model_id, None)
+        blob, config = decoder_to_safetensors(model)
+        tensors = safetensors.torch.load(blob)
+        return safetensors.torch.save(tensors,
+                                      metadata={DECODER_CONFIG_KEY: json.dumps(config)})
 
 
 def _matrix(rows: list[list[float]], field: str, columns: int) -> np.ndarray:
@@ -136,48 +176,6 @@ def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
             for i in order]
 
 
-def infer_context(session: Session, cache: ModelCache, request: InferContextIn) -> InferContextOut:
-    row, model = _model_for(session, cache, request.model, request.domain)
-    z_e = _embed_context(model, request.context, "context")
-    return InferContextOut(model=row.id, z_e=z_e.tolist(), nearest=_nearest(model, z_e))
-
-
-def adapt(session: Session, cache: ModelCache, request: AdaptIn) -> AdaptOut:
-    """Adapt z_pi, record the Adaptation row (committed before this returns), answer."""
-    row, model = _model_for(session, cache, request.model, request.domain)
-    z_e = _resolve_z_e(model, request)
-    states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
-    result = inference.adapt(model, z_e, states, steps=request.steps, lr=request.lr,
-                             starts=request.starts, init=request.init,
-                             record_every=request.record_every, seed=request.seed)
-    candidates = [{"step": c["step"], "z_pi": c["z_pi"], "predicted_value": c["predicted_value"]}
-                  for c in result["candidates"]]
-    session.commit()  # end the read transaction: a writer must start with BEGIN IMMEDIATE
-    begin_write(session)
-    adaptation_id = session.connection().scalar(_INSERT_ADAPTATION, {
-        "model_id": row.id, "request": request.model_dump(exclude={"context", "initial_states"}),
-        "z_e": z_e.tolist(), "z_pi": result["z_pi"], "predicted_value": result["predicted_value"],
-        "candidates": candidates, "created": utc_now()})  # returns etc. stay SQL NULL
-    session.commit()
-    return AdaptOut(adaptation=adaptation_id, model=row.id, method=result["method"],
-                    z_e=z_e.tolist(), z_pi=result["z_pi"],
-                    predicted_value=result["predicted_value"], step=result["step"],
-                    candidates=[Candidate(**c) for c in candidates])
-
-
-def infer_context_json(sessions: sessionmaker[Session], cache: ModelCache,
-                       request: InferContextIn) -> bytes:
-    """infer_context in a session of its own, answered as JSON bytes."""
-    with sessions() as session:
-        return infer_context(session, cache, request).model_dump_json().encode()
-
-
-def adapt_json(sessions: sessionmaker[Session], cache: ModelCache, request: AdaptIn) -> bytes:
-    """adapt in a session of its own, answered as JSON bytes."""
-    with sessions() as session:
-        return adapt(session, cache, request).model_dump_json().encode()
-
-
 def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:
     if (request.z_e is None) == (request.context is None):
         raise Invalid("z_e: give exactly one of z_e and context")
@@ -186,14 +184,6 @@ def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:
     if len(request.z_e) != model.spec.env_dim:
         raise Invalid(f"z_e: expected {model.spec.env_dim} numbers, got {len(request.z_e)}")
     return np.asarray(request.z_e, dtype=np.float32)
-
-
-def decoder_file(session: Session, cache: ModelCache, model_id: int) -> bytes:
-    """The policy decoder as safetensors, its JSON config in the header metadata."""
-    _, model = _model_for(session, cache, model_id, None)
-    blob, config = decoder_to_safetensors(model)
-    tensors = safetensors.torch.load(blob)
-    return safetensors.torch.save(tensors, metadata={DECODER_CONFIG_KEY: json.dumps(config)})
 
 
 def record_outcome(session: Session, adaptation_id: int, outcome: OutcomeIn) -> AdaptationOut:

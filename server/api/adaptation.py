@@ -1,6 +1,6 @@
 """`/infer-context`, `/adapt`, `/models/{id}/decoder`, `/adaptations`: the adaptation service.
 
-`/infer-context` and `/adapt` are async routes that run the whole request (session,
+`/infer-context` and `/adapt` are async routes that run the whole request (model lookup,
 computation, the Adaptation row, JSON encoding) in one go, on the loop when it is short
 (`/infer-context`, and `/adapt` up to `inline_adapt_work`) and otherwise in one worker
 thread, and send its bytes:
@@ -12,6 +12,7 @@ for a core on a loaded machine (docs/api.md, "Serving latency").
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import anyio.to_thread
 from fastapi import APIRouter, Depends, Query, Request, status
@@ -35,19 +36,17 @@ DECODER_MEDIA_TYPE = "application/vnd.pandr.decoder+safetensors"
 JSON_MEDIA_TYPE = "application/json"
 
 
-async def model_cache(request: Request) -> inference.ModelCache:
-    return request.app.state.model_cache
+def adaptation_service(request: Request) -> inference.AdaptationService:
+    return request.app.state.adaptation_service
 
 
-async def _serve(request: Request, service: Callable[..., bytes],
-                 body: InferContextIn | AdaptIn, inline: bool) -> Response:
-    """`service(sessions, cache, body)` on the loop (`inline`) or in one worker thread; its
-    bytes are the answer (already the response model's JSON, so FastAPI does not validate
-    it again). Inline saves the hand-over to a thread, which on a busy machine waits for a
-    core; only requests known to be short run inline."""
-    state = request.app.state
-    args = (state.sessionmaker, state.model_cache, body)
-    content = service(*args) if inline else await anyio.to_thread.run_sync(service, *args)
+async def _serve(service: Callable[[Any], bytes], body: InferContextIn | AdaptIn,
+                 inline: bool) -> Response:
+    """`service(body)` on the loop (`inline`) or in one worker thread; its bytes are the
+    answer (already the response model's JSON, so FastAPI does not validate it again).
+    Inline saves the hand-over to a thread, which on a busy machine waits for a core; only
+    requests known to be short run inline."""
+    content = service(body) if inline else await anyio.to_thread.run_sync(service, body)
     return Response(content, media_type=JSON_MEDIA_TYPE)
 
 
@@ -60,22 +59,21 @@ def adapt_work(body: AdaptIn) -> int:
 @router.post("/infer-context", response_model=InferContextOut)
 async def infer_context(body: InferContextIn, request: Request) -> Response:
     # One set-encoder pass over at most MAX_CONTEXT_STEPS transitions: about a millisecond.
-    return await _serve(request, inference.infer_context_json, body, inline=True)
+    return await _serve(adaptation_service(request).infer_context_json, body, inline=True)
 
 
 @router.post("/adapt", response_model=AdaptOut)
 async def adapt(body: AdaptIn, request: Request) -> Response:
     limit = request.app.state.settings.inline_adapt_work
-    return await _serve(request, inference.adapt_json, body,
+    return await _serve(adaptation_service(request).adapt_json, body,
                         inline=limit > 0 and adapt_work(body) <= limit)
 
 
 @router.get("/models/{model_id}/decoder", response_class=Response,
             responses={200: {"content": {DECODER_MEDIA_TYPE: {}}}})
-def get_decoder(model_id: int, session: Session = Depends(get_session),
-                cache: inference.ModelCache = Depends(model_cache)) -> Response:
-    return Response(inference.decoder_file(session, cache, model_id),
-                    media_type=DECODER_MEDIA_TYPE)
+def get_decoder(model_id: int, service: inference.AdaptationService = Depends(
+        adaptation_service)) -> Response:
+    return Response(service.decoder_file(model_id), media_type=DECODER_MEDIA_TYPE)
 
 
 @router.post("/adaptations/{adaptation_id}/outcome", response_model=AdaptationOut,

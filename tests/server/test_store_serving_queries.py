@@ -1,0 +1,108 @@
+"""The adaptation service's statements on DBAPI connections (server/store/direct.py and
+serving_queries.py): rows they write read back through the ORM as the ORM's own, and
+driver errors come out as SQLAlchemy's, with nothing left half-written."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta, timezone
+from pathlib import Path
+
+import pytest
+import sqlalchemy.exc
+from sqlalchemy import Engine, func, select
+from sqlalchemy.orm import Session
+
+from server.db import make_engine
+from server.migrations import upgrade
+from server.store.direct import pooled_connection, write_transaction
+from server.store.models import Dataset
+from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
+from server.store.training import Adaptation, Model
+
+CONFIG = {"spec": {"obs_dim": 2, "hidden": [32, 32]}, "adapt_lr": 0.01, "name": "naïve ✓"}
+
+
+@pytest.fixture
+def engine(tmp_path: Path) -> Iterator[Engine]:
+    url = f"sqlite:///{tmp_path / 'store.sqlite3'}"
+    upgrade(url)
+    engine = make_engine(url)
+    try:
+        yield engine
+    finally:
+        engine.dispose()
+
+
+@pytest.fixture
+def model_id(engine: Engine) -> int:
+    with Session(engine) as session:
+        dataset = Dataset(name="d", domain="spaceship-charge")
+        session.add(dataset)
+        session.flush()
+        model = Model(dataset_id=dataset.id, domain="spaceship-charge", algorithm="pandr",
+                      seed=3, config=CONFIG, metrics={}, weights_file="m.safetensors",
+                      weights_sha256="ab" * 32)
+        session.add(model)
+        session.commit()
+        return model.id
+
+
+def new_adaptation(model_id: int, created: datetime) -> NewAdaptation:
+    return NewAdaptation(model_id=model_id, request={"model": model_id, "steps": 100},
+                         z_e=[0.25, -1.5], z_pi=[1.0, 2.0, 3.0], predicted_value=0.75,
+                         candidates=[{"step": 0, "z_pi": [0.0, 0.0, 1.0],
+                                      "predicted_value": 0.5}], created=created)
+
+
+def count_adaptations(engine: Engine) -> int:
+    with Session(engine) as session:
+        return session.scalar(select(func.count()).select_from(Adaptation))
+
+
+def test_model_ref_and_config_read_the_row(engine: Engine, model_id: int) -> None:
+    queries = ServingQueries(engine)
+    with pooled_connection(engine) as connection:
+        assert queries.model_ref(connection, model_id) == ModelRef(
+            model_id, "spaceship-charge", "m.safetensors", "ab" * 32)
+        assert queries.model_config(connection, model_id) == CONFIG
+        assert queries.model_ref(connection, model_id + 1) is None
+
+
+def test_an_inserted_adaptation_reads_back_through_the_orm(engine: Engine,
+                                                           model_id: int) -> None:
+    created = datetime(2026, 12, 12, 18, 30, 5, 123456, tzinfo=timezone(timedelta(hours=2)))
+    row = new_adaptation(model_id, created)
+    with pooled_connection(engine) as connection:
+        first = ServingQueries(engine).insert_adaptation(connection, row)
+        second = ServingQueries(engine).insert_adaptation(connection, row)
+    assert second == first + 1
+    with Session(engine) as session:
+        stored = session.get(Adaptation, first)
+        assert (stored.model_id, stored.request, stored.z_e, stored.z_pi) == (
+            model_id, row.request, row.z_e, row.z_pi)
+        assert (stored.predicted_value, stored.candidates) == (0.75, row.candidates)
+        assert stored.created == created and stored.created.tzinfo == UTC
+        assert (stored.returns, stored.selection, stored.outcome_recorded) == (None, None, None)
+
+
+def test_a_driver_error_is_sqlalchemys_and_writes_nothing(engine: Engine,
+                                                          model_id: int) -> None:
+    queries = ServingQueries(engine)
+    with pooled_connection(engine) as connection:
+        with pytest.raises(sqlalchemy.exc.IntegrityError, match="FOREIGN KEY"):
+            queries.insert_adaptation(connection, new_adaptation(model_id + 7, datetime.now(UTC)))
+        assert not connection.driver_connection.in_transaction  # rolled back
+        queries.insert_adaptation(connection, new_adaptation(model_id, datetime.now(UTC)))
+    assert count_adaptations(engine) == 1
+
+
+def test_a_write_transaction_takes_the_write_lock_up_front(engine: Engine,
+                                                           model_id: int) -> None:
+    with pooled_connection(engine) as holder, pooled_connection(engine) as other:
+        with write_transaction(holder, engine.dialect):
+            other.driver_connection.execute("PRAGMA busy_timeout=50")
+            with pytest.raises(sqlalchemy.exc.OperationalError, match="locked"):
+                with write_transaction(other, engine.dialect):
+                    pass
+        assert not other.driver_connection.in_transaction
