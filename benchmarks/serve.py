@@ -12,7 +12,9 @@ server.learning.inference.encode_context / adapt on the same inputs, with one to
 thread like the server. Each measured request is paired: the in-process call, then the
 HTTP call through one persistent httpx client, so load drift hits both alike. The HTTP
 side includes the client's JSON encoding and decoding, the transfer, validation, the
-model-row read and, for /adapt, the Adaptation row written before the answer.
+model-row read and, for /adapt, the Adaptation row written before the answer; each
+answer's Server-Timing header (the computation, and the service call around it) splits
+that time into computation, service around it, and outside the service.
 CPU columns (ms per call, means): the in-process call's thread CPU, and, with its own
 server, the server process's CPU per request (/proc; the load-independent cost).
 Prints a table and writes JSON (default benchmarks/results/serve.json).
@@ -51,6 +53,23 @@ RESULTS = Path(__file__).resolve().parent / "results" / "serve.json"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TARGET_RATIO = 1.5
 TARGET_ADAPT_P50_MS = 15.0
+
+
+@dataclass
+class Answered:
+    """An HTTP answer's JSON body and its Server-Timing metrics (ms)."""
+
+    body: Any
+    timing: dict[str, float]
+
+
+def parse_server_timing(header: str) -> dict[str, float]:
+    """'compute;dur=5.9, service;dur=6.6' -> {'compute': 5.9, 'service': 6.6}"""
+    metrics = {}
+    for metric in header.split(","):
+        name, _, duration = metric.strip().partition(";dur=")
+        metrics[name] = float(duration)
+    return metrics
 
 
 @dataclass
@@ -137,11 +156,12 @@ def cases(http: httpx.Client, model: TrainedModel, model_id: int, inputs: dict[s
     adapt_body = {"model": model_id, "z_e": z_e, "initial_states": states.tolist(),
                   "steps": steps, "starts": starts}
 
-    def post(path: str, body: dict) -> Callable[[], Any]:
-        def call() -> Any:
+    def post(path: str, body: dict) -> Callable[[], Answered]:
+        def call() -> Answered:
             response = http.post(path, json=body)
             response.raise_for_status()
-            return response.json()
+            return Answered(response.json(),
+                            parse_server_timing(response.headers["server-timing"]))
         return call
 
     def local_infer() -> Any:
@@ -163,7 +183,7 @@ def cases(http: httpx.Client, model: TrainedModel, model_id: int, inputs: dict[s
 
 def check_same_answer(case: Case) -> None:
     """The HTTP answer must be the in-process one (same z_e / z_pi), else timing is moot."""
-    remote, local = case.http(), case.local()
+    remote, local = case.http().body, case.local()
     if isinstance(local, np.ndarray):
         expected, got = local, np.asarray(remote["z_e"])
     else:
@@ -184,6 +204,8 @@ def process_cpu_s(pid: int | None) -> float | None:
 class Timings:
     local_ms: list[float]
     http_ms: list[float]
+    server_compute_ms: list[float]  # Server-Timing: the computation inside the server
+    server_service_ms: list[float]  # Server-Timing: the service call around it
     local_cpu_ms: float  # mean thread CPU of one in-process call
     server_cpu_ms: float | None  # mean server-process CPU per HTTP request (own server only)
 
@@ -192,20 +214,23 @@ def time_pairs(case: Case, requests: int, warmup: int, server_pid: int | None) -
     for _ in range(warmup):
         case.local()
         case.http()
-    local_ms, http_ms, local_cpu = [], [], 0.0
+    local_ms, http_ms, compute_ms, service_ms, local_cpu = [], [], [], [], 0.0
     server_start = process_cpu_s(server_pid)
     for _ in range(requests):
         start, cpu = time.perf_counter(), time.thread_time()
         case.local()
         middle = time.perf_counter()
         local_cpu += time.thread_time() - cpu
-        case.http()
+        answered = case.http()
         end = time.perf_counter()
         local_ms.append((middle - start) * 1e3)
         http_ms.append((end - middle) * 1e3)
+        compute_ms.append(answered.timing["compute"])
+        service_ms.append(answered.timing["service"])
     server_end = process_cpu_s(server_pid)
     server_cpu = None if server_start is None else (server_end - server_start) / requests * 1e3
-    return Timings(local_ms, http_ms, local_cpu / requests * 1e3, server_cpu)
+    return Timings(local_ms, http_ms, compute_ms, service_ms, local_cpu / requests * 1e3,
+                   server_cpu)
 
 
 def percentiles(ms: list[float]) -> dict[str, float]:
@@ -231,7 +256,14 @@ def measure(case: Case, requests: int, warmup: int, server_pid: int | None) -> d
     local, remote = percentiles(timings.local_ms), percentiles(timings.http_ms)
     pairs = zip(timings.http_ms, timings.local_ms, strict=True)
     pair_ratios = [h / max(loc, 1e-9) for h, loc in pairs]
+    service_extra = [s - c for s, c in zip(timings.server_service_ms, timings.server_compute_ms,
+                                           strict=True)]
+    outside = [h - s for h, s in zip(timings.http_ms, timings.server_service_ms, strict=True)]
+    breakdown = {"computation": statistics.median(timings.server_compute_ms),
+                 "service_around_it": statistics.median(service_extra),
+                 "outside_the_service": statistics.median(outside)}
     return {"endpoint": case.name, "requests": requests, "in_process": local, "http": remote,
+            "server_breakdown_p50_ms": breakdown,
             "ratio_p50": remote["p50_ms"] / local["p50_ms"],
             "ratio_per_pair_median": statistics.median(pair_ratios),
             "in_process_cpu_ms": timings.local_cpu_ms,
@@ -253,6 +285,14 @@ def print_table(rows: list[dict[str, Any]], floor: dict[str, float], requests: i
               f"{'-' if server_cpu is None else f'{server_cpu:.2f}':>10}")
     print(f"{'GET /health (HTTP floor)':<42} {'':>11} {'':>7} {floor['p50_ms']:>9.2f} "
           f"{floor['p99_ms']:>7.2f}")
+    print("\nWhere an HTTP request's time goes (p50 ms, from the answers' Server-Timing): the "
+          "computation in the server; the service around it (model lookup, Adaptation row, "
+          "JSON); outside the service (HTTP both ways, uvicorn, FastAPI, the httpx client)")
+    print(f"{'endpoint':<42} {'computation':>11} {'service':>8} {'outside':>8}")
+    for row in rows:
+        parts = row["server_breakdown_p50_ms"]
+        print(f"{row['endpoint']:<42} {parts['computation']:>11.2f} "
+              f"{parts['service_around_it']:>8.2f} {parts['outside_the_service']:>8.2f}")
 
 
 def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:

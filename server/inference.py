@@ -15,13 +15,16 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import safetensors.torch
+from pydantic import BaseModel
 from sqlalchemy import Engine, select
 from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.orm import Session
@@ -78,6 +81,28 @@ class ModelCache:
         return model
 
 
+@dataclass(frozen=True)
+class Served:
+    """An answer's JSON bytes and where its time went, in seconds: the computation
+    (encoder pass or adaptation) and the whole service call around it (model lookup,
+    Adaptation row, JSON encoding included). The routes send both as Server-Timing."""
+
+    content: bytes
+    compute_s: float
+    service_s: float
+
+    def server_timing(self) -> str:
+        return (f"compute;dur={self.compute_s * 1e3:.3f}, "
+                f"service;dur={self.service_s * 1e3:.3f}")
+
+
+def _served(call: Callable[[Any], tuple[BaseModel, float]], request: Any) -> Served:
+    start = time.perf_counter()
+    answer, compute_s = call(request)
+    content = answer.model_dump_json().encode()
+    return Served(content, compute_s, time.perf_counter() - start)
+
+
 class AdaptationService:
     """`/infer-context`, `/adapt` and the decoder file over one engine and model cache."""
 
@@ -96,21 +121,28 @@ class AdaptationService:
                           f"not {domain!r}")
         return ref, self.cache.get(ref, lambda: self.queries.model_config(connection, ref.id))
 
-    def infer_context(self, request: InferContextIn) -> InferContextOut:
+    def infer_context(self, request: InferContextIn) -> tuple[InferContextOut, float]:
+        """The answer, and the seconds spent encoding."""
         with pooled_connection(self.engine) as connection:
             ref, model = self._model_for(connection, request.model, request.domain)
+        start = time.perf_counter()
         z_e = _embed_context(model, request.context, "context")
-        return InferContextOut(model=ref.id, z_e=z_e.tolist(), nearest=_nearest(model, z_e))
+        compute_s = time.perf_counter() - start
+        return InferContextOut(model=ref.id, z_e=z_e.tolist(),
+                               nearest=_nearest(model, z_e)), compute_s
 
-    def adapt(self, request: AdaptIn) -> AdaptOut:
-        """Adapt z_pi, record the Adaptation row (committed before this returns), answer."""
+    def adapt(self, request: AdaptIn) -> tuple[AdaptOut, float]:
+        """Adapt z_pi, record the Adaptation row (committed before this returns); the
+        answer, and the seconds spent adapting."""
         with pooled_connection(self.engine) as connection:
             ref, model = self._model_for(connection, request.model, request.domain)
             z_e = _resolve_z_e(model, request)
             states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
+            start = time.perf_counter()
             result = inference.adapt(model, z_e, states, steps=request.steps, lr=request.lr,
                                      starts=request.starts, init=request.init,
                                      record_every=request.record_every, seed=request.seed)
+            compute_s = time.perf_counter() - start
             candidates = [{"step": c["step"], "z_pi": c["z_pi"],
                            "predicted_value": c["predicted_value"]}
                           for c in result["candidates"]]
@@ -120,18 +152,19 @@ class AdaptationService:
                 z_e=z_e.tolist(), z_pi=result["z_pi"],
                 predicted_value=result["predicted_value"], candidates=candidates,
                 created=utc_now()))
-        return AdaptOut(adaptation=adaptation_id, model=ref.id, method=result["method"],
-                        z_e=z_e.tolist(), z_pi=result["z_pi"],
-                        predicted_value=result["predicted_value"], step=result["step"],
-                        candidates=[Candidate(**c) for c in candidates])
+        answer = AdaptOut(adaptation=adaptation_id, model=ref.id, method=result["method"],
+                          z_e=z_e.tolist(), z_pi=result["z_pi"],
+                          predicted_value=result["predicted_value"], step=result["step"],
+                          candidates=[Candidate(**c) for c in candidates])
+        return answer, compute_s
 
-    def infer_context_json(self, request: InferContextIn) -> bytes:
+    def infer_context_json(self, request: InferContextIn) -> Served:
         """infer_context answered as JSON bytes."""
-        return self.infer_context(request).model_dump_json().encode()
+        return _served(self.infer_context, request)
 
-    def adapt_json(self, request: AdaptIn) -> bytes:
+    def adapt_json(self, request: AdaptIn) -> Served:
         """adapt answered as JSON bytes."""
-        return self.adapt(request).model_dump_json().encode()
+        return _served(self.adapt, request)
 
     def decoder_file(self, model_id: int) -> bytes:
         """The policy decoder as safetensors, its JSON config in the header metadata."""

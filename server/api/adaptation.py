@@ -40,14 +40,15 @@ def adaptation_service(request: Request) -> inference.AdaptationService:
     return request.app.state.adaptation_service
 
 
-async def _serve(service: Callable[[Any], bytes], body: InferContextIn | AdaptIn,
+async def _serve(service: Callable[[Any], inference.Served], body: InferContextIn | AdaptIn,
                  inline: bool) -> Response:
     """`service(body)` on the loop (`inline`) or in one worker thread; its bytes are the
-    answer (already the response model's JSON, so FastAPI does not validate it again).
-    Inline saves the hand-over to a thread, which on a busy machine waits for a core; only
-    requests known to be short run inline."""
-    content = service(body) if inline else await anyio.to_thread.run_sync(service, body)
-    return Response(content, media_type=JSON_MEDIA_TYPE)
+    answer (already the response model's JSON, so FastAPI does not validate it again),
+    its timings go in a Server-Timing header. Inline saves the hand-over to a thread,
+    which on a busy machine waits for a core; only requests known to be short run inline."""
+    served = service(body) if inline else await anyio.to_thread.run_sync(service, body)
+    return Response(served.content, media_type=JSON_MEDIA_TYPE,
+                    headers={"Server-Timing": served.server_timing()})
 
 
 def adapt_work(body: AdaptIn) -> int:

@@ -1,0 +1,37 @@
+"""benchmarks/serve.py against a live server, a few requests: the report's structure, and
+the breakdown the answers' Server-Timing headers give."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_serve_benchmark_reports_latency_ratio_and_breakdown(live_server, smoke_models,
+                                                             tmp_path: Path) -> None:
+    output = tmp_path / "serve.json"
+    command = [sys.executable, "benchmarks/serve.py", "--server", live_server.url, "--model",
+               str(smoke_models["pandr"]["model"]), "--requests", "5", "--warmup", "1",
+               "--states", "1", "2", "--output", str(output)]
+    done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "Where an HTTP request's time goes" in done.stdout
+    report = json.loads(output.read_text())
+    endpoints = [row["endpoint"] for row in report["rows"]]
+    assert endpoints == ["/infer-context (50 steps)",
+                         "/adapt (100 steps, 16 starts, 1 state)",
+                         "/adapt (100 steps, 16 starts, 2 states)"]
+    for row in report["rows"]:
+        assert row["requests"] == 5
+        assert 0 < row["in_process"]["p50_ms"] and 0 < row["http"]["p50_ms"]
+        parts = row["server_breakdown_p50_ms"]
+        assert parts["computation"] > 0 and parts["service_around_it"] > 0
+        # the server's whole service call happens within the client's round trip
+        assert parts["outside_the_service"] > 0
+    verdict = report["verdict"]
+    assert verdict["adapt_ratio_p50"] == report["rows"][1]["ratio_p50"]
+    assert verdict["ratio_met"] == (verdict["adapt_ratio_p50"] <= verdict["ratio_target"])
