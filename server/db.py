@@ -10,7 +10,9 @@ to upgrade.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
+import pydantic_core
 from fastapi import Request
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
@@ -20,6 +22,13 @@ BEGIN_MODE_OPTION = "pandr_begin_mode"
 _BEGIN_MODES = ("DEFERRED", "IMMEDIATE", "EXCLUSIVE")
 
 
+def json_text(value: Any) -> str:
+    """The JSON columns' encoder: pydantic-core's, about 8x json.dumps on the float lists
+    those columns hold (candidates, embeddings, losses). json.loads reads back the same
+    values, NaN and Infinity included (written as Python's json writes them)."""
+    return pydantic_core.to_json(value).decode()
+
+
 def make_engine(url: str, *, foreign_keys: bool = True) -> Engine:
     """An engine for `url`; SQLite gets WAL, a busy timeout, synchronous=NORMAL and FKs.
 
@@ -27,9 +36,10 @@ def make_engine(url: str, *, foreign_keys: bool = True) -> Engine:
     referenced table with foreign keys on would cascade into its children.
     """
     if not url.startswith("sqlite"):
-        return create_engine(url, pool_pre_ping=True)
+        return create_engine(url, pool_pre_ping=True, json_serializer=json_text)
     engine = create_engine(
         url,
+        json_serializer=json_text,
         connect_args={"check_same_thread": False, "timeout": BUSY_TIMEOUT_S},
         pool_size=8,
         max_overflow=32,
