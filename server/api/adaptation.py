@@ -1,6 +1,7 @@
 """`/infer-context`, `/adapt`, `/models/{id}/decoder`, `/adaptations`: the adaptation service.
 
-`/infer-context` and `/adapt` are async routes that run the whole request (model lookup,
+`/infer-context` and `/adapt` are async routes (JSONBodyRoute, server/api/lean.py: a
+shorter request path than FastAPI's general one) that run the whole request (model lookup,
 computation, the Adaptation row, JSON encoding) in one go, on the loop when it is short
 (`/infer-context`, and `/adapt` up to `inline_adapt_work`) and otherwise in one worker
 thread, and send its bytes:
@@ -11,15 +12,17 @@ for a core on a loaded machine (docs/api.md, "Serving latency").
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import anyio.to_thread
 from fastapi import APIRouter, Depends, Query, Request, status
 from fastapi.responses import Response
+from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from server import inference
+from server.api.lean import JSONBodyRoute
 from server.db import get_session
 from server.learning.presets import TrainConfig
 from shared.training_schemas import (
@@ -34,6 +37,7 @@ from shared.training_schemas import (
 router = APIRouter(tags=["adaptation"])
 DECODER_MEDIA_TYPE = "application/vnd.pandr.decoder+safetensors"
 JSON_MEDIA_TYPE = "application/json"
+Endpoint = Callable[..., Awaitable[Response]]
 
 
 def adaptation_service(request: Request) -> inference.AdaptationService:
@@ -57,13 +61,22 @@ def adapt_work(body: AdaptIn) -> int:
     return body.steps * starts * max(1, len(body.initial_states))
 
 
-@router.post("/infer-context", response_model=InferContextOut)
+def _json_post(path: str, response_model: type[BaseModel]) -> Callable[[Endpoint], Endpoint]:
+    """@router.post, served through JSONBodyRoute's shorter request path."""
+    def register(endpoint: Endpoint) -> Endpoint:
+        router.add_api_route(path, endpoint, methods=["POST"], response_model=response_model,
+                             route_class_override=JSONBodyRoute)
+        return endpoint
+    return register
+
+
+@_json_post("/infer-context", response_model=InferContextOut)
 async def infer_context(body: InferContextIn, request: Request) -> Response:
     # One set-encoder pass over at most MAX_CONTEXT_STEPS transitions: about a millisecond.
     return await _serve(adaptation_service(request).infer_context_json, body, inline=True)
 
 
-@router.post("/adapt", response_model=AdaptOut)
+@_json_post("/adapt", response_model=AdaptOut)
 async def adapt(body: AdaptIn, request: Request) -> Response:
     limit = request.app.state.settings.inline_adapt_work
     return await _serve(adaptation_service(request).adapt_json, body,

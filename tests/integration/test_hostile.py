@@ -186,6 +186,18 @@ def test_nan_and_infinity_get_422(http: httpx.Client, case: str, token: str) -> 
 
 
 @pytest.mark.parametrize("path", sorted(WRITES))
+@pytest.mark.parametrize("body", [b"", b'{"model": 1,', b"{'model': 1}", b'{"model": 1}}',
+                                  b"\xff\xfe{}"])
+def test_malformed_or_empty_json_gets_422_naming_the_body(http: httpx.Client, path: str,
+                                                          body: bytes) -> None:
+    before = snapshot(http)
+    response = http.post(path, content=body, headers={"content-type": JSON})
+    assert response.status_code == 422, response.text
+    assert response.json()["detail"].startswith("body: "), response.text
+    assert snapshot(http) == before
+
+
+@pytest.mark.parametrize("path", sorted(WRITES))
 @pytest.mark.parametrize("body", ["[1, 2]", '"text"', "null", "17", "{}", '{"episodes": {}}'])
 def test_wrong_shapes_get_422(http: httpx.Client, path: str, body: str) -> None:
     before = snapshot(http)
@@ -216,10 +228,11 @@ def test_wrong_shapes_inside_a_body_get_422(http: httpx.Client) -> None:
     assert snapshot(http) == before
 
 
-# The JSON-only store routes check the declared type (415); the job and adaptation routes
-# let FastAPI parse JSON bodies only, so anything else is not an object to them (422).
+# The JSON-only store routes and the two adaptation POSTs (JSONBodyRoute) check the declared
+# type (415); the job and outcome routes let FastAPI parse JSON bodies only, so anything
+# else is not an object to them (422).
 CONTENT_TYPE_STATUS = {"/datasets": 415, f"/datasets/{DATASET}/episodes": 415, "/policies": 415,
-                       "/jobs": 422, "/adapt": 422, "/infer-context": 422,
+                       "/jobs": 422, "/adapt": 415, "/infer-context": 415,
                        "/adaptations/1/outcome": 422}
 
 
