@@ -9,20 +9,28 @@ Without --server it starts its own `server serve` process on a free loopback por
 in-process side loads the same checkpoint (GET /models/{id}/weights, the file the server
 serves) with server.learning.checkpoint.model_from_safetensors and calls
 server.learning.inference.encode_context / adapt on the same inputs, with one torch
-thread like the server. Each measured request is paired: the in-process call, then the
-HTTP call through one persistent httpx client, so load drift hits both alike. The HTTP
-side includes the client's JSON encoding and decoding, the transfer, validation, the
-model-row read and, for /adapt, the Adaptation row written before the answer; each
-answer's Server-Timing header (the computation, and the service call around it) splits
-that time into computation, service around it, and outside the service.
-CPU columns (ms per call, means): the in-process call's thread CPU, and, with its own
-server, the server process's CPU per request (/proc; the load-independent cost).
+thread like the server.
+
+Two HTTP clients, each one persistent keep-alive connection: the standard library's
+http.client, the least client code there is on top of the server's latency (the
+verdict's), and httpx, what `client run` uses, whose own cost (about 0.6 ms of CPU a
+request here, twice http.client's) is reported beside it. Each measured HTTP request is
+paired with the in-process call just before it (in process, http.client, in process,
+httpx, ...), so load drift hits both sides alike and every HTTP call finds the server
+idle for as long. The HTTP side includes the client's JSON encoding and decoding, the
+transfer, validation, the model-row read and, for /adapt, the Adaptation row written
+before the answer; each answer's Server-Timing header (the computation, and the service
+call around it) splits that time into computation, service around it, and outside the
+service. CPU columns (ms per call, means): the in-process call's thread CPU, and, with
+its own server, the server process's CPU per request (/proc; the load-independent cost).
 Prints a table and writes JSON (default benchmarks/results/serve.json).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import http.client
 import json
 import os
 import platform
@@ -33,10 +41,11 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 import numpy as np
@@ -53,6 +62,8 @@ RESULTS = Path(__file__).resolve().parent / "results" / "serve.json"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TARGET_RATIO = 1.5
 TARGET_ADAPT_P50_MS = 15.0
+CLIENTS = ("http.client", "httpx")
+VERDICT_CLIENT = "http.client"
 
 
 @dataclass
@@ -74,10 +85,11 @@ def parse_server_timing(header: str) -> dict[str, float]:
 
 @dataclass
 class Case:
-    """One endpoint under test: the HTTP request and the same computation in process."""
+    """One endpoint under test: the HTTP request through each client, and the same
+    computation in process."""
 
     name: str
-    http: Callable[[], Any]
+    http: dict[str, Callable[[], Answered]]
     local: Callable[[], Any]
 
 
@@ -145,8 +157,42 @@ def make_inputs(model: TrainedModel, context_steps: int, states: int,
     }
 
 
-def cases(http: httpx.Client, model: TrainedModel, model_id: int, inputs: dict[str, np.ndarray],
-          steps: int, starts: int) -> list[Case]:
+class StdlibClient:
+    """POSTs JSON through the standard library's http.client on one keep-alive connection."""
+
+    def __init__(self, url: str, timeout_s: float = 60.0) -> None:
+        parsed = urlsplit(url)
+        self.connection = http.client.HTTPConnection(parsed.hostname, parsed.port,
+                                                      timeout=timeout_s)
+
+    def post(self, path: str, body: dict) -> Answered:
+        self.connection.request("POST", path, body=json.dumps(body).encode(),
+                                headers={"content-type": "application/json"})
+        response = self.connection.getresponse()
+        content = response.read()
+        if response.status != 200:
+            raise RuntimeError(f"POST {path}: {response.status} {content[:300]!r}")
+        return Answered(json.loads(content), parse_server_timing(
+            response.getheader("server-timing")))
+
+    def close(self) -> None:
+        self.connection.close()
+
+
+class HttpxClient:
+    """POSTs JSON through httpx, as the pandr client does."""
+
+    def __init__(self, http: httpx.Client) -> None:
+        self.http = http
+
+    def post(self, path: str, body: dict) -> Answered:
+        response = self.http.post(path, json=body)
+        response.raise_for_status()
+        return Answered(response.json(), parse_server_timing(response.headers["server-timing"]))
+
+
+def cases(clients: dict[str, StdlibClient | HttpxClient], model: TrainedModel, model_id: int,
+          inputs: dict[str, np.ndarray], steps: int, starts: int) -> list[Case]:
     keys = ("observations", "actions", "rewards", "next_observations")
     context = {key: inputs[key].tolist() for key in keys}
     z_e = inference.encode_context(model, inputs["observations"], inputs["actions"],
@@ -156,13 +202,9 @@ def cases(http: httpx.Client, model: TrainedModel, model_id: int, inputs: dict[s
     adapt_body = {"model": model_id, "z_e": z_e, "initial_states": states.tolist(),
                   "steps": steps, "starts": starts}
 
-    def post(path: str, body: dict) -> Callable[[], Answered]:
-        def call() -> Answered:
-            response = http.post(path, json=body)
-            response.raise_for_status()
-            return Answered(response.json(),
-                            parse_server_timing(response.headers["server-timing"]))
-        return call
+    def post(path: str, body: dict) -> dict[str, Callable[[], Answered]]:
+        return {name: functools.partial(client.post, path, body)
+                for name, client in clients.items()}
 
     def local_infer() -> Any:
         obs, act, nxt = (np.asarray(context[k], np.float32) for k in
@@ -182,14 +224,17 @@ def cases(http: httpx.Client, model: TrainedModel, model_id: int, inputs: dict[s
 
 
 def check_same_answer(case: Case) -> None:
-    """The HTTP answer must be the in-process one (same z_e / z_pi), else timing is moot."""
-    remote, local = case.http().body, case.local()
-    if isinstance(local, np.ndarray):
-        expected, got = local, np.asarray(remote["z_e"])
-    else:
-        expected, got = np.asarray(local["z_pi"]), np.asarray(remote["z_pi"])
-    if not np.allclose(expected, got, rtol=1e-5, atol=1e-6):
-        raise RuntimeError(f"{case.name}: HTTP and in-process answers differ")
+    """Every HTTP answer must be the in-process one (same z_e / z_pi), else timing is moot."""
+    local = case.local()
+    for client, call in case.http.items():
+        remote = call().body
+        if isinstance(local, np.ndarray):
+            expected, got = local, np.asarray(remote["z_e"])
+        else:
+            expected, got = np.asarray(local["z_pi"]), np.asarray(remote["z_pi"])
+        if not np.allclose(expected, got, rtol=1e-5, atol=1e-6):
+            raise RuntimeError(f"{case.name}: the answer through {client} differs from the "
+                               "in-process one")
 
 
 def process_cpu_s(pid: int | None) -> float | None:
@@ -201,36 +246,51 @@ def process_cpu_s(pid: int | None) -> float | None:
 
 
 @dataclass
+class ClientTimings:
+    """One client's HTTP requests, each with the in-process call just before it."""
+
+    local_ms: list[float] = field(default_factory=list)
+    http_ms: list[float] = field(default_factory=list)
+    server_compute_ms: list[float] = field(default_factory=list)  # Server-Timing
+    server_service_ms: list[float] = field(default_factory=list)  # Server-Timing
+
+
+@dataclass
 class Timings:
-    local_ms: list[float]
-    http_ms: list[float]
-    server_compute_ms: list[float]  # Server-Timing: the computation inside the server
-    server_service_ms: list[float]  # Server-Timing: the service call around it
+    clients: dict[str, ClientTimings]
     local_cpu_ms: float  # mean thread CPU of one in-process call
     server_cpu_ms: float | None  # mean server-process CPU per HTTP request (own server only)
+
+    @property
+    def local_ms(self) -> list[float]:
+        return [ms for timings in self.clients.values() for ms in timings.local_ms]
 
 
 def time_pairs(case: Case, requests: int, warmup: int, server_pid: int | None) -> Timings:
     for _ in range(warmup):
-        case.local()
-        case.http()
-    local_ms, http_ms, compute_ms, service_ms, local_cpu = [], [], [], [], 0.0
+        for call in case.http.values():
+            case.local()
+            call()
+    clients = {name: ClientTimings() for name in case.http}
+    local_cpu = 0.0
     server_start = process_cpu_s(server_pid)
     for _ in range(requests):
-        start, cpu = time.perf_counter(), time.thread_time()
-        case.local()
-        middle = time.perf_counter()
-        local_cpu += time.thread_time() - cpu
-        answered = case.http()
-        end = time.perf_counter()
-        local_ms.append((middle - start) * 1e3)
-        http_ms.append((end - middle) * 1e3)
-        compute_ms.append(answered.timing["compute"])
-        service_ms.append(answered.timing["service"])
+        for name, call in case.http.items():
+            start, cpu = time.perf_counter(), time.thread_time()
+            case.local()
+            middle = time.perf_counter()
+            local_cpu += time.thread_time() - cpu
+            answered = call()
+            end = time.perf_counter()
+            timings = clients[name]
+            timings.local_ms.append((middle - start) * 1e3)
+            timings.http_ms.append((end - middle) * 1e3)
+            timings.server_compute_ms.append(answered.timing["compute"])
+            timings.server_service_ms.append(answered.timing["service"])
+    calls = requests * len(case.http)
     server_end = process_cpu_s(server_pid)
-    server_cpu = None if server_start is None else (server_end - server_start) / requests * 1e3
-    return Timings(local_ms, http_ms, compute_ms, service_ms, local_cpu / requests * 1e3,
-                   server_cpu)
+    server_cpu = None if server_start is None else (server_end - server_start) / calls * 1e3
+    return Timings(clients, local_cpu / calls * 1e3, server_cpu)
 
 
 def percentiles(ms: list[float]) -> dict[str, float]:
@@ -250,61 +310,79 @@ def floor_ms(http: httpx.Client, requests: int) -> dict[str, float]:
     return percentiles(samples)
 
 
-def measure(case: Case, requests: int, warmup: int, server_pid: int | None) -> dict[str, Any]:
-    check_same_answer(case)
-    timings = time_pairs(case, requests, warmup, server_pid)
-    local, remote = percentiles(timings.local_ms), percentiles(timings.http_ms)
-    pairs = zip(timings.http_ms, timings.local_ms, strict=True)
-    pair_ratios = [h / max(loc, 1e-9) for h, loc in pairs]
+def client_row(timings: ClientTimings, local_p50_ms: float) -> dict[str, Any]:
+    remote = percentiles(timings.http_ms)
+    pair_ratios = [h / max(loc, 1e-9) for h, loc in zip(timings.http_ms, timings.local_ms,
+                                                         strict=True)]
     service_extra = [s - c for s, c in zip(timings.server_service_ms, timings.server_compute_ms,
                                            strict=True)]
     outside = [h - s for h, s in zip(timings.http_ms, timings.server_service_ms, strict=True)]
-    breakdown = {"computation": statistics.median(timings.server_compute_ms),
-                 "service_around_it": statistics.median(service_extra),
-                 "outside_the_service": statistics.median(outside)}
-    return {"endpoint": case.name, "requests": requests, "in_process": local, "http": remote,
-            "server_breakdown_p50_ms": breakdown,
-            "ratio_p50": remote["p50_ms"] / local["p50_ms"],
+    return {"http": remote, "ratio_p50": remote["p50_ms"] / local_p50_ms,
             "ratio_per_pair_median": statistics.median(pair_ratios),
+            "server_breakdown_p50_ms": {
+                "computation": statistics.median(timings.server_compute_ms),
+                "service_around_it": statistics.median(service_extra),
+                "outside_the_service": statistics.median(outside)}}
+
+
+def measure(case: Case, requests: int, warmup: int, server_pid: int | None) -> dict[str, Any]:
+    check_same_answer(case)
+    timings = time_pairs(case, requests, warmup, server_pid)
+    local = percentiles(timings.local_ms)
+    return {"endpoint": case.name, "requests": requests, "in_process": local,
+            "clients": {name: client_row(client, local["p50_ms"])
+                        for name, client in timings.clients.items()},
             "in_process_cpu_ms": timings.local_cpu_ms,
             "server_cpu_ms_per_request": timings.server_cpu_ms}
 
 
 def print_table(rows: list[dict[str, Any]], floor: dict[str, float], requests: int) -> None:
-    print(f"{requests} paired requests per endpoint (in process, then HTTP), one torch thread; "
-          f"load average {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    header = (f"{'endpoint':<42} {'in-proc p50':>11} {'p99':>7} {'HTTP p50':>9} {'p99':>7} "
-              f"{'ratio p50':>9} {'pair med':>8} {'CPU in-proc':>11} {'CPU server':>10}")
-    print(header)
+    print(f"{requests} requests per endpoint and client, each after the same computation in "
+          f"process; one torch thread; load average "
+          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"{'':<42} {'in process':>17} {'http.client':>24} {'httpx':>24}")
+    print(f"{'endpoint':<42} {'p50':>8} {'p99':>8} {'p50':>8} {'p99':>7} {'ratio':>7} "
+          f"{'p50':>8} {'p99':>7} {'ratio':>7} {'CPU in-proc':>11} {'CPU server':>10}")
     for row in rows:
-        local, remote = row["in_process"], row["http"]
-        server_cpu = row["server_cpu_ms_per_request"]
-        print(f"{row['endpoint']:<42} {local['p50_ms']:>11.2f} {local['p99_ms']:>7.2f} "
-              f"{remote['p50_ms']:>9.2f} {remote['p99_ms']:>7.2f} {row['ratio_p50']:>9.2f} "
-              f"{row['ratio_per_pair_median']:>8.2f} {row['in_process_cpu_ms']:>11.2f} "
+        local, server_cpu = row["in_process"], row["server_cpu_ms_per_request"]
+        line = f"{row['endpoint']:<42} {local['p50_ms']:>8.2f} {local['p99_ms']:>8.2f}"
+        for client in CLIENTS:
+            measured = row["clients"][client]
+            line += (f" {measured['http']['p50_ms']:>8.2f} {measured['http']['p99_ms']:>7.2f} "
+                     f"{measured['ratio_p50']:>7.2f}")
+        print(f"{line} {row['in_process_cpu_ms']:>11.2f} "
               f"{'-' if server_cpu is None else f'{server_cpu:.2f}':>10}")
-    print(f"{'GET /health (HTTP floor)':<42} {'':>11} {'':>7} {floor['p50_ms']:>9.2f} "
-          f"{floor['p99_ms']:>7.2f}")
+    print(f"{'GET /health through httpx (HTTP floor)':<42} {'':>17} {'':>24} "
+          f"{floor['p50_ms']:>8.2f} {floor['p99_ms']:>7.2f}")
     print("\nWhere an HTTP request's time goes (p50 ms, from the answers' Server-Timing): the "
           "computation in the server; the service around it (model lookup, Adaptation row, "
-          "JSON); outside the service (HTTP both ways, uvicorn, FastAPI, the httpx client)")
-    print(f"{'endpoint':<42} {'computation':>11} {'service':>8} {'outside':>8}")
+          "JSON); outside the service (HTTP both ways, uvicorn, the route, the client)")
+    print(f"{'endpoint':<42} {'computation':>11} {'service':>8} "
+          + " ".join(f"{'outside, ' + client:>20}" for client in CLIENTS))
     for row in rows:
-        parts = row["server_breakdown_p50_ms"]
+        parts = row["clients"][VERDICT_CLIENT]["server_breakdown_p50_ms"]
+        outside = " ".join(
+            f"{row['clients'][c]['server_breakdown_p50_ms']['outside_the_service']:>20.2f}"
+            for c in CLIENTS)
         print(f"{row['endpoint']:<42} {parts['computation']:>11.2f} "
-              f"{parts['service_around_it']:>8.2f} {parts['outside_the_service']:>8.2f}")
+              f"{parts['service_around_it']:>8.2f} {outside}")
 
 
 def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    adapt_rows = [row for row in rows if row["endpoint"].startswith("/adapt")]
-    first = adapt_rows[0]
-    result = {"adapt_ratio_p50": first["ratio_p50"], "adapt_http_p50_ms": first["http"]["p50_ms"],
-              "ratio_target": TARGET_RATIO, "p50_target_ms": TARGET_ADAPT_P50_MS}
-    result["ratio_met"] = result["adapt_ratio_p50"] <= TARGET_RATIO
-    result["p50_met"] = result["adapt_http_p50_ms"] < TARGET_ADAPT_P50_MS
-    print(f"/adapt HTTP / in-process p50: {result['adapt_ratio_p50']:.2f} (target <= "
-          f"{TARGET_RATIO}); HTTP p50 {result['adapt_http_p50_ms']:.2f} ms (target < "
-          f"{TARGET_ADAPT_P50_MS} ms)")
+    """The targets on the 1-state /adapt row, through http.client; httpx's beside them."""
+    first = next(row for row in rows if row["endpoint"].startswith("/adapt"))
+    result: dict[str, Any] = {"client": VERDICT_CLIENT, "ratio_target": TARGET_RATIO,
+                              "p50_target_ms": TARGET_ADAPT_P50_MS}
+    for client in CLIENTS:
+        measured = first["clients"][client]
+        prefix = "" if client == VERDICT_CLIENT else f"{client}_"
+        result[f"{prefix}adapt_ratio_p50"] = measured["ratio_p50"]
+        result[f"{prefix}adapt_http_p50_ms"] = measured["http"]["p50_ms"]
+        result[f"{prefix}ratio_met"] = measured["ratio_p50"] <= TARGET_RATIO
+        result[f"{prefix}p50_met"] = measured["http"]["p50_ms"] < TARGET_ADAPT_P50_MS
+        print(f"/adapt HTTP / in-process p50 through {client}: {measured['ratio_p50']:.2f} "
+              f"(target <= {TARGET_RATIO}); HTTP p50 {measured['http']['p50_ms']:.2f} ms "
+              f"(target < {TARGET_ADAPT_P50_MS} ms)")
     return result
 
 
@@ -315,15 +393,18 @@ def run(url: str, model_id: int, args: argparse.Namespace,
         model = load_model(api, model_id)
     rows = []
     load_before = os.getloadavg()
+    stdlib = StdlibClient(url)
     with httpx.Client(base_url=url, timeout=60.0) as http:
+        clients = {"http.client": stdlib, "httpx": HttpxClient(http)}
         for count in args.states:
             inputs = make_inputs(model, args.context_steps, count)
-            selected = cases(http, model, model_id, inputs, args.steps, args.starts)
+            selected = cases(clients, model, model_id, inputs, args.steps, args.starts)
             if rows:  # /infer-context does not depend on the initial states: once is enough
                 selected = selected[1:]
             rows.extend(measure(case, args.requests, args.warmup, server_pid)
                         for case in selected)
         floor = floor_ms(http, args.requests)
+    stdlib.close()
     print_table(rows, floor, args.requests)
     return {"model": model_id, "rows": rows, "health_floor": floor, "verdict": verdict(rows),
             "load_average_before": load_before, "load_average_after": os.getloadavg()}

@@ -1,5 +1,5 @@
-"""benchmarks/serve.py against a live server, a few requests: the report's structure, and
-the breakdown the answers' Server-Timing headers give."""
+"""benchmarks/serve.py against a live server, a few requests: the report's structure for
+both HTTP clients, and the breakdown the answers' Server-Timing headers give."""
 
 from __future__ import annotations
 
@@ -26,12 +26,21 @@ def test_serve_benchmark_reports_latency_ratio_and_breakdown(live_server, smoke_
                          "/adapt (100 steps, 16 starts, 1 state)",
                          "/adapt (100 steps, 16 starts, 2 states)"]
     for row in report["rows"]:
-        assert row["requests"] == 5
-        assert 0 < row["in_process"]["p50_ms"] and 0 < row["http"]["p50_ms"]
-        parts = row["server_breakdown_p50_ms"]
-        assert parts["computation"] > 0 and parts["service_around_it"] > 0
-        # the server's whole service call happens within the client's round trip
-        assert parts["outside_the_service"] > 0
+        assert row["requests"] == 5 and row["in_process"]["p50_ms"] > 0
+        assert set(row["clients"]) == {"http.client", "httpx"}
+        for measured in row["clients"].values():
+            assert measured["http"]["p50_ms"] > 0
+            assert measured["ratio_p50"] == measured["http"]["p50_ms"] / row["in_process"][
+                "p50_ms"]
+            parts = measured["server_breakdown_p50_ms"]
+            assert parts["computation"] > 0 and parts["service_around_it"] > 0
+            # the server's whole service call happens within the client's round trip
+            assert parts["outside_the_service"] > 0
     verdict = report["verdict"]
-    assert verdict["adapt_ratio_p50"] == report["rows"][1]["ratio_p50"]
+    adapt = report["rows"][1]["clients"]
+    assert verdict["client"] == "http.client"
+    assert verdict["adapt_ratio_p50"] == adapt["http.client"]["ratio_p50"]
+    assert verdict["httpx_adapt_ratio_p50"] == adapt["httpx"]["ratio_p50"]
     assert verdict["ratio_met"] == (verdict["adapt_ratio_p50"] <= verdict["ratio_target"])
+    assert verdict["httpx_p50_met"] == (verdict["httpx_adapt_http_p50_ms"]
+                                        < verdict["p50_target_ms"])
