@@ -51,7 +51,7 @@ import httpx
 import numpy as np
 import torch
 
-from client.api import PandrClient
+from client.api import PandrClient, parse_server_timing
 from server.learning import inference
 from server.learning.checkpoint import model_from_safetensors
 from server.learning.model import TrainedModel
@@ -72,15 +72,6 @@ class Answered:
 
     body: Any
     timing: dict[str, float]
-
-
-def parse_server_timing(header: str) -> dict[str, float]:
-    """'compute;dur=5.9, service;dur=6.6' -> {'compute': 5.9, 'service': 6.6}"""
-    metrics = {}
-    for metric in header.split(","):
-        name, _, duration = metric.strip().partition(";dur=")
-        metrics[name] = float(duration)
-    return metrics
 
 
 @dataclass

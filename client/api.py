@@ -259,6 +259,16 @@ class PandrClient:
         return response
 
 
+def parse_server_timing(header: str) -> dict[str, float]:
+    """A Server-Timing header as {metric: duration in ms}: `/infer-context` and `/adapt`
+    send 'compute;dur=5.9, service;dur=6.6' (docs/api.md, "Adaptation")."""
+    metrics = {}
+    for metric in header.split(","):
+        name, _, duration = metric.strip().partition(";dur=")
+        metrics[name] = float(duration)
+    return metrics
+
+
 def _detail(response: httpx.Response) -> str:
     try:
         detail = response.json().get("detail")

@@ -55,26 +55,45 @@ class Executor(ABC):
     name = "executor"
     capacity: int = 1
 
-    def run(self, fn: Callable[[Any], Any], jobs: Iterable[Any]) -> Iterator[UnitOutcome]:
-        """Yield one outcome per job, in order of completion."""
-        waiting = list(jobs)
+    def run(self, fn: Callable[[Any], Any], jobs: Iterable[Any],
+            ordered: bool = False) -> Iterator[UnitOutcome]:
+        """Yield one outcome per job, in order of completion, or with `ordered` in the
+        jobs' order (an outcome waits for those before it; the units still run
+        `capacity` at a time). Collection is ordered: what it stores, and so the ids the
+        server gives, then come out the same whichever worker finishes first."""
+        outcomes = self._outcomes(fn, list(jobs))
+        if not ordered:
+            yield from (outcome for _, outcome in outcomes)
+            return
+        done: dict[int, UnitOutcome] = {}
+        following = 0
+        for index, outcome in outcomes:
+            done[index] = outcome
+            while following in done:
+                yield done.pop(following)
+                following += 1
+
+    def _outcomes(self, fn: Callable[[Any], Any],
+                  jobs: list[Any]) -> Iterator[tuple[int, UnitOutcome]]:
+        """(job index, outcome) per job, in order of completion, retrying failures once."""
+        waiting = list(enumerate(jobs))
         waiting.reverse()
-        in_flight: dict[Any, tuple[Any, list[str]]] = {}  # handle -> (job, errors so far)
-        retries: list[tuple[Any, list[str]]] = []
+        in_flight: dict[Any, tuple[int, Any, list[str]]] = {}  # handle -> (index, job, errors)
+        retries: list[tuple[int, Any, list[str]]] = []
         while waiting or retries or in_flight:
             while (retries or waiting) and len(in_flight) < self.capacity:
-                job, errors = retries.pop() if retries else (waiting.pop(), [])
-                in_flight[self._submit(fn, job)] = (job, errors)
+                index, job, errors = retries.pop() if retries else (*waiting.pop(), [])
+                in_flight[self._submit(fn, job)] = (index, job, errors)
             for handle, result, error in self._wait_any(list(in_flight)):
-                job, errors = in_flight.pop(handle)
+                index, job, errors = in_flight.pop(handle)
                 if error is None:
-                    yield UnitOutcome(job, result=result, errors=errors)
+                    yield index, UnitOutcome(job, result=result, errors=errors)
                     continue
                 errors = [*errors, error]
                 if len(errors) < MAX_ATTEMPTS:
-                    retries.append((job, errors))
+                    retries.append((index, job, errors))
                 else:
-                    yield UnitOutcome(job, errors=errors, ok=False)
+                    yield index, UnitOutcome(job, errors=errors, ok=False)
 
     @abstractmethod
     def _submit(self, fn: Callable[[Any], Any], job: Any) -> Any: ...

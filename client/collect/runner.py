@@ -186,7 +186,7 @@ def train_collectors(client: PandrClient, plan: CollectionPlan, executor: Execut
     report.collectors_skipped = sorted(report.collectors)
     jobs = [plan.collector_job(v) for v in plan.collector_variants if v not in report.collectors]
     progress.collectors(len(plan.collector_variants), len(report.collectors))
-    for outcome in executor.run(train_collector, jobs):
+    for outcome in executor.run(train_collector, jobs, ordered=True):
         _note_retry(outcome, report)
         if not outcome.ok:
             report.failures.append(f"{outcome.job.label()}: {outcome.error}")
@@ -223,7 +223,7 @@ def collect_pairs(client: PandrClient, plan: CollectionPlan, executor: Executor,
             else:
                 jobs.append(_pair_job(client, plan, variant, collector))
     progress.pairs(len(train) ** 2, len(report.pairs_skipped))
-    for outcome in executor.run(collect_pair, jobs):
+    for outcome in executor.run(collect_pair, jobs, ordered=True):
         _note_retry(outcome, report)
         if not outcome.ok:
             report.failures.append(f"{outcome.job.label()}: {outcome.error}")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from safetensors.numpy import load as load_safetensors
 
-from client.api import ApiError
+from client.api import ApiError, parse_server_timing
 from shared.decoder import Decoder
 from shared.domains import get_domain
 from tests.integration.conftest import DOMAIN, run_client
@@ -82,29 +82,21 @@ def test_adapt_answers_for_both_value_kinds(live_server, smoke_models) -> None:
         assert np.all(np.abs(actions) <= 3.0 + 1e-9)
 
 
-def _server_timing(header: str) -> dict[str, float]:
-    """'compute;dur=5.9, service;dur=6.6' -> {'compute': 5.9, 'service': 6.6}"""
-    metrics = {}
-    for metric in header.split(","):
-        name, _, duration = metric.strip().partition(";dur=")
-        metrics[name] = float(duration)
-    return metrics
-
-
 def test_answers_say_where_their_time_went(live_server, smoke_models) -> None:
     model = smoke_models["pandr"]["model"]
     with httpx.Client(base_url=live_server.url, timeout=60) as http:
         answers = [http.post("/infer-context", json={"model": model, "context": _context()}),
                    http.post("/adapt", json={"model": model, "z_e": [0.0] * 8,
                                              "initial_states": [[2.5, 0.2]], "steps": 200})]
+    timings = []
     for answer in answers:
         assert answer.status_code == 200, answer.text
-        timing = _server_timing(answer.headers["server-timing"])
+        timings.append(parse_server_timing(answer.headers["server-timing"]))
+    for timing in timings:
         assert set(timing) == {"compute", "service"}
         assert 0.0 < timing["compute"] < timing["service"] < 60_000.0
     # 200 steps x 16 starts of gradient ascent against one encoder pass over 50 steps
-    assert _server_timing(answers[1].headers["server-timing"])["compute"] > _server_timing(
-        answers[0].headers["server-timing"])["compute"]
+    assert timings[1]["compute"] > timings[0]["compute"]
 
 
 def _refused(call, status: int, field: str) -> None:

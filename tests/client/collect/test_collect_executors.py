@@ -28,6 +28,18 @@ def test_runs_every_unit_once(executor: LocalExecutor) -> None:
     assert all(o.ok and o.attempts == 1 and o.errors == [] for o in outcomes)
 
 
+def test_ordered_outcomes_come_in_the_jobs_order_whoever_finishes_first(
+    executor: LocalExecutor,
+) -> None:
+    jobs = [0.6, 0.0, 0.3, 0.0, 0.0]
+    finished = [o.result for o in executor.run(collect_units.sleep_then, jobs)]
+    assert finished != jobs  # the slow first unit finishes after the quick ones
+    assert [o.result for o in executor.run(collect_units.sleep_then, jobs, ordered=True)] == jobs
+    outcomes = list(executor.run(collect_units.fail_on_negative, [-1, 2, 3], ordered=True))
+    assert [o.job for o in outcomes] == [-1, 2, 3]  # a retried failure keeps its place
+    assert not outcomes[0].ok and outcomes[0].attempts == 2
+
+
 def test_a_failing_unit_is_retried_once_then_reported_and_others_carry_on(
     executor: LocalExecutor,
 ) -> None:
