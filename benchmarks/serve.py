@@ -23,7 +23,8 @@ before the answer; each answer's Server-Timing header (the computation, and the 
 call around it) splits that time into computation, service around it, and outside the
 service. CPU columns (ms per call, means): the in-process call's thread CPU, and, with
 its own server, the server process's CPU per request (/proc; the load-independent cost).
-Prints a table and writes JSON (default benchmarks/results/serve.json).
+Prints a table and writes JSON (default benchmarks/results/serve.json) with a plot
+beside it (serve.png: the latency distributions and where the time goes).
 """
 
 from __future__ import annotations
@@ -309,6 +310,7 @@ def client_row(timings: ClientTimings, local_p50_ms: float) -> dict[str, Any]:
                                            strict=True)]
     outside = [h - s for h, s in zip(timings.http_ms, timings.server_service_ms, strict=True)]
     return {"http": remote, "ratio_p50": remote["p50_ms"] / local_p50_ms,
+            "samples_ms": [round(ms, 3) for ms in timings.http_ms],
             "ratio_per_pair_median": statistics.median(pair_ratios),
             "server_breakdown_p50_ms": {
                 "computation": statistics.median(timings.server_compute_ms),
@@ -321,6 +323,7 @@ def measure(case: Case, requests: int, warmup: int, server_pid: int | None) -> d
     timings = time_pairs(case, requests, warmup, server_pid)
     local = percentiles(timings.local_ms)
     return {"endpoint": case.name, "requests": requests, "in_process": local,
+            "in_process_samples_ms": [round(ms, 3) for ms in timings.local_ms],
             "clients": {name: client_row(client, local["p50_ms"])
                         for name, client in timings.clients.items()},
             "in_process_cpu_ms": timings.local_cpu_ms,
@@ -450,6 +453,52 @@ def write_report(report: dict[str, Any], args: argparse.Namespace) -> None:
     tmp_output = args.output.with_suffix(".json.tmp")
     tmp_output.write_text(json.dumps(report, indent=2) + "\n")
     tmp_output.replace(args.output)
+    plot(report, args.output.with_suffix(".png"))
+
+
+def plot(report: dict[str, Any], path: Path) -> None:
+    """Left: the 1-state /adapt latencies in process and through each client (empirical
+    CDF, the target 1.5x the in-process p50 dashed). Right: where each request's p50
+    time goes, per endpoint and client."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = report["rows"]
+    adapt = next(row for row in rows if row["endpoint"].startswith("/adapt"))
+    fig, (cdf, bars) = plt.subplots(1, 2, figsize=(12, 4.2))
+    series = {"in process": adapt["in_process_samples_ms"],
+              **{client: adapt["clients"][client]["samples_ms"] for client in CLIENTS}}
+    for label, samples in series.items():
+        ordered = np.sort(samples)
+        cdf.plot(ordered, np.arange(1, len(ordered) + 1) / len(ordered), label=label)
+    cdf.axvline(TARGET_RATIO * adapt["in_process"]["p50_ms"], color="grey", linestyle="--",
+                label=f"{TARGET_RATIO}x in-process p50")
+    right = 1.15 * max(np.percentile(samples, 99) for samples in series.values())
+    cdf.set(xlim=(0, right), xlabel="ms (up to the slowest p99; longer tails cut off)",
+            ylabel="fraction of requests", title=adapt["endpoint"])
+    cdf.legend(fontsize=8)
+    labels, parts = [], {"computation": [], "service_around_it": [], "outside_the_service": []}
+    for row in rows:
+        for client in CLIENTS:
+            labels.append(f"{row['endpoint']}\n{client}")
+            for part in parts:
+                parts[part].append(row["clients"][client]["server_breakdown_p50_ms"][part])
+    left = np.zeros(len(labels))
+    for part, values in parts.items():
+        bars.barh(labels, values, left=left, label=part.replace("_", " "))
+        left += np.asarray(values)
+    bars.invert_yaxis()
+    bars.tick_params(axis="y", labelsize=7)
+    bars.set(xlabel="ms (p50 of each part)", title="where a request's time goes")
+    bars.legend(fontsize=8)
+    fig.suptitle(f"benchmarks/serve.py, {report['measured']}", fontsize=9)
+    fig.tight_layout()
+    tmp_path = path.with_suffix(".png.tmp")
+    fig.savefig(tmp_path, dpi=110, format="png")
+    plt.close(fig)
+    tmp_path.replace(path)
 
 
 if __name__ == "__main__":

@@ -21,15 +21,17 @@ def test_serve_benchmark_reports_latency_ratio_and_breakdown(live_server, smoke_
     assert done.returncode == 0, done.stderr
     assert "Where an HTTP request's time goes" in done.stdout
     report = json.loads(output.read_text())
+    assert output.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     endpoints = [row["endpoint"] for row in report["rows"]]
     assert endpoints == ["/infer-context (50 steps)",
                          "/adapt (100 steps, 16 starts, 1 state)",
                          "/adapt (100 steps, 16 starts, 2 states)"]
     for row in report["rows"]:
         assert row["requests"] == 5 and row["in_process"]["p50_ms"] > 0
+        assert len(row["in_process_samples_ms"]) == 10  # one before each client's request
         assert set(row["clients"]) == {"http.client", "httpx"}
         for measured in row["clients"].values():
-            assert measured["http"]["p50_ms"] > 0
+            assert measured["http"]["p50_ms"] > 0 and len(measured["samples_ms"]) == 5
             assert measured["ratio_p50"] == measured["http"]["p50_ms"] / row["in_process"][
                 "p50_ms"]
             parts = measured["server_breakdown_p50_ms"]
