@@ -143,17 +143,18 @@ class AdaptationService:
                                      starts=request.starts, init=request.init,
                                      record_every=request.record_every, seed=request.seed)
             compute_s = time.perf_counter() - start
+            z_e_list = z_e.tolist()
             candidates = [{"step": c["step"], "z_pi": c["z_pi"],
                            "predicted_value": c["predicted_value"]}
                           for c in result["candidates"]]
             adaptation_id = self.queries.insert_adaptation(connection, NewAdaptation(
                 model_id=ref.id, request=request.model_dump(exclude={"context",
                                                                      "initial_states"}),
-                z_e=z_e.tolist(), z_pi=result["z_pi"],
+                z_e=z_e_list, z_pi=result["z_pi"],
                 predicted_value=result["predicted_value"], candidates=candidates,
                 created=utc_now()))
         answer = AdaptOut(adaptation=adaptation_id, model=ref.id, method=result["method"],
-                          z_e=z_e.tolist(), z_pi=result["z_pi"],
+                          z_e=z_e_list, z_pi=result["z_pi"],
                           predicted_value=result["predicted_value"], step=result["step"],
                           candidates=[Candidate(**c) for c in candidates])
         return answer, compute_s

@@ -22,6 +22,7 @@ from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from server import inference
+from server.api.common import JSON
 from server.api.lean import JSONBodyRoute
 from server.db import get_session
 from server.learning.presets import TrainConfig
@@ -36,7 +37,6 @@ from shared.training_schemas import (
 
 router = APIRouter(tags=["adaptation"])
 DECODER_MEDIA_TYPE = "application/vnd.pandr.decoder+safetensors"
-JSON_MEDIA_TYPE = "application/json"
 Endpoint = Callable[..., Awaitable[Response]]
 
 
@@ -51,7 +51,7 @@ async def _serve(service: Callable[[Any], inference.Served], body: InferContextI
     its timings go in a Server-Timing header. Inline saves the hand-over to a thread,
     which on a busy machine waits for a core; only requests known to be short run inline."""
     served = service(body) if inline else await anyio.to_thread.run_sync(service, body)
-    return Response(served.content, media_type=JSON_MEDIA_TYPE,
+    return Response(served.content, media_type=JSON,
                     headers={"Server-Timing": served.server_timing()})
 
 
