@@ -141,11 +141,13 @@ class AdaptationService:
             start = time.perf_counter()
             result = inference.adapt(model, z_e, states, steps=request.steps, lr=request.lr,
                                      starts=request.starts, init=request.init,
-                                     record_every=request.record_every, seed=request.seed)
+                                     record_every=request.record_every, seed=request.seed,
+                                     kappa=request.kappa, radius=request.radius)
             compute_s = time.perf_counter() - start
             z_e_list = z_e.tolist()
             candidates = [{"step": c["step"], "z_pi": c["z_pi"],
-                           "predicted_value": c["predicted_value"]}
+                           "predicted_value": c["predicted_value"],
+                           "predicted_std": c["predicted_std"]}
                           for c in result["candidates"]]
             adaptation_id = self.queries.insert_adaptation(connection, NewAdaptation(
                 model_id=ref.id, request=request.model_dump(exclude={"context",
@@ -155,8 +157,11 @@ class AdaptationService:
                 created=utc_now()))
         answer = AdaptOut(adaptation=adaptation_id, model=ref.id, method=result["method"],
                           z_e=z_e_list, z_pi=result["z_pi"],
-                          predicted_value=result["predicted_value"], step=result["step"],
-                          candidates=[Candidate(**c) for c in candidates])
+                          predicted_value=result["predicted_value"],
+                          predicted_std=result["predicted_std"], step=result["step"],
+                          candidates=[Candidate(**c) for c in candidates],
+                          policies=result["policies"], ranked=result["ranked"],
+                          gain_confident=result["gain_confident"])
         return answer, compute_s
 
     def infer_context_json(self, request: InferContextIn) -> Served:

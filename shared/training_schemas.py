@@ -98,18 +98,34 @@ class AdaptIn(_Strict):
     z_e: list[float] | None = Field(default=None, description="the env embedding, or give context")
     context: Context | None = None
     initial_states: list[list[float]] = Field(min_length=1, max_length=MAX_INITIAL_STATES)
-    steps: int = Field(default=100, ge=0, le=MAX_ADAPT_STEPS)
+    steps: int | None = Field(default=None, ge=0, le=MAX_ADAPT_STEPS,
+                              description="GA steps; default: the model's (adapt_steps)")
     lr: float | None = Field(default=None, gt=0, le=1e4)
     starts: int | None = Field(default=None, ge=1, le=MAX_ADAPT_STARTS)
-    init: Literal["random", "policies"] = "random"
+    init: Literal["random", "policies"] = Field(
+        default="policies", description="GA starts: the training collectors' embeddings "
+        "(measured best, docs/results.md) or random draws around them")
     record_every: int | None = Field(default=None, ge=1, le=MAX_ADAPT_STEPS)
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
+    kappa: float | None = Field(default=None, ge=0, le=100, description="conservative "
+                                "models: weight of the ensemble's std; default: the model's")
+    radius: float | None = Field(default=None, ge=0, le=100, description="conservative "
+                                 "models: trust radius; default: the model's")
 
 
 class Candidate(BaseModel):
     step: int
     z_pi: list[float]
     predicted_value: float
+    predicted_std: float = 0.0
+
+
+class PolicyScore(BaseModel):
+    """A training collector's embedding as the value scores it for this z_e."""
+
+    policy: int
+    predicted_value: float
+    predicted_std: float
 
 
 class AdaptOut(BaseModel):
@@ -119,8 +135,16 @@ class AdaptOut(BaseModel):
     z_e: list[float]
     z_pi: list[float]
     predicted_value: float
+    predicted_std: float = Field(description="the value ensemble's spread at z_pi (0 for "
+                                 "one value head)")
     step: int
     candidates: list[Candidate]
+    policies: list[PolicyScore] = Field(description="every training collector scored")
+    ranked: PolicyScore | None = Field(description="the V-ranked collector: the best of "
+                                       "policies by predicted value")
+    gain_confident: bool = Field(description="z_pi's lower bound beats the V-ranked "
+                                 "collector's predicted value; if not, act with that "
+                                 "collector's own policy")
 
 
 class OutcomeIn(_Strict):

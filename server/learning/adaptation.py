@@ -1,5 +1,6 @@
-"""Policy adaptation in embedding space (paper Sec. 3.3): gradient ascent on z_pi (Eq. 8)
-and PDVF's closed-form optimum of the quadratic value.
+"""Policy adaptation in embedding space (paper Sec. 3.3): gradient ascent on z_pi (Eq. 8),
+PDVF's closed-form optimum of the quadratic value, and pandr-c's conservative ascent
+(the ensemble's lower confidence bound, inside a trust region around the starts).
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-from server.learning.value import NeuralValue, QuadraticValue
+from server.learning.value import NeuralValue, QuadraticValue, ValueEnsemble
 
 
 class Objective:
@@ -98,6 +99,67 @@ class QuadraticObjective(Objective):
             return (projected * z).sum(dim=-1), 2 * projected
 
 
+class EnsembleObjective(Objective):
+    """The lower confidence bound mean_e V_e - kappa * std_e V_e over an ensemble's heads
+    (population std), each head a NeuralObjective; kappa 0 is the heads' mean.
+
+    d std / dz = mean_e (V_e - mean) dV_e/dz / std, so the gradient costs one backward
+    pass per head."""
+
+    def __init__(self, heads: list[NeuralObjective], kappa: float):
+        self.heads, self.kappa = heads, kappa
+        super().__init__(lambda z: self._bound(self.spread(z)))
+
+    def spread(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean (S,), std (S,)) of the heads' values at z (S, d)."""
+        with torch.no_grad():
+            values = torch.stack([head(z) for head in self.heads])
+        return values.mean(dim=0), values.std(dim=0, unbiased=False)
+
+    def _bound(self, spread: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        mean, std = spread
+        return mean - self.kappa * std
+
+    def value_and_grad(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        pairs = [head.value_and_grad(z) for head in self.heads]
+        values = torch.stack([v for v, _ in pairs])  # (E, S)
+        grads = torch.stack([g for _, g in pairs])  # (E, S, d)
+        mean = values.mean(dim=0)
+        deviation = values - mean
+        std = deviation.pow(2).mean(dim=0).sqrt()
+        grad_std = (deviation[..., None] * grads).mean(dim=0) / std.clamp_min(1e-8)[:, None]
+        return mean - self.kappa * std, grads.mean(dim=0) - self.kappa * grad_std
+
+
+@dataclass(frozen=True)
+class TrustRegion:
+    """||(z - center) / scale|| <= radius for each start's own center: an ellipsoid in the
+    metric of the training policy embeddings (scale: the per-dimension std of the
+    collectors' centroids), so radius 1 is about one collector-to-collector spread."""
+
+    centers: torch.Tensor  # (S, d)
+    scale: torch.Tensor  # (d,)
+    radius: float
+
+    @classmethod
+    def around(cls, starts: torch.Tensor, policy_embeddings: torch.Tensor,
+               radius: float) -> TrustRegion:
+        spread = policy_embeddings.std(dim=0) if policy_embeddings.shape[0] > 1 else None
+        scale = torch.ones(starts.shape[1]) if spread is None else spread.clamp_min(1e-3)
+        return cls(centers=starts.detach().clone(), scale=scale, radius=radius)
+
+    def distance(self, z: torch.Tensor) -> torch.Tensor:
+        """(S,) each row's distance from its center in the region's metric."""
+        return ((z - self.centers) / self.scale).norm(dim=-1)
+
+    def project(self, z: torch.Tensor) -> torch.Tensor:
+        """The nearest point of the region (in its metric) for each row of z (S, d)."""
+        offset = (z - self.centers) / self.scale
+        norm = offset.norm(dim=-1, keepdim=True)
+        shrink = torch.where(norm > self.radius, self.radius / norm.clamp_min(1e-12), 1.0)
+        return self.centers + offset * shrink * self.scale
+
+
 @dataclass(frozen=True)
 class AscentTrace:
     """Every iterate of a batched ascent: iterates (steps + 1, S, d), values (steps + 1, S)
@@ -113,22 +175,34 @@ class AscentTrace:
 
 
 def value_objective(
-    value: NeuralValue | QuadraticValue, initial_states: torch.Tensor, z_e: torch.Tensor
+    value: NeuralValue | QuadraticValue | ValueEnsemble,
+    initial_states: torch.Tensor,
+    z_e: torch.Tensor,
+    kappa: float = 0.0,
 ) -> Objective:
     """z_pi (S, d) -> (S,) mean over initial states (N, obs) of V(s, z_e, z_pi); everything
-    that does not depend on z_pi is computed once here."""
+    that does not depend on z_pi is computed once here. An ensemble gives its lower
+    confidence bound mean - kappa * std over heads."""
     if isinstance(value, QuadraticValue):
         return QuadraticObjective(value, initial_states, z_e)
+    if isinstance(value, ValueEnsemble):
+        heads = [NeuralObjective(head, initial_states, z_e) for head in value.heads]
+        return EnsembleObjective(heads, kappa)
     return NeuralObjective(value, initial_states, z_e)
 
 
 def gradient_ascent(
-    objective: Objective, z_init: torch.Tensor, steps: int, lr: float
+    objective: Objective,
+    z_init: torch.Tensor,
+    steps: int,
+    lr: float,
+    region: TrustRegion | None = None,
 ) -> AscentTrace:
     """Eq. 8, z <- z + lr * grad_z V(s, z_e, z), for S starts at once (z_init (S, d)).
 
     V is the mean over the given initial states (so lr means the same for one state or
-    many). No renormalisation of z, as in the paper.
+    many). No renormalisation of z, as in the paper. With a trust region every iterate is
+    projected back into it (projected gradient ascent).
     """
     z = z_init.detach().clone()
     iterates, values = [z], []
@@ -136,19 +210,26 @@ def gradient_ascent(
         value, gradient = objective.value_and_grad(z)
         values.append(value)
         z = torch.add(z, gradient, alpha=lr)
+        if region is not None:
+            z = region.project(z)
         iterates.append(z)
     values.append(objective(z))
     return AscentTrace(iterates=torch.stack(iterates), values=torch.stack(values))
 
 
 def quadratic_optimum(
-    value: QuadraticValue, initial_states: torch.Tensor, z_e: torch.Tensor
+    value: QuadraticValue,
+    initial_states: torch.Tensor,
+    z_e: torch.Tensor,
+    policy_embeddings: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """PDVF's closed form: the unit top eigenvector u1 of A averaged over the initial
-    states; returns candidates (2, d) = [+u1, -u1] and their values (2,), best first.
+    states; returns candidates (2, d) = [+u1, -u1] and their values (2,).
 
-    V is even in z (V(u) = V(-u)), so both are equally good under the model; PDVF rolls
-    both out and keeps the better.
+    V is even in z (V(u) = V(-u)), so the model cannot choose between them and eigh's sign
+    is arbitrary. With the training policy embeddings given, the sign with data support
+    comes first: the one nearer to its nearest collector embedding (ties keep +u1 first).
+    PDVF's online protocol rolls both out and keeps the better.
     """
     with torch.no_grad():
         mean_matrix = value.matrix(initial_states, z_e).mean(dim=0)
@@ -156,7 +237,11 @@ def quadratic_optimum(
         top = eigenvectors[:, -1].float()
         candidates = torch.stack([top, -top])
         values = ((candidates @ mean_matrix) * candidates).sum(dim=-1)
-        order = torch.argsort(values, descending=True, stable=True)
+        if policy_embeddings is not None and policy_embeddings.shape[0] > 0:
+            support = torch.cdist(candidates, policy_embeddings.float()).min(dim=1).values
+            order = torch.argsort(support, stable=True)
+        else:
+            order = torch.arange(2)
     return candidates[order], values[order]
 
 

@@ -20,6 +20,10 @@ class AlgorithmSpec:
     min_mi: bool  # CLUB decoupling, Eq. 3 and 4
     max_mi: bool  # completeness with a pretrained phi_b, Eq. 5
     description: str
+    # Ours (docs/learner.md, "pandr-c"): an ensemble of value heads trained with a
+    # within-variant ranking term, and ascent on their lower confidence bound inside a
+    # trust region around the collectors' embeddings.
+    conservative: bool = False
 
     def normalizes_env(self, contrastive_unit_env: bool) -> bool:
         """PDVF's dynamics embeddings are always L2-normalised; contrastive ones when the
@@ -53,6 +57,11 @@ _TABLE = (
     AlgorithmSpec("pandr-qa", "contrastive", "quadratic", True, True, "PAnDR with QA"),
     AlgorithmSpec("pandr-no-min-mi", "contrastive", "neural", False, True, "without MIN MI"),
     AlgorithmSpec("pandr-no-max-mi", "contrastive", "neural", True, False, "without MAX MI"),
+    AlgorithmSpec(
+        "pandr-c", "contrastive", "neural", True, True,
+        "PAnDR, conservative: ranked value ensemble, LCB ascent in a trust region",
+        conservative=True,
+    ),
 )
 
 ALGORITHMS: dict[str, AlgorithmSpec] = {spec.name: spec for spec in _TABLE}

@@ -136,6 +136,26 @@ class OfflineData:
         return np.flatnonzero(ok)
 
 
+    def without_variants(self, variant_ids: tuple[int, ...] | list[int]) -> OfflineData:
+        """The same data without the episodes of the given variant ids (leave-variants-out
+        validation); `self` when none of them is present."""
+        drop = np.isin(self.variant, np.asarray(list(variant_ids), dtype=np.int64))
+        if not drop.any():
+            return self
+        keep_episode = ~drop
+        obs_episode = np.repeat(np.arange(self.num_episodes), self.lengths + 1)
+        return OfflineData.from_arrays({
+            "observations": self.observations[keep_episode[obs_episode]],
+            "actions": self.actions[keep_episode[self.step_episode()]],
+            "rewards": self.rewards[keep_episode[self.step_episode()]],
+            "lengths": self.lengths[keep_episode],
+            "variant": self.variant[keep_episode],
+            "policy": self.policy[keep_episode],
+            "episode_id": self.episode_id[keep_episode],
+            "terminated": self.terminated[keep_episode],
+        })
+
+
 def _check_shapes(obs, act, rew, lengths, per_episode) -> None:
     episodes = lengths.shape[0]
     _require(obs.ndim == 2 and act.ndim == 2, "observations and actions must be 2-D")

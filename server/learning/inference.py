@@ -10,6 +10,9 @@ import torch
 import torch.nn.functional as F
 
 from server.learning.adaptation import (
+    EnsembleObjective,
+    Objective,
+    TrustRegion,
     gradient_ascent,
     initial_embeddings,
     quadratic_optimum,
@@ -101,26 +104,40 @@ def adapt(
     steps: int | None = None,
     lr: float | None = None,
     starts: int | None = None,
-    init: str = "random",
+    init: str = "policies",
     record_every: int | None = None,
     seed: int = 0,
     given: Any = None,
+    kappa: float | None = None,
+    radius: float | None = None,
 ) -> dict[str, Any]:
     """Optimise z_pi for the env embedding z_e from the given initial states.
 
     Neural models: batched gradient ascent (Eq. 8) from `starts` points (init "random",
     "policies" or "given"); at step 0, every `record_every` steps and at the last, the
-    start with the highest predicted value at that step becomes a candidate; the answer
-    is the best iterate over all steps and starts. Quadratic models: the closed form
-    (+u1, -u1), whatever the other arguments.
-    Returns {"method", "z_pi", "predicted_value", "step", "candidates": [{"step", "start",
-    "z_pi", "predicted_value"}]}; predicted values are in return units (mean over states).
+    start with the highest objective at that step becomes a candidate; the answer is the
+    best iterate over all steps and starts. Conservative models (pandr-c) ascend the
+    ensemble's lower confidence bound mean - kappa * std inside a trust region of radius
+    `radius` around each start, and choose by that bound. Quadratic models: the closed
+    form (+u1, -u1), whatever the other arguments.
+
+    Returns {"method", "z_pi", "predicted_value", "predicted_std", "step", "candidates",
+    "policies", "ranked", "gain_confident"}: predicted values are the value's mean in
+    return units (mean over states), std the ensemble's spread (0 for one value);
+    "policies" scores every training collector's embedding, "ranked" is the best of them
+    (the V-ranked collector), and "gain_confident" says whether the answer's lower bound
+    beats the V-ranked collector's predicted value (else a client should act with that
+    collector's own policy).
     """
     config = model.config
     states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
     env = torch.as_tensor(np.asarray(z_e, dtype=np.float32)).view(1, -1)
+    conservative = model.algorithm_spec.conservative
+    kappa = (config.adapt_kappa if kappa is None else kappa) if conservative else 0.0
+    objective = value_objective(model.value, states, env, kappa)
+    policies = _policy_scores(model, objective)
     if isinstance(model.value, QuadraticValue):
-        return _closed_form(model, states, env)
+        return _closed_form(model, states, env, objective, policies)
     steps = config.adapt_steps if steps is None else steps
     lr = config.adapt_lr if lr is None else lr
     starts = config.adapt_starts if starts is None else starts
@@ -128,46 +145,85 @@ def adapt(
     generator = torch.Generator().manual_seed(seed)
     given_tensor = None if given is None else torch.as_tensor(np.asarray(given, np.float32))
     z_init = initial_embeddings(init, starts, generator, model.policy_centroids, given_tensor)
-    trace = gradient_ascent(value_objective(model.value, states, env), z_init, steps, lr)
-    values = model.normaliser.denormalise(trace.values)
+    region = None
+    if conservative:
+        radius = config.adapt_radius if radius is None else radius
+        region = TrustRegion.around(z_init, model.policy_centroids, radius)
+    trace = gradient_ascent(objective, z_init, steps, lr, region)
     recorded = sorted({*range(0, steps + 1, max(record_every, 1)), steps})
-    candidates = [_candidate(trace.iterates, values, step) for step in recorded]
+    rows = [(step, int(torch.argmax(trace.values[step]))) for step in recorded]
     best_step, best_start = trace.best()
+    rows.append((best_step, best_start))
+    scored = _score(model, objective, torch.stack([trace.iterates[s, k] for s, k in rows]))
+    candidates = [{"step": s, "start": k, **scored[i]} for i, (s, k) in enumerate(rows[:-1])]
+    chosen = scored[-1]
     return {
         "method": "gradient_ascent",
-        "z_pi": trace.iterates[best_step, best_start].tolist(),
-        "predicted_value": float(values[best_step, best_start]),
+        **chosen,
         "step": best_step,
         "candidates": candidates,
+        "policies": policies,
+        "ranked": _ranked(policies),
+        "gain_confident": _confident(chosen, _ranked(policies), kappa),
+        **({"kappa": kappa, "radius": region.radius} if region is not None else {}),
     }
 
 
-def _candidate(iterates: torch.Tensor, values: torch.Tensor, step: int) -> dict[str, Any]:
-    start = int(torch.argmax(values[step]))
-    return {
-        "step": step,
-        "start": start,
-        "z_pi": iterates[step, start].tolist(),
-        "predicted_value": float(values[step, start]),
-    }
-
-
-def _closed_form(model: TrainedModel, states: torch.Tensor, env: torch.Tensor) -> dict[str, Any]:
-    candidates, values = quadratic_optimum(model.value, states, env)
-    returns = model.normaliser.denormalise(values)
-    listed = [
-        {
-            "step": 0,
-            "start": i,
-            "z_pi": candidates[i].tolist(),
-            "predicted_value": float(returns[i]),
-        }
-        for i in range(candidates.shape[0])
+def _score(model: TrainedModel, objective: Objective, z: torch.Tensor) -> list[dict[str, Any]]:
+    """z_pi, predicted value (mean, return units) and std of each row of z (S, d)."""
+    if isinstance(objective, EnsembleObjective):
+        mean, std = objective.spread(z)
+    else:
+        mean, std = objective(z), torch.zeros(z.shape[0])
+    scale = model.normaliser.high - model.normaliser.low
+    values = model.normaliser.denormalise(mean)
+    return [
+        {"z_pi": z[i].tolist(), "predicted_value": float(values[i]),
+         "predicted_std": float(std[i] * scale)}
+        for i in range(z.shape[0])
     ]
+
+
+def _policy_scores(model: TrainedModel, objective: Objective) -> list[dict[str, Any]]:
+    """Every training collector's embedding (centroid) scored by the value."""
+    scored = _score(model, objective, model.policy_centroids)
+    return [
+        {"policy": int(policy), "predicted_value": row["predicted_value"],
+         "predicted_std": row["predicted_std"]}
+        for policy, row in zip(model.policy_ids, scored, strict=True)
+    ]
+
+
+def _ranked(policies: list[dict[str, Any]]) -> dict[str, Any] | None:
+    return max(policies, key=lambda row: row["predicted_value"]) if policies else None
+
+
+def _confident(chosen: dict[str, Any], ranked: dict[str, Any] | None, kappa: float) -> bool:
+    """The fallback rule: the answer's lower bound (mean - kappa * std) above the V-ranked
+    collector's predicted value. The collector's own policy needs no decoding, so an
+    answer not predicted to beat it with confidence is not worth the decoder's loss."""
+    if ranked is None:
+        return True
+    bound = chosen["predicted_value"] - kappa * chosen["predicted_std"]
+    return bound > ranked["predicted_value"]
+
+
+def _closed_form(
+    model: TrainedModel,
+    states: torch.Tensor,
+    env: torch.Tensor,
+    objective: Objective,
+    policies: list[dict[str, Any]],
+) -> dict[str, Any]:
+    candidates, _ = quadratic_optimum(model.value, states, env, model.policy_centroids)
+    scored = _score(model, objective, candidates)
+    listed = [{"step": 0, "start": i, **row} for i, row in enumerate(scored)]
     return {
         "method": "closed_form",
-        "z_pi": listed[0]["z_pi"],
-        "predicted_value": listed[0]["predicted_value"],
+        **scored[0],
         "step": 0,
         "candidates": listed,
+        "policies": policies,
+        "ranked": _ranked(policies),
+        "gain_confident": _confident(scored[0], _ranked(policies), 0.0),
     }

@@ -1,5 +1,6 @@
 """Held-out measurements of a trained model: env and policy identification by nearest
-centroid, a comparable CLUB estimate of I(z_e; z_pi), and the value's R^2.
+centroid, a comparable CLUB estimate of I(z_e; z_pi), the value's R^2 and its ranking of
+policies within a variant.
 """
 
 from __future__ import annotations
@@ -72,3 +73,50 @@ def r_squared(predicted: torch.Tensor, target: torch.Tensor) -> float:
     if float(total) == 0.0:
         return float("nan")
     return float(1.0 - (predicted - target).pow(2).sum() / total)
+
+
+def _ranks(values: torch.Tensor) -> torch.Tensor:
+    """Average ranks (ties share the mean of their positions), float64."""
+    order = torch.argsort(values, stable=True)
+    ranks = torch.empty_like(values, dtype=torch.float64)
+    ranks[order] = torch.arange(values.numel(), dtype=torch.float64)
+    unique, inverse = torch.unique(values, return_inverse=True)
+    sums = torch.zeros(unique.numel(), dtype=torch.float64).index_add_(0, inverse, ranks)
+    counts = torch.bincount(inverse, minlength=unique.numel()).to(torch.float64)
+    return (sums / counts)[inverse]
+
+
+def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Spearman rank correlation of two 1-d tensors (nan if either is constant)."""
+    ra, rb = _ranks(a.double()), _ranks(b.double())
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denominator = float(ra.norm() * rb.norm())
+    return float((ra * rb).sum()) / denominator if denominator > 0 else float("nan")
+
+
+def within_variant_spearman(
+    predicted: torch.Tensor,
+    realised: torch.Tensor,
+    variants: torch.Tensor,
+    policies: torch.Tensor,
+    min_policies: int = 3,
+) -> float:
+    """Mean over variants of the Spearman correlation between the predicted and realised
+    mean return of each policy in that variant: how well V orders policies where it
+    matters for adaptation. Variants with fewer than `min_policies` policies are skipped."""
+    scores = []
+    for variant in torch.unique(variants):
+        rows = variants == variant
+        labels, inverse = torch.unique(policies[rows], return_inverse=True)
+        if labels.numel() < min_policies:
+            continue
+        counts = torch.bincount(inverse, minlength=labels.numel()).double()
+
+        def means(x: torch.Tensor, rows=rows, inverse=inverse, counts=counts) -> torch.Tensor:
+            return torch.zeros(counts.numel(), dtype=torch.float64).index_add_(
+                0, inverse, x[rows].double()) / counts
+
+        score = spearman(means(predicted), means(realised))
+        if score == score:
+            scores.append(score)
+    return float(sum(scores) / len(scores)) if scores else float("nan")

@@ -12,7 +12,7 @@ from torch import nn
 from server.learning.algorithms import AlgorithmSpec, get_algorithm
 from server.learning.encoders import PolicyDecoder, SetEncoder
 from server.learning.presets import TrainConfig
-from server.learning.value import NeuralValue, QuadraticValue, ReturnNormaliser
+from server.learning.value import NeuralValue, QuadraticValue, ReturnNormaliser, ValueEnsemble
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,7 @@ class ModelSpec:
     normalize_policy: bool
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
+    value_heads: int = 1  # > 1: a ValueEnsemble of neural heads (conservative algorithms)
 
     @classmethod
     def build(
@@ -55,6 +56,7 @@ class ModelSpec:
             normalize_policy=algorithm.normalize_policy_embedding,
             action_low=tuple(action_low),
             action_high=tuple(action_high),
+            value_heads=config.value_heads if algorithm.conservative else 1,
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -85,7 +87,13 @@ def build_inference_modules(spec: ModelSpec) -> dict[str, nn.Module]:
     """Fresh env encoder, policy encoder, policy decoder and value net for a spec."""
     context_dim = 2 * spec.obs_dim + spec.act_dim
     behaviour_dim = spec.obs_dim + spec.act_dim
-    value_class = QuadraticValue if spec.value_kind == "quadratic" else NeuralValue
+    dims = (spec.obs_dim, spec.env_dim, spec.policy_dim, spec.value_hidden)
+    if spec.value_kind == "quadratic":
+        value: nn.Module = QuadraticValue(*dims)
+    elif spec.value_heads > 1:
+        value = ValueEnsemble(*dims, heads=spec.value_heads)
+    else:
+        value = NeuralValue(*dims)
     return {
         "env_encoder": SetEncoder(
             context_dim, spec.env_dim, spec.encoder_hidden, normalize=spec.normalize_env
@@ -94,7 +102,7 @@ def build_inference_modules(spec: ModelSpec) -> dict[str, nn.Module]:
             behaviour_dim, spec.policy_dim, spec.encoder_hidden, normalize=spec.normalize_policy
         ),
         "policy_decoder": PolicyDecoder.from_config(spec.decoder_config()),
-        "value": value_class(spec.obs_dim, spec.env_dim, spec.policy_dim, spec.value_hidden),
+        "value": value,
     }
 
 
@@ -108,7 +116,7 @@ class TrainedModel:
     env_encoder: SetEncoder
     policy_encoder: SetEncoder
     policy_decoder: PolicyDecoder
-    value: NeuralValue | QuadraticValue
+    value: NeuralValue | QuadraticValue | ValueEnsemble
     normaliser: ReturnNormaliser
     variant_ids: list[int]
     policy_ids: list[int]

@@ -60,6 +60,10 @@ class TrainConfig:
     value_batch: int = 128
     lr_value: float = 0.005
     value_samples_per_episode: int = 4
+    # conservative algorithms only (pandr-c): value ensemble and ranking term
+    value_heads: int = 5
+    value_bootstrap: bool = True  # each head on its own bootstrap sample of the episodes
+    rank_weight: float = 1.0  # weight of value.value_ranking_loss beside Eq. 7
     # metrics
     metric_segments_per_episode: int = 2
     metric_club_steps: int = 300
@@ -68,6 +72,13 @@ class TrainConfig:
     adapt_lr: float = 0.01
     adapt_starts: int = 16
     adapt_record_every: int = 10
+    # conservative ascent (pandr-c): objective mean - kappa * std over the value heads,
+    # each iterate kept within adapt_radius of its start in the metric of the collectors'
+    # embeddings (per-dimension std of their centroids)
+    adapt_kappa: float = 1.0
+    adapt_radius: float = 1.0
+    # train variants whose episodes training leaves out (leave-variants-out validation)
+    exclude_variants: tuple[int, ...] = ()
     # runtime
     progress_every: int = 10
     num_threads: int = 1
@@ -115,6 +126,11 @@ def _validate(config: TrainConfig) -> None:
         )
         >= 0,
         "progress_every must be >= 1": config.progress_every >= 1,
+        "value_heads must be >= 2": config.value_heads >= 2,
+        "rank_weight, adapt_kappa and adapt_radius must be >= 0": min(
+            config.rank_weight, config.adapt_kappa, config.adapt_radius
+        )
+        >= 0,
     }
     failed = [message for message, ok in checks.items() if not ok]
     if failed:

@@ -30,7 +30,12 @@ from server.learning.data import (
     heldout_split,
 )
 from server.learning.encoders import DynamicsDecoder, PolicyDecoder, SetEncoder
-from server.learning.metrics import club_mi, identification_accuracy, r_squared
+from server.learning.metrics import (
+    club_mi,
+    identification_accuracy,
+    r_squared,
+    within_variant_spearman,
+)
 from server.learning.mi import (
     GaussianCLUB,
     GaussianCompleteness,
@@ -43,7 +48,15 @@ from server.learning.mi import (
 from server.learning.model import ModelSpec, TrainedModel, build_inference_modules
 from server.learning.presets import TrainConfig
 from server.learning.representations import dynamics_prediction_loss, policy_recovery_loss
-from server.learning.value import NeuralValue, QuadraticValue, ReturnNormaliser, value_mse_loss
+from server.learning.value import (
+    NeuralValue,
+    QuadraticValue,
+    ReturnNormaliser,
+    ValueEnsemble,
+    value_heads,
+    value_mse_loss,
+    value_ranking_loss,
+)
 
 Progress = Callable[[dict], None]
 ShouldStop = Callable[[], bool]
@@ -102,7 +115,7 @@ class TrainingModules:
     env_encoder: SetEncoder
     policy_encoder: SetEncoder
     policy_decoder: PolicyDecoder
-    value: NeuralValue | QuadraticValue
+    value: NeuralValue | QuadraticValue | ValueEnsemble
     env_key_encoder: SetEncoder | None = None
     env_critic: BilinearCritic | None = None
     dynamics: DynamicsDecoder | None = None
@@ -119,7 +132,7 @@ def build_training_modules(
     modules = TrainingModules(**build_inference_modules(spec))
     modules.env_encoder.set_input_stats(*stats.context())
     modules.policy_encoder.set_input_stats(*stats.behaviour())
-    for net in (modules.policy_decoder, modules.value):
+    for net in (modules.policy_decoder, *value_heads(modules.value)):
         net.obs_mean.copy_(stats.obs_mean)
         net.obs_std.copy_(stats.obs_std)
     if algorithm.env_representation == "contrastive":
@@ -339,22 +352,69 @@ class EmbeddingBank:
 
 
 class ValueTrainer:
-    """Eq. 7 on an embedding bank, normalised targets, minibatches drawn with replacement."""
+    """Eq. 7 on an embedding bank, normalised targets, minibatches drawn with replacement.
+
+    A ValueEnsemble trains every head on its own minibatch, drawn from its own bootstrap
+    sample of the training episodes (`value_bootstrap`), with the within-variant ranking
+    term (`value.value_ranking_loss`, weight `rank_weight`) beside Eq. 7.
+    """
 
     def __init__(self, value: nn.Module, config: TrainConfig, bank: EmbeddingBank, targets):
         self.value, self.bank, self.targets = value, bank, targets
         self.batch = config.value_batch
+        self.ensemble = isinstance(value, ValueEnsemble)
+        self.rank_weight = config.rank_weight if self.ensemble else 0.0
+        self.bootstrap = config.value_bootstrap
+        self.samples_per_episode = config.value_samples_per_episode
+        self.samples: torch.Tensor | None = None
         self.optimiser = torch.optim.Adam(value.parameters(), lr=config.lr_value, fused=True)
 
+    def draw(self, generator: torch.Generator) -> torch.Tensor:
+        """Minibatch rows: (B,) for one value, (E, B) for an ensemble."""
+        rows = self.bank.returns.shape[0]
+        if not self.ensemble:
+            return torch.randint(0, rows, (self.batch,), generator=generator)
+        if self.samples is None:
+            self.samples = self._bootstrap_rows(generator)
+        picks = torch.randint(0, self.samples.shape[1], (len(self.value.heads), self.batch),
+                              generator=generator)
+        return self.samples.gather(1, picks)
+
+    def _bootstrap_rows(self, generator: torch.Generator) -> torch.Tensor:
+        """(E, rows) per head: every row, or the rows of a bootstrap sample of episodes
+        (the bank holds `value_samples_per_episode` consecutive rows per episode)."""
+        heads, rows = len(self.value.heads), self.bank.returns.shape[0]
+        if not self.bootstrap:
+            return torch.arange(rows).expand(heads, rows).clone()
+        per = self.samples_per_episode
+        episodes = torch.randint(0, rows // per, (heads, rows // per), generator=generator)
+        return (episodes[:, :, None] * per + torch.arange(per)).reshape(heads, -1)
+
     def step(self, rows: torch.Tensor) -> dict[str, float]:
+        loss, losses = self._ensemble_loss(rows) if self.ensemble else self._single_loss(rows)
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimiser.step()
+        return losses
+
+    def _single_loss(self, rows: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         b = self.bank
         loss = value_mse_loss(
             self.value, b.states[rows], b.z_e[rows], b.z_pi[rows], self.targets[rows]
         )
-        self.optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimiser.step()
-        return {"value": loss.item()}
+        return loss, {"value": loss.item()}
+
+    def _ensemble_loss(self, rows: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        b, mse, rank = self.bank, [], []
+        for head, r in zip(self.value.heads, rows, strict=True):
+            predictions = head(b.states[r], b.z_e[r], b.z_pi[r])
+            mse.append((predictions - self.targets[r]).pow(2).mean())
+            rank.append(value_ranking_loss(predictions, self.targets[r], b.variants[r],
+                                           b.policies[r]))
+        mse_sum, rank_sum = torch.stack(mse).sum(), torch.stack(rank).sum()
+        heads = len(mse)
+        losses = {"value": mse_sum.item() / heads, "rank": rank_sum.item() / heads}
+        return mse_sum + self.rank_weight * rank_sum, losses
 
 
 # ----------------------------------------------------------------------------- embedding
@@ -613,9 +673,8 @@ def value_trainer(setup: TrainingSetup) -> tuple[ValueTrainer, EmbeddingBank, Re
 def run_value(setup: TrainingSetup, trainer: ValueTrainer, reporter: Reporter) -> dict[str, float]:
     config, losses = setup.config, {}
     generator = torch.Generator().manual_seed(setup.seed)
-    rows = trainer.bank.returns.shape[0]
     for step in range(1, config.value_steps + 1):
-        batch = torch.randint(0, rows, (config.value_batch,), generator=generator)
+        batch = trainer.draw(generator)
         losses = reporter.timed_step("value", trainer.step, batch)
         reporter.tick("value", step, losses)
     return losses
@@ -623,6 +682,7 @@ def run_value(setup: TrainingSetup, trainer: ValueTrainer, reporter: Reporter) -
 
 def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
     started = time.perf_counter()
+    data = data.without_variants(config.exclude_variants)
     setup = prepare_training(data, spec, config, seed)
     reporter = Reporter(setup.stage_totals(), config.progress_every, progress, should_stop)
     timings: dict[str, float] = {"setup": time.perf_counter() - started}
@@ -666,6 +726,7 @@ def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
     timings["total"] = time.perf_counter() - started
     model.info = {
         "seed": seed,
+        "excluded_variants": list(config.exclude_variants),
         "train_episodes": int(setup.train_episodes.size),
         "heldout_episodes": int(setup.heldout_episodes.size),
         "unusable_episodes": int(data.num_episodes - data.usable_episodes().size),
@@ -700,7 +761,8 @@ def evaluate(
     segments = table.gather(*sampler.segment_rows(episodes)) if episodes.size else None
     if segments is None:
         nan = float("nan")
-        return {"env_id_accuracy": nan, "policy_id_accuracy": nan, "club_mi": nan, "value_r2": nan}
+        return {"env_id_accuracy": nan, "policy_id_accuracy": nan, "club_mi": nan,
+                "value_r2": nan, "value_spearman": nan}
     z_e = embed_segments(model.env_encoder, segments, "context")
     z_pi = embed_segments(model.policy_encoder, segments, "behaviour")
     variants = torch.from_numpy(data.variant_index[episodes])
@@ -715,4 +777,5 @@ def evaluate(
         "policy_id_accuracy": identification_accuracy(z_pi, policies, model.policy_centroids),
         "club_mi": mi,
         "value_r2": r_squared(predicted, returns),
+        "value_spearman": within_variant_spearman(predicted, returns, variants, policies),
     }

@@ -1,5 +1,5 @@
-"""Policy-dynamics value functions (paper Sec. 3.3, Eq. 7): PAnDR's neural V and PDVF's
-quadratic V, both on normalised Monte-Carlo returns.
+"""Policy-dynamics value functions (paper Sec. 3.3, Eq. 7): PAnDR's neural V, PDVF's
+quadratic V, and pandr-c's ensemble of neural heads, all on normalised Monte-Carlo returns.
 """
 
 from __future__ import annotations
@@ -65,6 +65,40 @@ class NeuralValue(nn.Module):
         return self.net[1:](h).squeeze(-1)
 
 
+class ValueEnsemble(nn.Module):
+    """E neural heads V_1..V_E (own initialisations, own bootstrap samples of the episodes).
+
+    `forward` is the heads' mean, so every caller of a single V works unchanged;
+    `forward_heads` gives each head's prediction, whose spread is the epistemic
+    uncertainty that conservative ascent (adaptation.EnsembleObjective) penalises.
+    """
+
+    def __init__(
+        self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128, heads: int = 5
+    ):
+        super().__init__()
+        if heads < 2:
+            raise ValueError(f"value_heads: an ensemble needs at least 2 heads, got {heads}")
+        self.obs_dim, self.env_dim, self.policy_dim = obs_dim, env_dim, policy_dim
+        self.heads = nn.ModuleList(
+            NeuralValue(obs_dim, env_dim, policy_dim, hidden) for _ in range(heads)
+        )
+
+    def forward_heads(
+        self, states: torch.Tensor, z_e: torch.Tensor, z_pi: torch.Tensor
+    ) -> torch.Tensor:
+        """(N, obs), (N, d_e), (N, d_pi) -> (E, N)."""
+        return torch.stack([head(states, z_e, z_pi) for head in self.heads])
+
+    def forward(self, states: torch.Tensor, z_e: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
+        return self.forward_heads(states, z_e, z_pi).mean(dim=0)
+
+
+def value_heads(value: nn.Module) -> list[nn.Module]:
+    """The networks that hold the value's parameters and input statistics."""
+    return list(value.heads) if isinstance(value, ValueEnsemble) else [value]
+
+
 class QuadraticValue(nn.Module):
     """PDVF's V = z_pi^T A(s, z_e) z_pi with A = L L^T, L (d x d) from an MLP on [s, z_e]
     (128 ReLU, 128 tanh). V >= 0, matching returns normalised to [0, 1]."""
@@ -107,3 +141,25 @@ def value_mse_loss(
 ) -> torch.Tensor:
     """L_V of Eq. 7: E (G(s) - V(s, z_e, z_pi))^2, targets the normalised MC returns."""
     return (value(states, z_e, z_pi) - targets).pow(2).mean()
+
+
+def value_ranking_loss(
+    predictions: torch.Tensor,
+    targets: torch.Tensor,
+    variants: torch.Tensor,
+    policies: torch.Tensor,
+) -> torch.Tensor:
+    """Within-variant pairwise term (ours, beside Eq. 7): over every pair of rows of the
+    same variant and different policies, the predicted difference regresses on the
+    realised one, E ((V_i - V_j) - (G_i - G_j))^2.
+
+    Eq. 7 is dominated by the variance between variants (swimmer's drift, the ant's
+    wind); adaptation needs the order of policies inside one variant, which this term
+    weighs on its own. 0 (with a gradient) when a batch holds no such pair.
+    """
+    pairs = (variants[:, None] == variants[None, :]) & (policies[:, None] != policies[None, :])
+    if not bool(pairs.any()):
+        return predictions.sum() * 0.0
+    predicted = predictions[:, None] - predictions[None, :]
+    realised = targets[:, None] - targets[None, :]
+    return (predicted - realised)[pairs].pow(2).mean()

@@ -9,11 +9,11 @@ from server.learning.presets import PRESETS, TrainConfig, make_config
 
 NAMES = (
     "pandr", "pdvf", "pdvf-cer", "pdvf-naga",
-    "pandr-no-mi", "pandr-qa", "pandr-no-min-mi", "pandr-no-max-mi",
+    "pandr-no-mi", "pandr-qa", "pandr-no-min-mi", "pandr-no-max-mi", "pandr-c",
 )  # fmt: skip
 
 
-def test_table_has_exactly_the_eight_algorithms():
+def test_table_has_the_eight_paper_algorithms_and_pandr_c():
     assert tuple(ALGORITHMS) == NAMES
 
 
