@@ -1,7 +1,7 @@
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-DOMAIN ?= swimmer-fluid
+DOMAINS ?= $(or $(DOMAIN),swimmer-fluid spaceship-charge)
 STAMP := $(VENV)/.installed
 
 .PHONY: install test lint demo clean
@@ -22,7 +22,7 @@ test: install
 	$(BIN)/pytest -q
 
 demo: install
-	DOMAIN=$(DOMAIN) PATH=$(CURDIR)/$(BIN):$$PATH bash scripts/demo.sh
+	DOMAINS="$(DOMAINS)" PATH=$(CURDIR)/$(BIN):$$PATH bash scripts/demo.sh
 
 clean:
 	rm -rf $(VENV) pandr-data .pytest_cache

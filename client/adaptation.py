@@ -1,7 +1,9 @@
 """The adaptation journey on the client: probe, infer z_e, adapt, decode, act, report.
 
 Nothing is trained here: the server answers with embeddings, the client acts locally
-with the decoded policy (phi_pi^dec, downloaded once per model and cached on disk).
+with the decoded policy (phi_pi^dec, downloaded once per model and cached on disk), or,
+where the server does not predict the adapted policy to beat the V-ranked training
+collector with confidence (`gain_confident`), with that collector's own policy.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ class RunOptions:
     episodes: int = 5
     select: str = "predicted"
     probe_steps: int = PROBE_STEPS
-    ga_steps: int = 100
+    ga_steps: int | None = None  # None: the model's own (adapt_steps of its config)
     starts: int = 16
     record_every: int = 10
     lr: float | None = None
@@ -37,6 +39,9 @@ class RunOptions:
     online_episodes: int = 1
     seed: int = 0
     probe_policy: int | None = None
+    # also roll out every training collector on the same seeds: what a blind pick and a
+    # perfect pick among them return, beside the adapted policy
+    baselines: bool = False
 
 
 @dataclass
@@ -56,6 +61,14 @@ class RunReport:
     probe_returns: list[float] = field(default_factory=list)
     adapted_returns: list[float] = field(default_factory=list)
     chosen_step: int = 0
+    # "decoded": the adapted z_pi through the decoder; "collector": the V-ranked training
+    # collector's own policy (the fallback), chosen by prediction or, online, by rollouts
+    acted_with: str = "decoded"
+    acting_policy: int | None = None
+    ranked_policy: int | None = None
+    predicted_std: float = 0.0
+    gain_confident: bool = True
+    baselines: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -91,10 +104,7 @@ def newest_model(api: PandrClient, domain: str) -> dict[str, Any]:
 def probe_collector(api: PandrClient, model: dict[str, Any], chosen: int | None,
                     seed: int) -> dict[str, Any]:
     """A training collector of the model's dataset (the paper probes with one of them)."""
-    spec = get_domain(model["domain"])
-    prefix = f"{model['dataset']}/collector-v"
-    policies = [p for p in api.list_policies(model["domain"])
-                if (p.get("name") or "").startswith(prefix) and p["variant"] in spec.train_variants]
+    policies = training_collectors(api, model)
     if chosen is not None:
         policies = [p for p in policies if p["id"] == chosen]
         if not policies:
@@ -103,7 +113,6 @@ def probe_collector(api: PandrClient, model: dict[str, Any], chosen: int | None,
     if not policies:
         raise LookupError(f"probe_policy: dataset {model['dataset']!r} has no training "
                           "collectors on the server")
-    policies.sort(key=lambda p: p["id"])
     return policies[np.random.default_rng(seed).integers(len(policies))]
 
 
@@ -122,8 +131,7 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
 
     seeds = [options.seed * 1000 + 100 + i for i in range(options.episodes)]
     policy_row = probe_collector(api, model, options.probe_policy, options.seed)
-    collector = actor_from_safetensors(api.get_policy_weights(policy_row["id"]),
-                                       policy_row["architecture"])
+    collector = collector_actor(api, policy_row)
     context = rollout.probe(make, collector, options.probe_steps, seed=options.seed * 1000)
     inferred = api.infer_context(model["id"], context, domain=domain)
     starts = rollout.initial_states(make, seeds[: min(len(seeds), 8)])
@@ -131,29 +139,93 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
                        steps=options.ga_steps, starts=options.starts, lr=options.lr,
                        init=options.init, record_every=options.record_every, seed=options.seed)
     decoder = fetch_decoder(api, model)
-    z_pi, chosen_step, extra = answer["z_pi"], answer["step"], 0
-    if options.select == "online":
-        z_pi, chosen_step, extra = select_online(make, decoder, answer["candidates"], options)
-    adapted = rollout.evaluate(make, decoder.policy(np.asarray(z_pi)), seeds)
+    choice = choose_policy(api, make, decoder, answer, options)
+    adapted = rollout.evaluate(make, choice.policy, seeds)
     probe_returns = rollout.evaluate(make, collector, seeds)
+    baselines = collector_baselines(api, model, make, seeds) if options.baselines else None
     api.record_outcome(answer["adaptation"], adapted, options.select)
+    ranked = answer.get("ranked") or {}
     return RunReport(domain=domain, variant=variant, params=resolved, model=model["id"],
                      probe_policy=policy_row["id"], probe_return=float(np.mean(probe_returns)),
                      adapted_return=float(np.mean(adapted)), selection=options.select,
-                     extra_episodes=extra, adaptation=answer["adaptation"],
+                     extra_episodes=choice.extra_episodes, adaptation=answer["adaptation"],
                      predicted_value=answer["predicted_value"], nearest=inferred["nearest"],
                      probe_returns=probe_returns, adapted_returns=adapted,
-                     chosen_step=chosen_step)
+                     chosen_step=choice.step, acted_with=choice.acted_with,
+                     acting_policy=choice.acting_policy, ranked_policy=ranked.get("policy"),
+                     predicted_std=float(answer.get("predicted_std", 0.0)),
+                     gain_confident=bool(answer.get("gain_confident", True)),
+                     baselines=baselines)
+
+
+def training_collectors(api: PandrClient, model: dict[str, Any]) -> list[dict[str, Any]]:
+    """The policy rows of the model's dataset's collectors on train variants, by id."""
+    spec = get_domain(model["domain"])
+    prefix = f"{model['dataset']}/collector-v"
+    rows = [p for p in api.list_policies(model["domain"])
+            if (p.get("name") or "").startswith(prefix) and p["variant"] in spec.train_variants]
+    return sorted(rows, key=lambda p: p["id"])
+
+
+def collector_baselines(api: PandrClient, model: dict[str, Any], make,
+                        seeds: list[int]) -> dict[str, Any]:
+    """Every training collector's mean return on these seeds; the blind pick (their mean)
+    and the perfect pick (their best) in this variant."""
+    returns = {row["id"]: float(np.mean(rollout.evaluate(make, collector_actor(api, row), seeds)))
+               for row in training_collectors(api, model)}
+    best = max(returns, key=returns.get)
+    return {"blind_mean": float(np.mean(list(returns.values()))),
+            "perfect_pick": returns[best], "perfect_pick_policy": best,
+            "collectors": {str(k): v for k, v in returns.items()}}
+
+
+def collector_actor(api: PandrClient, policy_row: dict[str, Any]):
+    return actor_from_safetensors(api.get_policy_weights(policy_row["id"]),
+                                  policy_row["architecture"])
+
+
+@dataclass(frozen=True)
+class Choice:
+    """What `client run` acts with, and what choosing it cost."""
+
+    policy: Any
+    acted_with: str  # "decoded" or "collector"
+    acting_policy: int | None  # the collector's policy id when acted_with == "collector"
+    step: int
+    extra_episodes: int
+
+
+def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, Any],
+                  options: RunOptions) -> Choice:
+    """The fallback rule. Predicted selection: the decoded z_pi where the server predicts
+    it beats the V-ranked collector with confidence, else that collector's own policy (no
+    decoder loss). Online: every recorded candidate and that collector rolled out, the
+    best measured kept."""
+    ranked = answer.get("ranked")
+    fallback = None
+    if ranked is not None:
+        fallback = collector_actor(api, api.get_policy(ranked["policy"]))
+    if options.select == "online":
+        return select_online(make, decoder, answer["candidates"], options, fallback,
+                             None if ranked is None else ranked["policy"])
+    if fallback is not None and not answer.get("gain_confident", True):
+        return Choice(fallback, "collector", ranked["policy"], 0, 0)
+    return Choice(decoder.policy(np.asarray(answer["z_pi"])), "decoded", None,
+                  answer["step"], 0)
 
 
 def select_online(make, decoder: Decoder, candidates: list[dict[str, Any]],
-                  options: RunOptions) -> tuple[list[float], int, int]:
-    """The paper's protocol: roll out every recorded candidate, keep the best measured one.
-    Returns (z_pi, its GA step, the extra episodes this cost)."""
+                  options: RunOptions, collector: Any = None,
+                  collector_id: int | None = None) -> Choice:
+    """The paper's protocol: roll out every recorded candidate (and the V-ranked collector's
+    own policy, when given), keep the best measured one; extra episodes count them all."""
     seeds = [options.seed * 1000 + 900 + i for i in range(options.online_episodes)]
-    scored = []
-    for candidate in candidates:
-        returns = rollout.evaluate(make, decoder.policy(np.asarray(candidate["z_pi"])), seeds)
-        scored.append((float(np.mean(returns)), candidate))
+    options_list = [(decoder.policy(np.asarray(c["z_pi"])), "decoded", None, c["step"])
+                    for c in candidates]
+    if collector is not None:
+        options_list.append((collector, "collector", collector_id, 0))
+    scored = [(float(np.mean(rollout.evaluate(make, policy, seeds))), i)
+              for i, (policy, *_rest) in enumerate(options_list)]
     best = max(scored, key=lambda pair: pair[0])[1]
-    return best["z_pi"], best["step"], len(candidates) * len(seeds)
+    policy, acted_with, acting, step = options_list[best]
+    return Choice(policy, acted_with, acting, step, len(options_list) * len(seeds))

@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # `make demo`: the main job on the embedded default (SQLite, local processes).
-# Starts a server on loopback, collects the `quick` preset for one domain, trains PAnDR,
-# runs `client run` on every test variant, prints probe vs adapted returns, stops the server.
+# Starts a server on loopback; per domain (swimmer-fluid, then spaceship-charge, where the
+# variant decides which policy is right) collects the `quick` preset, tunes pandr-c's
+# adaptation settings on held-out train variants and trains the final model (`client tune`),
+# runs `client run --baselines` on every test variant and prints probe collector, blind and
+# perfect pick among the training collectors and the adapted return; stops the server.
 set -euo pipefail
 
-DOMAIN=${DOMAIN:-swimmer-fluid}
+DOMAINS=${DOMAINS:-${DOMAIN:-swimmer-fluid spaceship-charge}}
 DATA_DIR=${PANDR_DEMO_DIR:-./pandr-data/demo}
 TRAIN_PRESET=${TRAIN_PRESET:-quick}
 PORT=${PANDR_DEMO_PORT:-$(python -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')}
@@ -25,17 +28,24 @@ for _ in $(seq 1 200); do
 done
 echo "pandr server on ${PANDR_SERVER} (data in ${DATA_DIR}/server, log ${DATA_DIR}/server.log)"
 
-client collect --domain "${DOMAIN}" --preset quick
-dataset="${DOMAIN}-quick"
-client train --domain "${DOMAIN}" --dataset "${dataset}" --algo pandr --preset "${TRAIN_PRESET}" \
-  --json > "${DATA_DIR}/model.json"
-model=$(python -c 'import json,sys; print(json.load(open(sys.argv[1]))["id"])' "${DATA_DIR}/model.json")
-echo "trained PAnDR model ${model}"
+demo_domain() {
+  local domain=$1 dataset="$1-quick" model results
+  client collect --domain "${domain}" --preset quick
+  client tune --domain "${domain}" --dataset "${dataset}" --algo pandr-c \
+    --preset "${TRAIN_PRESET}" --episodes 2 --json > "${DATA_DIR}/${domain}-tune.json"
+  model=$(python -c 'import json,sys; print(json.load(open(sys.argv[1]))["final_model"])' \
+    "${DATA_DIR}/${domain}-tune.json")
+  python -c 'import json,sys; t=json.load(open(sys.argv[1])); print("pandr-c model", t["final_model"], "adaptation settings chosen on train variants", t["validation_variants"], ":", t["chosen"])' \
+    "${DATA_DIR}/${domain}-tune.json"
+  results="${DATA_DIR}/${domain}-runs.jsonl"
+  : > "${results}"
+  for variant in $(client domains --json | python -c 'import json,sys; d={x["name"]: x for x in json.load(sys.stdin)}; print(" ".join(map(str, d[sys.argv[1]]["test_variants"])))' "${domain}"); do
+    client run --domain "${domain}" --variant "${variant}" --model "${model}" --episodes 3 \
+      --baselines --json >> "${results}"
+  done
+  python scripts/demo_table.py "${results}" "$(( $(date +%s) - started ))"
+}
 
-results="${DATA_DIR}/runs.jsonl"
-: > "${results}"
-for variant in $(client domains --json | python -c 'import json,sys; d={x["name"]: x for x in json.load(sys.stdin)}; print(" ".join(map(str, d[sys.argv[1]]["test_variants"])))' "${DOMAIN}"); do
-  client run --domain "${DOMAIN}" --variant "${variant}" --model "${model}" --episodes 3 --json \
-    >> "${results}"
+for domain in ${DOMAINS}; do
+  demo_domain "${domain}"
 done
-python scripts/demo_table.py "${results}" "$(( $(date +%s) - started ))"

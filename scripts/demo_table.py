@@ -1,4 +1,5 @@
-"""Print the demo's table of probe vs adapted returns from `client run --json` lines."""
+"""Print the demo's table from `client run --baselines --json` lines: the probe collector,
+the training collectors' blind and perfect pick, and the adapted return per test variant."""
 
 from __future__ import annotations
 
@@ -8,24 +9,34 @@ import sys
 from rich.console import Console
 from rich.table import Table
 
+COLUMNS = ("probe collector", "blind pick (mean collector)", "perfect pick", "adapted")
+
+
+def _row(run: dict) -> list[float]:
+    baselines = run.get("baselines") or {}
+    return [run["probe_return"], baselines.get("blind_mean", float("nan")),
+            baselines.get("perfect_pick", float("nan")), run["adapted_return"]]
+
 
 def main(path: str, wall_s: str) -> None:
     runs = [json.loads(line) for line in open(path) if line.strip()]
-    table = Table(title=f"PAnDR adaptation on {runs[0]['domain']} test variants")
-    for column in ("variant", "params", "probe collector return", "adapted return", "gain"):
+    table = Table(title=f"pandr-c adaptation on {runs[0]['domain']} test variants "
+                  f"(model {runs[0]['model']})")
+    for column in ("variant", "params", *COLUMNS, "acted with", "gain over probe"):
         table.add_column(column)
-    for run in runs:
+    rows = [_row(run) for run in runs]
+    for run, row in zip(runs, rows, strict=True):
         params = ", ".join(f"{k}={v:g}" for k, v in run["params"].items())
-        gain = run["adapted_return"] - run["probe_return"]
-        table.add_row(str(run["variant"]), params, f"{run['probe_return']:.3f}",
-                      f"{run['adapted_return']:.3f}", f"{gain:+.3f}")
-    mean_probe = sum(r["probe_return"] for r in runs) / len(runs)
-    mean_adapted = sum(r["adapted_return"] for r in runs) / len(runs)
-    table.add_row("mean", "", f"{mean_probe:.3f}", f"{mean_adapted:.3f}",
-                  f"{mean_adapted - mean_probe:+.3f}")
+        acted = run["acted_with"] if run.get("acting_policy") is None else \
+            f"collector {run['acting_policy']}"
+        table.add_row(str(run["variant"]), params, *(f"{v:.3f}" for v in row), acted,
+                      f"{row[3] - row[0]:+.3f}")
+    means = [sum(row[i] for row in rows) / len(rows) for i in range(len(COLUMNS))]
+    table.add_row("mean", "", *(f"{v:.3f}" for v in means), "", f"{means[3] - means[0]:+.3f}")
     console = Console()
     console.print(table)
-    console.print(f"demo wall time: {wall_s} s")
+    console.print(f"mean gain over the probe collector: {means[3] - means[0]:+.3f}; "
+                  f"wall time so far: {wall_s} s")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@
 - `server_factory` (function): `server_factory(env={...})` starts a fresh server with
   its own data dir; all are stopped when the test ends.
 - `smoke_dataset`, `smoke_models` (session): a smoke collection of spaceship-charge on
-  `live_server` and one smoke model each of pandr and pdvf (seed 0), shared by every test
+  `live_server` and one smoke model each of pandr, pdvf and pandr-c (seed 0), shared by every test
   that asks (helpers in tests/integration/conftest.py).
 
 A LiveServer has `.url`, `.data_dir`, `.env`, `.client()`, `.stop()`, `.kill()` (SIGKILL),
@@ -180,8 +180,8 @@ def smoke_dataset(live_server) -> str:
 
 @pytest.fixture(scope="session")
 def smoke_models(live_server, smoke_dataset) -> dict[str, dict]:
-    """One finished smoke model per algorithm name in ("pandr", "pdvf"), by job."""
+    """One finished smoke model per algorithm name in ("pandr", "pdvf", "pandr-c"), by job."""
     client = live_server.client()
     jobs = {algo: client.submit_job(smoke_dataset, algo, seed=0, preset="smoke")
-            for algo in ("pandr", "pdvf")}
+            for algo in ("pandr", "pdvf", "pandr-c")}
     return {algo: wait_for_job(client, job["id"]) for algo, job in jobs.items()}

@@ -56,9 +56,11 @@ async def _serve(service: Callable[[Any], inference.Served], body: InferContextI
 
 
 def adapt_work(body: AdaptIn) -> int:
-    """Gradient-ascent work of a request: steps x starts x initial states."""
+    """Gradient-ascent work of a request: steps x starts x initial states (the presets'
+    defaults where the request leaves them to the model)."""
     starts = body.starts if body.starts is not None else TrainConfig.adapt_starts
-    return body.steps * starts * max(1, len(body.initial_states))
+    steps = body.steps if body.steps is not None else TrainConfig.adapt_steps
+    return steps * starts * max(1, len(body.initial_states))
 
 
 def _json_post(path: str, response_model: type[BaseModel]) -> Callable[[Endpoint], Endpoint]:

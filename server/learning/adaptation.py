@@ -236,7 +236,7 @@ def quadratic_optimum(
         eigenvalues, eigenvectors = torch.linalg.eigh(mean_matrix.double())
         top = eigenvectors[:, -1].float()
         candidates = torch.stack([top, -top])
-        values = ((candidates @ mean_matrix) * candidates).sum(dim=-1)
+        values = ((top @ mean_matrix) * top).sum().repeat(2)  # exactly equal: V(u) = V(-u)
         if policy_embeddings is not None and policy_embeddings.shape[0] > 0:
             support = torch.cdist(candidates, policy_embeddings.float()).min(dim=1).values
             order = torch.argsort(support, stable=True)

@@ -9,6 +9,7 @@ step and masked out.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,10 +137,12 @@ class OfflineData:
         return np.flatnonzero(ok)
 
 
-    def without_variants(self, variant_ids: tuple[int, ...] | list[int]) -> OfflineData:
-        """The same data without the episodes of the given variant ids (leave-variants-out
-        validation); `self` when none of them is present."""
+    def without(self, variant_ids: Sequence[int] = (),
+                policy_ids: Sequence[int] = ()) -> OfflineData:
+        """The same data without the episodes of the given variant ids and of the given
+        policy ids (leave-variants-out validation); `self` when none is present."""
         drop = np.isin(self.variant, np.asarray(list(variant_ids), dtype=np.int64))
+        drop |= np.isin(self.policy, np.asarray(list(policy_ids), dtype=np.int64))
         if not drop.any():
             return self
         keep_episode = ~drop

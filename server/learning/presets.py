@@ -77,8 +77,12 @@ class TrainConfig:
     # embeddings (per-dimension std of their centroids)
     adapt_kappa: float = 1.0
     adapt_radius: float = 1.0
-    # train variants whose episodes training leaves out (leave-variants-out validation)
+    # leave-variants-out validation: train variants whose episodes training leaves out, and
+    # policies (the collectors trained on those variants) whose episodes it leaves out
     exclude_variants: tuple[int, ...] = ()
+    exclude_policies: tuple[int, ...] = ()
+    # the held-out train variants the adapt_* settings were chosen on (client tune)
+    tuned_on: tuple[int, ...] = ()
     # runtime
     progress_every: int = 10
     num_threads: int = 1

@@ -682,7 +682,7 @@ def run_value(setup: TrainingSetup, trainer: ValueTrainer, reporter: Reporter) -
 
 def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
     started = time.perf_counter()
-    data = data.without_variants(config.exclude_variants)
+    data = data.without(config.exclude_variants, config.exclude_policies)
     setup = prepare_training(data, spec, config, seed)
     reporter = Reporter(setup.stage_totals(), config.progress_every, progress, should_stop)
     timings: dict[str, float] = {"setup": time.perf_counter() - started}
@@ -727,6 +727,7 @@ def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
     model.info = {
         "seed": seed,
         "excluded_variants": list(config.exclude_variants),
+        "excluded_policies": list(config.exclude_policies),
         "train_episodes": int(setup.train_episodes.size),
         "heldout_episodes": int(setup.heldout_episodes.size),
         "unusable_episodes": int(data.num_episodes - data.usable_episodes().size),

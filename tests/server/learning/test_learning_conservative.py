@@ -165,10 +165,19 @@ def test_excluded_variants_never_reach_training(tiny_data):
     held = [v for v in tiny_data.variant_ids if v != 1]
     assert model.variant_ids == held
     assert model.info["excluded_variants"] == [1]
-    kept = tiny_data.without_variants([1])
+    kept = tiny_data.without([1])
     assert set(kept.variant.tolist()) == set(held)
     assert kept.num_episodes == int((tiny_data.variant != 1).sum())
     first = int(np.flatnonzero(tiny_data.variant != 1)[0])
     start = tiny_data.offsets[first] + first
     assert np.array_equal(kept.observations[: tiny_data.lengths[first] + 1],
                           tiny_data.observations[start: start + tiny_data.lengths[first] + 1])
+
+
+def test_excluded_policies_never_reach_training(tiny_data):
+    dropped = tiny_data.policy_ids[0]
+    config = make_config("smoke", {"segment_length": 20, "exclude_policies": [dropped]})
+    model = train(tiny_data, "pandr-no-mi", config, seed=0)
+    assert dropped not in model.policy_ids and len(model.policy_ids) == 2
+    assert model.info["excluded_policies"] == [dropped]
+    assert tiny_data.without() is tiny_data

@@ -13,7 +13,7 @@ from server.learning.synthetic import synthetic_arrays
 from server.learning.trainer import Cancelled, train
 
 SMOKE = {"segment_length": 20}
-METRICS = ("env_id_accuracy", "policy_id_accuracy", "club_mi", "value_r2")
+METRICS = ("env_id_accuracy", "policy_id_accuracy", "club_mi", "value_r2", "value_spearman")
 
 
 @pytest.mark.parametrize("algorithm", list(ALGORITHMS))

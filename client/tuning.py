@@ -1,0 +1,146 @@
+"""Leave-variants-out validation of the adaptation settings (pandr-c's kappa, trust radius,
+GA steps and lr), on train variants only.
+
+Some train variants are held out of a validation model's training data, with the
+collectors trained on them (`exclude_variants`, `exclude_policies`): as in a test variant,
+no collector of the data was trained there. In each of them the client probes (with a
+remaining collector), adapts with every setting of the
+grid, acts as `client run --select predicted` would (the decoded z_pi, or the V-ranked
+collector's own policy where the gain is not confident) and scores the setting by the
+rollouts' return. The best setting becomes the final model's adapt_* config, with the
+variants it was chosen on (`tuned_on`). Test variants are never probed, rolled out or
+read here: `validation_variants` draws only from the domain's train variants.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from client import rollout
+from client.adaptation import (
+    RunOptions,
+    choose_policy,
+    collector_actor,
+    fetch_decoder,
+    training_collectors,
+)
+from client.api import PandrClient
+from shared.domains import get_domain, make_env
+
+VALIDATION_SHARE = 0.2
+
+
+@dataclass(frozen=True)
+class AdaptSettings:
+    kappa: float
+    radius: float
+    steps: int
+    lr: float
+
+    def overrides(self) -> dict[str, float | int]:
+        return {"adapt_kappa": self.kappa, "adapt_radius": self.radius,
+                "adapt_steps": self.steps, "adapt_lr": self.lr}
+
+
+# Ordered from the most to the least conservative: ties go to the earlier setting.
+GRID: tuple[AdaptSettings, ...] = tuple(
+    AdaptSettings(kappa, radius, steps, lr)
+    for kappa, radius, steps, lr in itertools.product(
+        (2.0, 1.0, 0.5, 0.0), (0.25, 0.5, 1.0, 2.0), (20, 100), (0.01, 0.1))
+)
+
+
+@dataclass
+class TuningResult:
+    domain: str
+    validation_variants: list[int]
+    validation_model: int
+    chosen: AdaptSettings
+    scores: list[dict[str, Any]] = field(default_factory=list)
+    episodes: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {**asdict(self), "chosen": asdict(self.chosen)}
+
+
+def validation_variants(domain: str, share: float = VALIDATION_SHARE) -> list[int]:
+    """About `share` of the train variants, spread over the grid (never a test variant)."""
+    train = sorted(get_domain(domain).train_variants)
+    count = max(1, round(len(train) * share))
+    picks = np.linspace(0, len(train) - 1, count + 2)[1:-1].round().astype(int)
+    return [train[i] for i in sorted(set(picks.tolist()))]
+
+
+def held_out_collectors(api: PandrClient, domain: str, dataset: str,
+                        variants: Sequence[int]) -> list[int]:
+    """Policy ids of the dataset's collectors trained on the held-out variants."""
+    return [row["id"] for row in training_collectors(api, {"domain": domain,
+                                                           "dataset": dataset})
+            if row["variant"] in set(variants)]
+
+
+def score_settings(api: PandrClient, model: dict[str, Any], variants: Sequence[int],
+                   grid: Sequence[AdaptSettings], episodes: int, seed: int,
+                   on_variant: Callable[[int], None] | None = None
+                   ) -> tuple[list[dict[str, Any]], int]:
+    """Mean return over `variants` of acting with each setting's answer; the rows, and the
+    number of evaluation episodes spent."""
+    domain = model["domain"]
+    allowed = set(get_domain(domain).train_variants)
+    decoder = fetch_decoder(api, model)
+    returns: dict[int, list[float]] = {i: [] for i in range(len(grid))}
+    spent = 0
+    for variant in variants:
+        if variant not in allowed:
+            raise ValueError(f"validation: variant {variant} is not a train variant of {domain}")
+        per_setting, used = _score_variant(api, model, decoder, variant, grid, episodes, seed)
+        spent += used
+        for i, value in enumerate(per_setting):
+            returns[i].append(value)
+        if on_variant is not None:
+            on_variant(variant)
+    rows = [{**asdict(setting), "mean_return": float(np.mean(returns[i])),
+             "returns": returns[i]} for i, setting in enumerate(grid)]
+    return rows, spent
+
+
+def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: int,
+                   grid: Sequence[AdaptSettings], episodes: int, seed: int
+                   ) -> tuple[list[float], int]:
+    domain = model["domain"]
+
+    def make():
+        return make_env(domain, variant)
+
+    seeds = [seed * 1000 + 500 + i for i in range(episodes)]
+    probes = [row for row in training_collectors(api, model)
+              if row["id"] in set(model["config"]["policy_ids"])]
+    probe_row = probes[np.random.default_rng(seed + variant).integers(len(probes))]
+    context = rollout.probe(make, collector_actor(api, probe_row), 50, seed=seed * 1000 + variant)
+    z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
+    states = rollout.initial_states(make, seeds[:8])
+    options = RunOptions(select="predicted", seed=seed)
+    cache: dict[tuple, float] = {}
+    scores = []
+    for setting in grid:
+        answer = api.adapt(model["id"], states, z_e=z_e, domain=domain, steps=setting.steps,
+                           lr=setting.lr, kappa=setting.kappa, radius=setting.radius,
+                           init="policies", seed=seed)
+        choice = choose_policy(api, make, decoder, answer, options)
+        key = ((choice.acting_policy,) if choice.acted_with == "collector"
+               else tuple(np.round(answer["z_pi"], 6)))
+        if key not in cache:
+            cache[key] = float(np.mean(rollout.evaluate(make, choice.policy, seeds)))
+        scores.append(cache[key])
+    return scores, len(cache) * len(seeds)
+
+
+def choose(rows: Sequence[dict[str, Any]], grid: Sequence[AdaptSettings]) -> AdaptSettings:
+    """The best mean return; the earliest (most conservative) setting among ties."""
+    best = max(range(len(rows)), key=lambda i: (rows[i]["mean_return"], -i))
+    return grid[best]

@@ -1,0 +1,104 @@
+"""pandr-c end to end: leave-variants-out tuning (`client tune`) that never touches a test
+variant, and `client run`'s fallback to the V-ranked collector."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from client.adaptation import RunOptions, choose_policy, fetch_decoder
+from client.tuning import GRID, validation_variants
+from shared.domains import get_domain, make_env
+from tests.integration.conftest import DOMAIN, run_client
+
+SPEC = get_domain(DOMAIN)
+
+
+def test_validation_variants_are_train_variants_only() -> None:
+    for name in ("spaceship-charge", "swimmer-fluid", "ant-wind", "halfcheetah-mass"):
+        spec = get_domain(name)
+        held = validation_variants(name)
+        assert held and set(held) <= set(spec.train_variants)
+        assert not set(held) & set(spec.test_variants)
+        assert len(held) < len(spec.train_variants)
+
+
+def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server,
+                                                                smoke_dataset) -> None:
+    done = run_client("tune", "--domain", DOMAIN, "--dataset", smoke_dataset, "--preset",
+                      "smoke", "--episodes", "1", "--server", live_server.url, "--json",
+                      timeout=600)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    held = result["validation_variants"]
+    assert held == validation_variants(DOMAIN)
+    api = live_server.client()
+    validation = api.get_model(result["validation_model"])
+    train_config = validation["config"]["train_config"]
+    assert train_config["exclude_variants"] == held
+    assert not set(validation["config"]["variant_ids"]) & set(held)
+    trained_there = {p["id"] for p in api.list_policies(DOMAIN)
+                     if p["name"].startswith(f"{smoke_dataset}/collector-v")
+                     and p["variant"] in held}
+    assert set(train_config["exclude_policies"]) == trained_there
+    assert not set(validation["config"]["policy_ids"]) & trained_there
+    assert len(result["scores"]) == len(GRID)
+    assert all(len(row["returns"]) == len(held) for row in result["scores"])
+    best = max(row["mean_return"] for row in result["scores"])
+    chosen = result["chosen"]
+    assert next(r for r in result["scores"] if all(r[k] == chosen[k] for k in chosen)
+                )["mean_return"] == best
+    final = api.get_model(result["final_model"])
+    config = final["config"]["train_config"]
+    assert config["tuned_on"] == held and config["exclude_variants"] == []
+    assert (config["adapt_kappa"], config["adapt_radius"], config["adapt_steps"],
+            config["adapt_lr"]) == (chosen["kappa"], chosen["radius"], chosen["steps"],
+                                    chosen["lr"])
+    assert set(final["config"]["variant_ids"]) == set(SPEC.train_variants)
+
+
+def test_fallback_acts_with_the_ranked_collector_unless_the_gain_is_confident(
+        live_server, smoke_models) -> None:
+    api = live_server.client()
+    model = api.get_model(smoke_models["pandr-c"]["model"])
+    variant = SPEC.test_variants[0]
+
+    def make():
+        return make_env(DOMAIN, variant)
+
+    states = np.array([make().reset(seed=s)[0] for s in range(2)])
+    decoder = fetch_decoder(api, model)
+    options = RunOptions(select="predicted")
+    # kappa 100: no lower bound beats the ranked collector; kappa 0, a wide region and
+    # big steps: the mean rises above it
+    cautious = api.adapt(model["id"], states, z_e=[0.0] * 8, kappa=100.0, steps=10)
+    assert cautious["gain_confident"] is False and cautious["predicted_std"] >= 0
+    choice = choose_policy(api, make, decoder, cautious, options)
+    assert choice.acted_with == "collector"
+    assert choice.acting_policy == cautious["ranked"]["policy"]
+    assert cautious["ranked"]["policy"] in {p["policy"] for p in cautious["policies"]}
+    bold = api.adapt(model["id"], states, z_e=[0.0] * 8, kappa=0.0, radius=5.0, lr=1.0,
+                     steps=50)
+    if bold["gain_confident"]:
+        assert choose_policy(api, make, decoder, bold, options).acted_with == "decoded"
+    online = choose_policy(api, make, decoder, cautious, RunOptions(select="online"))
+    assert online.extra_episodes == len(cautious["candidates"]) + 1
+
+
+def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
+    model = smoke_models["pandr-c"]["model"]
+    done = run_client("run", "--domain", DOMAIN, "--variant", str(SPEC.test_variants[1]),
+                      "--model", str(model), "--episodes", "2", "--baselines",
+                      "--server", live_server.url, "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["acted_with"] in {"decoded", "collector"}
+    assert (report["acted_with"] == "collector") == (not report["gain_confident"])
+    if report["acted_with"] == "collector":
+        assert report["acting_policy"] == report["ranked_policy"]
+    baselines = report["baselines"]
+    returns = list(baselines["collectors"].values())
+    assert len(returns) == len(SPEC.train_variants)
+    assert baselines["perfect_pick"] == max(returns)
+    assert np.isclose(baselines["blind_mean"], np.mean(returns))
