@@ -20,19 +20,21 @@ import argparse
 import json
 import os
 import platform
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from datetime import UTC, datetime
 from pathlib import Path
 
-import httpx
 import numpy as np
 from sqlalchemy import insert
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the repository root
+    sys.path.insert(0, str(REPO_ROOT))
+
+from benchmarks.live_server import LiveServer
 from client.api import PandrClient
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.migrations import upgrade
@@ -41,7 +43,6 @@ from shared.domains import get_domain
 
 DOMAIN = "swimmer-fluid"
 RESULTS = Path(__file__).resolve().parent / "results" / "ingest.json"
-REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def make_episodes(count: int, steps: int, seed: int = 0) -> list[dict]:
@@ -113,27 +114,6 @@ def time_http(url: str, episodes: list[dict], batch_size: int, name: str) -> flo
     return elapsed
 
 
-def start_server(data_dir: Path) -> tuple[subprocess.Popen, str]:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]
-    env = {**os.environ, "PANDR_DATA_DIR": str(data_dir)}
-    env.pop("PANDR_DATABASE_URL", None)
-    process = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--no-access-log",
-         "--log-level", "warning"], cwd=REPO_ROOT, env=env)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{url}/ready", timeout=2).status_code == 200:
-                return process, url
-        except httpx.TransportError:
-            time.sleep(0.05)
-    process.kill()
-    raise TimeoutError("server did not become ready")
-
-
 def row(label: str, seconds: list[float], episodes: int, megabytes: float) -> dict:
     median = statistics.median(seconds)
     return {"path": label, "seconds_median": median, "seconds_all": seconds,
@@ -155,14 +135,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="pandr-ingest-") as tmp:
         direct_url = f"sqlite:///{Path(tmp) / 'direct.sqlite3'}"
         upgrade(direct_url)
-        process, url = start_server(Path(tmp) / "http")
-        try:
+        with LiveServer(Path(tmp) / "http", args=["--no-access-log", "--log-level", "warning"],
+                        log_path=Path(tmp) / "server.log") as server:
             for repeat in range(args.repeats):  # alternate, so drift hits both alike
                 direct_s.append(time_direct(direct_url, episodes, args.batch, f"d{repeat}"))
-                http_s.append(time_http(url, episodes, args.batch, f"h{repeat}"))
-        finally:
-            process.terminate()
-            process.wait(30)
+                http_s.append(time_http(server.url, episodes, args.batch, f"h{repeat}"))
 
     direct = row("direct (in-process Core executemany)", direct_s, args.episodes, megabytes)
     http = row("http (binary, PandrClient -> server serve)", http_s, args.episodes, megabytes)

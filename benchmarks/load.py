@@ -25,7 +25,6 @@ import json
 import os
 import platform
 import secrets
-import socket
 import subprocess
 import sys
 import tempfile
@@ -38,16 +37,19 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the repository root
+    sys.path.insert(0, str(REPO_ROOT))
+
+from benchmarks.live_server import LiveServer
 from client.api import PandrClient
 from shared.domains import get_domain
 
 DOMAIN = "spaceship-charge"
 SMOKE_DATASET = "bench-load-smoke"
 RESULTS = Path(__file__).resolve().parent / "results" / "load.json"
-REPO_ROOT = Path(__file__).resolve().parents[1]
 LONG_JOB_CONFIG = {"representation_steps": 1_000_000}
 ADAPT_OPTIONS = {"steps": 100, "starts": 16}
 INITIAL_STATES = [[2.5, 0.2]]  # one spaceship position
@@ -201,34 +203,6 @@ def books_balance(report: dict) -> bool:
 # Setting up a server of our own
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def start_server(data_dir: Path, token: str) -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    env = {**os.environ, "PANDR_DATA_DIR": str(data_dir), "PANDR_TOKEN": token}
-    env.pop("PANDR_DATABASE_URL", None)
-    data_dir.mkdir(parents=True, exist_ok=True)
-    with (data_dir / "server.log").open("wb") as log:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port",
-             str(port), "--no-access-log"], cwd=REPO_ROOT, env=env, stdout=log,
-            stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{url}/ready", timeout=2).status_code == 200:
-                return process, url
-        except httpx.TransportError:
-            time.sleep(0.05)
-    process.kill()
-    raise TimeoutError("server did not become ready")
-
-
 def prepare(url: str, token: str) -> int:
     """Collect the smoke dataset and train a pandr smoke model; returns the model id."""
     command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
@@ -278,26 +252,21 @@ def main() -> int:
     parser.add_argument("--model", type=int, help="with --server: a trained pandr model")
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args()
-    process = None
-    with tempfile.TemporaryDirectory(prefix="pandr-load-") as temp:
-        if args.server:
-            if args.dataset is None or args.model is None:
-                parser.error("--server needs --dataset and --model")
-            # the clients send PANDR_TOKEN from the environment, if set
-            url, token, dataset, model = args.server, None, args.dataset, args.model
-        else:
-            token = secrets.token_hex(16)
-            process, url = start_server(Path(temp) / "data", token)
-            dataset = SMOKE_DATASET
-        try:
-            if process is not None:
-                model = prepare(url, token)
-            report = run_load(url, token, dataset, model, args.seconds, args.writers,
-                              args.adapters, args.episodes_per_request)
-        finally:
-            if process is not None:
-                process.terminate()
-                process.wait(30)
+    if args.server:
+        if args.dataset is None or args.model is None:
+            parser.error("--server needs --dataset and --model")
+        # the clients send PANDR_TOKEN from the environment, if set
+        report = run_load(args.server, None, args.dataset, args.model, args.seconds,
+                          args.writers, args.adapters, args.episodes_per_request)
+    else:
+        token = secrets.token_hex(16)
+        with tempfile.TemporaryDirectory(prefix="pandr-load-") as temp, \
+                LiveServer(Path(temp) / "data", env={"PANDR_TOKEN": token},
+                           args=["--no-access-log"],
+                           log_path=Path(temp) / "server.log") as server:
+            model = prepare(server.url, token)
+            report = run_load(server.url, token, SMOKE_DATASET, model, args.seconds,
+                              args.writers, args.adapters, args.episodes_per_request)
     report.update(date=datetime.now(UTC).isoformat(timespec="seconds"),
                   machine={"cpus": os.cpu_count(), "platform": platform.platform(),
                            "python": platform.python_version()},

@@ -35,7 +35,6 @@ import http.client
 import json
 import os
 import platform
-import socket
 import statistics
 import subprocess
 import sys
@@ -52,6 +51,11 @@ import httpx
 import numpy as np
 import torch
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the repository root
+    sys.path.insert(0, str(REPO_ROOT))
+
+from benchmarks.live_server import LiveServer
 from client.api import PandrClient, parse_server_timing
 from server.learning import inference
 from server.learning.checkpoint import model_from_safetensors
@@ -60,7 +64,6 @@ from server.learning.model import TrainedModel
 DOMAIN = "spaceship-charge"
 DATASET = "bench-serve"
 RESULTS = Path(__file__).resolve().parent / "results" / "serve.json"
-REPO_ROOT = Path(__file__).resolve().parents[1]
 TARGET_RATIO = 1.5
 TARGET_ADAPT_P50_MS = 15.0
 CLIENTS = ("http.client", "httpx")
@@ -83,33 +86,6 @@ class Case:
     name: str
     http: dict[str, Callable[[], Answered]]
     local: Callable[[], Any]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def start_server(data_dir: Path) -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    env = {**os.environ, "PANDR_DATA_DIR": str(data_dir)}
-    env.pop("PANDR_DATABASE_URL", None)
-    data_dir.mkdir(parents=True, exist_ok=True)
-    log = (data_dir / "server.log").open("wb")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port",
-         str(port)], cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{url}/ready", timeout=2).status_code == 200:
-                return process, url
-        except httpx.TransportError:
-            time.sleep(0.05)
-    process.kill()
-    raise TimeoutError("server did not become ready")
 
 
 def collect(url: str) -> None:
@@ -429,16 +405,12 @@ def main() -> None:
     if args.server is not None:
         report = run(args.server, args.model, args, args.server_pid)
     else:
-        with tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp:
-            process, url = start_server(Path(tmp) / "data")
-            try:
-                collect(url)
-                with PandrClient(url) as api:
-                    model_id = train(api)
-                report = run(url, model_id, args, process.pid)
-            finally:
-                process.terminate()
-                process.wait(30)
+        with tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp, \
+                LiveServer(Path(tmp) / "data", log_path=Path(tmp) / "server.log") as server:
+            collect(server.url)
+            with server.client() as api:
+                model_id = train(api)
+            report = run(server.url, model_id, args, server.pid)
     write_report(report, args)
 
 
