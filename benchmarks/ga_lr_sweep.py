@@ -20,10 +20,9 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from paper_eval import DecodedSet, returns_by_row  # noqa: E402
-
+from benchmarks.paper.evaluation import DecodedSet, returns_by_row  # noqa: E402
 from client import rollout  # noqa: E402
 from client.adaptation import fetch_decoder, probe_collector  # noqa: E402
 from client.api import PandrClient  # noqa: E402

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import paper_report, paper_scores
-from benchmarks.paper import CellStore
-from benchmarks.paper_eval import DecodedSet, PolicyList, RandomPolicy, returns_by_row
+from benchmarks.paper import report, scores
+from benchmarks.paper.evaluation import DecodedSet, PolicyList, RandomPolicy, returns_by_row
+from benchmarks.paper.harness import CellStore
 from client import rollout
 from shared.decoder import Decoder, DecoderConfig
 from shared.domains import make_env
@@ -20,45 +20,45 @@ PAPER_TEX = Path(__file__).resolve().parents[3] / "shared" / "reference" / "pand
 
 
 def test_normalised_scores() -> None:
-    assert paper_scores.normalised(0.5, 0.0, 1.0) == 0.5
-    assert paper_scores.normalised(10.0, 10.0, 30.0) == 0.0  # adapted = random
-    assert paper_scores.normalised(30.0, 10.0, 30.0) == 1.0  # adapted = oracle
-    assert paper_scores.normalised(40.0, 10.0, 30.0) == 1.5  # beyond the oracle
-    assert paper_scores.normalised(-10.0, 10.0, 30.0) == -1.0
-    assert paper_scores.normalised(5.0, 3.0, 3.0) is None  # no headroom: undefined
+    assert scores.normalised(0.5, 0.0, 1.0) == 0.5
+    assert scores.normalised(10.0, 10.0, 30.0) == 0.0  # adapted = random
+    assert scores.normalised(30.0, 10.0, 30.0) == 1.0  # adapted = oracle
+    assert scores.normalised(40.0, 10.0, 30.0) == 1.5  # beyond the oracle
+    assert scores.normalised(-10.0, 10.0, 30.0) == -1.0
+    assert scores.normalised(5.0, 3.0, 3.0) is None  # no headroom: undefined
 
 
 def test_seed_scores_are_per_seed_then_mean_and_std() -> None:
-    scores = paper_scores.seed_scores({"0": 20.0, "1": 25.0}, low=10.0, high=30.0)
-    assert scores["mean"] == pytest.approx(0.625)
-    assert scores["std"] == pytest.approx(np.std([0.5, 0.75], ddof=1))
-    assert paper_scores.seed_scores({"0": 1.0}, 2.0, 2.0) is None
+    result = scores.seed_scores({"0": 20.0, "1": 25.0}, low=10.0, high=30.0)
+    assert result["mean"] == pytest.approx(0.625)
+    assert result["std"] == pytest.approx(np.std([0.5, 0.75], ddof=1))
+    assert scores.seed_scores({"0": 1.0}, 2.0, 2.0) is None
 
 
 def test_steps_for_every() -> None:
-    assert paper_scores.steps_for_every(1, 3) == [0, 1, 2, 3]
-    assert paper_scores.steps_for_every(5, 20) == [0, 5, 10, 15, 20]
-    assert paper_scores.steps_for_every(3, 10) == [0, 3, 6, 9, 10]  # the last is always in
-    assert paper_scores.steps_for_every("last", 200) == [200]
+    assert scores.steps_for_every(1, 3) == [0, 1, 2, 3]
+    assert scores.steps_for_every(5, 20) == [0, 5, 10, 15, 20]
+    assert scores.steps_for_every(3, 10) == [0, 3, 6, 9, 10]  # the last is always in
+    assert scores.steps_for_every("last", 200) == [200]
     with pytest.raises(ValueError):
-        paper_scores.steps_for_every(0, 10)
+        scores.steps_for_every(0, 10)
 
 
 def test_selections_from_candidates() -> None:
     candidates = [{"step": s, "predicted_value": v}
                   for s, v in enumerate([0.1, 0.5, 0.3, 0.5, 0.9])]
-    assert paper_scores.best_predicted(candidates, 3) == 1  # earliest of the tied best
-    assert paper_scores.best_predicted(candidates, 4) == 4
-    assert paper_scores.best_predicted(candidates, 0) == 0
+    assert scores.best_predicted(candidates, 3) == 1  # earliest of the tied best
+    assert scores.best_predicted(candidates, 4) == 4
+    assert scores.best_predicted(candidates, 0) == 0
     measured = {0: 1.0, 2: 3.0, 4: 3.0}
-    assert paper_scores.best_measured(measured, [0, 2, 4]) == 2
-    assert paper_scores.best_measured(measured, [0, 4]) == 4
+    assert scores.best_measured(measured, [0, 2, 4]) == 2
+    assert scores.best_measured(measured, [0, 4]) == 4
     with pytest.raises(ValueError):
-        paper_scores.best_measured(measured, [])
+        scores.best_measured(measured, [])
 
 
 def test_aggregate_is_mean_over_seeds_of_mean_over_variants() -> None:
-    result = paper_scores.aggregate({0: {15: 1.0, 16: 3.0}, 1: {15: 2.0, 16: 6.0}}, [15, 16])
+    result = scores.aggregate({0: {15: 1.0, 16: 3.0}, 1: {15: 2.0, 16: 6.0}}, [15, 16])
     assert result["mean"] == pytest.approx(3.0)  # seed means 2 and 4
     assert result["std"] == pytest.approx(math.sqrt(2.0))
     assert result["per_variant"]["16"]["mean"] == pytest.approx(4.5)
@@ -67,7 +67,7 @@ def test_aggregate_is_mean_over_seeds_of_mean_over_variants() -> None:
 
 def test_train_collectors_mean_and_best() -> None:
     returns = {7: {15: [1.0, 1.0], 16: [4.0, 4.0]}, 8: {15: [3.0, 3.0], 16: [0.0, 2.0]}}
-    result = paper_scores.train_collectors(returns, [15, 16])
+    result = scores.train_collectors(returns, [15, 16])
     assert result["mean"] == pytest.approx((2.0 + 2.5) / 2)
     assert result["best"] == pytest.approx((3.0 + 4.0) / 2)
     assert result["per_variant"]["16"]["best_policy"] == 7
@@ -77,11 +77,11 @@ def test_train_collectors_mean_and_best() -> None:
 def test_headroom_is_paired_by_episode() -> None:
     oracle = {15: [1.0, 2.0]}
     train = {1: {15: [0.0, 1.0]}, 2: {15: [0.0, 0.0]}}
-    result = paper_scores.headroom(oracle, train, [15])
+    result = scores.headroom(oracle, train, [15])
     assert result["gap"] == pytest.approx(1.25)  # per episode: 1 - 0 and 2 - 0.5
     assert result["gap_se"] == pytest.approx(np.std([1.0, 1.5], ddof=1) / math.sqrt(2))
     assert result["significant"]
-    flat = paper_scores.headroom({15: [1.0, 0.0]}, {1: {15: [0.0, 1.0]}}, [15])
+    flat = scores.headroom({15: [1.0, 0.0]}, {1: {15: [0.0, 1.0]}}, [15])
     assert flat["gap"] == 0.0 and not flat["significant"]
 
 
@@ -169,13 +169,13 @@ def _paper_tables(kind: str) -> dict[str, list[list[float]]]:
 
 @pytest.mark.skipif(not PAPER_TEX.is_file(), reason="the paper's source is not beside the repo")
 def test_paper_tables_in_code_match_the_paper_source() -> None:
-    assert _paper_tables("against GA steps") == paper_report.PAPER_GA_TABLE
-    assert _paper_tables("different GA frequency") == paper_report.PAPER_EVERY_TABLE
+    assert _paper_tables("against GA steps") == report.PAPER_GA_TABLE
+    assert _paper_tables("different GA frequency") == report.PAPER_EVERY_TABLE
 
 
 def test_fmt_suits_the_scale() -> None:
-    assert paper_report.fmt(0.81234) == "0.812"
-    assert paper_report.fmt(123.456) == "123"
-    assert paper_report.fmt(12.345, scale=150.0) == "12"
-    assert paper_report.fmt(2.5e-6) == "2.5e-06"
-    assert paper_report.fmt(None) == "n/a" and paper_report.fmt(math.nan) == "n/a"
+    assert report.fmt(0.81234) == "0.812"
+    assert report.fmt(123.456) == "123"
+    assert report.fmt(12.345, scale=150.0) == "12"
+    assert report.fmt(2.5e-6) == "2.5e-06"
+    assert report.fmt(None) == "n/a" and report.fmt(math.nan) == "n/a"

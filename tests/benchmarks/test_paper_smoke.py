@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from benchmarks import paper_scores
-from benchmarks.paper import Seeds
+from benchmarks.paper import scores
+from benchmarks.paper.harness import Seeds
 from client import rollout
 from shared.domains import get_domain, make_env
 from shared.policy import actor_from_safetensors
@@ -146,6 +146,6 @@ def test_zero_shot_after_100_steps_is_what_adapt_answers(live_server, smoke_run)
     starts = rollout.initial_states(lambda: make_env(DOMAIN, variant), Seeds.starts(variant))
     answer = live_server.client().adapt(model, starts, z_e=cell["z_e"], domain=DOMAIN,
                                         steps=100, record_every=100, init="policies", seed=0)
-    chosen = cell["candidates"][paper_scores.best_predicted(cell["candidates"], 100)]
+    chosen = cell["candidates"][scores.best_predicted(cell["candidates"], 100)]
     assert answer["z_pi"] == chosen["z_pi"]
     assert answer["step"] == chosen["step"]

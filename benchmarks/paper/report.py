@@ -1,7 +1,10 @@
 """docs/results.md and its plots, generated from benchmarks/results/<domain>.json.
 
-The anchors are facts from the papers, kept here as data with their source; every other
-number in the doc is read from the JSON files that `benchmarks/paper.py` wrote.
+The anchors are facts from the papers, kept as data with their source in anchors.json;
+every other number in the doc is read from the JSON files that `python -m benchmarks.paper`
+wrote. Algorithms are whatever the JSON holds: a new one appears in every table. A JSON
+from an older run lacks the newer fields (per-model baselines, ranking diagnostics,
+interval estimates): their cells say "not in this run".
 """
 
 from __future__ import annotations
@@ -17,62 +20,22 @@ import numpy as np
 from shared.domains import DOMAINS
 
 DOMAIN_ORDER = ("spaceship-charge", "swimmer-fluid", "ant-wind", "halfcheetah-mass")
+ANCHORS_PATH = Path(__file__).resolve().parent / "anchors.json"
 
-# Reported adaptation returns on the five test variants, read off the papers' bar charts
-# (estimates). Source: ../shared/reference/algorithm-notes.md, "Reported adaptation
-# returns on the five test variants (anchors)": PAnDR paper (Sang et al., IJCAI 2022)
-# Fig. 3; PDVF paper (Raileanu et al., 2020).
-ANCHOR_COLUMNS = ("PAnDR (PAnDR paper)", "PDVF (PAnDR paper)", "PDVF (PDVF paper)",
-                  "PPO trained on the test variant")
-ANCHORS: dict[str, tuple[str, str, str, str]] = {
-    "spaceship-charge": ("0.77-0.82", "0.16-0.34", "0.98, 0.99, 0.96, 0.92, 0.91", "0.86-0.98"),
-    "ant-wind": ("405, 510, 625, 740, 775", "310-640", "290, 365, 422, 490, 543", "460-697"),
-    "swimmer-fluid": ("88-164", "40-131", "102, 132, 160, 183, 197", "97-198"),
-    "halfcheetah-mass": ("520, 580, 850, 800, 790", "65-95", "-", "360-900"),
-}
 
-# The PAnDR paper's appendix (../shared/reference/pandr-paper.tex), PAnDR's return per
-# test environment (rows 1-5): "Policy performance against GA steps" (columns 10, 20, 50,
-# 100, 200 steps) and "Policy evaluation at different GA frequency" (K = 1, 2, 5, 10, 20,
-# last, over 200 steps). Means only (the tables also give +- std).
-PAPER_GA_STEPS = (10, 20, 50, 100, 200)
-PAPER_EVERY = ("1", "2", "5", "10", "20", "last")
-PAPER_GA_TABLE: dict[str, list[list[float]]] = {
-    "ant-wind": [[371.0, 388.1, 404.9, 416.5, 428.3], [472.3, 494.9, 513.5, 528.2, 540.6],
-                 [555.5, 589.4, 612.7, 622.3, 648.0], [639.1, 665.3, 694.8, 715.3, 730.7],
-                 [668.9, 694.5, 727.2, 752.1, 797.2]],
-    "spaceship-charge": [[0.556, 0.630, 0.661, 0.698, 0.793], [0.718, 0.762, 0.819, 0.848, 0.858],
-                         [0.797, 0.829, 0.861, 0.868, 0.872], [0.753, 0.801, 0.837, 0.853, 0.869],
-                         [0.681, 0.732, 0.755, 0.794, 0.808]],
-    "swimmer-fluid": [[52.2, 54.0, 62.6, 71.7, 80.0], [83.1, 85.1, 93.1, 103.4, 105.7],
-                      [109.4, 112.6, 121.2, 127.8, 132.8], [132.3, 135.0, 141.9, 149.1, 154.3],
-                      [144.4, 146.8, 154.1, 161.5, 167.4]],
-    "halfcheetah-mass": [[385.3, 423.3, 478.2, 508.7, 529.4], [503.0, 503.8, 632.9, 638.6, 656.8],
-                         [404.4, 591.9, 694.5, 813.9, 816.19], [536.4, 631.0, 711.4, 724.5, 807.3],
-                         [461.3, 577.5, 657.7, 731.4, 803.9]],
-}
-PAPER_EVERY_TABLE: dict[str, list[list[float]]] = {
-    "ant-wind": [[428.3, 407.4, 386.4, 369.5, 351.4, 265.8],
-                 [540.6, 519.1, 485.0, 466.2, 452.7, 335.7],
-                 [648.0, 626.0, 604.5, 587.7, 565.5, 402.6],
-                 [730.7, 707.7, 679.2, 663.8, 649.1, 463.6],
-                 [797.2, 773.3, 739.7, 716.9, 680.1, 504.8]],
-    "spaceship-charge": [[0.793, 0.724, 0.630, 0.567, 0.520, 0.203],
-                         [0.858, 0.833, 0.729, 0.684, 0.664, 0.187],
-                         [0.872, 0.858, 0.827, 0.800, 0.770, 0.17],
-                         [0.869, 0.836, 0.822, 0.809, 0.770, 0.211],
-                         [0.808, 0.789, 0.767, 0.745, 0.707, 0.21]],
-    "swimmer-fluid": [[80.0, 73.9, 54.5, 52.8, 51.0, 42.0],
-                      [105.7, 104.7, 86.0, 85.2, 83.0, 74.0],
-                      [132.8, 129.9, 110.7, 109.1, 108.0, 98.9],
-                      [154.3, 151.4, 136.2, 135.1, 133.4, 123.4],
-                      [167.4, 164.0, 149.6, 148.1, 145.8, 134.8]],
-    "halfcheetah-mass": [[529.4, 524.5, 521.7, 494.4, 486.9, 314.0],
-                         [656.8, 642.1, 636.7, 613.8, 591.4, 312.2],
-                         [816.19, 781.5, 681.6, 645.7, 578.8, 272.2],
-                         [807.3, 742.5, 577.4, 519.6, 410.2, 93.6],
-                         [803.9, 754.5, 463.6, 392.6, 280.9, -91.2]],
-}
+def load_anchors(path: Path = ANCHORS_PATH) -> dict[str, Any]:
+    """The papers' figures (anchors.json: the source, then the adaptation returns read off
+    the bar charts, and the appendix's GA-steps and K tables per test environment)."""
+    return json.loads(path.read_text())
+
+
+ANCHOR_DATA = load_anchors()
+ANCHOR_COLUMNS: tuple[str, ...] = tuple(ANCHOR_DATA["adaptation"]["columns"])
+ANCHORS: dict[str, list[str]] = ANCHOR_DATA["adaptation"]["domains"]
+PAPER_GA_STEPS: tuple[int, ...] = tuple(ANCHOR_DATA["ga_steps"]["steps"])
+PAPER_EVERY: tuple[str, ...] = tuple(ANCHOR_DATA["eval_every"]["K"])
+PAPER_GA_TABLE: dict[str, list[list[float]]] = ANCHOR_DATA["ga_steps"]["domains"]
+PAPER_EVERY_TABLE: dict[str, list[list[float]]] = ANCHOR_DATA["eval_every"]["domains"]
 
 BASELINE_ROWS = (("oracle", "oracle (PPO trained on the test variant)"),
                  ("train_mean", "train collectors, mean (blind pick)"),
@@ -130,43 +93,52 @@ def baseline_per_variant(results: Mapping[str, Any], name: str, variant: str) ->
 # Markdown
 
 
-def header_lines() -> list[str]:
+def title_lines() -> list[str]:
     return [
         "# Results: the paper's comparison on our stack",
         "",
-        "Generated by `benchmarks/paper.py` from `benchmarks/results/<domain>.json`; do not "
-        "edit by hand (`.venv/bin/python benchmarks/paper.py --report-only` rewrites it). "
-        "Every number below except the anchors comes from those files, and they from runs.",
+        "Generated by `python -m benchmarks.paper` from `benchmarks/results/<domain>.json`; "
+        "do not edit by hand (`.venv/bin/python -m benchmarks.paper --report-only` rewrites "
+        "it). Every number below except the anchors comes from those files, and they from "
+        "runs.",
         "",
+    ]
+
+
+def header_lines() -> list[str]:
+    return [
         "## Running it",
         "",
         "```bash",
         "# one domain, from one bench dataset (collects it first if the server lacks it):",
-        ".venv/bin/python benchmarks/paper.py --domain spaceship-charge",
+        ".venv/bin/python -m benchmarks.paper --domain spaceship-charge",
         "# in the background, with a log (state, cells and server data under benchmarks/runs/D):",
         "mkdir -p benchmarks/runs",
-        "nohup .venv/bin/python benchmarks/paper.py --domain D > benchmarks/runs/D.log 2>&1 &",
+        "nohup .venv/bin/python -m benchmarks.paper --domain D > benchmarks/runs/D.log 2>&1 &",
         "# against a running server holding the dataset:",
-        ".venv/bin/python benchmarks/paper.py --domain D --server http://127.0.0.1:8000 "
+        ".venv/bin/python -m benchmarks.paper --domain D --server http://127.0.0.1:8000 "
         "--dataset D-bench",
-        "# only the ablations of interest on the slow domains:",
-        ".venv/bin/python benchmarks/paper.py --domain ant-wind --algorithms pandr,pdvf",
+        "# only the algorithms of interest on the slow domains (any the server trains; "
+        "--main: those that get --seeds-main seeds):",
+        ".venv/bin/python -m benchmarks.paper --domain ant-wind --algorithms pandr,pdvf",
         "# the doc from the JSONs present:",
-        ".venv/bin/python benchmarks/paper.py --report-only",
+        ".venv/bin/python -m benchmarks.paper --report-only",
         "```",
         "",
-        "The run is resumable: every computed piece (an `/adapt` answer, the returns of one "
-        "policy on one variant's evaluation seeds) is a cell appended to "
-        "`benchmarks/runs/<domain>/cells.jsonl`; a rerun computes only missing cells, and "
-        "finished training jobs are found by (dataset, algorithm, seed, preset). "
-        "`tests/benchmarks/test_paper_smoke.py` runs `--smoke` against a live server.",
+        "The run is resumable: every computed piece (an `/adapt` answer, V's values of the "
+        "train collectors, the returns of one policy on one variant's evaluation seeds) is a "
+        "cell appended to `benchmarks/runs/<domain>/cells.jsonl`; a rerun computes only "
+        "missing cells, and finished training jobs are found by (dataset, algorithm, seed, "
+        "preset). `tests/benchmarks/test_paper_smoke.py` runs `--smoke` against a live "
+        "server.",
         "",
         "## Protocol",
         "",
         "- Per model and test variant: 50 probe steps with a training collector (chosen by "
-        "the seed, as `client run` does), `/infer-context`, one `/adapt` call (16 random "
-        "starts, lr from the training config) recording every GA step's best-predicted "
-        "start (`record_every=1`).",
+        "the seed, as `client run` does), `/infer-context`, one `/adapt` call (16 starts: "
+        "the train collectors' embeddings, cycled, with `init=policies`, or random ones; "
+        "each domain below names its run's) recording every GA step's best-predicted start "
+        "(`record_every=1`), lr from the training config.",
         "- **zero-shot**: the best-predicted candidate over GA steps <= 100 (what `/adapt` "
         "with `steps=100` answers): no episodes besides the probe and the evaluation. "
         "\"z_pi after N steps\" in the GA-steps table is the same with N.",
@@ -186,13 +158,114 @@ def header_lines() -> list[str]:
         "- Baselines: the oracle (the PPO collector trained on that test variant), every "
         "train collector on every test variant (mean: a blind pick; best per variant: a "
         "perfect pick among them), the probe collector without adaptation, a random policy.",
+        "- Baselines that separate V's ranking from gradient ascent, per model and variant "
+        "(zero extra episodes unless stated): the **V-ranked collector** (the train "
+        "collector whose embedding, the model's mean z_pi of its data, V values highest for "
+        "the probe's z_e from the `/adapt` initial states; its own policy rolled out), "
+        "**decoded, 0 GA steps** (the decoder at that embedding: what decoding loses), and "
+        "the **equal-budget online pick** (the best train collector by rollouts on the "
+        "selection seeds, with as many episodes as the method's online selection, dealt "
+        "round-robin in V's order: with fewer episodes than collectors only V's top ones "
+        "are tried). V's values of every collector come from the model's checkpoint "
+        "(`GET /models/{id}/weights`) in process; the server's own pick (`/adapt`, "
+        "`steps=0`, `init=policies`, one start per collector) is recorded beside them.",
+        "- Ranking diagnostics: **Spearman's rho** between V's value of each train "
+        "collector and that collector's measured return on the variant, per model and "
+        "variant; the **exploitation gap** of a choice: its predicted value minus its "
+        "measured return, both normalised by (oracle - random), so 0.2 means V promised "
+        "a fifth of the oracle-random span more than the policy delivered.",
         "- Scores: **normalised** = (adapted - random) / (oracle - random); **captured** = "
         "(adapted - mean train collector) / (oracle - mean train collector), the share of "
         "the headroom captured. Both per seed, then mean +- std. The headroom "
         "(oracle - mean train collector) is paired by evaluation episode; where it is within "
         "2 standard errors of 0 the captured share is noise and marked so.",
+        "- Interval estimates (rliable, as Agarwal et al., NeurIPS 2021 recommend): over "
+        "the (seed x test variant) cells of normalised scores, the mean and the "
+        "interquartile mean (IQM) with 95% stratified-bootstrap confidence intervals "
+        "(seeds resampled within each variant, percentile method), the mean of paired "
+        "differences (a selection minus a baseline of the same models) with its interval, "
+        "and the probability of improvement P(X > Y) (per variant the chance that a seed "
+        "of X beats a seed of Y, averaged over variants). With few seeds the intervals are "
+        "wide and say so.",
         "",
     ]
+
+
+LEAD = "pandr"  # the headline's algorithm
+
+
+def mean_entry(entry: Mapping[str, Any] | None, scale: float) -> str:
+    return "not in this run" if entry is None else fmt(entry["mean"], scale)
+
+
+def weak_oracle(results: Mapping[str, Any]) -> str:
+    """Where the oracle is no ceiling: below the perfect pick or the mean train collector,
+    over the variants' mean and per variant."""
+    base = results["baselines"]
+    oracle, train = base["oracle"], base["train_collectors"]
+    words = []
+    if oracle["mean"] < train["mean"]:
+        words.append("weak: below the mean train collector")
+    elif oracle["mean"] < train["best"]:
+        words.append("weak: below the perfect pick")
+    below = [f"v{v}" for v in oracle["per_variant"]
+             if oracle["per_variant"][v]["mean"] < train["per_variant"][v]["mean"]]
+    if below:
+        words.append(f"below the mean train collector on {', '.join(below)}")
+    return "; ".join(words) if words else "ok"
+
+
+def interval_text(interval: Mapping[str, float] | None) -> str:
+    if interval is None:
+        return "not in this run"
+    return (f"{fmt(interval['point'], 1.0)} [{fmt(interval['low'], 1.0)}, "
+            f"{fmt(interval['high'], 1.0)}]")
+
+
+def difference(results: Mapping[str, Any], algorithm: str, name: str) -> str:
+    per = results.get("statistics", {}).get("algorithms", {}).get(algorithm, {})
+    return interval_text(per.get("differences", {}).get(name))
+
+
+def headline_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    lines = [
+        "## Headline: adapting against picking",
+        "",
+        f"Per domain, zero-shot {LEAD} (mean over seeds of the mean over test variants) "
+        "against what picking a collector gives without any episode: the collector its "
+        "own V ranks first (V-ranked), the decoder at that collector's embedding (0 GA "
+        "steps), the probe collector, a perfect pick among the train collectors, and the "
+        "oracle. Headroom: oracle minus the mean train collector. The differences are in "
+        "normalised units (oracle - random = 1), paired over (seed x variant), with 95% "
+        "bootstrap CIs: what gradient ascent adds over V's own pick. \"not in this run\": "
+        "the domain's JSON predates that field.",
+        "",
+        f"| domain | {LEAD} zero-shot | V-ranked collector | decoded, 0 GA steps | probe "
+        "collector | perfect pick | oracle | mean train collector | headroom | oracle check |"
+        f" {LEAD} - V-ranked | {LEAD} - decoded, 0 steps | every algorithm, zero-shot |",
+        "|---|" + "---|" * 12,
+    ]
+    for domain in DOMAIN_ORDER:
+        results = all_results.get(domain)
+        if results is None:
+            lines.append(f"| {domain} | no results yet |" + " |" * 11)
+            continue
+        base = results["baselines"]
+        scale = base["oracle"]["mean"]
+        lead = results["algorithms"].get(LEAD)
+        own = (lead or {}).get("baselines", {})
+        row = [domain + (" (smoke run: not a result)" if results.get("mode") == "smoke" else ""),
+               pm(lead["zero_shot"], scale) if lead else "not run",
+               mean_entry(own.get("v_ranked"), scale), mean_entry(own.get("decoded_0"), scale),
+               fmt(base["probe"]["mean"], scale), fmt(base["train_collectors"]["best"], scale),
+               fmt(scale, scale), fmt(base["train_collectors"]["mean"], scale),
+               f"{fmt(base['headroom']['gap'], scale)} +- {fmt(base['headroom']['gap_se'], scale)}",
+               weak_oracle(results), difference(results, LEAD, "zero_shot-v_ranked"),
+               difference(results, LEAD, "zero_shot-decoded_0"),
+               "; ".join(f"{name} {fmt(entry['zero_shot']['mean'], scale)}"
+                         for name, entry in results["algorithms"].items())]
+        lines.append("| " + " | ".join(row) + " |")
+    return [*lines, ""]
 
 
 def anchor_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
@@ -283,6 +356,87 @@ def baseline_table(results: Mapping[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
+def ascent_table(results: Mapping[str, Any]) -> list[str]:
+    """Per algorithm: its selections beside the per-model baselines that pick a collector."""
+    scale = baseline_value(results, "oracle")
+    lines = ["| algorithm | zero-shot | V-ranked collector | decoded, 0 GA steps | zero-shot - "
+             "V-ranked | zero-shot - decoded, 0 steps | online (extra episodes) | equal-budget "
+             "pick | online - equal-budget |", "|---|" + "---|" * 8]
+    for name, entry in results["algorithms"].items():
+        own = entry.get("baselines")
+        if own is None:
+            lines.append(f"| {name} | {pm(entry['zero_shot'], scale)} |"
+                         + " not in this run |" * 7)
+            continue
+        online = entry["online"]
+        lines.append("| " + " | ".join([
+            name, pm(entry["zero_shot"], scale), pm(own["v_ranked"], scale),
+            pm(own["decoded_0"], scale), difference(results, name, "zero_shot-v_ranked"),
+            difference(results, name, "zero_shot-decoded_0"),
+            f"{pm(online, scale)} ({fmt(online['extra_episodes'], 10.0)})",
+            f"{pm(own['equal_budget'], scale)} "
+            f"({fmt(own['equal_budget']['extra_episodes'], 10.0)})",
+            difference(results, name, "online-equal_budget")]) + " |")
+    return [*lines, ""]
+
+
+def defined(entry: Mapping[str, Any] | None) -> str:
+    if entry is None:
+        return "not in this run"
+    if entry.get("mean") is None:
+        return "undefined"
+    return f"{fmt(entry['mean'], 1.0)} +- {fmt(entry['std'], 1.0)}"
+
+
+def ranking_table(results: Mapping[str, Any]) -> list[str]:
+    """Spearman's rho per variant and the exploitation gaps, per algorithm."""
+    variants = [str(v) for v in results["test_variants"]]
+    lines = ["| algorithm | " + " | ".join(f"rho v{v}" for v in variants) + " | rho, mean | "
+             "gap: zero-shot | gap: V-ranked collector | gap: decoded, 0 steps |",
+             "|---|" + "---|" * (len(variants) + 4)]
+    for name, entry in results["algorithms"].items():
+        rank = entry.get("ranking")
+        if rank is None:
+            lines.append(f"| {name} |" + " not in this run |" * (len(variants) + 4))
+            continue
+        rho, gaps = rank["spearman"], rank.get("exploitation_gap", {})
+        row = [defined(rho["per_variant"][v]) for v in variants]
+        row.append(defined(rho) + (f" ({rho['undefined']} undefined)" if rho["undefined"] else ""))
+        row += [defined(gaps.get(k)) for k in ("zero_shot", "v_ranked", "decoded_0")]
+        lines.append(f"| {name} | " + " | ".join(row) + " |")
+    return [*lines, ""]
+
+
+SELECTION_LABELS = {"zero_shot": "zero-shot", "online": "online", "v_ranked": "V-ranked",
+                    "decoded_0": "decoded, 0 steps", "equal_budget": "equal-budget pick"}
+
+
+def statistics_lines(results: Mapping[str, Any]) -> list[str]:
+    found = results.get("statistics")
+    if not found:
+        return ["Interval estimates: not in this run (its JSON predates the (seed x variant) "
+                "cells they need).", ""]
+    lines = [f"Interval estimates (normalised scores over (seed x variant), 95% "
+             f"stratified-bootstrap CIs, {found['reps']} resamples):", "",
+             "| algorithm | selection | cells (seeds x variants) | mean [95% CI] | "
+             "IQM [95% CI] |", "|---|---|---|---|---|"]
+    for name, per in found["algorithms"].items():
+        for sel, label in SELECTION_LABELS.items():
+            if sel not in per:
+                continue
+            row = per[sel]
+            lines.append(f"| {name} | {label} | {row['runs']} x {row['tasks']} | "
+                         f"{interval_text(row['mean'])} | {interval_text(row['iqm'])} |")
+    pairs = found.get("probability_of_improvement", {})
+    if pairs:
+        lines += ["", "Probability of improvement P(X > Y) [95% CI]:", "",
+                  "| X > Y | zero-shot | online |", "|---|---|---|"]
+        for pair, row in pairs.items():
+            lines.append(f"| {pair.replace('>', ' > ')} | {interval_text(row.get('zero_shot'))}"
+                         f" | {interval_text(row.get('online'))} |")
+    return [*lines, ""]
+
+
 def ga_lines(results: Mapping[str, Any], domain: str) -> list[str]:
     lines: list[str] = []
     scale = baseline_value(results, "oracle")
@@ -305,6 +459,10 @@ def ga_lines(results: Mapping[str, Any], domain: str) -> list[str]:
             str(ga["online"][n]["extra_episodes"]) for n in steps) + " |")
         lines.append("| mean, zero-shot | " + " | ".join(pm(ga["zero_shot"][n], scale)
                                                          for n in steps) + " |")
+        gaps = entry.get("ranking", {}).get("exploitation_gap")
+        if gaps is not None:
+            lines.append("| exploitation gap, zero-shot (normalised) | " + " | ".join(
+                defined(gaps.get(f"ga:{n}")) for n in steps) + " |")
         lines.append("| paper (PAnDR, mean) | " + " | ".join(
             fmt(float(x), scale) for x in np.mean(PAPER_GA_TABLE[domain], axis=0)) + " |")
         every = entry["eval_every"]["K"]
@@ -365,7 +523,15 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
               *selection_table(results, "zero_shot"),
               "Online (the paper's selection: best measured candidate):", "",
               *selection_table(results, "online"), "Baselines:", "",
-              *baseline_table(results), *ga_lines(results, domain)]
+              *baseline_table(results),
+              "Adapting against picking (per model; zero extra episodes unless stated; "
+              "differences in normalised units with 95% CIs):", "",
+              *ascent_table(results),
+              "V's ranking of the train collectors (Spearman's rho per test variant, mean "
+              "+- std over seeds) and the exploitation gap (predicted - measured, "
+              "normalised):", "",
+              *ranking_table(results), *statistics_lines(results),
+              *ga_lines(results, domain)]
     for title, path in plots.items():
         lines += [f"![{title}]({path})", ""]
     return lines
@@ -401,7 +567,7 @@ def training_total(results: Mapping[str, Any]) -> float | None:
 
 def render(all_results: Mapping[str, Mapping[str, Any]],
            plots: Mapping[str, Mapping[str, str]]) -> str:
-    lines = header_lines() + anchor_lines(all_results)
+    lines = title_lines() + headline_lines(all_results) + header_lines() + anchor_lines(all_results)
     for domain in DOMAIN_ORDER:
         lines += domain_lines(domain, all_results.get(domain), plots.get(domain, {}))
     return "\n".join(lines).rstrip() + "\n"
@@ -510,6 +676,37 @@ def z_e_plot(results: Mapping[str, Any], path: Path) -> bool:
     return True
 
 
+def intervals_plot(results: Mapping[str, Any], path: Path) -> bool:
+    """Mean and IQM of the normalised scores with their 95% CIs, one row per algorithm and
+    selection (or per-model baseline), as rliable draws them."""
+    import matplotlib.pyplot as plt
+
+    found = (results.get("statistics") or {}).get("algorithms") or {}
+    rows = [(f"{name}: {label}", per[sel]) for name, per in found.items()
+            for sel, label in SELECTION_LABELS.items() if sel in per]
+    if not rows:
+        return False
+    fig, axes = plt.subplots(1, 2, figsize=(10, 0.32 * len(rows) + 1.4), sharey=True)
+    y = np.arange(len(rows))[::-1]
+    colours = plt.get_cmap("tab10")(np.arange(len(rows)) % 10)
+    for ax, metric in zip(axes, ("mean", "iqm"), strict=True):
+        for i, (_, row) in enumerate(rows):
+            cell = row[metric]
+            ax.plot([cell["low"], cell["high"]], [y[i], y[i]], color=colours[i], lw=5,
+                    alpha=0.6, solid_capstyle="butt")
+            ax.plot([cell["point"]], [y[i]], "k|", ms=10)
+        ax.axvline(0.0, color="r", lw=0.8, ls=":")
+        ax.axvline(1.0, color="k", lw=0.8, ls=":")
+        ax.set_title(f"{metric.upper() if metric == 'iqm' else 'mean'} (95% CI)")
+        ax.set_xlabel("normalised score (random 0, oracle 1)")
+    axes[0].set_yticks(y, [label for label, _ in rows], fontsize=7)
+    fig.suptitle(f"{results['domain']}: interval estimates over (seed x variant)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
 def write_plots(results: Mapping[str, Any], plot_dir: Path, relative: str) -> dict[str, str]:
     import matplotlib
 
@@ -523,6 +720,9 @@ def write_plots(results: Mapping[str, Any], plot_dir: Path, relative: str) -> di
         made["return against GA steps"] = f"{relative}/{domain}-ga-steps.png"
     if z_e_plot(results, plot_dir / f"{domain}-z_e.png"):
         made["z_e, 2-D PCA, coloured by variant"] = f"{relative}/{domain}-z_e.png"
+    if intervals_plot(results, plot_dir / f"{domain}-intervals.png"):
+        made["interval estimates (mean, IQM) of the normalised scores"] = (
+            f"{relative}/{domain}-intervals.png")
     return made
 
 

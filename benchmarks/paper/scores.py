@@ -11,6 +11,13 @@ Conventions (docs/results.md repeats them):
   without any selection episodes.
 - A table entry is the mean over seeds of the mean over test variants; std is the sample
   standard deviation over seeds (0 for one seed).
+- Ranking diagnostics: Spearman's rank correlation between V's predicted value of each
+  train collector's embedding and that collector's measured return; the exploitation gap of
+  a choice is its predicted value minus its measured return, both normalised by the
+  domain's (random, oracle) means.
+- The equal-budget online pick spends B selection episodes on the train collectors,
+  episode i on the collector V ranks (i mod N)-th (every collector gets B // N or one
+  more; with B < N only V's top B are tried), and keeps the best mean.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 Candidate = Mapping[str, Any]
 Every = int | str  # an int K, or "last"
@@ -84,6 +92,9 @@ def aggregate(per_seed: Mapping[int, Mapping[int, float]],
     result["per_variant"] = {str(v): mean_std([per_seed[s][v] for s in seeds])
                              for v in variants}
     result["per_seed"] = {str(s): seed_means[s] for s in seeds}
+    # every (seed, variant) cell: what the interval estimates (benchmarks/paper/stats.py) use
+    result["per_seed_variant"] = {str(s): {str(v): float(per_seed[s][v]) for v in variants}
+                                  for s in seeds}
     return result
 
 
@@ -147,3 +158,67 @@ def headroom(oracle: Mapping[int, Sequence[float]],
                    for v in variants}
     return {"gap": gap, "gap_se": se, "per_variant": per_variant,
             "significant": bool(math.isfinite(se) and abs(gap) > 2 * se)}
+
+
+def spearman(predicted: Sequence[float], realised: Sequence[float]) -> float | None:
+    """Spearman's rank correlation (average ranks on ties); None where it is undefined
+    (fewer than 2 pairs, or either side constant)."""
+    x, y = np.asarray(predicted, np.float64), np.asarray(realised, np.float64)
+    if x.shape != y.shape:
+        raise ValueError(f"spearman: {x.shape} predictions against {y.shape} returns")
+    if x.size < 2 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return None
+    return float(stats.spearmanr(x, y).statistic)
+
+
+def exploitation_gap(predicted: float, realised: float, low: float, high: float) -> float | None:
+    """Predicted minus realised return, both normalised by (low, high): how much V
+    overrates the choice, in units of oracle - random. None where the span is 0."""
+    top, bottom = normalised(predicted, low, high), normalised(realised, low, high)
+    return None if top is None or bottom is None else top - bottom
+
+
+def ranked(values: Mapping[int, float]) -> list[int]:
+    """Keys by value, highest first (the smallest key first on ties)."""
+    return sorted(values, key=lambda k: (-values[k], k))
+
+
+def budget_counts(order: Sequence[int], budget: int) -> dict[int, int]:
+    """Episodes per collector for an equal-budget pick: episode i goes to order[i % N]."""
+    if budget < 0:
+        raise ValueError(f"budget: expected >= 0 episodes, got {budget}")
+    if not order:
+        raise ValueError("budget_counts: no collectors")
+    base, extra = divmod(budget, len(order))
+    counts = {c: base + int(rank < extra) for rank, c in enumerate(order)}
+    return {c: k for c, k in counts.items() if k > 0}
+
+
+def best_by_rollouts(selection: Mapping[int, Sequence[float]],
+                     counts: Mapping[int, int], order: Sequence[int]) -> int:
+    """The collector with the best mean over its first counts[c] selection returns
+    (on ties the one V ranks higher)."""
+    if not counts:
+        raise ValueError("best_by_rollouts: no episodes to choose with")
+    position = {c: i for i, c in enumerate(order)}
+    means = {c: float(np.mean(selection[c][:k])) for c, k in counts.items()}
+    return max(means, key=lambda c: (means[c], -position[c]))
+
+
+def mean_of_defined(per_seed: Mapping[int, Mapping[int, float | None]],
+                    variants: Sequence[int]) -> dict[str, Any]:
+    """Like `aggregate` for a diagnostic that may be undefined in some cells (None):
+    mean/std over the defined (seed, variant) cells, per variant over seeds, and the cells."""
+    cells = [per_seed[s][v] for s in per_seed for v in variants]
+    defined = [float(c) for c in cells if c is not None]
+    result: dict[str, Any] = (mean_std(defined) if defined
+                              else {"mean": None, "std": None, "n": 0})
+    result["undefined"] = len(cells) - len(defined)
+    per_variant = {}
+    for v in variants:
+        column = [float(per_seed[s][v]) for s in per_seed if per_seed[s][v] is not None]
+        per_variant[str(v)] = mean_std(column) if column else {"mean": None, "std": None, "n": 0}
+    result["per_variant"] = per_variant
+    result["per_seed_variant"] = {str(s): {str(v): per_seed[s][v] for v in variants}
+                                  for s in sorted(per_seed)}
+    return result
