@@ -487,7 +487,7 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
     lines = [f"## {domain}", ""]
     if results is None:
         return [*lines, f"No results yet: `benchmarks/results/{domain}.json` does not exist "
-                "(run `benchmarks/paper.py --domain " + domain + "`).", ""]
+                "(run `python -m benchmarks.paper --domain " + domain + "`).", ""]
     run, base = results["run"], results["baselines"]
     head = base["headroom"]
     scale = head["oracle"]

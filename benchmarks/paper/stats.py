@@ -26,7 +26,7 @@ import numpy as np
 
 from benchmarks.paper.scores import normalised
 
-REPS = 5000
+REPS = 2000  # rliable's bootstrap (arch) costs about 2.5 ms a resample here
 CONFIDENCE = 0.95
 SEED = 0
 Interval = dict[str, float]
@@ -94,15 +94,24 @@ def aggregate_intervals(scores: np.ndarray, reps: int = REPS, seed: int = SEED) 
             "runs": int(scores.shape[0]), "tasks": int(scores.shape[1])}
 
 
+def improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) + P(X = Y) / 2 per task (x[:, m] against y[:, m]), averaged over tasks:
+    rliable's metrics.probability_of_improvement (Mann-Whitney U / (n_x n_y)) without
+    scipy's per-call cost, which made its bootstrap take minutes."""
+    greater = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
+    ties = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
+    return float(np.mean(greater + 0.5 * ties))
+
+
 def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int = REPS,
                                seed: int = SEED) -> Interval:
-    """P(X > Y) averaged over tasks, each side resampled independently within tasks."""
-    from rliable import library, metrics
+    """P(X > Y) averaged over tasks, each side resampled independently within tasks
+    (rliable's StratifiedIndependentBootstrap)."""
+    from rliable import library
 
     with seeded(seed), _quiet():
         points, intervals = library.get_interval_estimates(
-            {"x,y": (x, y)}, metrics.probability_of_improvement, reps=reps,
-            confidence_interval_size=CONFIDENCE)
+            {"x,y": (x, y)}, improvement, reps=reps, confidence_interval_size=CONFIDENCE)
     return _interval(points["x,y"], intervals["x,y"])
 
 

@@ -1,4 +1,5 @@
-"""benchmarks/paper.py --smoke against a live server: structure, consistency, resumption."""
+"""`python -m benchmarks.paper --smoke` against a live server: structure, consistency,
+resumption, and the per-model baselines, ranking diagnostics and interval estimates."""
 
 from __future__ import annotations
 
@@ -27,8 +28,9 @@ ALGORITHMS = {"pandr", "pdvf", "pandr-no-mi"}
 
 
 def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[str]:
-    command = [sys.executable, "benchmarks/paper.py", "--domain", DOMAIN, "--smoke",
+    command = [sys.executable, "-m", "benchmarks.paper", "--domain", DOMAIN, "--smoke",
                "--server", url, "--dataset", dataset, "--state-dir", str(root / "state"),
+               "--bootstrap-reps", "200",
                "--results-dir", str(root / "results"), "--doc", str(root / "docs" / "results.md")]
     env = {**os.environ, "PANDR_CACHE_DIR": str(root / "cache")}
     return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True,
@@ -112,7 +114,8 @@ def test_doc_and_plots_are_written(smoke_run) -> None:
     docs = smoke_run["root"] / "docs"
     text = (docs / "results.md").read_text()
     assert f"## {DOMAIN}" in text and "Smoke run" in text and "0.77-0.82" in text
-    for suffix in ("bars", "ga-steps", "z_e"):
+    assert "## Headline: adapting against picking" in text
+    for suffix in ("bars", "ga-steps", "z_e", "intervals"):
         png = docs / "results" / f"{DOMAIN}-{suffix}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"results/{DOMAIN}-{suffix}.png" in text
@@ -132,12 +135,17 @@ def test_the_oracle_baseline_matches_a_plain_rollout(live_server, smoke_run) -> 
     assert reported == pytest.approx(np.mean(returns), rel=1e-12)
 
 
-def test_zero_shot_after_100_steps_is_what_adapt_answers(live_server, smoke_run) -> None:
-    """z_pi after N steps is derived from one 200-step answer; the server agrees."""
+def _cells(smoke_run) -> dict[str, Any]:
     cells = {}
     for line in (smoke_run["root"] / "state" / "cells.jsonl").read_text().splitlines():
         row = json.loads(line)
         cells[row["key"]] = row["value"]
+    return cells
+
+
+def test_zero_shot_after_100_steps_is_what_adapt_answers(live_server, smoke_run) -> None:
+    """z_pi after N steps is derived from one 200-step answer; the server agrees."""
+    cells = _cells(smoke_run)
     variant = SPEC.test_variants[1]
     model = smoke_run["first"]["algorithms"]["pandr"]["models"]["0"]
     (key,) = [k for k in cells if k.startswith("adapt|pandr/s0/")
@@ -149,3 +157,95 @@ def test_zero_shot_after_100_steps_is_what_adapt_answers(live_server, smoke_run)
     chosen = cell["candidates"][scores.best_predicted(cell["candidates"], 100)]
     assert answer["z_pi"] == chosen["z_pi"]
     assert answer["step"] == chosen["step"]
+
+
+def _train_returns(live_server, smoke_run) -> dict[int, dict[str, float]]:
+    """Each train collector's mean evaluation return per test variant, from the cells."""
+    cells = _cells(smoke_run)
+    dataset = smoke_run["first"]["dataset"]
+    out = {}
+    for policy in live_server.client().list_policies(DOMAIN):
+        name = policy["name"] or ""
+        if name.startswith(f"{dataset}/collector-v") and \
+                int(name.rsplit("v", 1)[1]) in SPEC.train_variants:
+            sha = policy["weights_sha256"][:16]
+            out[policy["id"]] = {v: float(np.mean(cells[f"ret|policy:{sha}|v{v}|eval2"]))
+                                 for v in VARIANTS}
+    return out
+
+
+def test_model_baselines_pick_train_collectors(live_server, smoke_run) -> None:
+    results = smoke_run["first"]
+    train = _train_returns(live_server, smoke_run)
+    assert set(train) == {int(c) for c in results["baselines"]["train_collectors"]
+                          ["per_collector"]}
+    cells = _cells(smoke_run)
+    for name, entry in results["algorithms"].items():
+        own = entry["baselines"]
+        for baseline in ("v_ranked", "decoded_0", "equal_budget"):
+            _finite_stats(own[baseline])
+        assert own["equal_budget"]["extra_episodes"] == entry["online"]["extra_episodes"]
+        assert own["v_ranked"]["extra_episodes"] == 0
+        model = entry["models"]["0"]
+        for v in VARIANTS:
+            (rank_key,) = [k for k in cells if k.startswith(f"rank|{name}/s0/m{model}-")
+                           and k.endswith(f"|v{v}")]
+            rank = cells[rank_key]
+            predicted = dict(zip(rank["policies"], rank["predicted"], strict=True))
+            top = max(predicted, key=lambda p: (predicted[p], -p))
+            picked = own["v_ranked"]["policies"]["0"][v]
+            assert picked == top and picked in train
+            assert own["v_ranked"]["per_variant"][v]["mean"] == pytest.approx(train[picked][v])
+            if entry["method"] == "gradient_ascent":  # the server's own step-0 pick agrees
+                assert rank["server_pick"] == top
+                assert rank["server_predicted"] == pytest.approx(predicted[top], rel=1e-5)
+            budget_pick = own["equal_budget"]["policies"]["0"][v]
+            assert own["equal_budget"]["per_variant"][v]["mean"] == pytest.approx(
+                train[budget_pick][v])
+            if entry["online"]["extra_episodes"] < len(train):  # only V's top ones tried
+                order = sorted(predicted, key=lambda p: (-predicted[p], p))
+                assert budget_pick in order[:int(entry["online"]["extra_episodes"])]
+            best = results["baselines"]["train_collectors"]["per_variant"][v]["best"]
+            assert own["v_ranked"]["per_variant"][v]["mean"] <= best + 1e-9
+
+
+def test_ranking_diagnostics(smoke_run) -> None:
+    results = smoke_run["first"]
+    base = results["baselines"]
+    span = base["oracle"]["mean"] - base["random"]["mean"]
+    for entry in results["algorithms"].values():
+        rho = entry["ranking"]["spearman"]
+        assert rho["n"] + rho["undefined"] == len(VARIANTS)
+        for v in VARIANTS:
+            value = rho["per_seed_variant"]["0"][v]
+            assert value is None or -1.0 <= value <= 1.0
+        gaps = entry["ranking"]["exploitation_gap"]
+        predicted = entry["ranking"]["predicted"]
+        for v in VARIANTS:
+            expected = (predicted["zero_shot"]["0"][v]
+                        - entry["zero_shot"]["per_seed_variant"]["0"][v]) / span
+            assert gaps["zero_shot"]["per_seed_variant"]["0"][v] == pytest.approx(expected)
+        steps = {f"ga:{n}" for n in (10, 20, 50, 100, 200)}
+        assert steps <= set(gaps) if "ga_steps" in entry else not steps & set(gaps)
+
+
+def test_interval_estimates(smoke_run) -> None:
+    found = smoke_run["first"]["statistics"]
+    assert found["reps"] == 200 and set(found["algorithms"]) == ALGORITHMS
+    for per in found["algorithms"].values():
+        for selection in ("zero_shot", "online", "v_ranked", "decoded_0", "equal_budget"):
+            row = per[selection]
+            assert (row["runs"], row["tasks"]) == (1, len(VARIANTS))
+            for metric in ("mean", "iqm"):
+                cell = row[metric]
+                assert cell["low"] - 1e-12 <= cell["point"] <= cell["high"] + 1e-12
+        assert set(per["differences"]) == {"zero_shot-v_ranked", "zero_shot-decoded_0",
+                                           "online-equal_budget"}
+    pandr = found["algorithms"]["pandr"]
+    normalised = smoke_run["first"]["algorithms"]["pandr"]["scores"]["zero_shot"]["normalised"]
+    assert pandr["zero_shot"]["mean"]["point"] == pytest.approx(normalised["mean"])
+    for selection in ("zero_shot", "online"):
+        p = found["probability_of_improvement"]["pandr>pdvf"][selection]
+        assert 0.0 <= p["low"] <= p["point"] <= p["high"] <= 1.0
+        q = found["probability_of_improvement"]["pdvf>pandr"][selection]
+        assert p["point"] + q["point"] == pytest.approx(1.0)
