@@ -185,8 +185,10 @@ def header_lines() -> list[str]:
         "(seeds resampled within each variant, percentile method), the mean of paired "
         "differences (a selection minus a baseline of the same models) with its interval, "
         "and the probability of improvement P(X > Y) (per variant the chance that a seed "
-        "of X beats a seed of Y, averaged over variants). With few seeds the intervals are "
-        "wide and say so.",
+        "of X beats a seed of Y, averaged over variants). The bootstrap resamples seeds "
+        "only, so with one seed every interval collapses onto its point. rliable's "
+        "StratifiedBootstrap draws from NumPy's global generator (it ignores its "
+        "`random_state`): the benchmark seeds it around each estimate, so reruns agree.",
         "",
     ]
 
@@ -356,8 +358,14 @@ def baseline_table(results: Mapping[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
+OLDER_RUN = ("Not in this run: its JSON predates the per-model baselines and the ranking "
+             "diagnostics (a rerun of the domain computes them, reusing its cells).")
+
+
 def ascent_table(results: Mapping[str, Any]) -> list[str]:
     """Per algorithm: its selections beside the per-model baselines that pick a collector."""
+    if not any("baselines" in e for e in results["algorithms"].values()):
+        return [OLDER_RUN, ""]
     scale = baseline_value(results, "oracle")
     lines = ["| algorithm | zero-shot | V-ranked collector | decoded, 0 GA steps | zero-shot - "
              "V-ranked | zero-shot - decoded, 0 steps | online (extra episodes) | equal-budget "
@@ -365,8 +373,10 @@ def ascent_table(results: Mapping[str, Any]) -> list[str]:
     for name, entry in results["algorithms"].items():
         own = entry.get("baselines")
         if own is None:
+            extra = fmt(entry["online"]["extra_episodes"], 10.0)
+            online = f"{pm(entry['online'], scale)} ({extra})"
             lines.append(f"| {name} | {pm(entry['zero_shot'], scale)} |"
-                         + " not in this run |" * 7)
+                         + " not in this run |" * 4 + f" {online} |" + " not in this run |" * 2)
             continue
         online = entry["online"]
         lines.append("| " + " | ".join([
@@ -390,6 +400,8 @@ def defined(entry: Mapping[str, Any] | None) -> str:
 
 def ranking_table(results: Mapping[str, Any]) -> list[str]:
     """Spearman's rho per variant and the exploitation gaps, per algorithm."""
+    if not any("ranking" in e for e in results["algorithms"].values()):
+        return [OLDER_RUN, ""]
     variants = [str(v) for v in results["test_variants"]]
     lines = ["| algorithm | " + " | ".join(f"rho v{v}" for v in variants) + " | rho, mean | "
              "gap: zero-shot | gap: V-ranked collector | gap: decoded, 0 steps |",
@@ -688,7 +700,8 @@ def intervals_plot(results: Mapping[str, Any], path: Path) -> bool:
         return False
     fig, axes = plt.subplots(1, 2, figsize=(10, 0.32 * len(rows) + 1.4), sharey=True)
     y = np.arange(len(rows))[::-1]
-    colours = plt.get_cmap("tab10")(np.arange(len(rows)) % 10)
+    palette = {name: plt.get_cmap("tab10")(i % 10) for i, name in enumerate(found)}
+    colours = [palette[label.split(": ")[0]] for label, _ in rows]
     for ax, metric in zip(axes, ("mean", "iqm"), strict=True):
         for i, (_, row) in enumerate(rows):
             cell = row[metric]

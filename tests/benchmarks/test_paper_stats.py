@@ -214,5 +214,6 @@ def test_the_report_renders_an_older_json_and_a_new_algorithm(tmp_path: Path) ->
     text = report.write_doc(tmp_path, tmp_path / "docs" / "results.md")
     headline = text.split("## Headline")[1].split("\n## ")[0]
     assert "not in this run" in headline and "pandr-c 0.713" in headline
-    assert text.count("| pandr-c |") == 4  # zero-shot, online, ascent and ranking tables
+    assert text.count("| pandr-c |") == 2  # the zero-shot and online tables
+    assert report.OLDER_RUN in text
     assert "Interval estimates: not in this run" in text
