@@ -57,6 +57,7 @@ from shared.domains import DOMAINS
 
 log = logging.getLogger("paper")
 SERVER_READY_S = 120.0
+SMOKE_REPS = 200
 SERVER_STOP_S = 30.0  # a server with training jobs running takes a while to stop
 
 
@@ -110,11 +111,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--smoke", action="store_true",
                    help="tiny: smoke presets, 1 seed, 2 episodes, pandr/pdvf/pandr-no-mi; "
                         "state under benchmarks/runs/<domain>-smoke, nothing committed touched")
-    p.add_argument("--bootstrap-reps", type=int, default=stats.REPS,
-                   help="bootstrap resamples of each interval estimate")
+    p.add_argument("--bootstrap-reps", type=int,
+                   help=f"bootstrap resamples of each interval estimate (default {stats.REPS}; "
+                   f"--smoke: {SMOKE_REPS})")
     p.add_argument("--report-only", action="store_true",
                    help="only write the doc from the JSONs in --results-dir")
     args = p.parse_args(argv)
+    args.bootstrap_reps = args.bootstrap_reps or (SMOKE_REPS if args.smoke else stats.REPS)
     if not args.report_only and not args.domain:
         p.error("--domain is required unless --report-only")
     runs = REPO / "benchmarks" / "runs"
@@ -165,7 +168,7 @@ def run_benchmark(args: argparse.Namespace, plan: Plan, state_dir: Path) -> dict
             run = harness.wait_model(jobs[(algorithm, seed)])
             runs.setdefault(algorithm, {})[seed] = run
             evaluated.setdefault(algorithm, {})[seed] = harness.evaluate_model(run)
-            if algorithm in MAIN and seed == 0 and plan.pca_probes > 0:
+            if algorithm in plan.main and seed == 0 and plan.pca_probes > 0:
                 z_e[algorithm] = {"model": run.model["id"], "points": harness.z_e_points(run)}
     variants = harness.spec.test_variants
     most = max(plan.algorithms, key=lambda a: len(evaluated[a]))
@@ -192,7 +195,7 @@ def protocol(plan: Plan) -> dict[str, Any]:
             "init": plan.init,
             "collect_preset": plan.collect_preset, "train_preset": plan.train_preset,
             "seeds_main": plan.seeds_main, "seeds_ablation": plan.seeds_ablation,
-            "tables": list(plan.tables),
+            "tables": list(plan.tables), "main": list(plan.main),
             "zero_shot": "best-predicted candidate over GA steps <= N (what /adapt answers)",
             "v_ranked": "the train collector whose embedding V values highest for the probe's "
                         "z_e, its own policy rolled out",

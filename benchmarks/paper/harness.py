@@ -483,17 +483,16 @@ class Harness:
         result.baselines["equal_budget"] = realised[pick]
 
     def selection_returns(self, variant: int, counts: Mapping[int, int]) -> dict[int, list[float]]:
-        """Train collectors' returns on the first counts[c] selection seeds of the variant."""
+        """Train collectors' returns on the variant's selection seeds, as many as the most
+        any of them needs (the caller uses each one's first counts[c]): the same cells serve
+        every model with that budget, whichever collectors V ranks first."""
         by_id = {p["id"]: p for p in self.collectors().values()}
-        out: dict[int, list[float]] = {}
-        for count in sorted(set(counts.values())):
-            seeds = Seeds.selection(variant, count)
-            policies = {f"ret|policy:{by_id[c]['weights_sha256'][:16]}|v{variant}|sel{count}":
-                        by_id[c] for c, k in counts.items() if k == count}
-            got = self.returns(variant, list(policies), lambda missing, policies=policies:
-                               PolicyList([self.actor(policies[k]) for k in missing]), seeds)
-            out.update({policies[k]["id"]: got[k] for k in policies})
-        return out
+        count = max(counts.values())
+        policies = {f"ret|policy:{by_id[c]['weights_sha256'][:16]}|v{variant}|sel{count}":
+                    by_id[c] for c in counts}
+        got = self.returns(variant, list(policies), lambda missing: PolicyList(
+            [self.actor(policies[k]) for k in missing]), Seeds.selection(variant, count))
+        return {policies[k]["id"]: got[k] for k in policies}
 
     def _ga_choices(self, run: ModelRun, candidates, scored, seeds):
         plan = self.plan
@@ -527,9 +526,12 @@ class Harness:
         out = {}
         for v in self.spec.test_variants:
             out[v] = self.evaluate(run, v, decoder)
-            log.info("%s seed %d v%d: zero-shot %.4g, online %.4g (+%d episodes)",
+            log.info("%s seed %d v%d: zero-shot %.4g, online %.4g (+%d episodes); V-ranked "
+                     "collector %.4g, decoded at 0 steps %.4g, equal-budget pick %.4g, rho %s",
                      run.algorithm, run.seed, v, out[v].zero_shot, out[v].online,
-                     out[v].online_extra)
+                     out[v].online_extra, out[v].baselines["v_ranked"],
+                     out[v].baselines["decoded_0"], out[v].baselines["equal_budget"],
+                     "undefined" if out[v].spearman is None else f"{out[v].spearman:.3f}")
         return out
 
     # z_e of every variant
