@@ -181,6 +181,7 @@ def run_benchmark(args: argparse.Namespace, plan: Plan, state_dir: Path) -> dict
                        for a in plan.algorithms},
         "baselines": baseline_results(raw, probes, variants),
         "z_e": z_e,
+        "tuning": {a: harness.tuning(a) for a in plan.algorithms if harness.job_config(a)},
     }
     add_scores(results, args.bootstrap_reps)
     results["run"] = run_record(args, plan, cells, state_dir, time.monotonic() - started)
@@ -197,6 +198,11 @@ def protocol(plan: Plan) -> dict[str, Any]:
             "seeds_main": plan.seeds_main, "seeds_ablation": plan.seeds_ablation,
             "tables": list(plan.tables), "main": list(plan.main),
             "zero_shot": "best-predicted candidate over GA steps <= N (what /adapt answers)",
+            "conservative": "a conservative model (pandr-c): kappa, radius, steps and lr "
+                            "chosen on held-out train variants (tuning); zero-shot is the "
+                            "best lower bound over its own steps, or the V-ranked "
+                            "collector's own policy where that bound does not beat the "
+                            "collector's predicted value (client run's fallback)",
             "v_ranked": "the train collector whose embedding V values highest for the probe's "
                         "z_e, its own policy rolled out",
             "decoded_0": "the decoder at the V-ranked collector's embedding (0 GA steps)",

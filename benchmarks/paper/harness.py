@@ -27,7 +27,9 @@ from benchmarks.paper.evaluation import DecodedSet, PolicyList, RandomPolicy, re
 from client import rollout
 from client.adaptation import fetch_decoder, probe_collector
 from client.api import PandrClient
+from client.tuning import GRID, choose, held_out_collectors, score_settings, validation_variants
 from server.learning import inference
+from server.learning.algorithms import ALGORITHMS
 from server.learning.checkpoint import model_from_safetensors
 from server.learning.model import TrainedModel
 from shared.domains import get_domain, make_env
@@ -35,7 +37,7 @@ from shared.policy import actor_from_safetensors
 
 REPO = Path(__file__).resolve().parents[2]
 
-MAIN = ("pandr", "pdvf")  # the default --main: these get --seeds-main seeds
+MAIN = ("pandr", "pdvf", "pandr-c")  # the default --main: these get --seeds-main seeds
 ABLATIONS = ("pdvf-cer", "pdvf-naga", "pandr-no-mi", "pandr-qa", "pandr-no-min-mi",
              "pandr-no-max-mi")
 # Quadratic values (no GA, no tables); an algorithm not named here is told apart by its
@@ -46,8 +48,9 @@ GA_STEPS = 100
 TABLE_STEPS = (10, 20, 50, 100, 200)
 EVAL_EVERY: tuple[scores.Every, ...] = (1, 2, 5, 10, 20, "last")
 START_STATES = 8
+TUNING_EPISODES = 3  # evaluation episodes per setting and held-out train variant
 FINAL = {"succeeded", "failed", "cancelled", "interrupted"}
-SMOKE_ALGORITHMS = ("pandr", "pdvf", "pandr-no-mi")
+SMOKE_ALGORITHMS = ("pandr", "pdvf", "pandr-no-mi", "pandr-c")
 log = logging.getLogger("paper")
 
 
@@ -247,7 +250,40 @@ class Harness:
 
     def _ours(self, job: Mapping[str, Any]) -> bool:
         return (job["dataset"] == self.plan.dataset and job["preset"] == self.plan.train_preset
-                and not job["config"])
+                and job["algorithm"] in self.plan.algorithms
+                and job["config"] == self.job_config(job["algorithm"]))
+
+    def job_config(self, algorithm: str) -> dict[str, Any]:
+        """The training-config overrides of the benchmark's jobs: none, or for a
+        conservative algorithm the adaptation settings its tuning chose."""
+        if not _conservative(algorithm):
+            return {}
+        tuned = self.tuning(algorithm)
+        return {**tuned["overrides"], "tuned_on": tuned["validation_variants"]}
+
+    def tuning(self, algorithm: str) -> dict[str, Any]:
+        """`client tune`'s leave-variants-out choice, once per (dataset, algorithm, preset):
+        a seed-0 model trained without a fifth of the train variants and their collectors,
+        every setting of tuning.GRID scored by rollouts there. No test variant is used."""
+        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}"
+        if key in self.cells:
+            return self.cells.get(key)
+        held = validation_variants(self.plan.domain)
+        excluded = held_out_collectors(self.api, self.plan.domain, self.plan.dataset, held)
+        job = self.api.submit_job(self.plan.dataset, algorithm, seed=0,
+                                  preset=self.plan.train_preset,
+                                  config={"exclude_variants": held,
+                                          "exclude_policies": excluded})
+        log.info("tuning %s on held-out train variants %s: job %d", algorithm, held, job["id"])
+        run = self.wait_model(job)
+        rows, spent = score_settings(self.api, run.model, held, GRID, TUNING_EPISODES, 0)
+        chosen = choose(rows, GRID)
+        value = {"validation_variants": held, "excluded_policies": excluded,
+                 "validation_model": run.model["id"], "overrides": chosen.overrides(),
+                 "scores": rows, "episodes": spent}
+        log.info("tuning %s chose %s (%d episodes)", algorithm, chosen, spent)
+        self.cells.put(key, value)
+        return value
 
     def submit_missing(self) -> dict[tuple[str, int], dict[str, Any]]:
         """Job (or finished model's job) per planned (algorithm, seed); submits what lacks."""
@@ -258,7 +294,8 @@ class Harness:
         for algorithm, seed in self.plan.runs():
             if (algorithm, seed) not in jobs:
                 jobs[(algorithm, seed)] = self.api.submit_job(
-                    self.plan.dataset, algorithm, seed=seed, preset=self.plan.train_preset)
+                    self.plan.dataset, algorithm, seed=seed, preset=self.plan.train_preset,
+                    config=self.job_config(algorithm))
                 log.info("submitted %s seed %d: job %d", algorithm, seed,
                          jobs[(algorithm, seed)]["id"])
         return jobs
@@ -275,7 +312,7 @@ class Harness:
         if job["state"] == "interrupted" and retries > 0:
             log.info("job %d was interrupted: submitting again", job["id"])
             again = self.api.submit_job(job["dataset"], job["algorithm"], seed=job["seed"],
-                                        preset=job["preset"])
+                                        preset=job["preset"], config=job["config"])
             return self.wait_model(again, retries - 1)
         if job["state"] != "succeeded":
             raise RuntimeError(f"job {job['id']} ({job['algorithm']} seed {job['seed']}) "
@@ -357,7 +394,8 @@ class Harness:
         value = {"probe_policy": policy["id"], "z_e": inferred["z_e"],
                  "nearest": inferred["nearest"][:3], "method": answer["method"],
                  "candidates": [{"step": c["step"], "z_pi": c["z_pi"],
-                                 "predicted_value": c["predicted_value"]}
+                                 "predicted_value": c["predicted_value"],
+                                 "predicted_std": c.get("predicted_std", 0.0)}
                                 for c in answer["candidates"]]}
         self.cells.put(key, value)
         return value
@@ -411,7 +449,28 @@ class Harness:
                 result.every[what] = evaluation[index]
                 result.every_extra[what] = extra[name]
         self.add_ranking(run, variant, cell, decoder, result)
+        if _conservative(run.algorithm):
+            self.apply_fallback(result, candidates, chosen, _kappa(run))
         return result
+
+    @staticmethod
+    def apply_fallback(result: Evaluated, candidates, chosen: Mapping[str, int],
+                       kappa: float) -> None:
+        """`client run`'s rule for the zero-shot choices of a conservative model: where a
+        candidate's lower bound does not beat the V-ranked collector's predicted value,
+        the collector's own policy acts (its return replaces the decoded one)."""
+        ranked = result.predicted["v_ranked"]
+
+        def fall_back(index: int) -> bool:
+            return scores.bound(candidates[index], kappa) <= ranked
+
+        if fall_back(chosen["zero_shot"]):
+            result.zero_shot = result.baselines["v_ranked"]
+            result.picks["zero_shot_fallback"] = result.picks["v_ranked"]
+        for name, index in chosen.items():
+            kind, _, what = name.partition(":")
+            if kind == "ga_zero_shot" and fall_back(index):
+                result.ga_zero_shot[what] = result.baselines["v_ranked"]
 
     # V's ranking of the train collectors
 
@@ -504,14 +563,15 @@ class Harness:
         if tables:
             needed |= {step_index[s] for s in scores.steps_for_every(1, last)}
         measured = scored(sorted(needed), seeds, "sel")
-        chosen = {"zero_shot": scores.best_predicted(candidates, GA_STEPS),
+        kappa, own_steps = _kappa(run), _own_steps(run)
+        chosen = {"zero_shot": scores.best_predicted(candidates, own_steps, kappa),
                   "online": scores.best_measured(measured,
                                                        [step_index[s] for s in main_steps])}
         extra = {"online": len(main_steps) * plan.online_episodes}
         if not tables:
             return chosen, extra
         for n in TABLE_STEPS:
-            chosen[f"ga_zero_shot:{n}"] = scores.best_predicted(candidates, n)
+            chosen[f"ga_zero_shot:{n}"] = scores.best_predicted(candidates, n, kappa)
             upto = [step_index[s] for s in scores.steps_for_every(1, n)]
             chosen[f"ga_online:{n}"] = scores.best_measured(measured, upto)
         for every in EVAL_EVERY:
@@ -555,3 +615,25 @@ class Harness:
         return points
 
 
+
+
+def _conservative(algorithm: str) -> bool:
+    spec = ALGORITHMS.get(algorithm)
+    return spec is not None and spec.conservative
+
+
+def _train_config(run: ModelRun) -> Mapping[str, Any]:
+    return run.model["config"].get("train_config", {})
+
+
+def _kappa(run: ModelRun) -> float:
+    """The lower bound's kappa the model adapts with (0 for a single value head)."""
+    return float(_train_config(run).get("adapt_kappa", 0.0)) if _conservative(run.algorithm) \
+        else 0.0
+
+
+def _own_steps(run: ModelRun) -> int:
+    """Zero-shot's GA steps: the paper's 100, or a conservative model's own (tuned) steps."""
+    if _conservative(run.algorithm):
+        return int(_train_config(run).get("adapt_steps", GA_STEPS))
+    return GA_STEPS

@@ -51,13 +51,20 @@ def steps_for_every(every: Every, last_step: int) -> list[int]:
     return sorted({*range(0, last_step + 1, every), last_step})
 
 
-def best_predicted(candidates: Sequence[Candidate], max_step: int) -> int:
-    """Index of the candidate with the highest predicted value among steps <= max_step
-    (the earliest on ties, as the server's argmax)."""
+def bound(candidate: Candidate, kappa: float = 0.0) -> float:
+    """The candidate's lower confidence bound: predicted value - kappa * predicted std (a
+    candidate without a std, from one value head, has std 0)."""
+    return candidate["predicted_value"] - kappa * candidate.get("predicted_std", 0.0)
+
+
+def best_predicted(candidates: Sequence[Candidate], max_step: int, kappa: float = 0.0) -> int:
+    """Index of the candidate with the highest predicted value (lower bound, for a
+    conservative model's kappa) among steps <= max_step (the earliest on ties, as the
+    server's argmax)."""
     eligible = [i for i, c in enumerate(candidates) if c["step"] <= max_step]
     if not eligible:
         raise ValueError(f"best_predicted: no candidate at or before step {max_step}")
-    return max(eligible, key=lambda i: (candidates[i]["predicted_value"], -i))
+    return max(eligible, key=lambda i: (bound(candidates[i], kappa), -i))
 
 
 def best_measured(measured: Mapping[int, float], indices: Sequence[int]) -> int:

@@ -24,7 +24,7 @@ from tests.integration.conftest import DOMAIN
 REPO = Path(__file__).resolve().parents[2]
 SPEC = get_domain(DOMAIN)
 VARIANTS = [str(v) for v in SPEC.test_variants]
-ALGORITHMS = {"pandr", "pdvf", "pandr-no-mi"}
+ALGORITHMS = {"pandr", "pdvf", "pandr-no-mi", "pandr-c"}
 
 
 def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[str]:
@@ -34,7 +34,7 @@ def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[st
                "--results-dir", str(root / "results"), "--doc", str(root / "docs" / "results.md")]
     env = {**os.environ, "PANDR_CACHE_DIR": str(root / "cache")}
     return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=300)
+                          timeout=900)
 
 
 def _finite_stats(entry: dict[str, Any]) -> None:
@@ -249,3 +249,19 @@ def test_interval_estimates(smoke_run) -> None:
         assert 0.0 <= p["low"] <= p["point"] <= p["high"] <= 1.0
         q = found["probability_of_improvement"]["pdvf>pandr"][selection]
         assert p["point"] + q["point"] == pytest.approx(1.0)
+
+
+def test_conservative_models_are_tuned_on_train_variants_and_fall_back(smoke_run) -> None:
+    results = smoke_run["first"]
+    tuning = results["tuning"]["pandr-c"]
+    held = tuning["validation_variants"]
+    assert held and set(held) <= set(SPEC.train_variants)
+    assert not set(held) & set(SPEC.test_variants)
+    assert set(tuning["overrides"]) == {"adapt_kappa", "adapt_radius", "adapt_steps",
+                                        "adapt_lr"}
+    best = max(row["mean_return"] for row in tuning["scores"])
+    chosen = next(r for r in tuning["scores"]
+                  if all(r[k.removeprefix("adapt_")] == v for k, v in tuning["overrides"].items()))
+    assert chosen["mean_return"] == best
+    entry = results["algorithms"]["pandr-c"]
+    assert math.isfinite(entry["zero_shot"]["mean"])
