@@ -8,6 +8,6 @@ COPY server ./server
 COPY client ./client
 COPY migrations ./migrations
 RUN pip install --index-url https://download.pytorch.org/whl/cpu "torch==2.13.*" \
- && pip install ".[ray]"
+  && pip install ".[server,collect,ray]"
 EXPOSE 8000
 CMD ["server", "serve", "--host", "0.0.0.0", "--port", "8000"]

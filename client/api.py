@@ -2,47 +2,57 @@
 
 Methods return the JSON the server sends (dicts and lists, wire field names, e.g.
 `"return"`), except where noted: ids as ints, episodes as dicts of float64 numpy
-arrays, weights as bytes. Any 4xx/5xx answer raises ApiError(status, detail).
+arrays, weights as bytes. Any 4xx/5xx answer raises ApiError(status, detail); no answer at
+all (refused, timed out) raises ServerUnreachable(url, reason).
+
+Retries (stamina, capped exponential backoff): a connection that never opened is retried
+for every request (nothing was sent); a 503 (the server's "database busy", with
+Retry-After) and a dropped connection are retried only for requests that change nothing
+or are safe to repeat: GET, HEAD, DELETE (cancelling twice cancels once) and
+POST /infer-context (computes, stores nothing). Uploads and other POSTs are not retried
+on 503: the server does not make them idempotent yet (docs/client.md).
 """
 
 from __future__ import annotations
 
 import base64
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import httpx
 import numpy as np
+import stamina
 
+from client.errors import ApiError, ServerUnreachable
 from shared.codec import CONTENT_TYPE, decode_episodes, encode_episodes
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 DEFAULT_TIMEOUT_S = 60.0
+RETRY_ATTEMPTS = 4
+RETRY_TIMEOUT_S = 30.0
+RETRY_AFTER_MAX_S = 10.0
+"""A server's Retry-After is honoured up to this many seconds."""
+_SAFE_METHODS = {"GET", "HEAD", "OPTIONS", "DELETE"}
+_SAFE_POSTS = {"/infer-context"}
 DEFAULT_REQUEST_BYTES = 16 * 1024 * 1024
 """post_episodes splits a list into requests of about this many bytes of arrays each."""
 
 Json = dict[str, Any]
 
-
-class ApiError(Exception):
-    """The server answered 4xx or 5xx; `detail` is its message (it names the field)."""
-
-    def __init__(self, status: int, detail: str, method: str = "", url: str = "") -> None:
-        where = " ".join(part for part in (method, url) if part)
-        super().__init__(f"{status} {where}: {detail}" if where else f"{status}: {detail}")
-        self.status = status
-        self.detail = detail
+__all__ = ["ApiError", "PandrClient", "ServerUnreachable", "parse_server_timing"]
 
 
 class PandrClient:
     def __init__(self, base_url: str = DEFAULT_URL, token: str | None = None,
                  timeout: float = DEFAULT_TIMEOUT_S,
-                 transport: httpx.BaseTransport | None = None) -> None:
+                 transport: httpx.BaseTransport | None = None,
+                 retry_attempts: int = RETRY_ATTEMPTS) -> None:
         token = token if token is not None else os.environ.get("PANDR_TOKEN") or None
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.base_url = base_url.rstrip("/")
+        self.retry_attempts = retry_attempts
         self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout,
                                   transport=transport)
 
@@ -253,9 +263,18 @@ class PandrClient:
         return self._request(method, path, **kwargs).json()
 
     def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        response = self._http.request(method, path, **kwargs)
-        if response.status_code >= 400:
-            raise ApiError(response.status_code, _detail(response), method, path)
+        retry = _retry_hook(method in _SAFE_METHODS or (method == "POST" and path in _SAFE_POSTS))
+        try:
+            for attempt in stamina.retry_context(on=retry, attempts=self.retry_attempts,
+                                                 timeout=RETRY_TIMEOUT_S, wait_initial=0.1,
+                                                 wait_max=5.0, wait_jitter=0.3,
+                                                 name="pandr-client"):
+                with attempt:
+                    response = self._http.request(method, path, **kwargs)
+                    if response.status_code >= 400:
+                        raise _api_error(response, method, path)
+        except httpx.TransportError as error:
+            raise ServerUnreachable(self.base_url, _reason(error)) from error
         return response
 
 
@@ -267,6 +286,37 @@ def parse_server_timing(header: str) -> dict[str, float]:
         name, _, duration = metric.strip().partition(";dur=")
         metrics[name] = float(duration)
     return metrics
+
+
+def _retry_hook(repeatable: bool) -> Callable[[Exception], bool | float]:
+    """stamina's backoff hook: whether to retry, or after how many seconds (Retry-After)."""
+    def hook(error: Exception) -> bool | float:
+        if isinstance(error, httpx.ConnectError | httpx.ConnectTimeout):
+            return True  # the request never left: repeating it cannot do anything twice
+        if not repeatable:
+            return False
+        if isinstance(error, ApiError):
+            return error.retry_after if error.status == 503 else False
+        return isinstance(error, httpx.TransportError)
+    return hook
+
+
+def _retry_after(response: httpx.Response) -> float | bool:
+    """Retry-After in seconds (capped), True without one (stamina's own backoff)."""
+    try:
+        return min(max(float(response.headers["Retry-After"]), 0.0), RETRY_AFTER_MAX_S)
+    except (KeyError, ValueError):
+        return True  # absent, or an HTTP date: fall back to the exponential backoff
+
+
+def _reason(error: httpx.TransportError) -> str:
+    text = str(error) or type(error).__name__
+    return text.splitlines()[0]
+
+
+def _api_error(response: httpx.Response, method: str, path: str) -> ApiError:
+    return ApiError(response.status_code, _detail(response), method, path,
+                    retry_after=_retry_after(response))
 
 
 def _detail(response: httpx.Response) -> str:

@@ -5,12 +5,18 @@ from __future__ import annotations
 import json
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from client.adaptation import RunOptions, run
-from client.api import ApiError, PandrClient
-from client.settings import server_option
+from client.errors import Rejected, UsageError, cli_errors
+from client.settings import choices, connect, json_option, server_option, token_option
+from shared.choices import ADAPT_INITS, SELECTIONS
+from shared.domains import DOMAINS
+
+Domain = choices("Domain", list(DOMAINS))
+Selection = choices("Selection", SELECTIONS)
+Init = choices("Init", ADAPT_INITS)
+REPORT_KEYS = ("domain", "variant", "params", "model", "probe_return", "adapted_return",
+               "selection", "extra_episodes", "adaptation", "predicted_value", "probe_policy",
+               "probe_returns", "adapted_returns", "nearest", "chosen_step")
 
 
 def _parse_params(pairs: list[str]) -> dict[str, float]:
@@ -18,50 +24,64 @@ def _parse_params(pairs: list[str]) -> dict[str, float]:
     for pair in pairs:
         name, sep, value = pair.partition("=")
         if not sep:
-            raise typer.BadParameter(f"{pair!r}: expected NAME=VALUE", param_hint="--param")
+            raise UsageError(f"--param: {pair!r}: expected NAME=VALUE")
         try:
             params[name.strip()] = float(value)
         except ValueError:
-            raise typer.BadParameter(f"{name}: {value!r} is not a number",
-                                     param_hint="--param") from None
+            raise UsageError(f"--param: {name}: {value!r} is not a number") from None
     return params
 
 
+@cli_errors("run")
 def run_command(
-    domain: str = typer.Option(..., help="The domain, e.g. swimmer-fluid."),
+    domain: Domain = typer.Option(..., help="The domain."),  # type: ignore[valid-type]
     variant: int | None = typer.Option(None, help="A variant id of the domain's grid."),
     param: list[str] = typer.Option([], "--param", help="NAME=VALUE physical parameter "
                                     "(repeatable), for a variant off the grid."),
     model: int | None = typer.Option(None, help="Model id (default: newest for the domain)."),
-    select: str = typer.Option("predicted", help="predicted (zero-shot: best by V) or online "
-                               "(roll out the recorded candidates, keep the best)."),
+    select: Selection = typer.Option("predicted", help="predicted (zero-shot: best by V) "  # type: ignore[valid-type]
+                                     "or online (roll out the recorded candidates, keep "
+                                     "the best)."),
     episodes: int = typer.Option(5, min=1, help="Evaluation episodes."),
     steps: int = typer.Option(100, min=0, help="Gradient-ascent steps."),
     starts: int = typer.Option(16, min=1, help="Gradient-ascent starting points."),
     record_every: int = typer.Option(10, min=1, help="Record a candidate every N GA steps."),
-    init: str = typer.Option("policies", help="GA starting points: policies (the training "
-                             "collectors' z_pi) or random."),
+    init: Init = typer.Option("policies", help="GA starting points: policies (the "  # type: ignore[valid-type]
+                              "training collectors' z_pi) or random."),
     seed: int = typer.Option(0, min=0, help="Seed of the probe, the starts and the episodes."),
     server: str = server_option(),
-    as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+    token: str | None = token_option(),
+    as_json: bool = json_option("the report"),
 ) -> None:
     """Probe the variant for 50 steps, infer z_e, adapt z_pi, act with the decoded policy."""
+    from client.adaptation import RunOptions, run
+    from shared.domains import variant_params
+
+    domain_name = domain.value
     if variant is not None and param:
-        raise typer.BadParameter("give --variant or --param, not both", param_hint="--param")
-    options = RunOptions(episodes=episodes, select=select, ga_steps=steps, starts=starts,
-                         record_every=record_every, init=init, seed=seed)
-    with PandrClient(server) as api:
+        raise UsageError("--param: give --variant or --param, not both")
+    params = _parse_params(param)
+    try:
+        variant_params(domain_name, variant, **params)
+    except ValueError as error:
+        raise UsageError(f"--variant/--param: {error}") from None
+    options = RunOptions(episodes=episodes, select=select.value, ga_steps=steps, starts=starts,
+                         record_every=record_every, init=init.value, seed=seed)
+    with connect(server, token) as api:
         try:
-            report = run(api, domain, variant, _parse_params(param), model, options)
-        except (ValueError, LookupError, ApiError) as error:
-            typer.echo(f"run: {error}", err=True)
-            raise typer.Exit(1) from error
+            report = run(api, domain_name, variant, params, model, options)
+        except (ValueError, LookupError) as error:
+            raise Rejected(str(error)) from error
     if as_json:
-        keys = ("domain", "variant", "params", "model", "probe_return", "adapted_return",
-                "selection", "extra_episodes", "adaptation", "predicted_value", "probe_policy",
-                "probe_returns", "adapted_returns", "nearest", "chosen_step")
-        typer.echo(json.dumps({k: report.to_json()[k] for k in keys}))
+        typer.echo(json.dumps({k: report.to_json()[k] for k in REPORT_KEYS}))
         return
+    _print_table(report, domain_name, variant)
+
+
+def _print_table(report, domain: str, variant: int | None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
     table = Table(title=f"{domain} variant {variant if variant is not None else report.params}")
     for column in ("model", "probe collector", "probe return", "adapted return", "selection",
                    "extra episodes"):

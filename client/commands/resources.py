@@ -1,0 +1,184 @@
+"""`client datasets|models|jobs|adaptations`: the server's resources as tables or JSON."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import typer
+
+from client.errors import EXIT_FAILED, UsageError, cli_errors
+from client.settings import (
+    choices,
+    connect,
+    echo_json,
+    json_option,
+    server_option,
+    token_option,
+)
+from shared.choices import ALGORITHMS
+
+JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled", "interrupted")
+"""shared.training_schemas.JobState (tests/client/test_cli.py checks)."""
+JobState = choices("JobState", JOB_STATES)
+Algorithm = choices("Algorithm", ALGORITHMS)
+Column = tuple[str, Callable[[dict[str, Any]], Any]]
+
+
+def print_table(title: str, columns: Sequence[Column], rows: Sequence[dict[str, Any]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for name, _ in columns:
+        table.add_column(name)
+    for row in rows:
+        table.add_row(*(_cell(get(row)) for _, get in columns))
+    Console().print(table)
+
+
+def print_fields(title: str, resource: dict[str, Any]) -> None:
+    """One resource as a two-column table (field, value)."""
+    print_table(title, (("field", lambda r: r["field"]), ("value", lambda r: r["value"])),
+                [{"field": key, "value": value} for key, value in resource.items()])
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k}={_cell(v)}" for k, v in value.items())
+    if isinstance(value, list):
+        return ", ".join(_cell(v) for v in value[:8]) + (" ..." if len(value) > 8 else "")
+    return str(value)
+
+
+def _when(row: dict[str, Any], key: str = "created") -> str:
+    return (row.get(key) or "-")[:19].replace("T", " ")
+
+
+@cli_errors("datasets")
+def datasets(
+    name: str | None = typer.Argument(None, help="A dataset: its summary per (variant, "
+                                      "collector) pair."),
+    server: str = server_option(),
+    token: str | None = token_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """List the datasets, or show one with its per-pair summary."""
+    with connect(server, token) as api:
+        if name is not None:
+            result: Any = {**api.get_dataset(name), "summary": api.dataset_summary(name)}
+        else:
+            result = api.list_datasets()
+    if as_json:
+        echo_json(result)
+    elif name is None:
+        print_table("datasets", (("name", lambda r: r["name"]), ("domain", lambda r: r["domain"]),
+                                 ("episodes", lambda r: r["episodes"]),
+                                 ("transitions", lambda r: r["transitions"]),
+                                 ("created", _when)), result)
+    else:
+        pairs = result.pop("summary")["pairs"]
+        print_fields(f"dataset {name}", result)
+        if pairs:
+            print_table(f"{name}: episodes per (variant, policy)",
+                        [(key, lambda r, key=key: r.get(key)) for key in pairs[0]], pairs)
+
+
+@cli_errors("models")
+def models(
+    model_id: int | None = typer.Argument(None, help="A model id: its config and metrics."),
+    domain: str | None = typer.Option(None, help="Only this domain's models."),
+    dataset: str | None = typer.Option(None, help="Only models trained on this dataset."),
+    algo: Algorithm | None = typer.Option(None, "--algo", help="Only this algorithm."),  # type: ignore[valid-type]
+    server: str = server_option(),
+    token: str | None = token_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """List the trained models (newest last), or show one."""
+    with connect(server, token) as api:
+        if model_id is not None:
+            result: Any = api.get_model(model_id)
+        else:
+            result = api.list_models(domain, dataset, algo.value if algo else None)
+    if as_json:
+        echo_json(result)
+    elif model_id is None:
+        print_table("models", (("id", lambda r: r["id"]), ("domain", lambda r: r["domain"]),
+                               ("dataset", lambda r: r["dataset"]),
+                               ("algorithm", lambda r: r["algorithm"]),
+                               ("seed", lambda r: r["seed"]), ("job", lambda r: r["job"]),
+                               ("created", _when)), result)
+    else:
+        print_fields(f"model {model_id}", {k: v for k, v in result.items() if k != "config"})
+
+
+JOB_COLUMNS: tuple[Column, ...] = (
+    ("id", lambda r: r["id"]), ("state", lambda r: r["state"]),
+    ("dataset", lambda r: r["dataset"]), ("algorithm", lambda r: r["algorithm"]),
+    ("seed", lambda r: r["seed"]), ("preset", lambda r: r["preset"]),
+    ("progress", lambda r: f"{100 * float((r.get('progress') or {}).get('fraction', 0)):.0f}%"),
+    ("model", lambda r: r["model"]), ("created", _when),
+)
+
+
+@cli_errors("jobs")
+def jobs(
+    job_id: int | None = typer.Argument(None, help="A job id."),
+    follow: bool = typer.Option(False, "--follow", help="Follow the job until it ends."),
+    cancel: bool = typer.Option(False, "--cancel", help="Cancel the job."),
+    state: JobState | None = typer.Option(None, help="Only jobs in this state."),  # type: ignore[valid-type]
+    server: str = server_option(),
+    token: str | None = token_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """List the training jobs, show one, follow it (--follow) or cancel it (--cancel)."""
+    if (follow or cancel) and job_id is None:
+        raise UsageError("JOB_ID: --follow and --cancel need a job id")
+    if follow and cancel:
+        raise UsageError("--cancel: give --follow or --cancel, not both")
+    with connect(server, token) as api:
+        if job_id is None:
+            result: Any = api.list_jobs(state.value if state else None)
+        elif cancel:
+            result = api.cancel_job(job_id)
+        elif follow:
+            from client.commands.train import follow_or_leave
+
+            result = follow_or_leave(api, job_id, server, quiet=as_json,
+                                     cancel_on_interrupt=False)
+        else:
+            result = api.get_job(job_id)
+    if as_json:
+        echo_json(result)
+    elif job_id is None:
+        print_table("jobs", JOB_COLUMNS, result)
+    else:
+        print_fields(f"job {job_id}", {k: v for k, v in result.items()
+                                       if k not in ("config", "losses")})
+    if follow and result["state"] != "succeeded":
+        raise typer.Exit(EXIT_FAILED)
+
+
+@cli_errors("adaptations")
+def adaptations(
+    model: int | None = typer.Option(None, "--model", help="Only this model's adaptations."),
+    server: str = server_option(),
+    token: str | None = token_option(),
+    as_json: bool = json_option(),
+) -> None:
+    """List the adaptations (z_e -> z_pi) the server answered, with recorded outcomes."""
+    with connect(server, token) as api:
+        result = api.list_adaptations(model)
+    if as_json:
+        echo_json(result)
+        return
+    print_table("adaptations", (
+        ("id", lambda r: r["id"]), ("model", lambda r: r["model"]),
+        ("predicted value", lambda r: r["predicted_value"]),
+        ("candidates", lambda r: len(r.get("candidates") or [])),
+        ("selection", lambda r: r["selection"]), ("return mean", lambda r: r["return_mean"]),
+        ("created", _when)), result)
