@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import importlib
 import logging
-import os
 import sys
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -17,7 +16,7 @@ import typer
 from typer.core import TyperGroup
 
 from client.commands import collect, domains, resources, run, train
-from client.errors import EXIT_INTERRUPTED, EXIT_USAGE, exit_code_help
+from client.errors import EXIT_INTERRUPTED, EXIT_USAGE, exit_code_help, set_debug
 
 # Typer >= 0.17 carries its own copy of click: take the exception classes it raises.
 click = importlib.import_module(typer.BadParameter.__module__)
@@ -76,9 +75,8 @@ def main(
                            help="Print the version and exit."),
 ) -> None:
     """pandr client."""
-    if debug:
-        os.environ["PANDR_DEBUG"] = "1"
-    else:
+    set_debug(debug)
+    if not debug:
         # stamina logs each retry as a WARNING; the CLI stays one line per failure.
         logging.getLogger("stamina").addHandler(logging.NullHandler())
         logging.getLogger("stamina").propagate = False

@@ -84,8 +84,17 @@ def exit_code_help() -> str:
     return "Exit codes:\n\n" + "\n\n".join(lines)
 
 
+_debug = False
+
+
+def set_debug(on: bool) -> None:
+    """`client --debug`: tracebacks for expected failures too."""
+    global _debug
+    _debug = on
+
+
 def debug_enabled() -> bool:
-    return os.environ.get("PANDR_DEBUG", "").lower() not in ("", "0", "false", "no")
+    return _debug or os.environ.get("PANDR_DEBUG", "").lower() not in ("", "0", "false", "no")
 
 
 def classify(error: BaseException) -> tuple[int, str] | None:

@@ -1,0 +1,52 @@
+"""The light client: `client domains`, `client run` and the resource commands import none of
+torch, FastAPI, SQLAlchemy or stable-baselines3 (the base install has none of them)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("torch", "fastapi", "sqlalchemy", "stable_baselines3", "alembic", "matplotlib", "ray")
+
+# Runs in a fresh interpreter: imports the CLI, runs commands in-process, reports sys.modules.
+PROBE = """
+import importlib, json, sys
+from typer.testing import CliRunner
+from client.cli import app
+commands, extra, heavy = json.loads(sys.argv[1])
+codes = {" ".join(args): CliRunner().invoke(app, args).exit_code for args in commands}
+for module in extra:
+    importlib.import_module(module)
+print(json.dumps({"codes": codes, "heavy": [name for name in heavy if name in sys.modules]}))
+"""
+
+
+def probe(commands: list[list[str]], extra: tuple[str, ...] = ()) -> dict:
+    argument = json.dumps([commands, list(extra), list(HEAVY)])
+    done = subprocess.run([sys.executable, "-c", PROBE, argument], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_help_and_domains_import_nothing_heavy() -> None:
+    answer = probe([["--help"], ["domains"], ["domains", "--json"], ["run", "--help"],
+                    ["train", "--help"], ["collect", "--help"], ["jobs", "--help"]])
+    assert set(answer["codes"].values()) == {0}, answer
+    assert answer["heavy"] == []
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "--domain", "spaceship-charge", "--variant", "3"],
+    ["datasets"], ["models"], ["jobs"], ["adaptations"],
+])
+def test_server_commands_import_nothing_heavy(command: list[str]) -> None:
+    # Port 9 (discard) refuses the connection: the command runs up to its first request.
+    answer = probe([[*command, "--server", "http://127.0.0.1:9"]],
+                   extra=("client.adaptation", "client.api", "shared.decoder", "shared.policy",
+                          "shared.codec", "shared.training_schemas"))
+    assert list(answer["codes"].values()) == [3], answer
+    assert answer["heavy"] == []

@@ -1,0 +1,29 @@
+"""shared/choices.py, which the client offers as choices, equals the tables the server checks."""
+
+from __future__ import annotations
+
+from typing import get_args
+
+from server.learning.algorithms import ALGORITHMS
+from server.learning.presets import PRESETS
+from shared import choices
+from shared.training_schemas import AdaptIn, JobState, OutcomeIn
+
+
+def test_algorithm_names_are_the_servers_table() -> None:
+    assert choices.ALGORITHMS == tuple(ALGORITHMS)
+
+
+def test_train_presets_are_the_servers_presets() -> None:
+    assert choices.TRAIN_PRESETS == tuple(PRESETS)
+
+
+def test_adaptation_choices_are_the_request_schemas() -> None:
+    assert choices.ADAPT_INITS == get_args(AdaptIn.model_fields["init"].annotation)
+    assert choices.SELECTIONS == get_args(OutcomeIn.model_fields["selection"].annotation)
+
+
+def test_the_client_job_states_are_the_schemas() -> None:
+    from client.commands.resources import JOB_STATES
+
+    assert JOB_STATES == get_args(JobState)
