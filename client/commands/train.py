@@ -79,8 +79,9 @@ def follow_or_leave(api: PandrClient, job_id: int, server: str, quiet: bool,
         return follow_job(api, job_id, quiet=quiet)
     except KeyboardInterrupt:
         if cancel_on_interrupt:
-            job = api.cancel_job(job_id)
-            print(f"interrupted: job {job_id} {job['state']}", file=sys.stderr)
+            state = api.cancel_job(job_id)["state"]
+            done = "cancelled" if state == "cancelled" else "asked to stop (its worker obeys)"
+            print(f"interrupted: job {job_id} {done}", file=sys.stderr)
         else:
             print(f"interrupted: job {job_id} runs on; follow it with "
                   f"`client jobs {job_id} --follow --server {server}`"
