@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import typer
@@ -36,7 +37,7 @@ ExecutorKind = choices("ExecutorKind", EXECUTORS)
 _EXTRAS = {"torch": "collect", "stable_baselines3": "collect", "ray": "ray"}
 
 
-def _import_runner():
+def _import_runner() -> ModuleType:
     try:
         from client.collect import runner
     except ModuleNotFoundError as error:

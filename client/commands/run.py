@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from typing import TYPE_CHECKING
 
 import typer
 
@@ -10,6 +11,9 @@ from client.errors import Rejected, UsageError, cli_errors
 from client.settings import choices, connect, json_option, server_option, token_option
 from shared.choices import ADAPT_INITS, SELECTIONS
 from shared.domains import DOMAINS
+
+if TYPE_CHECKING:
+    from client.adaptation import RunReport
 
 Domain = choices("Domain", list(DOMAINS))
 Selection = choices("Selection", SELECTIONS)
@@ -78,7 +82,7 @@ def run_command(
     _print_table(report, domain_name, variant)
 
 
-def _print_table(report, domain: str, variant: int | None) -> None:
+def _print_table(report: RunReport, domain: str, variant: int | None) -> None:
     from rich.console import Console
     from rich.table import Table
 
