@@ -7,7 +7,7 @@ from typing import Any
 
 import typer
 
-from client.errors import EXIT_FAILED, UsageError, cli_errors
+from client.errors import Failed, UsageError, cli_errors
 from client.settings import (
     choices,
     connect,
@@ -160,7 +160,7 @@ def jobs(
         print_fields(f"job {job_id}", {k: v for k, v in result.items()
                                        if k not in ("config", "losses")})
     if follow and result["state"] != "succeeded":
-        raise typer.Exit(EXIT_FAILED)
+        raise Failed(f"job {job_id} {result['state']}: {result.get('error') or ''}".rstrip())
 
 
 @cli_errors("adaptations")
