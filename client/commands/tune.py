@@ -3,74 +3,93 @@ variants (leave-variants-out validation), then train the final model with them."
 
 from __future__ import annotations
 
-import json
+from typing import Any
 
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from client.api import PandrClient
-from client.commands.train import follow_job
-from client.settings import server_option
-from client.tuning import (
-    GRID,
-    TuningResult,
-    choose,
-    held_out_collectors,
-    score_settings,
-    validation_variants,
-)
+from client.errors import Failed, Rejected, cli_errors
+from client.settings import choices, connect, echo_json, json_option, server_option, token_option
+from shared.choices import ALGORITHMS, TRAIN_PRESETS
+from shared.domains import DOMAINS
+
+Domain = choices("Domain", list(DOMAINS))
+Algorithm = choices("Algorithm", ALGORITHMS)
+Preset = choices("Preset", TRAIN_PRESETS)
 
 
+@cli_errors("tune")
 def tune(
-    domain: str = typer.Option(..., help="The domain the dataset belongs to."),
+    domain: Domain = typer.Option(..., help="The domain the dataset belongs to."),  # type: ignore[valid-type]
     dataset: str = typer.Option(..., help="The dataset to train on."),
-    algo: str = typer.Option("pandr-c", "--algo", help="A conservative algorithm."),
-    seed: int = typer.Option(0, help="Training seed of the validation and final models."),
-    preset: str = typer.Option("bench", help="Training preset."),
+    algo: Algorithm = typer.Option("pandr-c", "--algo", help="A conservative algorithm."),  # type: ignore[valid-type]
+    seed: int = typer.Option(0, min=0, help="Training seed of the validation and final models."),
+    preset: Preset = typer.Option("bench", help="Training preset."),  # type: ignore[valid-type]
     episodes: int = typer.Option(3, min=1, help="Evaluation episodes per setting and variant."),
     final: bool = typer.Option(True, help="Train the final model with the chosen settings."),
     server: str = server_option(),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    token: str | None = token_option(),
+    as_json: bool = json_option("the tuning result"),
 ) -> None:
-    """Hold out some train variants, adapt there with every setting of the grid, keep the
-    best by rollouts, and train the final model with it (its config records the choice)."""
-    api = PandrClient(server)
-    held = validation_variants(domain)
+    """Hold out some train variants (and their collectors), adapt there with every setting
+    of the grid, keep the best by rollouts, and train the final model with it (its config
+    records the choice in adapt_* and tuned_on). Test variants are never used."""
+    from rich.console import Console
+
+    from client.commands.train import follow_job
+    from client.tuning import (
+        GRID,
+        TuningResult,
+        choose,
+        held_out_collectors,
+        score_settings,
+        validation_variants,
+    )
+
     console = Console(stderr=True, quiet=as_json)
-    collectors = held_out_collectors(api, domain, dataset, held)
-    console.print(f"validation variants (train, held out of training with their "
-                  f"collectors {collectors}): {held}")
-    job = api.submit_job(dataset=dataset, algorithm=algo, seed=seed, preset=preset,
+    held = validation_variants(domain.value)
+    with connect(server, token) as api:
+        info = api.get_dataset(dataset)
+        if info["domain"] != domain.value:
+            raise Rejected(f"--domain: dataset {dataset!r} belongs to {info['domain']!r}, "
+                           f"not {domain.value!r}")
+        collectors = held_out_collectors(api, domain.value, dataset, held)
+        console.print(f"validation variants (train, held out of training with their "
+                      f"collectors {collectors}): {held}")
+        model = _trained(api, follow_job, as_json, dataset=dataset, algorithm=algo.value,
+                         seed=seed, preset=preset.value,
                          config={"exclude_variants": held, "exclude_policies": collectors})
-    job = follow_job(api, job["id"], quiet=as_json)
-    if job["state"] != "succeeded":
-        typer.echo(f"job {job['id']} {job['state']}: {job.get('error') or ''}", err=True)
-        raise typer.Exit(1)
-    model = api.get_model(job["model"])
-    rows, spent = score_settings(api, model, held, GRID, episodes, seed,
-                                 on_variant=lambda v: console.print(f"scored variant {v}"))
-    result = TuningResult(domain=domain, validation_variants=held,
-                          validation_model=model["id"], chosen=choose(rows, GRID),
-                          scores=rows, episodes=spent)
-    output = result.to_json()
-    if final:
-        overrides = {**result.chosen.overrides(), "tuned_on": held}
-        job = api.submit_job(dataset=dataset, algorithm=algo, seed=seed, preset=preset,
-                             config=overrides)
-        job = follow_job(api, job["id"], quiet=as_json)
-        if job["state"] != "succeeded":
-            typer.echo(f"job {job['id']} {job['state']}: {job.get('error') or ''}", err=True)
-            raise typer.Exit(1)
-        output["final_model"] = job["model"]
+        rows, spent = score_settings(api, model, held, GRID, episodes, seed,
+                                     on_variant=lambda v: console.print(f"scored variant {v}"))
+        result = TuningResult(domain=domain.value, validation_variants=held,
+                              validation_model=model["id"], chosen=choose(rows, GRID),
+                              scores=rows, episodes=spent)
+        output = result.to_json()
+        if final:
+            overrides = {**result.chosen.overrides(), "tuned_on": held}
+            output["final_model"] = _trained(api, follow_job, as_json, dataset=dataset,
+                                             algorithm=algo.value, seed=seed,
+                                             preset=preset.value, config=overrides)["id"]
     if as_json:
-        typer.echo(json.dumps(output))
+        echo_json(output)
         return
     _print(rows, result, output.get("final_model"))
 
 
-def _print(rows, result: TuningResult, final_model: int | None) -> None:
-    table = Table(title=f"{result.domain}: best settings on variants {result.validation_variants}")
+def _trained(api, follow_job, quiet: bool, **job: Any) -> dict[str, Any]:
+    submitted = api.submit_job(**job)
+    finished = follow_job(api, submitted["id"], quiet=quiet)
+    if finished["state"] != "succeeded":
+        raise Failed(f"job {finished['id']} {finished['state']}: "
+                     f"{finished.get('error') or ''}".rstrip())
+    return api.get_model(finished["model"])
+
+
+def _print(rows: list[dict[str, Any]], result: Any, final_model: int | None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{result.domain}: best settings on train variants "
+                  f"{result.validation_variants}")
     for column in ("kappa", "radius", "steps", "lr", "mean return"):
         table.add_column(column)
     for row in sorted(rows, key=lambda r: -r["mean_return"])[:8]:
