@@ -47,12 +47,16 @@ class AdaptSettings:
                 "adapt_steps": self.steps, "adapt_lr": self.lr}
 
 
-# Ordered from the most to the least conservative: ties go to the earlier setting.
-GRID: tuple[AdaptSettings, ...] = tuple(
+# Ordered from the most to the least conservative: ties go to the earlier setting. The
+# first is no ascent at all (0 steps: the answer is a collector's embedding, whose bound
+# never beats the V-ranked collector, so `client run` acts with that collector): picking
+# is always a candidate, so validation can choose not to adapt.
+PICK_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01)
+GRID: tuple[AdaptSettings, ...] = (PICK_ONLY, *(
     AdaptSettings(kappa, radius, steps, lr)
     for kappa, radius, steps, lr in itertools.product(
         (2.0, 1.0, 0.5, 0.0), (0.25, 0.5, 1.0, 2.0), (20, 100), (0.01, 0.1))
-)
+))
 
 
 @dataclass
