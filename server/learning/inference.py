@@ -156,15 +156,15 @@ def adapt(
     rows.append((best_step, best_start))
     scored = _score(model, objective, torch.stack([trace.iterates[s, k] for s, k in rows]))
     candidates = [{"step": s, "start": k, **scored[i]} for i, (s, k) in enumerate(rows[:-1])]
-    chosen = scored[-1]
+    chosen, ranked = scored[-1], _ranked(policies)
     return {
         "method": "gradient_ascent",
         **chosen,
         "step": best_step,
         "candidates": candidates,
         "policies": policies,
-        "ranked": _ranked(policies),
-        "gain_confident": _confident(chosen, _ranked(policies), kappa),
+        "ranked": ranked,
+        "gain_confident": _confident(chosen, ranked, kappa),
         **({"kappa": kappa, "radius": region.radius} if region is not None else {}),
     }
 
@@ -216,7 +216,7 @@ def _closed_form(
     policies: list[dict[str, Any]],
 ) -> dict[str, Any]:
     candidates, _ = quadratic_optimum(model.value, states, env, model.policy_centroids)
-    scored = _score(model, objective, candidates)
+    scored, ranked = _score(model, objective, candidates), _ranked(policies)
     listed = [{"step": 0, "start": i, **row} for i, row in enumerate(scored)]
     return {
         "method": "closed_form",
@@ -224,6 +224,6 @@ def _closed_form(
         "step": 0,
         "candidates": listed,
         "policies": policies,
-        "ranked": _ranked(policies),
-        "gain_confident": _confident(scored[0], _ranked(policies), 0.0),
+        "ranked": ranked,
+        "gain_confident": _confident(scored[0], ranked, 0.0),
     }
