@@ -6,6 +6,9 @@ Notes for writing migrations here:
 - Foreign keys are OFF while migrating (server.db.make_engine(foreign_keys=False)), so
   a batch copy of a referenced table does not cascade into its children;
   `PRAGMA foreign_key_check` runs before the commit instead.
+- Postgres runs the same scripts (batch mode becomes plain ALTER TABLE there); DDL is
+  transactional on both, and on Postgres an advisory lock serialises servers that
+  migrate at the same time.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from server.db import BEGIN_MODE_OPTION, make_engine
 from server.store.models import Base, import_all_models
 
 config = context.config
+MIGRATION_LOCK_KEY = 0x70616E6472  # "pandr"
 import_all_models()
 target_metadata = Base.metadata
 
@@ -57,6 +61,11 @@ def _migrate(connection) -> None:
                       render_as_batch=True, transactional_ddl=True,
                       transaction_per_migration=False)
     with context.begin_transaction():
+        if connection.dialect.name == "postgresql":
+            # replicas starting together: one migrates, the others wait here, then find
+            # the schema at head (the lock ends with the transaction)
+            connection.execute(text("SELECT pg_advisory_xact_lock(:key)"),
+                               {"key": MIGRATION_LOCK_KEY})
         context.run_migrations()
         if connection.dialect.name == "sqlite":
             problems = connection.execute(text("PRAGMA foreign_key_check")).fetchall()

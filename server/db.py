@@ -1,4 +1,8 @@
-"""The database engine (SQLite pragmas, explicit BEGIN), sessions, the session dependency.
+"""The database engine (SQLite pragmas, explicit BEGIN; or Postgres), sessions, the session
+dependency.
+
+Two backends: SQLite (the embedded default, one server process) and Postgres through
+psycopg 3 (several server processes on one database: docs/operations.md, "The store").
 
 pysqlite's own transaction handling is switched off and SQLAlchemy emits BEGIN itself
 (the SQLAlchemy SQLite docs' recipe), which makes DDL transactional and lets writers
@@ -20,6 +24,9 @@ from sqlalchemy.orm import Session, sessionmaker
 BUSY_TIMEOUT_S = 30.0
 BEGIN_MODE_OPTION = "pandr_begin_mode"
 _BEGIN_MODES = ("DEFERRED", "IMMEDIATE", "EXCLUSIVE")
+_POSTGRES_SCHEMES = ("postgresql://", "postgres://")
+PG_POOL_SIZE = 8
+PG_MAX_OVERFLOW = 16
 
 
 def json_text(value: Any) -> str:
@@ -29,14 +36,35 @@ def json_text(value: Any) -> str:
     return pydantic_core.to_json(value).decode()
 
 
+def json_text_strict(value: Any) -> str:
+    """Postgres' encoder: its `json` type refuses NaN and Infinity, so they are written as
+    null (JSON's own spelling of "no number"; the API answers them as null too)."""
+    return pydantic_core.to_json(value, inf_nan_mode="null").decode()
+
+
+def normalise_url(url: str) -> str:
+    """`postgresql://` and `postgres://` mean psycopg 3 (SQLAlchemy's default would be
+    psycopg2, which pandr does not install); other URLs pass unchanged."""
+    for scheme in _POSTGRES_SCHEMES:
+        if url.startswith(scheme):
+            return "postgresql+psycopg://" + url[len(scheme):]
+    return url
+
+
+def is_postgres(engine: Engine) -> bool:
+    return engine.dialect.name == "postgresql"
+
+
 def make_engine(url: str, *, foreign_keys: bool = True) -> Engine:
     """An engine for `url`; SQLite gets WAL, a busy timeout, synchronous=NORMAL and FKs.
 
     Migrations pass foreign_keys=False: batch mode rebuilds tables, and dropping a
     referenced table with foreign keys on would cascade into its children.
     """
+    url = normalise_url(url)
     if not url.startswith("sqlite"):
-        return create_engine(url, pool_pre_ping=True, json_serializer=json_text)
+        return create_engine(url, pool_pre_ping=True, json_serializer=json_text_strict,
+                             pool_size=PG_POOL_SIZE, max_overflow=PG_MAX_OVERFLOW)
     engine = create_engine(
         url,
         json_serializer=json_text,
@@ -72,7 +100,8 @@ def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
 
 
 def begin_write(session: Session) -> None:
-    """Start the session's transaction as a writer (BEGIN IMMEDIATE on SQLite).
+    """Start the session's transaction as a writer (BEGIN IMMEDIATE on SQLite; on Postgres,
+    whose writers lock rows, not the database, a plain transaction).
 
     Call it before the first statement: a transaction that has already read cannot
     be turned into an immediate one.

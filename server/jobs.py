@@ -5,6 +5,15 @@ worker process per job (`python -m server.worker JOB_ID`), at most `max_jobs` at
 The worker reads the dataset once, trains from memory, reports progress into the job
 row, writes the checkpoint atomically and only then inserts the model row, in the same
 transaction that marks the job succeeded: a model is visible whole or not at all.
+
+On Postgres several servers may share one database (docs/operations.md, "The store").
+A runner claims a job with `SELECT ... FOR UPDATE SKIP LOCKED`, so each queued job goes
+to exactly one runner, and holds a session-level advisory lock on the job's id for as
+long as it runs it, on a connection of its own. A job left `running` whose lock nobody
+holds belongs to a runner that died: any runner interrupts it (at start-up and every
+`ORPHAN_CHECK_S`). Queued jobs outlive a server restart there, for the other replicas.
+On SQLite one server owns the store: BEGIN IMMEDIATE serialises claims, and at start-up
+every unfinished job, queued or running, was interrupted.
 """
 
 from __future__ import annotations
@@ -14,23 +23,35 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import Connection, Engine, func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from server.db import begin_write
+from server.db import begin_write, is_postgres
 from server.settings import Settings
 from server.store.models import utc_now
 from server.store.training import UNFINISHED_STATES, Job
 
 log = logging.getLogger("pandr.jobs")
 POLL_S = 0.5
+ORPHAN_CHECK_S = 5.0
+JOB_LOCK_SPACE = 0x70616E64  # "pand": the first key of pandr's advisory locks, the job id second
+ORPHAN_ERROR = "the server running the job stopped before the job finished"
+
+
+def _engine(sessions: sessionmaker[Session]) -> Engine:
+    return sessions.kw["bind"]
 
 
 def mark_unfinished_interrupted(sessions: sessionmaker[Session]) -> int:
-    """At start-up no worker of ours is alive: a job still queued or running was interrupted."""
+    """At start-up no worker of ours is alive. SQLite (one server per store): a job still
+    queued or running was interrupted. Postgres (shared by replicas): only the running jobs
+    that no live runner holds were (`interrupt_orphaned_jobs`); queued ones wait for a runner."""
+    if is_postgres(_engine(sessions)):
+        return interrupt_orphaned_jobs(sessions)
     with sessions() as session:
         begin_write(session)
         result = session.execute(
@@ -41,6 +62,80 @@ def mark_unfinished_interrupted(sessions: sessionmaker[Session]) -> int:
         )
         session.commit()
         return result.rowcount or 0
+
+
+def interrupt_orphaned_jobs(sessions: sessionmaker[Session]) -> int:
+    """Postgres: mark `interrupted` every running job whose advisory lock is free (its runner
+    died with its database connection). Rows being written just now are skipped (SKIP LOCKED)
+    and looked at next time; the transaction-level locks taken here end with it."""
+    with sessions() as session:
+        running = session.scalars(
+            select(Job.id).where(Job.state == "running").with_for_update(skip_locked=True)
+        ).all()
+        orphans = [job_id for job_id in running if session.scalar(
+            select(func.pg_try_advisory_xact_lock(JOB_LOCK_SPACE, job_id)))]
+        if orphans:
+            session.execute(update(Job).where(Job.id.in_(orphans)).values(
+                state="interrupted", finished=utc_now(), worker_pid=None, error=ORPHAN_ERROR))
+            log.warning("interrupted orphaned jobs %s", orphans)
+        session.commit()
+        return len(orphans)
+
+
+class JobLocks:
+    """Postgres: the advisory locks a runner holds on the jobs it runs, on one autocommit
+    connection that lives as long as the runner; if the process dies, so do its locks."""
+
+    def __init__(self, engine: Engine) -> None:
+        self._engine = engine
+        self._connection: Connection | None = None
+
+    def _conn(self) -> Connection:
+        if self._connection is None or self._connection.invalidated:
+            connection = self._engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+            connection.detach()  # closed for real on close(): a pooled one would keep the locks
+            self._connection = connection
+        return self._connection
+
+    def hold(self, job_id: int) -> None:
+        self._conn().execute(select(func.pg_advisory_lock(JOB_LOCK_SPACE, job_id)))
+
+    def release(self, job_id: int) -> None:
+        self._conn().execute(select(func.pg_advisory_unlock(JOB_LOCK_SPACE, job_id)))
+
+    def close(self) -> None:
+        if self._connection is not None:
+            self._connection.close()
+            self._connection = None
+
+
+def claim_next_job(sessions: sessionmaker[Session], locks: JobLocks | None = None) -> int | None:
+    """Move the oldest queued job to `running` and return its id; None if none is queued.
+
+    Exactly once across processes: on SQLite the BEGIN IMMEDIATE transaction holds the
+    database's write lock; on Postgres the row stays locked (FOR UPDATE) until the commit
+    and other claimers skip it (SKIP LOCKED). `locks` takes the job's advisory lock before
+    the commit, so no orphan check can ever see the job running and unheld.
+    """
+    with sessions() as session:
+        begin_write(session)
+        job = session.scalar(select(Job).where(Job.state == "queued").order_by(Job.id)
+                             .limit(1).with_for_update(skip_locked=True))
+        if job is None:
+            session.rollback()
+            return None
+        job_id = job.id
+        if locks is not None:
+            locks.hold(job_id)
+        try:
+            job.state = "running"
+            job.started = utc_now()
+            session.commit()
+        except BaseException:
+            if locks is not None:
+                locks.release(job_id)
+            raise
+        return job_id
 
 
 @dataclass
@@ -61,8 +156,13 @@ class JobRunner:
     _wake: threading.Event = field(default_factory=threading.Event)
     _stop: threading.Event = field(default_factory=threading.Event)
     _thread: threading.Thread | None = None
+    _locks: JobLocks | None = None
+    _next_orphan_check: float = 0.0
 
     def start(self) -> None:
+        engine = _engine(self.sessions)
+        if is_postgres(engine):
+            self._locks = JobLocks(engine)
         self._thread = threading.Thread(target=self._loop, name="pandr-job-runner", daemon=True)
         self._thread.start()
 
@@ -83,11 +183,14 @@ class JobRunner:
             except subprocess.TimeoutExpired:
                 running.process.kill()
             self._reap(running, state="interrupted")
+        if self._locks is not None:
+            self._locks.close()
 
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
                 self._reap_finished()
+                self._check_orphans()
                 self._start_queued()
             except Exception:  # the runner must outlive any one bad job
                 log.exception("job runner iteration failed")
@@ -99,21 +202,31 @@ class JobRunner:
             job_id = self._claim_next()
             if job_id is None:
                 return
-            self._running[job_id] = self._spawn(job_id)
+            try:
+                self._running[job_id] = self._spawn(job_id)
+            except Exception as error:
+                self._settle_unspawned(job_id, error)
+                raise
 
-    def _claim_next(self) -> int | None:
+    def _settle_unspawned(self, job_id: int, error: Exception) -> None:
+        """A claimed job whose worker could not start fails (else it would stay running)."""
         with self.sessions() as session:
             begin_write(session)
-            job = session.scalar(
-                select(Job).where(Job.state == "queued").order_by(Job.id).limit(1)
-            )
-            if job is None:
-                session.rollback()
-                return None
-            job.state = "running"
-            job.started = utc_now()
+            session.execute(update(Job).where(Job.id == job_id).values(
+                state="failed", finished=utc_now(),
+                error=f"the worker could not start: {type(error).__name__}: {error}"))
             session.commit()
-            return job.id
+        if self._locks is not None:
+            self._locks.release(job_id)
+
+    def _claim_next(self) -> int | None:
+        return claim_next_job(self.sessions, self._locks)
+
+    def _check_orphans(self) -> None:
+        if self._locks is None or time.monotonic() < self._next_orphan_check:
+            return
+        self._next_orphan_check = time.monotonic() + ORPHAN_CHECK_S
+        interrupt_orphaned_jobs(self.sessions)
 
     def _spawn(self, job_id: int) -> _Running:
         self.settings.ensure_dirs()
@@ -151,6 +264,8 @@ class JobRunner:
                 job.error = (f"worker exited with code {running.process.returncode}: "
                              f"{_tail(running.stderr_path)}")
             session.commit()
+        if self._locks is not None:
+            self._locks.release(running.job_id)
 
 
 def worker_environment(settings: Settings) -> dict[str, str]:

@@ -4,6 +4,12 @@
   datasets unique names (`unique_name`).
 - `server_factory` (function): `server_factory(env={...})` starts a fresh server with
   its own data dir; all are stopped when the test ends.
+- `backend` (session, parametrised "sqlite" / "postgres"): the store a test's servers use;
+  `store_server` (session, per backend: `live_server` itself on SQLite) and
+  `backend_factory` (function: a `server_factory` whose servers each get a fresh Postgres
+  database) build on it. `postgres` (session) is the throwaway cluster (tests/postgres.py):
+  without Postgres binaries its tests skip, unless CI or PANDR_REQUIRE_POSTGRES=1 is set,
+  where they fail.
 - `smoke_dataset`, `smoke_models` (session): a smoke collection of spaceship-charge on
   `live_server` and one smoke model each of pandr and pdvf (seed 0), shared by every test
   that asks (helpers in tests/integration/conftest.py).
@@ -21,8 +27,10 @@ import socket
 import subprocess
 import sys
 import time
+import sqlite3
 import uuid
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
@@ -30,6 +38,14 @@ import pytest
 
 from client.api import PandrClient
 from tests.integration.conftest import DOMAIN, SMOKE_DATASET, run_client, wait_for_job
+from tests.postgres import (
+    REQUIRE_ENV,
+    PostgresCluster,
+    PostgresUnavailable,
+    find_bindir,
+    postgres_required,
+)
+from tests.postgres import check_integrity as check_postgres_integrity
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.1"
@@ -127,13 +143,43 @@ def _server_env(data_dir: Path, overrides: Mapping[str, str]) -> dict[str, str]:
     return env
 
 
+BACKENDS = ("sqlite", "postgres")
+
+
+@dataclass(frozen=True)
+class Backend:
+    """The store behind a test's servers: SQLite in the data dir, or a Postgres database."""
+
+    name: str
+    cluster: PostgresCluster | None = None
+
+    def server_env(self) -> dict[str, str]:
+        """Environment for one new server: a fresh database of its own on Postgres."""
+        if self.cluster is None:
+            return {}
+        return {"PANDR_DATABASE_URL": self.cluster.create_database()}
+
+    def check_integrity(self, server: LiveServer) -> None:
+        """The server's database is sound: SQLite's integrity and foreign key checks, or
+        amcheck's index checks and the foreign keys on Postgres."""
+        if self.cluster is not None:
+            check_postgres_integrity(self.cluster, server.env["PANDR_DATABASE_URL"])
+            return
+        with sqlite3.connect(server.data_dir / "pandr.sqlite3") as db:
+            assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+            assert db.execute("PRAGMA foreign_key_check").fetchall() == []
+
+
 class ServerFactory:
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, backend: Backend | None = None) -> None:
         self.root = root
+        self.backend = backend
         self.servers: list[LiveServer] = []
 
     def __call__(self, env: Mapping[str, str] | None = None, start: bool = True) -> LiveServer:
         data_dir = self.root / f"server-{len(self.servers)}"
+        if self.backend is not None:
+            env = {**self.backend.server_env(), **(env or {})}
         server = LiveServer(data_dir, env)
         self.servers.append(server)
         return server.start() if start else server
@@ -159,6 +205,60 @@ def server_factory(tmp_path: Path) -> Iterator[ServerFactory]:
         yield factory
     finally:
         factory.stop_all()
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresCluster]:
+    """A throwaway Postgres cluster for the whole run; skips (fails in CI) without one."""
+    try:
+        cluster = PostgresCluster(find_bindir()).start()
+    except PostgresUnavailable as error:
+        if postgres_required():
+            pytest.fail(f"Postgres is required here (CI or {REQUIRE_ENV}=1): {error}")
+        pytest.skip(f"no Postgres here: {error}")
+    try:
+        yield cluster
+    finally:
+        cluster.stop()
+
+
+@pytest.fixture(scope="session", params=BACKENDS)
+def backend(request: pytest.FixtureRequest) -> Backend:
+    if request.param == "sqlite":
+        return Backend("sqlite")
+    return Backend("postgres", request.getfixturevalue("postgres"))
+
+
+@pytest.fixture(scope="session")
+def store_server(backend: Backend, request: pytest.FixtureRequest,
+                 tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """A shared server per backend: `live_server` on SQLite, its twin on Postgres."""
+    if backend.cluster is None:
+        yield request.getfixturevalue("live_server")
+        return
+    factory = ServerFactory(tmp_path_factory.mktemp("store-server-pg"), backend)
+    try:
+        yield factory()
+    finally:
+        factory.stop_all()
+
+
+@pytest.fixture
+def backend_factory(backend: Backend, tmp_path: Path) -> Iterator[ServerFactory]:
+    """`server_factory` on the test's backend."""
+    factory = ServerFactory(tmp_path, backend)
+    try:
+        yield factory
+    finally:
+        factory.stop_all()
+
+
+@pytest.fixture
+def database_url(backend: Backend, tmp_path: Path) -> str:
+    """An empty database on the test's backend (not migrated): a file, or a new database."""
+    if backend.cluster is None:
+        return f"sqlite:///{tmp_path / 'store.sqlite3'}"
+    return backend.cluster.create_database()
 
 
 @pytest.fixture

@@ -34,9 +34,12 @@ class DirectStatement:
         self.sql = compiled.string
         self.dialect = dialect
         self.names = list(compiled.positiontup or []) if compiled.positional else None
-        self._binders = {name: column.type.bind_processor(dialect)
+        # dialect_impl: the dialect's own variant of each type (psycopg's JSON, say, binds
+        # through the engine's serializer, where the generic type would bind nothing)
+        self._binders = {name: column.type.dialect_impl(dialect).bind_processor(dialect)
                          for name, column in bind_types.items()}
-        self._decoders = [column.type.result_processor(dialect, None) for column in results]
+        self._decoders = [column.type.dialect_impl(dialect).result_processor(dialect, None)
+                          for column in results]
 
     def _parameters(self, values: Mapping[str, Any]) -> Sequence[Any] | dict[str, Any]:
         bound = {name: (binder(values[name]) if binder else values[name])

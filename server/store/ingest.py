@@ -1,8 +1,8 @@
 """Ingesting a batch of episodes: check it against the dataset's domain, then insert it.
 
 Everything is checked before the write transaction opens, and the whole batch goes in
-with one Core executemany in one BEGIN IMMEDIATE transaction: a rejected batch stores
-nothing, and the write lock is held only for the insert itself.
+with one Core executemany in one write transaction (BEGIN IMMEDIATE on SQLite): a rejected
+batch stores nothing, and the write lock is held only for the insert itself.
 """
 
 from __future__ import annotations
@@ -33,13 +33,30 @@ def insert_episodes(session: Session, dataset_name: str,
     rows = episode_rows(batch, dataset.id)
     session.rollback()  # end the read transaction; the write starts afresh below
     begin_write(session)
+    if session.get_bind().dialect.name == "sqlite":
+        ids = _insert_numbered(session, rows)
+    else:
+        ids = _insert_returning(session, rows)
+    session.commit()
+    return ids
+
+
+def _insert_numbered(session: Session, rows: list[dict[str, Any]]) -> list[int]:
+    """SQLite: the write lock is held, so max(id) + 1 onwards is ours; a plain executemany."""
     first_id = session.scalar(select(func.coalesce(func.max(episodes_table.c.id), 0))) + 1
     ids = list(range(first_id, first_id + len(rows)))
     for episode_id, row in zip(ids, rows, strict=True):
         row["id"] = episode_id
     session.execute(insert(episodes_table), rows)
-    session.commit()
     return ids
+
+
+def _insert_returning(session: Session, rows: list[dict[str, Any]]) -> list[int]:
+    """Postgres: writers run side by side, so the ids come from the table's sequence, in
+    the batch's order (SQLAlchemy's batched INSERT ... RETURNING)."""
+    statement = insert(episodes_table).returning(episodes_table.c.id,
+                                                 sort_by_parameter_order=True)
+    return list(session.scalars(statement, rows))
 
 
 def _as_batch(episodes: EpisodeBatch | Sequence[Mapping[str, Any]],

@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta, timezone
 from pathlib import Path
 
+import psycopg
 import pytest
 import sqlalchemy.exc
 from sqlalchemy import Engine, func, select
@@ -24,10 +25,9 @@ CONFIG = {"spec": {"obs_dim": 2, "hidden": [32, 32]}, "adapt_lr": 0.01, "name": 
 
 
 @pytest.fixture
-def engine(tmp_path: Path) -> Iterator[Engine]:
-    url = f"sqlite:///{tmp_path / 'store.sqlite3'}"
-    upgrade(url)
-    engine = make_engine(url)
+def engine(database_url: str) -> Iterator[Engine]:
+    upgrade(database_url)
+    engine = make_engine(database_url)
     try:
         yield engine
     finally:
@@ -90,19 +90,28 @@ def test_a_driver_error_is_sqlalchemys_and_writes_nothing(engine: Engine,
                                                           model_id: int) -> None:
     queries = ServingQueries(engine)
     with pooled_connection(engine) as connection:
-        with pytest.raises(sqlalchemy.exc.IntegrityError, match="FOREIGN KEY"):
+        with pytest.raises(sqlalchemy.exc.IntegrityError, match="(?i)foreign key"):
             queries.insert_adaptation(connection, new_adaptation(model_id + 7, datetime.now(UTC)))
-        assert not connection.driver_connection.in_transaction  # rolled back
+        assert not in_transaction(connection)  # rolled back
         queries.insert_adaptation(connection, new_adaptation(model_id, datetime.now(UTC)))
     assert count_adaptations(engine) == 1
 
 
+def in_transaction(connection) -> bool:
+    driver = connection.driver_connection
+    if hasattr(driver, "in_transaction"):  # sqlite3
+        return driver.in_transaction
+    return driver.info.transaction_status != psycopg.pq.TransactionStatus.IDLE
+
+
 def test_a_write_transaction_takes_the_write_lock_up_front(engine: Engine,
                                                            model_id: int) -> None:
+    if engine.dialect.name != "sqlite":
+        pytest.skip("SQLite only: Postgres writers lock rows, not the database")
     with pooled_connection(engine) as holder, pooled_connection(engine) as other:
         with write_transaction(holder, engine.dialect):
             other.driver_connection.execute("PRAGMA busy_timeout=50")
             with pytest.raises(sqlalchemy.exc.OperationalError, match="locked"):
                 with write_transaction(other, engine.dialect):
                     pass
-        assert not other.driver_connection.in_transaction
+        assert not in_transaction(other)
