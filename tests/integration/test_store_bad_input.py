@@ -76,17 +76,17 @@ def weights_b64() -> str:
 
 
 @pytest.fixture
-def dataset(live_server, unique_name) -> str:
+def dataset(store_server, unique_name) -> str:
     name = unique_name("bad")
-    httpx.post(f"{live_server.url}/datasets", json={"name": name, "domain": DOMAIN}) \
+    httpx.post(f"{store_server.url}/datasets", json={"name": name, "domain": DOMAIN}) \
         .raise_for_status()
     return name
 
 
 @pytest.fixture(scope="module")
-def other_domain_policy(live_server) -> int:
+def other_domain_policy(store_server) -> int:
     body = {"domain": "ant-wind", "variant": 0, "architecture": {}, "weights": weights_b64()}
-    return httpx.post(f"{live_server.url}/policies", json=body).json()["id"]
+    return httpx.post(f"{store_server.url}/policies", json=body).json()["id"]
 
 
 def set_array(key: str, value: Callable[[dict], np.ndarray]) -> Callable[[dict, int], None]:
@@ -145,7 +145,7 @@ EPISODE_CASES = {
 
 @pytest.mark.parametrize("wire", ["json", "binary"])
 @pytest.mark.parametrize("case", sorted(EPISODE_CASES))
-def test_bad_episode_is_refused_and_nothing_is_stored(live_server, dataset, other_domain_policy,
+def test_bad_episode_is_refused_and_nothing_is_stored(store_server, dataset, other_domain_policy,
                                                       case: str, wire: str) -> None:
     change, change_all, json_detail, binary_detail = EPISODE_CASES[case]
     rng = np.random.default_rng(0)
@@ -154,22 +154,22 @@ def test_bad_episode_is_refused_and_nothing_is_stored(live_server, dataset, othe
         change(e, other_domain_policy)
     body, content_type = ((json_body(episodes), JSON) if wire == "json"
                           else (binary_body(episodes), CONTENT_TYPE))
-    before = counts(live_server.url, dataset)
-    response = post(live_server.url, dataset, content_type, body)
+    before = counts(store_server.url, dataset)
+    response = post(store_server.url, dataset, content_type, body)
     assert response.status_code == 422, response.text
     assert (json_detail if wire == "json" else binary_detail) in response.json()["detail"]
-    assert counts(live_server.url, dataset) == before
+    assert counts(store_server.url, dataset) == before
 
 
-def test_the_good_batch_of_the_cases_is_accepted(live_server, dataset) -> None:
+def test_the_good_batch_of_the_cases_is_accepted(store_server, dataset) -> None:
     """The baseline of the cases above: unchanged, the same batch is stored."""
     rng = np.random.default_rng(0)
     for body, content_type in ((json_body([episode(rng) for _ in range(3)]), JSON),
                                (binary_body([episode(rng) for _ in range(3)]), CONTENT_TYPE)):
-        response = post(live_server.url, dataset, content_type, body)
+        response = post(store_server.url, dataset, content_type, body)
         assert response.status_code == 201, response.text
         assert len(response.json()["ids"]) == 3
-    assert counts(live_server.url, dataset)["dataset_episodes"] == 6
+    assert counts(store_server.url, dataset)["dataset_episodes"] == 6
 
 
 def empty_binary() -> bytes:
@@ -201,17 +201,17 @@ BODY_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(BODY_CASES))
-def test_bad_body_is_refused_and_nothing_is_stored(live_server, dataset, case: str) -> None:
+def test_bad_body_is_refused_and_nothing_is_stored(store_server, dataset, case: str) -> None:
     content_type, body, status, detail = BODY_CASES[case]
-    before = counts(live_server.url, dataset)
-    response = post(live_server.url, dataset, content_type, body)
+    before = counts(store_server.url, dataset)
+    response = post(store_server.url, dataset, content_type, body)
     assert response.status_code == status, response.text
     assert detail in response.json()["detail"]
-    assert counts(live_server.url, dataset) == before
+    assert counts(store_server.url, dataset) == before
 
 
-def test_unknown_dataset_episode_and_bad_paging(live_server, dataset) -> None:
-    url = live_server.url
+def test_unknown_dataset_episode_and_bad_paging(store_server, dataset) -> None:
+    url = store_server.url
     before = counts(url)
     response = post(url, "no-such-dataset", JSON, json_body([episode(np.random.default_rng(3))]))
     assert response.status_code == 404
@@ -240,22 +240,22 @@ DATASET_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(DATASET_CASES))
-def test_bad_dataset_is_refused(live_server, case: str) -> None:
+def test_bad_dataset_is_refused(store_server, case: str) -> None:
     body, content_type, status, detail = DATASET_CASES[case]
-    before = counts(live_server.url)
-    response = httpx.post(f"{live_server.url}/datasets", content=json.dumps(body),
+    before = counts(store_server.url)
+    response = httpx.post(f"{store_server.url}/datasets", content=json.dumps(body),
                           headers={"content-type": content_type})
     assert response.status_code == status, response.text
     assert detail in response.json()["detail"]
-    assert counts(live_server.url) == before
+    assert counts(store_server.url) == before
 
 
-def test_duplicate_dataset_is_a_conflict(live_server, dataset) -> None:
-    before = counts(live_server.url)
-    response = httpx.post(f"{live_server.url}/datasets", json={"name": dataset, "domain": DOMAIN})
+def test_duplicate_dataset_is_a_conflict(store_server, dataset) -> None:
+    before = counts(store_server.url)
+    response = httpx.post(f"{store_server.url}/datasets", json={"name": dataset, "domain": DOMAIN})
     assert response.status_code == 409
     assert response.json()["detail"] == f"name: a dataset named {dataset!r} already exists"
-    assert counts(live_server.url) == before
+    assert counts(store_server.url) == before
 
 
 POLICY_CASES = {
@@ -271,22 +271,22 @@ POLICY_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(POLICY_CASES))
-def test_bad_policy_is_refused(live_server, case: str) -> None:
+def test_bad_policy_is_refused(store_server, case: str) -> None:
     changes, status, detail = POLICY_CASES[case]
     body = {"domain": DOMAIN, "variant": 1, "architecture": {"hidden": [8]},
             "stats": {}, "weights": weights_b64()}
     body.update(changes)
     body = {k: v for k, v in body.items() if v is not None}
-    before = counts(live_server.url)
-    response = httpx.post(f"{live_server.url}/policies", json=body)
+    before = counts(store_server.url)
+    response = httpx.post(f"{store_server.url}/policies", json=body)
     assert response.status_code == status, response.text
     assert detail in response.json()["detail"]
-    assert counts(live_server.url) == before
+    assert counts(store_server.url) == before
 
 
-def test_oversized_bodies_get_413_and_store_nothing(server_factory, unique_name) -> None:
+def test_oversized_bodies_get_413_and_store_nothing(backend_factory, unique_name) -> None:
     limit = 100_000
-    server = server_factory(env={"PANDR_MAX_BODY_BYTES": str(limit)})
+    server = backend_factory(env={"PANDR_MAX_BODY_BYTES": str(limit)})
     name = unique_name()
     httpx.post(f"{server.url}/datasets", json={"name": name, "domain": DOMAIN}).raise_for_status()
     rng = np.random.default_rng(4)

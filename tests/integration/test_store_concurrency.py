@@ -22,8 +22,8 @@ def episode(rng: np.random.Generator, writer: int, index: int) -> dict:
             "rewards": rng.standard_normal(steps), "terminated": True, "truncated": False}
 
 
-def test_eight_concurrent_writers_all_land(server_factory, unique_name) -> None:
-    server = server_factory()
+def test_eight_concurrent_writers_all_land(backend_factory, unique_name) -> None:
+    server = backend_factory()
     name = unique_name("concurrent")
     with server.client() as client:
         client.create_dataset(name, DOMAIN)

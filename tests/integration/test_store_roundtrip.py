@@ -54,10 +54,10 @@ def weights_file() -> bytes:
 
 
 @pytest.mark.parametrize("post_binary", [True, False], ids=["post-binary", "post-json"])
-def test_episodes_round_trip_bit_exact(live_server, unique_name, post_binary: bool) -> None:
+def test_episodes_round_trip_bit_exact(store_server, unique_name, post_binary: bool) -> None:
     rng = np.random.default_rng(42)
     name = unique_name()
-    with live_server.client() as client:
+    with store_server.client() as client:
         client.create_dataset(name, DOMAIN, "round trip")
         sent = [make_episode(rng, steps, variant=v, seed=s)
                 for steps, v, s in ((1, 0, None), (7, 3, 2**62), (20, None, -5))]
@@ -68,10 +68,10 @@ def test_episodes_round_trip_bit_exact(live_server, unique_name, post_binary: bo
             assert_same_episode(client.get_episode(episode_id, binary=False), episode)
 
 
-def test_metadata_listing_and_summary(live_server, unique_name) -> None:
+def test_metadata_listing_and_summary(store_server, unique_name) -> None:
     rng = np.random.default_rng(7)
     name = unique_name()
-    with live_server.client() as client:
+    with store_server.client() as client:
         created = client.create_dataset(name, DOMAIN, "a description")
         assert created["name"] == name and created["domain"] == DOMAIN
         assert created["episodes"] == 0 and created["description"] == "a description"
@@ -104,9 +104,9 @@ def test_metadata_listing_and_summary(live_server, unique_name) -> None:
         assert pairs[(3, policy)]["return_std"] == pytest.approx(np.std(returns))
 
 
-def test_policies_round_trip(live_server) -> None:
+def test_policies_round_trip(store_server) -> None:
     weights = weights_file()
-    with live_server.client() as client:
+    with store_server.client() as client:
         policy_id = client.create_policy("ant-wind", 4, {"kind": "mlp", "hidden": [64, 64]},
                                          weights, {"steps": 1000, "return": 3.5}, name="p4")
         policy = client.get_policy(policy_id)
@@ -124,8 +124,8 @@ def test_policies_round_trip(live_server) -> None:
         assert missing.value.status == 404 and "policy" in missing.value.detail
 
 
-def test_health_ready_and_domains(live_server) -> None:
-    with live_server.client() as client:
+def test_health_ready_and_domains(store_server) -> None:
+    with store_server.client() as client:
         assert client.health() == {"status": "ok"}
         ready = client.ready()
         assert ready["status"] == "ready" and ready["schema_revision"] == ready["head_revision"]
@@ -136,23 +136,23 @@ def test_health_ready_and_domains(live_server) -> None:
     assert served == json.loads(printed.stdout)
 
 
-def test_binary_episode_is_served_only_when_asked(live_server, unique_name) -> None:
+def test_binary_episode_is_served_only_when_asked(store_server, unique_name) -> None:
     rng = np.random.default_rng(3)
     name = unique_name()
-    with live_server.client() as client:
+    with store_server.client() as client:
         client.create_dataset(name, DOMAIN)
         (episode_id,) = client.post_episodes(name, [make_episode(rng, 2)])
-    plain = httpx.get(f"{live_server.url}/episodes/{episode_id}")
+    plain = httpx.get(f"{store_server.url}/episodes/{episode_id}")
     assert plain.headers["content-type"].startswith("application/json")
     assert plain.json()["length"] == 2
-    binary = httpx.get(f"{live_server.url}/episodes/{episode_id}",
+    binary = httpx.get(f"{store_server.url}/episodes/{episode_id}",
                        headers={"Accept": CONTENT_TYPE})
     assert binary.headers["content-type"] == CONTENT_TYPE
     assert binary.content[8:].lstrip().startswith(b"{")
 
 
-def test_data_survives_a_kill_and_restart(server_factory, unique_name) -> None:
-    server = server_factory()
+def test_data_survives_a_kill_and_restart(backend_factory, unique_name) -> None:
+    server = backend_factory()
     rng = np.random.default_rng(9)
     name = unique_name()
     sent = [make_episode(rng, 30) for _ in range(4)]
