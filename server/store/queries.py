@@ -33,6 +33,17 @@ MAX_PAGE = 10_000
 DEFAULT_PAGE = 1_000
 
 
+def has_nul(*values: str | None) -> bool:
+    """Postgres text cannot hold NUL (SQLite's can): such a name matches nothing stored,
+    and free text with one is refused on both backends alike (`check_text`)."""
+    return any(value is not None and "\x00" in value for value in values)
+
+
+def check_text(value: str | None, field: str) -> None:
+    if has_nul(value):
+        raise Invalid(f"{field}: must not contain the NUL character (U+0000)")
+
+
 def domain_spec(name: str, field: str = "domain") -> DomainSpec:
     try:
         return get_domain(name)
@@ -56,6 +67,7 @@ def check_variant(spec: DomainSpec, variant: int | None, field: str) -> None:
 
 def create_dataset(session: Session, request: DatasetIn) -> DatasetOut:
     domain_spec(request.domain)
+    check_text(request.description, "description")
     begin_write(session)
     dataset = Dataset(name=request.name, domain=request.domain,
                       description=request.description, created=utc_now())
@@ -69,7 +81,7 @@ def create_dataset(session: Session, request: DatasetIn) -> DatasetOut:
 
 
 def find_dataset(session: Session, name: str) -> Dataset:
-    dataset = session.scalar(select(Dataset).where(Dataset.name == name))
+    dataset = None if has_nul(name) else session.scalar(select(Dataset).where(Dataset.name == name))
     if dataset is None:
         raise NotFound(f"dataset: no dataset named {name!r}")
     return dataset
@@ -205,6 +217,7 @@ def _episode_meta(episode: Episode, dataset_name: str) -> EpisodeMeta:
 def create_policy(session: Session, request: PolicyIn) -> int:
     spec = domain_spec(request.domain)
     check_variant(spec, request.variant, "variant")
+    check_text(request.name, "name")
     weights = _decode_weights(request.weights)
     begin_write(session)
     policy = Policy(domain=request.domain, variant=request.variant, name=request.name,

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from server.db import begin_write
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.models import Dataset, Episode, utc_now
-from server.store.queries import find_dataset
+from server.store.queries import find_dataset, has_nul
 from server.store.training import UNFINISHED_STATES, Job, Model
 from shared.training_schemas import JobIn, JobOut, ModelOut
 
@@ -98,6 +98,8 @@ def get_model(session: Session, model_id: int) -> ModelOut:
 
 def list_models(session: Session, domain: str | None = None, dataset: str | None = None,
                 algorithm: str | None = None) -> list[ModelOut]:
+    if has_nul(domain, dataset, algorithm):
+        return []  # matches nothing stored (and Postgres text cannot hold it)
     query = (select(Model, Dataset.name).join(Dataset, Dataset.id == Model.dataset_id)
              .order_by(Model.id))
     if domain is not None:

@@ -5,7 +5,10 @@
 - the server while a job trains (and, apart, the job's worker): the job ends
   `interrupted` (or `failed`), no model row, no checkpoint file of the job;
 - the server in the middle of a large batch upload: after the restart the database
-  passes `PRAGMA integrity_check` and the batch is wholly present or wholly absent.
+  passes its integrity check (SQLite's `PRAGMA integrity_check`, or amcheck on Postgres)
+  and the batch is wholly present or wholly absent.
+
+Every test runs on SQLite and on Postgres (`backend`).
 """
 
 from __future__ import annotations
@@ -13,7 +16,6 @@ from __future__ import annotations
 import os
 import secrets
 import signal
-import sqlite3
 import subprocess
 import sys
 import threading
@@ -29,7 +31,7 @@ from client.api import PandrClient
 from client.collect.presets import get_preset
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
-from tests.conftest import LiveServer, ServerFactory
+from tests.conftest import Backend, LiveServer, ServerFactory
 from tests.integration.conftest import DOMAIN, wait_for_job
 
 TOKEN = f"crash-{secrets.token_hex(16)}"
@@ -40,8 +42,8 @@ LONG_CONFIG = {"representation_steps": 200_000}
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    factory = ServerFactory(tmp_path_factory.mktemp("crashes"))
+def server(tmp_path_factory: pytest.TempPathFactory, backend: Backend) -> Iterator[LiveServer]:
+    factory = ServerFactory(tmp_path_factory.mktemp("crashes"), backend)
     try:
         yield factory(env={"PANDR_TOKEN": TOKEN})
     finally:
@@ -266,13 +268,7 @@ def upload_and_kill(server: LiveServer, dataset: str, body: bytes,
     return answers
 
 
-def check_database(server: LiveServer) -> None:
-    with sqlite3.connect(server.data_dir / "pandr.sqlite3") as db:
-        assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
-        assert db.execute("PRAGMA foreign_key_check").fetchall() == []
-
-
-def test_kill_9_during_a_batch_upload_leaves_all_or_nothing(server) -> None:
+def test_kill_9_during_a_batch_upload_leaves_all_or_nothing(server, backend: Backend) -> None:
     body = big_batch()
     client = client_of(server)
     client.create_dataset("upload-whole", UPLOAD_DOMAIN)
@@ -285,7 +281,7 @@ def test_kill_9_during_a_batch_upload_leaves_all_or_nothing(server) -> None:
         client_of(server).create_dataset(dataset, UPLOAD_DOMAIN)
         answers = upload_and_kill(server, dataset, body, fraction * whole_s)
         server.start()
-        check_database(server)
+        backend.check_integrity(server)
         stored = client_of(server).dataset_summary(dataset)["episodes"]
         assert stored in (0, UPLOAD_EPISODES), (fraction, stored)
         if answers == [201]:

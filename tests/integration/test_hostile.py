@@ -1,6 +1,6 @@
 """Hostile input against a real server, on every write operation: bodies over the limit,
 deeply nested JSON, NaN and infinity, wrong shapes, wrong content types, truncated and
-lying binary, names with path separators or SQL fragments.
+lying binary, names with path separators or SQL fragments. On SQLite and on Postgres.
 
 Each case must get its 4xx naming the problem and change nothing; at the end the server
 has logged no traceback and the database passes its integrity check. (The per-field
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import base64
 import json
-import sqlite3
 import struct
 from collections.abc import Iterator
 from urllib.parse import quote
@@ -25,7 +24,7 @@ import safetensors.numpy
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from shared.schemas import MAX_JSON_DEPTH
-from tests.conftest import LiveServer, ServerFactory
+from tests.conftest import Backend, LiveServer, ServerFactory
 
 LIMIT = 1_000_000
 DOMAIN = "spaceship-charge"
@@ -36,8 +35,8 @@ WEIGHTS = safetensors.numpy.save({"w": np.ones(2, np.float32)})
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    factory = ServerFactory(tmp_path_factory.mktemp("hostile"))
+def server(tmp_path_factory: pytest.TempPathFactory, backend: Backend) -> Iterator[LiveServer]:
+    factory = ServerFactory(tmp_path_factory.mktemp("hostile"), backend)
     try:
         live = factory(env={"PANDR_MAX_BODY_BYTES": str(LIMIT)})
         with live.client() as client:
@@ -359,10 +358,22 @@ def test_sql_fragments_in_free_text_are_stored_as_text(http: httpx.Client) -> No
     assert http.get(f"/datasets/{DATASET}/summary").json()["episodes"] >= 1
 
 
-def test_the_server_took_it_all_without_a_traceback(server: LiveServer,
+def test_nul_in_free_text_is_refused_on_every_backend(http: httpx.Client) -> None:
+    """Postgres text cannot hold U+0000 (SQLite's can): refused alike, naming the field."""
+    before = snapshot(http)
+    dataset = http.post("/datasets", json={"name": "nul-text", "domain": DOMAIN,
+                                           "description": "a\x00b"})
+    assert dataset.status_code == 422 and dataset.json()["detail"].startswith("description: ")
+    policy = http.post("/policies", json={"domain": DOMAIN, "name": "p\x00", "architecture": {},
+                                          "weights": base64.b64encode(WEIGHTS).decode()})
+    assert policy.status_code == 422 and policy.json()["detail"].startswith("name: ")
+    assert http.get("/models", params={"dataset": "a\x00b"}).json() == []
+    assert snapshot(http) == before
+
+
+def test_the_server_took_it_all_without_a_traceback(server: LiveServer, backend: Backend,
                                                     http: httpx.Client) -> None:
     """Run last in this module: after every case above, nothing crashed or broke."""
     assert http.get("/health").json() == {"status": "ok"}
     assert "Traceback" not in server.log()
-    with sqlite3.connect(server.data_dir / "pandr.sqlite3") as db:
-        assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+    backend.check_integrity(server)
