@@ -37,8 +37,9 @@ def json_text(value: Any) -> str:
 
 
 def json_text_strict(value: Any) -> str:
-    """Postgres' encoder: its `json` type refuses NaN and Infinity, so they are written as
-    null (JSON's own spelling of "no number"; the API answers them as null too)."""
+    """Postgres' encoder: its `json` type refuses NaN and Infinity (they are not JSON), so
+    they are written as null. They reach JSON columns only from training (an undefined
+    metric or a diverged loss); requests with them are refused before any write."""
     return pydantic_core.to_json(value, inf_nan_mode="null").decode()
 
 

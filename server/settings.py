@@ -15,9 +15,12 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PANDR_", extra="ignore")
 
     data_dir: Path = Path("./pandr-data")
-    """Holds the SQLite file (unless `database_url` says otherwise) and checkpoint files."""
+    """Holds the SQLite file (unless `database_url` says otherwise), checkpoint files and job
+    logs. Servers sharing one Postgres database must share this directory too (a shared
+    volume): a model's checkpoint is read by whichever server answers for it."""
     database_url: str | None = None
-    """An SQLAlchemy URL overriding `<data_dir>/pandr.sqlite3`."""
+    """An SQLAlchemy URL overriding `<data_dir>/pandr.sqlite3`; `postgresql://user@host/db`
+    (psycopg 3) lets several servers share one store (docs/operations.md, "The store")."""
     max_body_bytes: int = 64 * MIB
     """Requests with a larger body are refused with 413."""
     max_jobs: int = 1

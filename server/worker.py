@@ -109,6 +109,11 @@ def save_model(settings: Settings, sessions, job_id: int, dataset_id: int, domai
     with sessions() as session:
         begin_write(session)
         job = session.get(Job, job_id)
+        if job.state != "running":
+            # settled meanwhile (on Postgres, interrupted as an orphan): the checkpoint stays
+            # unreferenced, as after a crash between its rename and this commit
+            print(f"job {job_id} is {job.state}: its model is not recorded", file=sys.stderr)
+            return
         row = Model(job_id=job_id, dataset_id=dataset_id, domain=domain,
                     algorithm=model.algorithm, seed=job.seed, config=model_config,
                     metrics=model_config["metrics"], weights_file=weights_file,
