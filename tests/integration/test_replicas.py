@@ -28,7 +28,7 @@ from tests.postgres import PostgresCluster
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
 DATASET = "replicas"
-JOBS = 6
+JOBS = 4
 EPISODES_PER_PAIR = 3
 WEIGHTS = safetensors.numpy.save({"w": np.ones(2, np.float32)})
 
