@@ -1,7 +1,8 @@
 """A throwaway Postgres cluster for the tests: initdb in a temporary directory, `pg_ctl start`
 on a free loopback port, one fresh database per server, `pg_ctl stop` and removal at the end.
 
-The binaries come from `PANDR_PG_BIN`, else `pg_config --bindir`, else Debian's
+The binaries come from `PANDR_PG_BIN` (only from there, when it is set), else
+`pg_config --bindir`, else Debian's
 /usr/lib/postgresql/<version>/bin, else PATH. initdb refuses to run as root, so as root
 the cluster runs as the `postgres` system user (runuser). Nothing here touches a Postgres
 the machine may already run.
@@ -40,13 +41,16 @@ def postgres_required() -> bool:
 
 
 def find_bindir() -> Path:
-    candidates = [os.environ.get("PANDR_PG_BIN", "")]
-    if shutil.which("pg_config"):
+    """PANDR_PG_BIN when set (and then only it), else the first place that has them."""
+    chosen = os.environ.get("PANDR_PG_BIN")
+    candidates = [chosen] if chosen else []
+    if not chosen and shutil.which("pg_config"):
         done = subprocess.run(["pg_config", "--bindir"], capture_output=True, text=True)
         candidates.append(done.stdout.strip())
-    candidates += sorted(glob.glob("/usr/lib/postgresql/*/bin"), reverse=True)
-    initdb = shutil.which("initdb")
-    candidates.append(str(Path(initdb).resolve().parent) if initdb else "")
+    if not chosen:
+        candidates += sorted(glob.glob("/usr/lib/postgresql/*/bin"), reverse=True)
+        initdb = shutil.which("initdb")
+        candidates.append(str(Path(initdb).resolve().parent) if initdb else "")
     for candidate in candidates:
         if candidate and (Path(candidate) / "initdb").is_file() \
                 and (Path(candidate) / "pg_ctl").is_file():
