@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from client.api import ApiError, PandrClient, ServerUnreachable
-from tests.conftest import free_port
+from benchmarks.live_server import free_port
 
 
 class Flaky(ThreadingHTTPServer):
