@@ -11,8 +11,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 import pytest
 
-from client.api import ApiError, PandrClient, ServerUnreachable
 from benchmarks.live_server import free_port
+from client.api import ApiError, PandrClient, ServerUnreachable
 
 
 class Flaky(ThreadingHTTPServer):
