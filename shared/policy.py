@@ -8,6 +8,13 @@ rebuilt here as plain numpy so that rollouts need neither torch nor stable-basel
 Tensor names: `hidden.{i}.weight` / `hidden.{i}.bias` for the hidden layers and
 `mean.weight` / `mean.bias` for the output layer, each weight in torch's Linear layout
 (out_features, in_features), float32.
+
+A collector trained on normalised observations (SB3's VecNormalize) carries the frozen
+statistics with its weights: `obs_norm.mean` and `obs_norm.var` (obs_dim,), float64, and
+the config fields `obs_clip` and `obs_epsilon`. The actor then acts on RAW observations,
+normalising them first exactly as VecNormalize does:
+clip((obs - mean) / sqrt(var + epsilon), -obs_clip, obs_clip). An actor without them (every
+collector stored before they existed) acts on its input as it is.
 """
 
 from __future__ import annotations
@@ -21,6 +28,10 @@ from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
 ACTOR_KIND = "gaussian-mlp-actor"
+OBS_MEAN = "obs_norm.mean"
+OBS_VAR = "obs_norm.var"
+# Kept in float64, as VecNormalize keeps its running statistics.
+_FLOAT64_TENSORS = (OBS_MEAN, OBS_VAR)
 _ACTIVATIONS = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, 0.0),
@@ -37,8 +48,20 @@ class ActorConfig:
     action_high: tuple[float, ...]
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
+    # Observation normalisation folded into the actor (both set, or neither).
+    obs_clip: float | None = None
+    obs_epsilon: float | None = None
+
+    @property
+    def normalises(self) -> bool:
+        return self.obs_clip is not None
 
     def __post_init__(self) -> None:
+        if (self.obs_clip is None) != (self.obs_epsilon is None):
+            raise ValueError("obs_clip/obs_epsilon: give both or neither")
+        if self.obs_clip is not None and not (self.obs_clip > 0 and self.obs_epsilon >= 0):
+            raise ValueError(f"obs_clip/obs_epsilon: expected obs_clip > 0 and obs_epsilon "
+                             f">= 0, got {self.obs_clip!r} and {self.obs_epsilon!r}")
         if self.activation not in _ACTIVATIONS:
             raise ValueError(
                 f"activation: unknown {self.activation!r} (known: {', '.join(_ACTIVATIONS)})"
@@ -50,7 +73,7 @@ class ActorConfig:
             )
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        data: dict[str, Any] = {
             "kind": ACTOR_KIND,
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
@@ -59,6 +82,10 @@ class ActorConfig:
             "action_low": list(self.action_low),
             "action_high": list(self.action_high),
         }
+        if self.normalises:  # absent otherwise: an old actor's JSON stays byte-identical
+            data["obs_clip"] = self.obs_clip
+            data["obs_epsilon"] = self.obs_epsilon
+        return data
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> ActorConfig:
@@ -72,6 +99,8 @@ class ActorConfig:
             action_high=tuple(float(x) for x in data["action_high"]),
             hidden=tuple(int(h) for h in data.get("hidden", (64, 64))),
             activation=str(data.get("activation", "tanh")),
+            obs_clip=_optional_float(data.get("obs_clip")),
+            obs_epsilon=_optional_float(data.get("obs_epsilon")),
         )
 
     def layer_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -84,7 +113,14 @@ class ActorConfig:
             width = size
         shapes["mean.weight"] = (self.act_dim, width)
         shapes["mean.bias"] = (self.act_dim,)
+        if self.normalises:
+            shapes[OBS_MEAN] = (self.obs_dim,)
+            shapes[OBS_VAR] = (self.obs_dim,)
         return shapes
+
+
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
 
 
 class Actor:
@@ -93,7 +129,10 @@ class Actor:
     def __init__(self, config: ActorConfig, tensors: dict[str, np.ndarray]) -> None:
         _check_tensors(config, tensors)
         self.config = config
-        self.tensors = {name: np.asarray(t, dtype=np.float32) for name, t in tensors.items()}
+        self.tensors = {
+            name: np.asarray(t, dtype=np.float64 if name in _FLOAT64_TENSORS else np.float32)
+            for name, t in tensors.items()
+        }
         # Kept transposed (in, out), float64. The forward pass uses einsum, not BLAS: its
         # sums run in a fixed order, so a row's action does not depend on the batch it is
         # in (BLAS kernels change with the batch size) nor on the machine's BLAS.
@@ -105,17 +144,31 @@ class Actor:
         self._activation = _ACTIVATIONS[config.activation]
         self._low = np.asarray(config.action_low, dtype=np.float64)
         self._high = np.asarray(config.action_high, dtype=np.float64)
+        if config.normalises:
+            if not np.all(self.tensors[OBS_VAR] >= 0):
+                raise ValueError(f"weights: {OBS_VAR} must be >= 0 everywhere")
+            self._obs_mean = self.tensors[OBS_MEAN]
+            self._obs_scale = np.sqrt(self.tensors[OBS_VAR] + config.obs_epsilon)
 
     def _weight_t(self, prefix: str) -> np.ndarray:
         return np.ascontiguousarray(self.tensors[f"{prefix}.weight"].T, dtype=np.float64)
 
     def mean(self, observations: np.ndarray) -> np.ndarray:
-        """The Gaussian mean for a batch (N, obs_dim) or one observation (obs_dim,)."""
-        h = np.asarray(observations, dtype=np.float64)
+        """The Gaussian mean for a batch (N, obs_dim) or one observation (obs_dim,) of raw
+        observations (normalised here first if the actor carries statistics)."""
+        h = self.normalise(observations)
         for weight_t, bias in self._layers:
             h = self._activation(_linear(h, weight_t, bias))
         weight_t, bias = self._mean
         return _linear(h, weight_t, bias)
+
+    def normalise(self, observations: np.ndarray) -> np.ndarray:
+        """What the MLP sees: VecNormalize's normalisation of raw observations, or them."""
+        h = np.asarray(observations, dtype=np.float64)
+        if not self.config.normalises:
+            return h
+        clip = self.config.obs_clip
+        return np.clip((h - self._obs_mean) / self._obs_scale, -clip, clip)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """The deterministic action: the mean clipped to the action box."""

@@ -46,14 +46,29 @@ class PPOSettings:
     # 2 sigmoid(2x) - 1 (torch.tanh ran 5x slower than sigmoid here), fused Adam, no
     # argument validation in torch.distributions. "torch": SB3 as shipped.
     kernels: Literal["torch", "lean"] = "torch"
+    # SB3's VecNormalize around the training env: running mean/std of the observations and
+    # scaling of the rewards by the running std of the discounted return, both clipped to
+    # +-normalize_clip. The stored actor carries the frozen observation statistics and acts
+    # on raw observations (shared.policy); evaluation and rollouts never see normalised ones.
+    normalize: bool = False
+    normalize_clip: float = 10.0
+    activation: Literal["tanh", "relu"] = "tanh"
+    ortho_init: bool = True
 
     def to_json(self) -> dict[str, Any]:
         data = asdict(self)
         data["hidden"] = list(self.hidden)
-        if self.kernels == "torch":
-            # Collectors stored before the field existed ran SB3 as shipped: same JSON.
-            del data["kernels"]
+        # Fields at the value they had before they existed are left out, so a collector
+        # stored before them keeps the JSON it was stored with (the resume check compares it).
+        for name, before in _ADDED_FIELDS.items():
+            if data[name] == before:
+                del data[name]
         return data
+
+
+# Fields added after collectors were first stored, with the behaviour they had before.
+_ADDED_FIELDS: dict[str, Any] = {"kernels": "torch", "normalize": False, "normalize_clip": 10.0,
+                                 "activation": "tanh", "ortho_init": True}
 
 
 # MuJoCo domains: 32 envs x 128 steps per update, minibatches of 1024, 4 epochs: as many
@@ -76,11 +91,17 @@ PPO_SETTINGS: dict[str, PPOSettings] = {
         n_envs=256, n_steps=32, batch_size=4096, n_epochs=2, learning_rate=4e-3,
         gamma=0.999, vec_env="spaceship", shaped_reward=True, kernels="lean", hidden=(32, 32),
     ),
-    # Swimmer needs a long horizon: gamma near 0.9999 (measured here and in the literature).
+    # MuJoCo: VecNormalize (observations and rewards, clip 10), as RL-Zoo's ppo.yml does for
+    # all three robots (docs/collection.md: what it sets, and how these adapt it to 32 envs).
+    # Swimmer: RL-Zoo's tuned Swimmer-v4 (gamma 0.9999, gae 0.98, lr 6e-4, 4 x 1024 = 4096
+    # samples per update, the same as our 32 x 128).
     "swimmer-fluid": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
-                                 gamma=0.9999),
-    "halfcheetah-mass": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4),
-    "ant-wind": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4),
+                                 learning_rate=6e-4, gamma=0.9999, gae_lambda=0.98,
+                                 normalize=True),
+    "halfcheetah-mass": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
+                                    normalize=True),
+    "ant-wind": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
+                            normalize=True),
 }
 
 
@@ -93,40 +114,58 @@ class Preset:
     episodes_per_pair: int
     # Episodes of the deterministic actor (and of a random policy) for each collector's stats.
     eval_episodes: int = 5
+    # PPO snapshots kept along each train collector's training (at k / (snapshots + 1) of its
+    # steps), uploaded and rolled out in every train variant like the collectors.
+    snapshots: int = 0
+    # The quality gate (client/collect/gate.py): a collector under this fraction of the
+    # others' median improvement over random is retrained once. 0 turns the gate off.
+    gate_fraction: float = 0.5
 
     def steps_for(self, domain: str) -> int:
         return self.ppo_steps[domain]
 
     def to_json(self) -> dict[str, Any]:
         return {"name": self.name, "ppo_steps": dict(self.ppo_steps),
-                "episodes_per_pair": self.episodes_per_pair, "eval_episodes": self.eval_episodes}
+                "episodes_per_pair": self.episodes_per_pair, "eval_episodes": self.eval_episodes,
+                "snapshots": self.snapshots, "gate_fraction": self.gate_fraction}
 
 
 def _all_domains(steps: int) -> dict[str, int]:
     return dict.fromkeys(DOMAINS, steps)
 
 
+# spaceship: with 1M steps 3 of 20 collectors stayed at 0.55-0.61 (2M: 0.79-0.85).
+BENCH_STEPS = {"spaceship-charge": 2_000_000, "swimmer-fluid": 1_000_000,
+               "halfcheetah-mass": 1_000_000, "ant-wind": 300_000}
+
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
         # One PPO update per collector (SB3 trains whole rollouts: 8192 spaceship steps).
+        # No quality gate on the two small presets: their collectors are barely trained
+        # (the gate would only retrain noise), and the demo's time budget has no room for it.
         Preset(
             "smoke", "seconds: for tests; collectors barely trained",
             ppo_steps={**_all_domains(4096), "spaceship-charge": 8192},
-            episodes_per_pair=2, eval_episodes=2,
+            episodes_per_pair=2, eval_episodes=2, gate_fraction=0.0,
         ),
         Preset(
             "quick", "a few minutes on 2 cores (swimmer-fluid): for the demo",
             ppo_steps={"spaceship-charge": 200_000, "swimmer-fluid": 40_000,
                        "halfcheetah-mass": 40_000, "ant-wind": 20_000},
-            episodes_per_pair=3, eval_episodes=3,
+            episodes_per_pair=3, eval_episodes=3, gate_fraction=0.0,
         ),
         Preset(
             "bench", "what benchmarks use: one domain within about an hour on 2 cores",
-            # spaceship: with 1M steps 3 of 20 collectors stayed at 0.55-0.61 (2M: 0.79-0.85).
-            ppo_steps={"spaceship-charge": 2_000_000, "swimmer-fluid": 1_000_000,
-                       "halfcheetah-mass": 1_000_000, "ant-wind": 300_000},
-            episodes_per_pair=20, eval_episodes=5,
+            ppo_steps=BENCH_STEPS, episodes_per_pair=20, eval_episodes=5,
+        ),
+        # bench's collectors (the same PPO runs: snapshots only read the weights) plus 3 PPO
+        # snapshots of each train collector at 1/4, 1/2 and 3/4 of its steps: 4 policies per
+        # train variant, rolled out in every train variant with 5 episodes per pair instead
+        # of 20, so a dataset holds as many episodes as bench's (15 x 60 x 5 = 4,500).
+        Preset(
+            "bench-snapshots", "bench plus 3 PPO snapshots per train collector, same episodes",
+            ppo_steps=BENCH_STEPS, episodes_per_pair=5, eval_episodes=5, snapshots=3,
         ),
         Preset(
             "paper", "the paper's scale (3e6 steps as in the reference), for a Ray cluster",

@@ -36,13 +36,15 @@ class PairJob:
     architecture: dict[str, Any]
     seed: int
     episodes: int
+    snapshot: int = 0  # k > 0: the k-th PPO snapshot of collector `policy_index`
 
     @property
-    def key(self) -> tuple[int, int]:
-        return (self.variant, self.policy_index)
+    def key(self) -> tuple[int, int, int]:
+        return (self.variant, self.policy_index, self.snapshot)
 
     def label(self) -> str:
-        return f"pair (variant {self.variant}, collector v{self.policy_index})"
+        suffix = f"-s{self.snapshot}" if self.snapshot else ""
+        return f"pair (variant {self.variant}, collector v{self.policy_index}{suffix})"
 
 
 @dataclass
@@ -74,7 +76,8 @@ def collect_pair(job: PairJob) -> PairResult:
     """All of one pair's episodes, with the collector's deterministic actions."""
     start = time.perf_counter()
     actor = actor_from_safetensors(job.weights, job.architecture)
-    seeds = [episode_seed(job.seed, job.variant, job.policy_index, e) for e in range(job.episodes)]
+    seeds = [episode_seed(job.seed, job.variant, job.policy_index, e, job.snapshot)
+             for e in range(job.episodes)]
     episodes = run_episodes(job.domain, job.variant, actor, seeds, policy_id=job.policy_id)
     steps = sum(len(e["rewards"]) for e in episodes)
     return PairResult(job.variant, job.policy_index, job.policy_id, episodes, steps,

@@ -1,10 +1,14 @@
 """Collection, end to end: train every collector, then roll out every (train variant,
 train collector) pair, posting each pair's episodes in one request as it finishes.
 
-Stage 1 trains one PPO collector per variant of the domain, train and test, and uploads
-each as `<dataset>/collector-v<variant>`; the test-variant collectors are the "PPO
-trained on the test environment" oracle and never feed the offline data. Stage 2 rolls
-out every train collector in every train variant.
+Stage 1 trains one PPO collector per variant of the domain, train and test, applies the
+quality gate (client/collect/gate.py: a collector far below the others is retrained once
+with the next derived seed, the better kept), and uploads each as
+`<dataset>/collector-v<variant>`; the test-variant collectors are the "PPO trained on the
+test environment" oracle and never feed the offline data. With a preset's `snapshots`,
+each train collector's PPO snapshots go up beside it as `<dataset>/collector-v<variant>-s<k>`
+(stats role "snapshot"). Stage 2 rolls out every train collector, and every snapshot, in
+every train variant.
 
 A rerun skips what the server already holds: collectors by name (their stats must carry
 the same preset and seed), pairs whose episode count is the preset's. Units run on an
@@ -28,9 +32,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from client.api import PandrClient
 from client.collect.executors import Executor, UnitOutcome
+from client.collect.gate import failing_collectors, gate_threshold
 from client.collect.presets import Preset, ppo_settings
 from client.collect.rollout import PairJob, PairResult, collect_pair
-from client.collect.training import CollectorJob, CollectorResult, train_collector
+from client.collect.training import CollectorJob, CollectorResult, Snapshot, train_collector
 from shared.domains import DomainSpec, get_domain
 
 
@@ -56,9 +61,17 @@ class CollectionPlan:
     def collector_name(self, variant: int) -> str:
         return f"{self.dataset}/collector-v{variant}"
 
-    def collector_job(self, variant: int) -> CollectorJob:
+    def snapshot_name(self, variant: int, index: int) -> str:
+        return f"{self.dataset}/collector-v{variant}-s{index}"
+
+    def snapshots_of(self, variant: int) -> int:
+        """Snapshots kept of this variant's collector: train collectors only."""
+        return self.preset.snapshots if variant in self.spec.train_variants else 0
+
+    def collector_job(self, variant: int, attempt: int = 0) -> CollectorJob:
         return CollectorJob(self.domain, variant, self.seed, self.preset.steps_for(self.domain),
-                            self.preset.eval_episodes, self.preset.name)
+                            self.preset.eval_episodes, self.preset.name,
+                            snapshots=self.snapshots_of(variant), attempt=attempt)
 
 
 @dataclass
@@ -70,13 +83,33 @@ class Collector:
     architecture: dict[str, Any]
     stats: dict[str, Any]
     weights: bytes | None = None
+    snapshot: int = 0  # 0: the collector itself; k: its k-th PPO snapshot
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    """A collector that failed the quality gate, and what its retraining gave."""
+
+    variant: int
+    threshold: float  # the improvement over random it had to reach
+    first_return: float
+    retrain_return: float | None  # None: the retraining failed
+    random_return: float
+    kept_attempt: int  # 0: the first training, 1: the retraining
+
+    def to_json(self) -> dict[str, Any]:
+        return {"failed": True, "threshold": self.threshold, "first_return": self.first_return,
+                "retrain_return": self.retrain_return, "kept_attempt": self.kept_attempt}
 
 
 @dataclass
 class CollectReport:
     dataset: str
     collectors: dict[int, Collector] = field(default_factory=dict)
+    # (collector variant, snapshot index) -> the snapshot policy.
+    snapshots: dict[tuple[int, int], Collector] = field(default_factory=dict)
     collectors_trained: list[int] = field(default_factory=list)
+    gate: list[GateDecision] = field(default_factory=list)
     collectors_skipped: list[int] = field(default_factory=list)
     pairs_collected: list[tuple[int, int]] = field(default_factory=list)
     pairs_skipped: list[tuple[int, int]] = field(default_factory=list)
@@ -92,6 +125,22 @@ class CollectReport:
     @property
     def ok(self) -> bool:
         return not (self.failures or self.pairs_partial or self.interrupted)
+
+    def collector_rows(self, spec: DomainSpec) -> list[dict[str, Any]]:
+        """Per collector: its return on its own variant against random, and whether the
+        quality gate retrained it (this run, or the run that stored it)."""
+        rows = []
+        for variant, collector in sorted(self.collectors.items()):
+            stats = collector.stats
+            gate = stats.get("gate") or {}
+            rows.append({
+                "variant": variant, "split": spec.variant(variant).split,
+                "return_mean": stats.get("return_mean"),
+                "random_return_mean": stats.get("random_return_mean"),
+                "retrained": bool(gate.get("failed")), "kept_attempt": gate.get("kept_attempt", 0),
+                "snapshots": sum(1 for v, _ in self.snapshots if v == variant),
+            })
+        return rows
 
 
 class CollectProgress:
@@ -149,24 +198,34 @@ def collect(client: PandrClient, plan: CollectionPlan, executor: Executor,
     return report
 
 
-def existing_collectors(client: PandrClient, plan: CollectionPlan) -> dict[int, Collector]:
-    """The plan's collectors already on the server (the lowest id wins for a name)."""
-    by_name = {plan.collector_name(v): v for v in plan.collector_variants}
-    found: dict[int, Collector] = {}
+def existing_policies(client: PandrClient,
+                      plan: CollectionPlan) -> dict[tuple[int, int], Collector]:
+    """The plan's collectors (snapshot 0) and snapshots already on the server, by (variant,
+    snapshot); the lowest id wins for a name."""
+    by_name = {plan.collector_name(v): (v, 0) for v in plan.collector_variants}
+    by_name.update({plan.snapshot_name(v, k): (v, k) for v in plan.collector_variants
+                    for k in range(1, plan.snapshots_of(v) + 1)})
+    found: dict[tuple[int, int], Collector] = {}
     for policy in sorted(client.list_policies(plan.domain), key=lambda p: p["id"]):
-        variant = by_name.get(policy.get("name") or "")
-        if variant is None or variant in found:
+        key = by_name.get(policy.get("name") or "")
+        if key is None or key in found:
             continue
         stats = policy.get("stats") or {}
-        mismatch = _training_mismatch(plan, variant, stats)
+        mismatch = _training_mismatch(plan, key[0], stats)
         if mismatch:
             raise CollectError(
                 f"dataset {plan.dataset!r}: collector {policy['name']!r} (policy "
                 f"{policy['id']}) was trained with another {mismatch}: pick another --dataset, "
                 f"or the preset and seed it was collected with"
             )
-        found[variant] = Collector(variant, int(policy["id"]), policy["architecture"], stats)
+        found[key] = Collector(key[0], int(policy["id"]), policy["architecture"], stats,
+                               snapshot=key[1])
     return found
+
+
+def existing_collectors(client: PandrClient, plan: CollectionPlan) -> dict[int, Collector]:
+    """The plan's collectors already on the server (the lowest id wins for a name)."""
+    return {v: c for (v, k), c in existing_policies(client, plan).items() if k == 0}
 
 
 def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]) -> str | None:
@@ -182,26 +241,88 @@ def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]
 
 def train_collectors(client: PandrClient, plan: CollectionPlan, executor: Executor,
                      progress: CollectProgress, report: CollectReport) -> None:
-    report.collectors = existing_collectors(client, plan)
+    """Train what is missing, gate it, then upload it (snapshots before their collector,
+    whose presence marks the whole unit as stored)."""
+    stored = existing_policies(client, plan)
+    report.collectors = {v: c for (v, k), c in stored.items() if k == 0}
+    report.snapshots = {key: c for key, c in stored.items() if key[1] > 0}
     report.collectors_skipped = sorted(report.collectors)
     jobs = [plan.collector_job(v) for v in plan.collector_variants if v not in report.collectors]
     progress.collectors(len(plan.collector_variants), len(report.collectors))
+    results = _run_collector_jobs(executor, jobs, progress, report)
+    results = apply_gate(plan, executor, progress, report, results)
+    for variant in sorted(results):
+        _upload(client, plan, report, results[variant], stored)
+
+
+def _run_collector_jobs(executor: Executor, jobs: list[CollectorJob], progress: CollectProgress,
+                        report: CollectReport) -> dict[int, CollectorResult]:
+    results: dict[int, CollectorResult] = {}
     for outcome in executor.run(train_collector, jobs, ordered=True):
         _note_retry(outcome, report)
         if not outcome.ok:
             report.failures.append(f"{outcome.job.label()}: {outcome.error}")
             continue
         result: CollectorResult = outcome.result
-        policy_id = client.create_policy(plan.domain, result.variant, result.architecture,
-                                         result.weights, result.stats,
-                                         name=plan.collector_name(result.variant))
-        report.collectors[result.variant] = Collector(result.variant, policy_id,
-                                                      result.architecture, result.stats,
-                                                      result.weights)
-        report.collectors_trained.append(result.variant)
+        results[result.variant] = result
         report.collector_steps += result.steps
         progress.unit_done("collector", result.steps,
                            f"v{result.variant}: return {result.stats['return_mean']:.3g}")
+    return results
+
+
+def apply_gate(plan: CollectionPlan, executor: Executor, progress: CollectProgress,
+               report: CollectReport, results: dict[int, CollectorResult]
+               ) -> dict[int, CollectorResult]:
+    """Retrain once (next derived seed) each new collector the quality gate fails; keep the
+    better of the two by improvement over random. Stored collectors count in the yardstick
+    but are not judged again (they were gated by the run that stored them)."""
+    fraction = plan.preset.gate_fraction
+    improvements = {v: c.stats["return_mean"] - c.stats["random_return_mean"]
+                    for v, c in report.collectors.items()}
+    improvements.update({v: r.improvement for v, r in results.items()})
+    failing = [v for v in failing_collectors(improvements, fraction) if v in results] \
+        if fraction > 0 else []
+    if not failing:
+        return results
+    retrained = _run_collector_jobs(executor, [plan.collector_job(v, attempt=1) for v in failing],
+                                    progress, report)
+    for variant in failing:
+        first, second = results[variant], retrained.get(variant)
+        keep_second = second is not None and second.improvement > first.improvement
+        kept = second if keep_second and second is not None else first
+        decision = GateDecision(
+            variant, float(gate_threshold(improvements, variant, fraction) or 0.0),
+            float(first.stats["return_mean"]),
+            None if second is None else float(second.stats["return_mean"]),
+            float(first.stats["random_return_mean"]), 1 if keep_second else 0)
+        kept.stats["gate"] = decision.to_json()
+        for snapshot in kept.snapshots:
+            snapshot.stats["gate"] = decision.to_json()
+        results[variant] = kept
+        report.gate.append(decision)
+    return results
+
+
+def _upload(client: PandrClient, plan: CollectionPlan, report: CollectReport,
+            result: CollectorResult, stored: dict[tuple[int, int], Collector]) -> None:
+    for snapshot in result.snapshots:
+        key = (result.variant, snapshot.index)
+        if key not in stored:  # a run stopped between a collector's uploads left it there
+            report.snapshots[key] = _post(client, plan, result.variant, snapshot,
+                                          plan.snapshot_name(*key))
+    report.collectors[result.variant] = _post(client, plan, result.variant, result,
+                                              plan.collector_name(result.variant))
+    report.collectors_trained.append(result.variant)
+
+
+def _post(client: PandrClient, plan: CollectionPlan, variant: int,
+          unit: CollectorResult | Snapshot, name: str) -> Collector:
+    policy_id = client.create_policy(plan.domain, variant, unit.architecture, unit.weights,
+                                     unit.stats, name=name)
+    index = unit.index if isinstance(unit, Snapshot) else 0
+    return Collector(variant, policy_id, unit.architecture, unit.stats, unit.weights,
+                     snapshot=index)
 
 
 def collect_pairs(client: PandrClient, plan: CollectionPlan, executor: Executor,
@@ -210,19 +331,17 @@ def collect_pairs(client: PandrClient, plan: CollectionPlan, executor: Executor,
     counts = _pair_counts(client, plan.dataset)
     wanted = plan.preset.episodes_per_pair
     jobs: list[PairJob] = []
+    policies = _rolled_out_policies(plan, report)
     for variant in train:
-        for index in train:
-            collector = report.collectors.get(index)
-            if collector is None:  # its training failed: reported already
-                continue
+        for collector in policies:
             count = counts.get((variant, collector.policy_id), 0)
             if count == wanted:
-                report.pairs_skipped.append((variant, index))
+                report.pairs_skipped.append((variant, collector.variant))
             elif count:
-                report.pairs_partial.append((variant, index, count))
+                report.pairs_partial.append((variant, collector.variant, count))
             else:
                 jobs.append(_pair_job(client, plan, variant, collector))
-    progress.pairs(len(train) ** 2, len(report.pairs_skipped))
+    progress.pairs(len(train) * len(policies), len(report.pairs_skipped))
     for outcome in executor.run(collect_pair, jobs, ordered=True):
         _note_retry(outcome, report)
         if not outcome.ok:
@@ -237,13 +356,26 @@ def collect_pairs(client: PandrClient, plan: CollectionPlan, executor: Executor,
         progress.unit_done("pair", result.steps)
 
 
+def _rolled_out_policies(plan: CollectionPlan, report: CollectReport) -> list[Collector]:
+    """Every train collector (one whose training failed is reported already), each followed
+    by its snapshots."""
+    policies = []
+    for index in plan.spec.train_variants:
+        if index not in report.collectors:
+            continue
+        policies.append(report.collectors[index])
+        policies += [report.snapshots[(index, k)] for k in range(1, plan.snapshots_of(index) + 1)
+                     if (index, k) in report.snapshots]
+    return policies
+
+
 def _pair_job(client: PandrClient, plan: CollectionPlan, variant: int,
               collector: Collector) -> PairJob:
     if collector.weights is None:
         collector.weights = client.get_policy_weights(collector.policy_id)
     return PairJob(plan.domain, variant, collector.variant, collector.policy_id,
                    collector.weights, collector.architecture, plan.seed,
-                   plan.preset.episodes_per_pair)
+                   plan.preset.episodes_per_pair, snapshot=collector.snapshot)
 
 
 def _pair_counts(client: PandrClient, dataset: str) -> dict[tuple[int, int], int]:

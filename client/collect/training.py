@@ -3,6 +3,12 @@
 Returns the actor as safetensors plus its architecture JSON (shared.policy.ActorConfig)
 and stats: steps, wall time, steps/s, and the mean return of the deterministic actor on
 its own variant next to a random policy's (the paper's reward, over a few episodes).
+
+With `normalize` settings the training env is wrapped in SB3's VecNormalize; the actor
+then carries the frozen observation statistics and acts on raw observations, so its
+evaluation here, the rollouts and everything downstream stay in raw observation space.
+With `snapshots` > 0 the job also returns PPO snapshots taken along the training (at
+k / (snapshots + 1) of its steps), each an actor of its own with its own evaluation.
 """
 
 from __future__ import annotations
@@ -10,21 +16,22 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from client.collect.presets import PPOSettings, ppo_settings
 from client.collect.rollout import episode_returns, run_episodes
 from client.collect.seeds import COLLECTOR, EVAL_EPISODE, derive_seed
 from client.collect.vec_spaceship import SpaceshipVecEnv
 from shared.domains import make_env
-from shared.policy import Actor, ActorConfig, actor_to_safetensors, box_bounds
+from shared.policy import OBS_MEAN, OBS_VAR, Actor, ActorConfig, actor_to_safetensors, box_bounds
 
 
 @dataclass(frozen=True)
@@ -36,13 +43,33 @@ class CollectorJob:
     eval_episodes: int
     preset: str
     settings: PPOSettings | None = None
+    # PPO snapshots kept along the training, besides the final actor.
+    snapshots: int = 0
+    # 0: the first training; 1: the quality gate's retraining, with the next derived seed.
+    attempt: int = 0
 
     @property
-    def key(self) -> int:
-        return self.variant
+    def key(self) -> tuple[int, int]:
+        return (self.variant, self.attempt)
 
     def label(self) -> str:
-        return f"collector v{self.variant}"
+        return f"collector v{self.variant}" + (f" (retrain {self.attempt})" if self.attempt else "")
+
+    @property
+    def ppo_seed(self) -> int:
+        # Attempt 0 keeps the derivation collectors were always trained with.
+        parts = (self.variant,) if self.attempt == 0 else (self.variant, self.attempt)
+        return derive_seed(self.seed, COLLECTOR, *parts)
+
+
+@dataclass
+class Snapshot:
+    """A PPO snapshot of a collector's training: an actor of its own."""
+
+    index: int  # 1..snapshots, in training order
+    weights: bytes
+    architecture: dict[str, Any]
+    stats: dict[str, Any]
 
 
 @dataclass
@@ -52,10 +79,16 @@ class CollectorResult:
     weights: bytes
     architecture: dict[str, Any]
     stats: dict[str, Any]
+    snapshots: list[Snapshot] = field(default_factory=list)
 
     @property
     def steps(self) -> int:
         return int(self.stats["training_steps"])
+
+    @property
+    def improvement(self) -> float:
+        """Own-variant return minus the random policy's (what the quality gate compares)."""
+        return float(self.stats["return_mean"] - self.stats["random_return_mean"])
 
 
 class LeanDummyVecEnv(DummyVecEnv):
@@ -121,9 +154,14 @@ def distribution_validation(enabled: bool) -> Iterator[None]:
 
 def make_training_env(domain: str, variant: int, settings: PPOSettings, seed: int) -> VecEnv:
     if settings.vec_env == "spaceship":
-        return SpaceshipVecEnv(settings.n_envs, variant, shaped=settings.shaped_reward, seed=seed)
-    env = LeanDummyVecEnv([lambda: make_env(domain, variant) for _ in range(settings.n_envs)])
-    env.seed(seed)
+        env: VecEnv = SpaceshipVecEnv(settings.n_envs, variant, shaped=settings.shaped_reward,
+                                      seed=seed)
+    else:
+        env = LeanDummyVecEnv([lambda: make_env(domain, variant) for _ in range(settings.n_envs)])
+        env.seed(seed)
+    if settings.normalize:
+        clip = settings.normalize_clip
+        env = VecNormalize(env, gamma=settings.gamma, clip_obs=clip, clip_reward=clip)
     return env
 
 
@@ -141,8 +179,9 @@ def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
         max_grad_norm=settings.max_grad_norm, seed=seed, device="cpu", verbose=0,
         policy_kwargs={
             "net_arch": {"pi": list(settings.hidden), "vf": list(settings.hidden)},
-            "activation_fn": SigmoidTanh if lean else torch.nn.Tanh,
+            "activation_fn": _activation_module(settings),
             "log_std_init": settings.log_std_init,
+            "ortho_init": settings.ortho_init,
             "optimizer_kwargs": optimizer_kwargs,
         },
     )
@@ -151,31 +190,91 @@ def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
     return model
 
 
-def learn(model: PPO, settings: PPOSettings, steps: int, *, first: bool = True) -> None:
+def _activation_module(settings: PPOSettings) -> type[torch.nn.Module]:
+    if settings.activation == "relu":
+        return torch.nn.ReLU
+    return SigmoidTanh if settings.kernels == "lean" else torch.nn.Tanh
+
+
+def learn(model: PPO, settings: PPOSettings, steps: int, *, first: bool = True,
+          callback: BaseCallback | None = None) -> None:
     """`model.learn` under the settings' kernels (`first=False` continues the count)."""
     with distribution_validation(settings.kernels != "lean"):
-        model.learn(total_timesteps=steps, reset_num_timesteps=first)
+        model.learn(total_timesteps=steps, reset_num_timesteps=first, callback=callback)
 
 
-def actor_from_sb3(policy: Any, action_space: Any) -> Actor:
-    """The actor of an SB3 ActorCriticPolicy: mlp_extractor.policy_net, then action_net."""
+def actor_from_sb3(policy: Any, action_space: Any, normalizer: VecNormalize | None = None) -> Actor:
+    """The actor of an SB3 ActorCriticPolicy: mlp_extractor.policy_net, then action_net.
+
+    With the training env's VecNormalize, the actor carries a frozen copy of its observation
+    statistics and acts on raw observations (shared.policy).
+    """
     linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     activations = {type(m).__name__ for m in policy.mlp_extractor.policy_net
                    if not isinstance(m, torch.nn.Linear)}
-    if activations not in TANH_MODULES:
-        raise ValueError(f"policy: expected Tanh activations, got {sorted(activations)}")
+    if activations in TANH_MODULES:
+        activation = "tanh"
+    elif activations == {"ReLU"}:
+        activation = "relu"
+    else:
+        raise ValueError(f"policy: expected Tanh or ReLU activations, got {sorted(activations)}")
     tensors: dict[str, np.ndarray] = {}
     for i, layer in enumerate(linears):
         tensors[f"hidden.{i}.weight"] = _numpy(layer.weight)
         tensors[f"hidden.{i}.bias"] = _numpy(layer.bias)
     tensors["mean.weight"] = _numpy(policy.action_net.weight)
     tensors["mean.bias"] = _numpy(policy.action_net.bias)
+    norm: dict[str, float] = {}
+    if normalizer is not None and normalizer.norm_obs:
+        tensors[OBS_MEAN] = np.array(normalizer.obs_rms.mean, dtype=np.float64)
+        tensors[OBS_VAR] = np.array(normalizer.obs_rms.var, dtype=np.float64)
+        norm = {"obs_clip": float(normalizer.clip_obs), "obs_epsilon": float(normalizer.epsilon)}
     low, high = box_bounds(action_space)
     config = ActorConfig(
         obs_dim=int(linears[0].in_features), act_dim=int(policy.action_net.out_features),
         action_low=low, action_high=high, hidden=tuple(int(m.out_features) for m in linears),
+        activation=activation, **norm,
     )
     return Actor(config, tensors)
+
+
+def _normalizer(env: VecEnv) -> VecNormalize | None:
+    return env if isinstance(env, VecNormalize) else None
+
+
+class SnapshotCallback(BaseCallback):
+    """Copies the actor (with the normalisation statistics of that moment) whenever the
+    training has consumed the next threshold of steps; it only reads, so the training is
+    the same with or without it."""
+
+    def __init__(self, thresholds: list[int], env: VecEnv, action_space: Any) -> None:
+        super().__init__()
+        self.pending = sorted(thresholds)
+        self.env, self.action_space = env, action_space
+        self.taken: list[tuple[int, Actor]] = []  # (steps trained on, actor)
+
+    def _on_rollout_start(self) -> None:
+        # Called before each rollout, i.e. right after the previous update.
+        self._take(lambda threshold: self.num_timesteps >= threshold)
+
+    def _on_training_end(self) -> None:
+        # A budget of few rollouts can end before a threshold's rollout start: those
+        # snapshots are the final actor.
+        self._take(lambda threshold: True)
+
+    def _take(self, due: Any) -> None:
+        while self.pending and due(self.pending[0]):
+            self.pending.pop(0)
+            actor = actor_from_sb3(self.model.policy, self.action_space, _normalizer(self.env))
+            self.taken.append((int(self.num_timesteps), actor))
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def snapshot_thresholds(steps: int, snapshots: int) -> list[int]:
+    """Steps after which snapshot k = 1..snapshots is taken: k / (snapshots + 1) of them."""
+    return [steps * k // (snapshots + 1) for k in range(1, snapshots + 1)]
 
 
 def _numpy(tensor: torch.Tensor) -> np.ndarray:
@@ -186,13 +285,15 @@ def train_collector(job: CollectorJob) -> CollectorResult:
     """Train, extract the actor, evaluate it on its own variant against a random policy."""
     torch.set_num_threads(1)
     settings = job.settings or ppo_settings(job.domain)
-    seed = derive_seed(job.seed, COLLECTOR, job.variant)
+    seed = job.ppo_seed
     env = make_training_env(job.domain, job.variant, settings, seed)
     model = build_ppo(env, settings, seed)
+    callback = SnapshotCallback(snapshot_thresholds(job.ppo_steps, job.snapshots), env,
+                                env.action_space)
     start = time.perf_counter()
-    learn(model, settings, job.ppo_steps)
+    learn(model, settings, job.ppo_steps, callback=callback)
     wall = time.perf_counter() - start
-    actor = actor_from_sb3(model.policy, env.action_space)
+    actor = actor_from_sb3(model.policy, env.action_space, _normalizer(env))
     env.close()
     evaluation = evaluate_actor(job.domain, job.variant, actor, job.seed, job.eval_episodes)
     weights, config = actor_to_safetensors(actor)
@@ -208,7 +309,28 @@ def train_collector(job: CollectorJob) -> CollectorResult:
         "ppo": settings.to_json(),
         **evaluation,
     }
-    return CollectorResult(job.domain, job.variant, weights, config.to_json(), stats)
+    if job.attempt:
+        stats["attempt"] = job.attempt
+        stats["ppo_seed"] = seed
+    snapshots = [_snapshot(job, k, steps, snap, stats)
+                 for k, (steps, snap) in enumerate(callback.taken, start=1)]
+    return CollectorResult(job.domain, job.variant, weights, config.to_json(), stats, snapshots)
+
+
+def _snapshot(job: CollectorJob, index: int, steps: int, actor: Actor,
+              collector_stats: dict[str, Any]) -> Snapshot:
+    weights, config = actor_to_safetensors(actor)
+    keep = ("preset", "seed", "variant", "requested_steps", "ppo", "attempt", "ppo_seed")
+    stats = {
+        **{k: collector_stats[k] for k in keep if k in collector_stats},
+        # Never one of the collectors (train or oracle): its role and variant say so.
+        "role": "snapshot",
+        "snapshot": index,
+        "snapshots": job.snapshots,
+        "training_steps": steps,
+        **evaluate_actor(job.domain, job.variant, actor, job.seed, job.eval_episodes),
+    }
+    return Snapshot(index, weights, config.to_json(), stats)
 
 
 def evaluate_actor(
