@@ -29,6 +29,7 @@ from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
 
 from client.api import PandrClient
 from client.collect.executors import Executor, UnitOutcome
@@ -179,6 +180,33 @@ class CollectProgress:
         self._steps += steps
         rate = self._steps / max(time.perf_counter() - self._start, 1e-9)
         self._progress.update(self._env, completed=self._steps, note=f"{rate:,.0f} steps/s")
+
+
+def collector_table(plan: CollectionPlan, report: CollectReport) -> Table:
+    """What `client collect` prints after its stage table: every collector's return on its
+    own variant against a random policy's, and which ones the quality gate retrained."""
+    table = Table(title=f"collectors on their own variant (quality gate: under "
+                        f"{plan.preset.gate_fraction:g} x the others' median improvement over "
+                        "random is retrained once)")
+    for column in ("variant", "split", "return", "random", "gate", "snapshots"):
+        table.add_column(column, justify="left" if column in ("split", "gate") else "right")
+    decisions = {d.variant: d for d in report.gate}
+    for row in report.collector_rows(plan.spec):
+        decision = decisions.get(row["variant"])
+        gate = "passed" if plan.preset.gate_fraction > 0 else "off"
+        if row["retrained"]:
+            gate = f"retrained, kept attempt {row['kept_attempt']}"
+        if decision is not None:
+            second = "failed" if decision.retrain_return is None else \
+                f"{decision.retrain_return:.4g}"
+            gate += f" (first {decision.first_return:.4g}, retrain {second})"
+        table.add_row(str(row["variant"]), row["split"], _number(row["return_mean"]),
+                      _number(row["random_return_mean"]), gate, str(row["snapshots"]))
+    return table
+
+
+def _number(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4g}"
 
 
 def collect(client: PandrClient, plan: CollectionPlan, executor: Executor,

@@ -14,6 +14,7 @@ from client.collect.runner import (
     CollectionPlan,
     CollectProgress,
     CollectReport,
+    collector_table,
 )
 from client.collect.runner import collect as run_collection
 from client.settings import default_server
@@ -75,6 +76,7 @@ def print_report(console: Console, plan: CollectionPlan, report: CollectReport) 
     table.add_row("pairs", str(len(report.pairs_collected)), str(len(report.pairs_skipped)),
                   f"{report.rollout_steps:,}")
     console.print(table)
+    console.print(collector_table(plan, report))
     console.print(f"wall time {report.wall_s:.1f} s")
     for line in report.retried:
         console.print(f"[yellow]retried: {line}[/yellow]")
