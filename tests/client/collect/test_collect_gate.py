@@ -8,6 +8,8 @@ import dataclasses
 import pytest
 from rich.console import Console
 
+from benchmarks.collector_returns import dataset_policies
+from benchmarks.collector_returns import table as returns_table
 from client.collect.executors import LocalExecutor
 from client.collect.gate import failing_collectors, gate_threshold
 from client.collect.presets import Preset, get_preset
@@ -109,6 +111,12 @@ def test_snapshots_and_gate_in_a_whole_collection(live_server) -> None:
         stats = policies[f"gate-snapshots/collector-v{variant}"]["stats"]
         assert stats["gate"]["kept_attempt"] == decision.kept_attempt
         assert stats.get("attempt", 0) == decision.kept_attempt
+    # benchmarks/collector_returns.py keeps collectors and snapshots apart by name and role.
+    by_role = dataset_policies(client, plan.dataset, DOMAIN)
+    assert len(by_role["collector"]) == len(SPEC.variants)
+    assert len(by_role["snapshot"]) == len(train)
+    markdown = returns_table(client, plan.dataset)
+    assert "| s1 | 8,192 |" in markdown and "retrained (first" in markdown
     console = Console(record=True, width=200)
     console.print(collector_table(plan, report))
     text = console.export_text()

@@ -80,8 +80,11 @@ def test_collect_pair_rebuilds_the_actor_from_safetensors(ship_actor: Actor) -> 
 
 
 def test_seeds_differ_by_every_coordinate() -> None:
-    seeds = {episode_seed(0, v, p, e) for v in range(4) for p in range(4) for e in range(4)}
-    assert len(seeds) == 64
+    seeds = {episode_seed(0, v, p, e, k) for v in range(4) for p in range(4) for e in range(4)
+             for k in range(3)}
+    assert len(seeds) == 192  # snapshots (k > 0) draw their own
+    # A collector's episodes keep the seeds they had before snapshots existed.
+    assert episode_seed(0, 1, 2, 3) == episode_seed(0, 1, 2, 3, 0) == derive_seed(0, 2, 1, 2, 3)
     assert episode_seed(1, 0, 0, 0) != episode_seed(0, 0, 0, 0)
     assert derive_seed(3, 1, 2) == derive_seed(3, 1, 2) < 2**31
     with pytest.raises(ValueError, match="seed"):

@@ -94,3 +94,29 @@ def test_lean_kernels_train_the_same_actor_family() -> None:
     observations = np.random.default_rng(1).uniform(-1, 1, size=(64, 2)).astype(np.float32)
     expected, _ = model.predict(observations, deterministic=True)
     np.testing.assert_allclose(actor.act(observations), expected, atol=1e-5)
+
+
+def test_normalised_collector_with_snapshots_acts_on_raw_observations() -> None:
+    """VecNormalize settings: the stored actor carries the statistics and acts on raw
+    observations; snapshots are taken after the update that crosses their threshold, carry
+    their own role, and reading them leaves the training as it was."""
+    settings = dataclasses.replace(PPO_SETTINGS["halfcheetah-mass"], n_envs=4, n_steps=64,
+                                   batch_size=128, n_epochs=1)
+    job = CollectorJob("halfcheetah-mass", 2, seed=3, ppo_steps=1024, eval_episodes=1,
+                       preset="smoke", settings=settings, snapshots=3)
+    result = train_collector(job)
+    assert result.architecture["obs_clip"] == 10.0 and "obs_epsilon" in result.architecture
+    actor = actor_from_safetensors(result.weights, result.architecture)
+    assert actor.config.normalises and actor.tensors["obs_norm.var"].dtype == np.float64
+    assert [s.index for s in result.snapshots] == [1, 2, 3]
+    # 256 steps per update; thresholds 256, 512, 768 are met after updates 1, 2, 3.
+    assert [s.stats["training_steps"] for s in result.snapshots] == [256, 512, 768]
+    for snapshot in result.snapshots:
+        stats = snapshot.stats
+        assert (stats["role"], stats["variant"], stats["snapshots"]) == ("snapshot", 2, 3)
+        assert stats["ppo"] == result.stats["ppo"] and "return_mean" in stats
+        assert snapshot.weights != result.weights
+        assert actor_from_safetensors(snapshot.weights, snapshot.architecture).config.normalises
+    plain = train_collector(dataclasses.replace(job, snapshots=0))
+    assert plain.weights == result.weights and plain.snapshots == []
+    assert result.stats["role"] == "collector" and "attempt" not in result.stats
