@@ -100,8 +100,14 @@ PPO_SETTINGS: dict[str, PPOSettings] = {
                                  normalize=True),
     "halfcheetah-mass": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
                                     normalize=True),
-    "ant-wind": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
-                            normalize=True),
+    # Ant: RL-Zoo's Ant-v4 is SB3's defaults with normalisation: 2048 samples per update
+    # (here 32 x 64), 10 epochs (minibatches of 256 here, 64 there). Log std -1 at start
+    # (std 0.37, as RL-Zoo's AntBulletEnv): under std-1 noise the control cost (0.5 x |a|^2)
+    # outweighs the healthy reward and the ant bounces past z = 1.0, which ends the
+    # episode: measured here, uniform random actions end episodes after 91-256 steps with
+    # -330..218, zero actions survive the 256 steps (215-298).
+    "ant-wind": PPOSettings(n_envs=32, n_steps=64, batch_size=256, n_epochs=10,
+                            log_std_init=-1.0, normalize=True),
 }
 
 
@@ -136,7 +142,7 @@ def _all_domains(steps: int) -> dict[str, int]:
 
 # spaceship: with 1M steps 3 of 20 collectors stayed at 0.55-0.61 (2M: 0.79-0.85).
 BENCH_STEPS = {"spaceship-charge": 2_000_000, "swimmer-fluid": 1_000_000,
-               "halfcheetah-mass": 1_000_000, "ant-wind": 300_000}
+               "halfcheetah-mass": 1_500_000, "ant-wind": 600_000}
 
 PRESETS: dict[str, Preset] = {
     p.name: p
