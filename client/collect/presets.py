@@ -2,7 +2,8 @@
 
 Every preset keeps the paper's structure (a collector for every variant, train and test;
 every train collector rolled out in every train variant); presets only shrink the PPO
-steps per collector and the episodes per pair. Measured costs on this machine (2 cores)
+steps per collector and the episodes per pair, and `bench-snapshots` adds PPO snapshots of
+each train collector as extra policies. Measured costs on this machine (2 cores)
 are in docs/collection.md.
 """
 
