@@ -159,12 +159,18 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
 
 
 def training_collectors(api: PandrClient, model: dict[str, Any]) -> list[dict[str, Any]]:
-    """The policy rows of the model's dataset's collectors on train variants, by id."""
+    """The policy rows of the model's dataset's collectors on train variants, by id (PPO
+    snapshots of a `bench-snapshots` dataset are policies of the data, not collectors)."""
     spec = get_domain(model["domain"])
     prefix = f"{model['dataset']}/collector-v"
     rows = [p for p in api.list_policies(model["domain"])
-            if (p.get("name") or "").startswith(prefix) and p["variant"] in spec.train_variants]
+            if _is_collector(p.get("name") or "", prefix) and p["variant"] in spec.train_variants]
     return sorted(rows, key=lambda p: p["id"])
+
+
+def _is_collector(name: str, prefix: str) -> bool:
+    """`<dataset>/collector-v<variant>`; not a PPO snapshot (`...-v<variant>-s<k>`)."""
+    return name.startswith(prefix) and name[len(prefix):].isdigit()
 
 
 def collector_baselines(api: PandrClient, model: dict[str, Any], make,

@@ -114,6 +114,8 @@ def report_json(plan: CollectionPlan, report: CollectReport) -> dict:
 def print_report(console: Console, plan: CollectionPlan, report: CollectReport) -> None:
     from rich.table import Table
 
+    from client.collect.runner import collector_table
+
     table = Table(title=f"collect {plan.domain} -> dataset {plan.dataset!r} "
                         f"(preset {plan.preset.name}, seed {plan.seed})")
     table.add_column("stage")
@@ -125,6 +127,7 @@ def print_report(console: Console, plan: CollectionPlan, report: CollectReport) 
     table.add_row("pairs", str(len(report.pairs_collected)), str(len(report.pairs_skipped)),
                   f"{report.rollout_steps:,}")
     console.print(table)
+    console.print(collector_table(plan, report))
     console.print(f"wall time {report.wall_s:.1f} s")
     for line in report.retried:
         console.print(f"[yellow]retried: {line}[/yellow]")
