@@ -275,7 +275,7 @@ def anchor_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
         "## Anchors: the papers' figures and ours",
         "",
         "Anchors: adaptation returns on the five test variants as reported (read off the "
-        "bar charts, estimates; source: `../shared/reference/algorithm-notes.md`, the PAnDR "
+        "bar charts, estimates; source: the PAnDR "
         "paper's Fig. 3 and the PDVF paper). They come from gym 0.15 / mujoco-py and "
         "collectors trained for 3e6 steps: compare like with like through our own oracle. "
         "Ours: mean over seeds of the mean over test variants.",
