@@ -208,14 +208,16 @@ def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, An
     decoder loss). Online: every recorded candidate and that collector rolled out, the
     best measured kept."""
     ranked = answer.get("ranked")
-    fallback = None
-    if ranked is not None:
-        fallback = collector_actor(api, api.get_policy(ranked["policy"]))
+    ranked_id = None if ranked is None else ranked["policy"]
+
+    def ranked_actor():
+        return collector_actor(api, api.get_policy(ranked_id))
+
     if options.select == "online":
-        return select_online(make, decoder, answer["candidates"], options, fallback,
-                             None if ranked is None else ranked["policy"])
-    if fallback is not None and not answer.get("gain_confident", True):
-        return Choice(fallback, "collector", ranked["policy"], 0, 0)
+        return select_online(make, decoder, answer["candidates"], options,
+                             None if ranked_id is None else ranked_actor(), ranked_id)
+    if ranked_id is not None and not answer.get("gain_confident", True):
+        return Choice(ranked_actor(), "collector", ranked_id, 0, 0)
     return Choice(decoder.policy(np.asarray(answer["z_pi"])), "decoded", None,
                   answer["step"], 0)
 
