@@ -7,14 +7,9 @@ from typing import Any
 
 import typer
 
+from client.commands.train import Algorithm, Domain, Preset
 from client.errors import Failed, Rejected, cli_errors
-from client.settings import choices, connect, echo_json, json_option, server_option, token_option
-from shared.choices import ALGORITHMS, TRAIN_PRESETS
-from shared.domains import DOMAINS
-
-Domain = choices("Domain", list(DOMAINS))
-Algorithm = choices("Algorithm", ALGORITHMS)
-Preset = choices("Preset", TRAIN_PRESETS)
+from client.settings import connect, echo_json, json_option, server_option, token_option
 
 
 @cli_errors("tune")
