@@ -14,7 +14,7 @@ from threading import Barrier
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import func, inspect, select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server.db import make_engine, make_sessionmaker, normalise_url
@@ -22,19 +22,12 @@ from server.jobs import JobLocks, claim_next_job, interrupt_orphaned_jobs
 from server.migrations import downgrade, head_revision, upgrade
 from server.store.models import Base, Dataset, import_all_models, utc_now
 from server.store.training import Job
+from tests.server.test_migrations import tables
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 STORE_TABLES = {"datasets", "policies", "episodes", "jobs", "models", "adaptations"}
 JOBS = 60
 CLAIMERS = 6
-
-
-def tables(url: str) -> set[str]:
-    engine = make_engine(url)
-    try:
-        return set(inspect(engine).get_table_names())
-    finally:
-        engine.dispose()
 
 
 def test_upgrade_downgrade_upgrade(database_url: str) -> None:
