@@ -2,16 +2,21 @@
 
 `make_env("ant-wind", variant=3)` or `make_env("swimmer-fluid", fluid_angle_deg=33.0)`;
 `variant_params` resolves the full parameter dict the same way, without building an env.
+Gymnasium is imported on the first `make_env` or `register_domains` call, not here, so the
+catalogue (`client domains`) loads without it; call `register_domains()` before
+`gym.make("pandr/...")` by id.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
-
-import gymnasium as gym
+from typing import TYPE_CHECKING
 
 from shared.domains.catalogue import DOMAINS, DomainSpec, Variant, catalogue_json, get_domain
+
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 __all__ = [
     "DOMAINS",
@@ -37,6 +42,8 @@ _ENDS_ITSELF = {"spaceship-charge"}
 
 def register_domains() -> None:
     """Register every domain's env id with Gymnasium; calling it again changes nothing."""
+    import gymnasium as gym
+
     for name, spec in DOMAINS.items():
         if spec.env_id in gym.registry:
             continue
@@ -70,7 +77,10 @@ def make_env(domain: str, variant: int | None = None, **params: float) -> gym.En
     With neither a variant nor params, each parameter takes the catalogue default
     (angle domains: variant 0; halfcheetah: stock HalfCheetah-v5 physics).
     """
+    import gymnasium as gym
+
     resolved = variant_params(domain, variant, **params)
+    register_domains()
     return gym.make(get_domain(domain).env_id, **resolved)
 
 
@@ -106,5 +116,3 @@ def _check_consistent(domain: str, params: dict[str, float]) -> None:
             f"charge_angle_high_deg: must be >= charge_angle_low_deg ({high:g} < {low:g})"
         )
 
-
-register_domains()

@@ -24,8 +24,9 @@ print(json.dumps({"codes": codes, "heavy": [name for name in heavy if name in sy
 """
 
 
-def probe(commands: list[list[str]], extra: tuple[str, ...] = ()) -> dict:
-    argument = json.dumps([commands, list(extra), list(HEAVY)])
+def probe(commands: list[list[str]], extra: tuple[str, ...] = (),
+          heavy: tuple[str, ...] = HEAVY) -> dict:
+    argument = json.dumps([commands, list(extra), list(heavy)])
     done = subprocess.run([sys.executable, "-c", PROBE, argument], capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -35,6 +36,14 @@ def probe(commands: list[list[str]], extra: tuple[str, ...] = ()) -> dict:
 def test_help_and_domains_import_nothing_heavy() -> None:
     answer = probe([["--help"], ["domains"], ["domains", "--json"], ["run", "--help"],
                     ["train", "--help"], ["collect", "--help"], ["jobs", "--help"]])
+    assert set(answer["codes"].values()) == {0}, answer
+    assert answer["heavy"] == []
+
+
+def test_listing_domains_builds_no_env() -> None:
+    # The catalogue is plain data: Gymnasium and MuJoCo load on the first make_env.
+    answer = probe([["--help"], ["domains"], ["domains", "--json"]],
+                   heavy=("gymnasium", "mujoco"))
     assert set(answer["codes"].values()) == {0}, answer
     assert answer["heavy"] == []
 

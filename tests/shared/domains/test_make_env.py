@@ -87,6 +87,7 @@ def test_registration_is_idempotent_and_uses_the_catalogue_lengths() -> None:
 
 
 def test_gym_make_by_id_builds_the_same_env() -> None:
+    register_domains()
     env = gym.make("pandr/AntWind-v0", wind_angle_deg=54.0)
     assert env.reset(seed=0)[1]["params"] == variant_params("ant-wind", 3)
     assert env.spec is not None and env.spec.max_episode_steps == 256
