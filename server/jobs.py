@@ -25,7 +25,6 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 from sqlalchemy import Connection, Engine, func, select, update
 from sqlalchemy.orm import Session, sessionmaker
@@ -284,21 +283,3 @@ def _tail(path: str, limit: int = 2000) -> str:
             return f.read().decode(errors="replace").strip()
     except OSError:
         return ""
-
-
-def job_json(job: Job) -> dict[str, Any]:
-    return {
-        "id": job.id,
-        "state": job.state,
-        "algorithm": job.algorithm,
-        "seed": job.seed,
-        "preset": job.preset,
-        "config": job.config,
-        "progress": job.progress,
-        "losses": job.losses,
-        "model": job.model_id,
-        "error": job.error,
-        "created": job.created,
-        "started": job.started,
-        "finished": job.finished,
-    }

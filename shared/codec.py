@@ -102,13 +102,6 @@ def batch_from_episodes(episodes: Sequence[Mapping[str, Any]],
     return batch
 
 
-def encode_batch(batch: EpisodeBatch) -> bytes:
-    """Serialise a batch to safetensors bytes."""
-    check_batch(batch)
-    return _safetensors_bytes([batch.observations], [batch.actions], [batch.rewards],
-                              batch.lengths, batch.meta)
-
-
 def encode_episodes(episodes: Sequence[Mapping[str, Any]]) -> bytes:
     """EPISODE dicts -> safetensors bytes (see the module docstring), checked as
     batch_from_episodes checks them, written with one copy of the arrays."""

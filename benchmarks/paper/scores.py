@@ -74,13 +74,6 @@ def best_measured(measured: Mapping[int, float], indices: Sequence[int]) -> int:
     return max(indices, key=lambda i: (measured[i], -i))
 
 
-def index_of_step(candidates: Sequence[Candidate], step: int) -> int:
-    for i, candidate in enumerate(candidates):
-        if candidate["step"] == step:
-            return i
-    raise ValueError(f"candidates: no candidate recorded at step {step}")
-
-
 def normalised(value: float, low: float, high: float) -> float | None:
     """(value - low) / (high - low); None where high == low (the score is undefined)."""
     span = high - low

@@ -12,7 +12,6 @@ import math
 from typing import Any
 
 import safetensors.torch
-import torch
 
 from server.learning.model import ModelSpec, TrainedModel, build_inference_modules
 from server.learning.presets import TrainConfig
@@ -97,7 +96,3 @@ def decoder_to_safetensors(model: TrainedModel) -> tuple[bytes, dict[str, Any]]:
         "output": "tanh_bounded",
     }
     return safetensors.torch.save(state), config
-
-
-def decoder_state_from_safetensors(blob: bytes) -> dict[str, torch.Tensor]:
-    return safetensors.torch.load(blob)

@@ -8,7 +8,6 @@ episodes 3000" is read as 3000 optimisation steps per stage.
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -190,7 +189,3 @@ def make_config(preset: str = "paper", overrides: dict[str, Any] | None = None) 
         raise ValueError(f"train config: unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     base = _build(TrainConfig(), PRESETS[preset])
     return _build(base, overrides or {})
-
-
-def config_from_json_text(text: str) -> TrainConfig:
-    return TrainConfig.from_json(json.loads(text))

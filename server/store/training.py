@@ -10,7 +10,6 @@ from sqlalchemy.orm import Mapped, mapped_column
 
 from server.store.models import Base, UTCDateTime, utc_now
 
-JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled", "interrupted")
 UNFINISHED_STATES = ("queued", "running")
 
 

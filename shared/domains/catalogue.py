@@ -12,7 +12,6 @@ from typing import Any
 
 GRID_SIZE = 20
 TRAIN_IDS = tuple(range(15))
-TEST_IDS = tuple(range(15, 20))
 STEP_DEG = 360.0 / GRID_SIZE
 
 
