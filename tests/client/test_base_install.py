@@ -68,3 +68,12 @@ def test_collect_from_the_base_install_names_the_extra(base_venv, live_server) -
     assert done.returncode == 6, done.stderr
     assert done.stderr.strip() == ("client collect: client collect needs the [collect] extra "
                                    "(torch is not installed): pip install 'pandr[collect]'")
+
+
+def test_the_server_command_without_its_extra_names_it(base_venv: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    done = subprocess.run([str(base_venv / "bin" / "server"), "serve"], capture_output=True,
+                          text=True, timeout=120, env=env, cwd=base_venv)
+    assert done.returncode == 6, done.stderr
+    assert done.stderr.strip().startswith("server: needs the [server] extra (")
+    assert done.stderr.strip().endswith("is not installed): pip install 'pandr[server]'")
