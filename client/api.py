@@ -231,6 +231,11 @@ class PandrClient:
         """The model's policy decoder: safetensors with its JSON config in the metadata."""
         return self._request("GET", f"/models/{model_id}/decoder").content
 
+    def get_value(self, model_id: int) -> bytes:
+        """The model's value function (every head): safetensors with its JSON config in the
+        metadata; a 409 ApiError for a model with a quadratic value (pdvf)."""
+        return self._request("GET", f"/models/{model_id}/value").content
+
     def infer_context(self, model: int, context: Mapping[str, Any],
                       domain: str | None = None) -> Json:
         body = {"model": model, "domain": domain, "context": _context_json(context)}

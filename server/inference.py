@@ -1,4 +1,5 @@
-"""The adaptation service: probe context -> z_e, z_e -> adapted z_pi, decoders for clients.
+"""The adaptation service: probe context -> z_e, z_e -> adapted z_pi, the policy decoder and
+the value function for clients.
 
 It bridges the store (model rows, checkpoint files, adaptation rows) and learning's
 inference functions. Loaded models stay in a small LRU cache; the server never touches
@@ -32,10 +33,14 @@ from sqlalchemy.orm import Session
 from server.checkpoints import read_verified
 from server.db import begin_write
 from server.learning import inference
-from server.learning.checkpoint import decoder_to_safetensors, model_from_safetensors
+from server.learning.checkpoint import (
+    decoder_to_safetensors,
+    model_from_safetensors,
+    value_to_safetensors,
+)
 from server.learning.model import TrainedModel
 from server.store.direct import pooled_connection
-from server.store.errors import Invalid, NotFound
+from server.store.errors import Conflict, Invalid, NotFound
 from server.store.models import utc_now
 from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
 from server.store.training import Adaptation
@@ -53,6 +58,7 @@ from shared.training_schemas import (
 
 NEAREST = 5
 DECODER_CONFIG_KEY = "pandr_decoder_config"
+VALUE_CONFIG_KEY = "pandr_value_config"
 
 
 class ModelCache:
@@ -104,7 +110,8 @@ def _served(call: Callable[[Any], tuple[BaseModel, float]], request: Any) -> Ser
 
 
 class AdaptationService:
-    """`/infer-context`, `/adapt` and the decoder file over one engine and model cache."""
+    """`/infer-context`, `/adapt`, the decoder and the value files over one engine and model
+    cache."""
 
     def __init__(self, engine: Engine, cache: ModelCache) -> None:
         self.engine = engine
@@ -176,10 +183,25 @@ class AdaptationService:
         """The policy decoder as safetensors, its JSON config in the header metadata."""
         with pooled_connection(self.engine) as connection:
             _, model = self._model_for(connection, model_id, None)
-        blob, config = decoder_to_safetensors(model)
-        tensors = safetensors.torch.load(blob)
-        return safetensors.torch.save(tensors,
-                                      metadata={DECODER_CONFIG_KEY: json.dumps(config)})
+        return _with_config(*decoder_to_safetensors(model), DECODER_CONFIG_KEY)
+
+    def value_file(self, model_id: int) -> bytes:
+        """The neural value (every head) as safetensors, its JSON config in the header
+        metadata; a model with a quadratic value (pdvf) is a 409."""
+        with pooled_connection(self.engine) as connection:
+            ref, model = self._model_for(connection, model_id, None)
+        try:
+            blob, config = value_to_safetensors(model)
+        except ValueError as error:
+            raise Conflict(f"model: model {ref.id} ({model.algorithm}) has no value file: "
+                           f"{error}") from None
+        return _with_config(blob, config, VALUE_CONFIG_KEY)
+
+
+def _with_config(blob: bytes, config: dict[str, Any], key: str) -> bytes:
+    """The safetensors file `blob` with `config` as JSON under `key` in its header metadata."""
+    return safetensors.torch.save(safetensors.torch.load(blob),
+                                  metadata={key: json.dumps(config)})
 
 
 def _matrix(rows: list[list[float]], field: str, columns: int) -> np.ndarray:

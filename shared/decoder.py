@@ -78,7 +78,7 @@ class Decoder:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Decoder:
-        header = _header_metadata(data)
+        header = header_metadata(data, "decoder")
         if DECODER_CONFIG_KEY not in header:
             raise ValueError(f"decoder: the file has no {DECODER_CONFIG_KEY!r} metadata")
         config = DecoderConfig.from_json(json.loads(header[DECODER_CONFIG_KEY]))
@@ -88,11 +88,12 @@ class Decoder:
         return DecodedPolicy(self.config, self.tensors, z_pi)
 
 
-def _header_metadata(data: bytes) -> dict[str, str]:
-    """The `__metadata__` of a safetensors file's JSON header (8-byte length, then JSON)."""
+def header_metadata(data: bytes, what: str) -> dict[str, str]:
+    """The `__metadata__` of a safetensors file's JSON header (8-byte length, then JSON);
+    errors name the file as `what` (shared/value.py reads its files with it too)."""
     if len(data) < 8:
-        raise ValueError("decoder: truncated safetensors file")
+        raise ValueError(f"{what}: truncated safetensors file")
     size = int.from_bytes(data[:8], "little")
     if size > len(data) - 8:
-        raise ValueError("decoder: truncated safetensors header")
+        raise ValueError(f"{what}: truncated safetensors header")
     return json.loads(data[8 : 8 + size]).get("__metadata__", {}) or {}

@@ -124,6 +124,8 @@ class PolicyScore(BaseModel):
     """A training collector's embedding as the value scores it for this z_e."""
 
     policy: int
+    z_pi: list[float] = Field(description="the collector's embedding: the model's mean z_pi "
+                              "of its data (its policy centroid)")
     predicted_value: float
     predicted_std: float
 

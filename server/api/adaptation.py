@@ -1,4 +1,5 @@
-"""`/infer-context`, `/adapt`, `/models/{id}/decoder`, `/adaptations`: the adaptation service.
+"""`/infer-context`, `/adapt`, `/models/{id}/decoder`, `/models/{id}/value`, `/adaptations`:
+the adaptation service.
 
 `/infer-context` and `/adapt` are async routes (JSONBodyRoute, server/api/lean.py: a
 shorter request path than FastAPI's general one) that run the whole request (model lookup,
@@ -37,6 +38,7 @@ from shared.training_schemas import (
 
 router = APIRouter(tags=["adaptation"])
 DECODER_MEDIA_TYPE = "application/vnd.pandr.decoder+safetensors"
+VALUE_MEDIA_TYPE = "application/vnd.pandr.value+safetensors"
 Endpoint = Callable[..., Awaitable[Response]]
 
 
@@ -90,6 +92,15 @@ async def adapt(body: AdaptIn, request: Request) -> Response:
 def get_decoder(model_id: int, service: inference.AdaptationService = Depends(
         adaptation_service)) -> Response:
     return Response(service.decoder_file(model_id), media_type=DECODER_MEDIA_TYPE)
+
+
+@router.get("/models/{model_id}/value", response_class=Response,
+            responses={200: {"content": {VALUE_MEDIA_TYPE: {}}},
+                       409: {"description": "the model's value is quadratic (pdvf): no "
+                             "value file"}})
+def get_value(model_id: int, service: inference.AdaptationService = Depends(
+        adaptation_service)) -> Response:
+    return Response(service.value_file(model_id), media_type=VALUE_MEDIA_TYPE)
 
 
 @router.post("/adaptations/{adaptation_id}/outcome", response_model=AdaptationOut,

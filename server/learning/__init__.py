@@ -9,6 +9,7 @@ from server.learning.checkpoint import (
     decoder_to_safetensors,
     model_from_safetensors,
     model_to_safetensors,
+    value_to_safetensors,
 )
 from server.learning.data import OfflineData
 from server.learning.inference import (
@@ -41,4 +42,5 @@ __all__ = [
     "model_to_safetensors",
     "predict_value",
     "train",
+    "value_to_safetensors",
 ]

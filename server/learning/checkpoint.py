@@ -4,6 +4,10 @@ Tensor names are "<module>.<state-dict key>" for env_encoder, policy_encoder,
 policy_decoder and value, plus "env_centroids" and "policy_centroids". The JSON config
 carries the architecture (spec), the train config, the return normaliser, the id lists,
 metrics (NaN written as null) and info.
+
+For clients: the policy decoder alone (`decoder_to_safetensors`, rebuilt by
+shared/decoder.py) and a neural value alone (`value_to_safetensors`, rebuilt by
+shared/value.py).
 """
 
 from __future__ import annotations
@@ -12,13 +16,15 @@ import math
 from typing import Any
 
 import safetensors.torch
+from torch import nn
 
 from server.learning.model import ModelSpec, TrainedModel, build_inference_modules
 from server.learning.presets import TrainConfig
-from server.learning.value import ReturnNormaliser
+from server.learning.value import QuadraticValue, ReturnNormaliser, value_heads
 
 MODEL_FORMAT = "pandr-model"
 DECODER_FORMAT = "pandr-policy-decoder"
+VALUE_FORMAT = "pandr-value"
 FORMAT_VERSION = 1
 CENTROIDS = ("env_centroids", "policy_centroids")
 
@@ -96,3 +102,34 @@ def decoder_to_safetensors(model: TrainedModel) -> tuple[bytes, dict[str, Any]]:
         "output": "tanh_bounded",
     }
     return safetensors.torch.save(state), config
+
+
+def value_to_safetensors(model: TrainedModel) -> tuple[bytes, dict[str, Any]]:
+    """The neural value alone, for clients: a ValueEnsemble's state dict as it is
+    (`heads.{e}.obs_mean`, `heads.{e}.obs_std`, `heads.{e}.net.{i}.weight/bias`, i = 0, 2,
+    4 in torch's Linear layout), a single NeuralValue as head 0. The config holds the
+    dimensions, the hidden widths, the head count and the return normaliser's range (the
+    heads predict normalised returns). A quadratic value (PDVF) has no such export."""
+    if isinstance(model.value, QuadraticValue):
+        raise ValueError("value: the value is quadratic (PDVF's z_pi^T A(s, z_e) z_pi) and "
+                         "has no numpy export; only neural values (pandr, pandr-c) can switch")
+    heads = value_heads(model.value)
+    tensors = {
+        f"heads.{e}.{key}": tensor.detach().contiguous().clone()
+        for e, head in enumerate(heads)
+        for key, tensor in head.state_dict().items()
+    }
+    linears = [layer for layer in heads[0].net if isinstance(layer, nn.Linear)]
+    config = {
+        "format": VALUE_FORMAT,
+        "version": FORMAT_VERSION,
+        "obs_dim": model.value.obs_dim,
+        "env_dim": model.value.env_dim,
+        "policy_dim": model.value.policy_dim,
+        "hidden": [layer.out_features for layer in linears[:-1]],
+        "heads": len(heads),
+        "activation": "relu",
+        "return_low": model.normaliser.low,
+        "return_high": model.normaliser.high,
+    }
+    return safetensors.torch.save(tensors), config

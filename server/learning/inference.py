@@ -124,10 +124,11 @@ def adapt(
     Returns {"method", "z_pi", "predicted_value", "predicted_std", "step", "candidates",
     "policies", "ranked", "gain_confident"}: predicted values are the value's mean in
     return units (mean over states), std the ensemble's spread (0 for one value);
-    "policies" scores every training collector's embedding, "ranked" is the best of them
-    (the V-ranked collector), and "gain_confident" says whether the answer's lower bound
-    beats the V-ranked collector's predicted value (else a client should act with that
-    collector's own policy).
+    "policies" scores every training collector's embedding (each row carries it, the
+    collector's centroid, as z_pi), "ranked" is the best of them (the V-ranked collector),
+    and "gain_confident" says whether the answer's lower bound beats the V-ranked
+    collector's predicted value (else a client should act with that collector's own
+    policy).
     """
     config = model.config
     states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
@@ -185,10 +186,11 @@ def _score(model: TrainedModel, objective: Objective, z: torch.Tensor) -> list[d
 
 
 def _policy_scores(model: TrainedModel, objective: Objective) -> list[dict[str, Any]]:
-    """Every training collector's embedding (centroid) scored by the value."""
+    """Every training collector's embedding (centroid) scored by the value; each row
+    carries the embedding itself (z_pi), for clients that switch among the collectors."""
     scored = _score(model, objective, model.policy_centroids)
     return [
-        {"policy": int(policy), "predicted_value": row["predicted_value"],
+        {"policy": int(policy), "z_pi": row["z_pi"], "predicted_value": row["predicted_value"],
          "predicted_std": row["predicted_std"]}
         for policy, row in zip(model.policy_ids, scored, strict=True)
     ]

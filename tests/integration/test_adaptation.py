@@ -11,8 +11,10 @@ import pytest
 from safetensors.numpy import load as load_safetensors
 
 from client.api import ApiError, parse_server_timing
+from server.learning.checkpoint import model_from_safetensors
 from shared.decoder import Decoder
 from shared.domains import get_domain
+from shared.value import ValueFunction
 from tests.integration.conftest import DOMAIN, run_client
 
 SPEC = get_domain(DOMAIN)
@@ -80,6 +82,41 @@ def test_adapt_answers_for_both_value_kinds(live_server, smoke_models) -> None:
             np.array([[2.5, 0.2], [1.0, 1.0]]))
         assert actions.shape == (2, SPEC.action_dim)
         assert np.all(np.abs(actions) <= 3.0 + 1e-9)
+
+
+def test_the_value_file_scores_the_collectors_as_adapt_does(live_server,
+                                                          smoke_models) -> None:
+    client = live_server.client()
+    state = [[2.5, 0.2]]
+    for algorithm in ("pandr", "pandr-c"):
+        model = smoke_models[algorithm]["model"]
+        response = client._http.get(f"/models/{model}/value")
+        assert response.status_code == 200, response.text
+        assert response.headers["content-type"] == "application/vnd.pandr.value+safetensors"
+        value = ValueFunction.from_bytes(client.get_value(model))
+        assert (value.config.heads > 1) == (algorithm == "pandr-c")
+        trained = model_from_safetensors(client.get_model_weights(model),
+                                         client.get_model(model)["config"])
+        answer = client.adapt(model, state, z_e=[0.0] * 8, steps=0)
+        z_pi = [row["z_pi"] for row in answer["policies"]]
+        assert z_pi == trained.policy_centroids.tolist()
+        assert answer["ranked"] in answer["policies"]
+        # The client's numpy heads give the server's scores of the collectors.
+        heads = value.heads(np.array(state), np.zeros(8), np.array(z_pi))[:, 0, :]
+        scale = value.config.return_high - value.config.return_low
+        for k, row in enumerate(answer["policies"]):
+            assert row["predicted_value"] == pytest.approx(
+                value.config.return_low + scale * heads[:, k].mean(), rel=1e-4, abs=1e-4)
+            assert row["predicted_std"] == pytest.approx(scale * heads[:, k].std(),
+                                                         rel=1e-4, abs=1e-4)
+
+
+def test_the_value_file_is_refused_without_a_neural_value(live_server, smoke_models) -> None:
+    client = live_server.client()
+    _refused(lambda: client.get_value(10_000), 404, "model")
+    pdvf = smoke_models["pdvf"]["model"]
+    _refused(lambda: client.get_value(pdvf), 409, "quadratic")
+    _refused(lambda: client.get_value(pdvf), 409, f"model {pdvf} (pdvf)")
 
 
 def test_answers_say_where_their_time_went(live_server, smoke_models) -> None:

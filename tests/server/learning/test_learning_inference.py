@@ -60,6 +60,20 @@ def test_adapt_returns_the_best_recorded_iterate(neural, tiny_data):
     assert actions.shape == (4, tiny_data.act_dim)
 
 
+@pytest.mark.parametrize("name", ["neural", "quadratic"])
+def test_policy_rows_carry_the_collectors_centroids(name, request, tiny_data):
+    model = request.getfixturevalue(name)
+    z_e = encode_context(model, *first_episode(tiny_data))
+    result = adapt(model, z_e, tiny_data.initial_states()[:4], steps=5)
+    assert [row["policy"] for row in result["policies"]] == model.policy_ids
+    assert [row["z_pi"] for row in result["policies"]] == model.policy_centroids.tolist()
+    assert result["ranked"] in result["policies"]
+    predicted = predict_value(model, z_e, model.policy_centroids.numpy(),
+                              tiny_data.initial_states()[:4])
+    assert [row["predicted_value"] for row in result["policies"]] == pytest.approx(
+        predicted.tolist(), rel=1e-5, abs=1e-5)
+
+
 def test_quadratic_models_use_the_closed_form(quadratic, tiny_data):
     obs, act, next_obs = first_episode(tiny_data)
     z_e = encode_context(quadratic, obs, act, next_obs)
