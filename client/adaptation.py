@@ -3,7 +3,9 @@
 Nothing is trained here: the server answers with embeddings, the client acts locally
 with the decoded policy (phi_pi^dec, downloaded once per model and cached on disk), or,
 where the server does not predict the adapted policy to beat the V-ranked training
-collector with confidence (`gain_confident`), with that collector's own policy.
+collector with confidence (`gain_confident`), with that collector's own policy. Models
+tuned to act by switching (`adapt_act="switching"`) act with client.switching: at every
+state the best, by the downloaded value function, of the V-ranked collectors' own policies.
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ import numpy as np
 
 from client import rollout
 from client.api import PandrClient
+from client.switching import Member, SwitchingPolicy, pool
+from shared.choices import ACTS
 from shared.decoder import Decoder
 from shared.domains import get_domain, make_env, variant_params
 from shared.policy import actor_from_safetensors
+from shared.value import ValueFunction
 
 PROBE_STEPS = 50
 SELECTIONS = ("predicted", "online")
@@ -42,6 +47,8 @@ class RunOptions:
     # also roll out every training collector on the same seeds: what a blind pick and a
     # perfect pick among them return, beside the adapted policy
     baselines: bool = False
+    act: str | None = None  # None: the model's own (adapt_act of its config)
+    pool: int | None = None  # switching members; None: the model's adapt_pool
 
 
 @dataclass
@@ -62,13 +69,16 @@ class RunReport:
     adapted_returns: list[float] = field(default_factory=list)
     chosen_step: int = 0
     # "decoded": the adapted z_pi through the decoder; "collector": the V-ranked training
-    # collector's own policy (the fallback), chosen by prediction or, online, by rollouts
+    # collector's own policy (the fallback); "switching": the best by V at every state of
+    # the pool's collectors; chosen by prediction or, online, by rollouts
     acted_with: str = "decoded"
     acting_policy: int | None = None
     ranked_policy: int | None = None
     predicted_std: float = 0.0
     gain_confident: bool = True
     baselines: dict[str, Any] | None = None
+    # switching: each member collector's share of the evaluation steps (policy id -> share)
+    switch_shares: dict[str, float] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -81,17 +91,40 @@ def decoder_cache_dir() -> Path:
 
 def fetch_decoder(api: PandrClient, model: dict[str, Any]) -> Decoder:
     """The model's decoder, from the disk cache or downloaded once (keyed by weights hash)."""
+    return _cached(api, model, "", api.get_decoder, Decoder.from_bytes)
+
+
+def fetch_value(api: PandrClient, model: dict[str, Any]) -> ValueFunction:
+    """The model's value function (numpy), cached on disk like the decoder."""
+    return _cached(api, model, "-value", api.get_value, ValueFunction.from_bytes)
+
+
+def _cached(api: PandrClient, model: dict[str, Any], suffix: str, download, parse):
     server_key = hashlib.sha256(api.base_url.encode()).hexdigest()[:12]
-    path = decoder_cache_dir() / server_key / f"{model['id']}-{model['weights_sha256'][:16]}"
+    name = f"{model['id']}-{model['weights_sha256'][:16]}{suffix}"
+    path = decoder_cache_dir() / server_key / name
     if path.is_file():
-        return Decoder.from_bytes(path.read_bytes())
-    data = api.get_decoder(model["id"])
-    decoder = Decoder.from_bytes(data)  # validate before caching
+        return parse(path.read_bytes())
+    data = download(model["id"])
+    parsed = parse(data)  # validate before caching
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_bytes(data)
     tmp.replace(path)
-    return decoder
+    return parsed
+
+
+def acting_rule(model: dict[str, Any], options: RunOptions) -> tuple[str, int]:
+    """(act, pool size): the options' where given, else the model's tuned adapt_act and
+    adapt_pool (models trained before switching existed act decoded)."""
+    config = model.get("config", {}).get("train_config", {})
+    act = options.act or config.get("adapt_act", "decoded")
+    if act not in ACTS:
+        raise ValueError(f"act: expected one of {ACTS}, got {act!r}")
+    size = options.pool if options.pool is not None else int(config.get("adapt_pool", 3))
+    if size < 1:
+        raise ValueError(f"pool: must be >= 1, got {size}")
+    return act, size
 
 
 def newest_model(api: PandrClient, domain: str) -> dict[str, Any]:
@@ -139,7 +172,8 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
                        steps=options.ga_steps, starts=options.starts, lr=options.lr,
                        init=options.init, record_every=options.record_every, seed=options.seed)
     decoder = fetch_decoder(api, model)
-    choice = choose_policy(api, make, decoder, answer, options)
+    switching = switching_policy(api, model, answer, inferred["z_e"], options)
+    choice = choose_policy(api, make, decoder, answer, options, switching)
     adapted = rollout.evaluate(make, choice.policy, seeds)
     probe_returns = rollout.evaluate(make, collector, seeds)
     baselines = collector_baselines(api, model, make, seeds) if options.baselines else None
@@ -155,7 +189,25 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
                      acting_policy=choice.acting_policy, ranked_policy=ranked.get("policy"),
                      predicted_std=float(answer.get("predicted_std", 0.0)),
                      gain_confident=bool(answer.get("gain_confident", True)),
-                     baselines=baselines)
+                     baselines=baselines,
+                     switch_shares=(choice.policy.shares()
+                                    if isinstance(choice.policy, SwitchingPolicy) else None))
+
+
+def switching_policy(api: PandrClient, model: dict[str, Any], answer: dict[str, Any],
+                     z_e: Any, options: RunOptions) -> SwitchingPolicy | None:
+    """The switching policy over the answer's top-`pool` collectors when the model (or
+    the options) act by switching, else None."""
+    act, size = acting_rule(model, options)
+    rows = answer.get("policies") or []
+    if act != "switching" or not rows:
+        return None
+    members = [Member(row["policy"], np.asarray(row["z_pi"]),
+                      collector_actor(api, api.get_policy(row["policy"])))
+               for row in pool(rows, size)]
+    config = model.get("config", {}).get("train_config", {})
+    return SwitchingPolicy(fetch_value(api, model), np.asarray(z_e), members,
+                           kappa=float(config.get("adapt_kappa", 0.0)))
 
 
 def training_collectors(api: PandrClient, model: dict[str, Any]) -> list[dict[str, Any]]:
@@ -202,11 +254,12 @@ class Choice:
 
 
 def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, Any],
-                  options: RunOptions) -> Choice:
-    """The fallback rule. Predicted selection: the decoded z_pi where the server predicts
-    it beats the V-ranked collector with confidence, else that collector's own policy (no
-    decoder loss). Online: every recorded candidate and that collector rolled out, the
-    best measured kept."""
+                  options: RunOptions, switching: SwitchingPolicy | None = None) -> Choice:
+    """The fallback rule. Predicted selection: the switching policy where the model acts
+    by switching; else the decoded z_pi where the server predicts it beats the V-ranked
+    collector with confidence, else that collector's own policy (no decoder loss).
+    Online: every recorded candidate, that collector and the switching policy rolled
+    out, the best measured kept."""
     ranked = answer.get("ranked")
     ranked_id = None if ranked is None else ranked["policy"]
 
@@ -215,7 +268,10 @@ def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, An
 
     if options.select == "online":
         return select_online(make, decoder, answer["candidates"], options,
-                             None if ranked_id is None else ranked_actor(), ranked_id)
+                             None if ranked_id is None else ranked_actor(), ranked_id,
+                             switching)
+    if switching is not None:
+        return Choice(switching, "switching", None, 0, 0)
     if ranked_id is not None and not answer.get("gain_confident", True):
         return Choice(ranked_actor(), "collector", ranked_id, 0, 0)
     return Choice(decoder.policy(np.asarray(answer["z_pi"])), "decoded", None,
@@ -224,14 +280,18 @@ def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, An
 
 def select_online(make, decoder: Decoder, candidates: list[dict[str, Any]],
                   options: RunOptions, collector: Any = None,
-                  collector_id: int | None = None) -> Choice:
+                  collector_id: int | None = None,
+                  switching: SwitchingPolicy | None = None) -> Choice:
     """The paper's protocol: roll out every recorded candidate (and the V-ranked collector's
-    own policy, when given), keep the best measured one; extra episodes count them all."""
+    own policy and the switching policy, when given), keep the best measured one; extra
+    episodes count them all."""
     seeds = [options.seed * 1000 + 900 + i for i in range(options.online_episodes)]
     options_list = [(decoder.policy(np.asarray(c["z_pi"])), "decoded", None, c["step"])
                     for c in candidates]
     if collector is not None:
         options_list.append((collector, "collector", collector_id, 0))
+    if switching is not None:
+        options_list.append((switching, "switching", None, 0))
     scored = [(float(np.mean(rollout.evaluate(make, policy, seeds))), i)
               for i, (policy, *_rest) in enumerate(options_list)]
     best = max(scored, key=lambda pair: pair[0])[1]

@@ -1,12 +1,12 @@
-"""Leave-variants-out validation of the adaptation settings (pandr-c's kappa, trust radius,
-GA steps and lr), on train variants only.
+"""Leave-variants-out validation of the adaptation settings (pandr-c's acting rule and
+switching pool, kappa, trust radius, GA steps and lr), on train variants only.
 
 Some train variants are held out of a validation model's training data, with the
 collectors trained on them (`exclude_variants`, `exclude_policies`): as in a test variant,
 no collector of the data was trained there. In each of them the client probes (with a
-remaining collector), adapts with every setting of the
-grid, acts as `client run --select predicted` would (the decoded z_pi, or the V-ranked
-collector's own policy where the gain is not confident) and scores the setting by the
+remaining collector), adapts with every setting of the grid, acts as `client run --select
+predicted` would (the decoded z_pi, or the V-ranked collector's own policy where the gain
+is not confident, or switching among the top collectors) and scores the setting by the
 rollouts' return. The best setting becomes the final model's adapt_* config, with the
 variants it was chosen on (`tuned_on`). Test variants are never probed, rolled out or
 read here: `validation_variants` draws only from the domain's train variants.
@@ -27,9 +27,11 @@ from client.adaptation import (
     choose_policy,
     collector_actor,
     fetch_decoder,
+    fetch_value,
     training_collectors,
 )
 from client.api import PandrClient
+from client.switching import Member, SwitchingPolicy, pool
 from shared.domains import get_domain, make_env
 
 VALIDATION_SHARE = 0.2
@@ -41,18 +43,28 @@ class AdaptSettings:
     radius: float
     steps: int
     lr: float
+    act: str = "decoded"
+    pool: int = 3
 
-    def overrides(self) -> dict[str, float | int]:
+    def overrides(self) -> dict[str, float | int | str]:
         return {"adapt_kappa": self.kappa, "adapt_radius": self.radius,
-                "adapt_steps": self.steps, "adapt_lr": self.lr}
+                "adapt_steps": self.steps, "adapt_lr": self.lr, "adapt_act": self.act,
+                "adapt_pool": self.pool}
 
 
 # Ordered from the most to the least conservative: ties go to the earlier setting. The
 # first is no ascent at all (0 steps: the answer is a collector's embedding, whose bound
 # never beats the V-ranked collector, so `client run` acts with that collector): picking
-# is always a candidate, so validation can choose not to adapt.
+# is always a candidate, so validation can choose not to adapt. Then switching among the
+# top 2, 3, 5 and all collectors (kappa the lower bound's weight at each state: 1, 0),
+# which acts with collectors' own networks only; then ascent through the decoder.
 PICK_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01)
-GRID: tuple[AdaptSettings, ...] = (PICK_ONLY, *(
+ALL_COLLECTORS = 1000  # a pool larger than any dataset's collectors: all of them
+SWITCHING: tuple[AdaptSettings, ...] = tuple(
+    AdaptSettings(kappa, 0.0, 0, 0.01, act="switching", pool=size)
+    for size, kappa in itertools.product((2, 3, 5, ALL_COLLECTORS), (1.0, 0.0))
+)
+GRID: tuple[AdaptSettings, ...] = (PICK_ONLY, *SWITCHING, *(
     AdaptSettings(kappa, radius, steps, lr)
     for kappa, radius, steps, lr in itertools.product(
         (2.0, 1.0, 0.5, 0.0), (0.25, 0.5, 1.0, 2.0), (20, 100), (0.01, 0.1))
@@ -130,18 +142,40 @@ def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: in
     states = rollout.initial_states(make, seeds[:8])
     options = RunOptions(select="predicted", seed=seed)
     cache: dict[tuple, float] = {}
+    actors: dict[int, Any] = {}
     scores = []
     for setting in grid:
         answer = api.adapt(model["id"], states, z_e=z_e, domain=domain, steps=setting.steps,
                            lr=setting.lr, kappa=setting.kappa, radius=setting.radius,
                            init="policies", seed=seed)
-        choice = choose_policy(api, make, decoder, answer, options)
-        key = ((choice.acting_policy,) if choice.acted_with == "collector"
-               else tuple(np.round(answer["z_pi"], 6)))
+        switching = (_switching(api, model, answer, z_e, setting, actors)
+                     if setting.act == "switching" else None)
+        choice = choose_policy(api, make, decoder, answer, options, switching)
+        key = _acting_key(choice, answer, setting)
         if key not in cache:
             cache[key] = float(np.mean(rollout.evaluate(make, choice.policy, seeds)))
         scores.append(cache[key])
     return scores, len(cache) * len(seeds)
+
+
+def _switching(api: PandrClient, model: dict[str, Any], answer: dict[str, Any], z_e: Any,
+               setting: AdaptSettings, actors: dict[int, Any]) -> SwitchingPolicy:
+    members = []
+    for row in pool(answer["policies"], setting.pool):
+        if row["policy"] not in actors:
+            actors[row["policy"]] = collector_actor(api, api.get_policy(row["policy"]))
+        members.append(Member(row["policy"], np.asarray(row["z_pi"]), actors[row["policy"]]))
+    return SwitchingPolicy(fetch_value(api, model), np.asarray(z_e), members, setting.kappa)
+
+
+def _acting_key(choice, answer: dict[str, Any], setting: AdaptSettings) -> tuple:
+    """Settings that act identically share one set of rollouts."""
+    if choice.acted_with == "collector":
+        return (choice.acting_policy,)
+    if choice.acted_with == "switching":
+        members = tuple(m.policy_id for m in choice.policy.members)
+        return ("switching", members, setting.kappa)
+    return tuple(np.round(answer["z_pi"], 6))
 
 
 def choose(rows: Sequence[dict[str, Any]], grid: Sequence[AdaptSettings]) -> AdaptSettings:

@@ -3,7 +3,8 @@ importing the server (and torch). Standard library only.
 
 tests/shared/test_choices.py holds each tuple equal to the table that defines it:
 server/learning/algorithms.py (ALGORITHMS), server/learning/presets.py (PRESETS),
-shared/training_schemas.py (AdaptIn.init, OutcomeIn.selection). A new algorithm goes
+shared/training_schemas.py (AdaptIn.init, OutcomeIn.selection), client/adaptation.py
+(ACTS). A new algorithm goes
 into both this tuple and the server's table, or that test fails.
 """
 
@@ -23,3 +24,4 @@ ALGORITHMS: tuple[str, ...] = (
 TRAIN_PRESETS: tuple[str, ...] = ("smoke", "quick", "bench", "paper")
 ADAPT_INITS: tuple[str, ...] = ("random", "policies")
 SELECTIONS: tuple[str, ...] = ("predicted", "online")
+ACTS: tuple[str, ...] = ("decoded", "switching")

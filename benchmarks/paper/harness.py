@@ -25,8 +25,9 @@ import numpy as np
 from benchmarks.paper import scores
 from benchmarks.paper.evaluation import DecodedSet, PolicyList, RandomPolicy, returns_by_row
 from client import rollout
-from client.adaptation import fetch_decoder, probe_collector
+from client.adaptation import fetch_decoder, fetch_value, probe_collector
 from client.api import PandrClient
+from client.switching import Member, SwitchingPolicy
 from client.tuning import GRID, choose, held_out_collectors, score_settings, validation_variants
 from server.learning import inference
 from server.learning.algorithms import ALGORITHMS
@@ -190,6 +191,9 @@ class Evaluated:
     budget: int = 0
     spearman: float | None = None
     predicted: dict[str, float] = field(default_factory=dict)
+    # zero-shot's acting rule: "decoded" (or the fallback collector) or "switching"
+    acted: str = "decoded"
+    switch_shares: dict[str, float] = field(default_factory=dict)
 
 
 class Harness:
@@ -451,7 +455,40 @@ class Harness:
         self.add_ranking(run, variant, cell, decoder, result)
         if _conservative(run.algorithm):
             self.apply_fallback(result, candidates, chosen, _kappa(run))
+            if _train_config(run).get("adapt_act") == "switching":
+                self.apply_switching(run, variant, cell, result)
         return result
+
+    def apply_switching(self, run: ModelRun, variant: int, cell: Mapping[str, Any],
+                        result: Evaluated) -> None:
+        """`client run`'s switching rule for a model tuned to switch: zero-shot acts at every
+        state with the best by V of the adapt_pool train collectors V ranks first."""
+        rank = self.ranking_cell(run, variant, cell)
+        train = self.raw["train"]
+        predicted = {p: v for p, v in zip(rank["policies"], rank["predicted"], strict=True)
+                     if p in train}
+        config = _train_config(run)
+        members = scores.ranked(predicted)[: int(config.get("adapt_pool", 3))]
+        kappa = float(config.get("adapt_kappa", 0.0))
+        seeds = Seeds.evaluation(variant, self.plan.episodes)
+        ids = "-".join(str(p) for p in members)
+        key = f"ret|{run.key}|v{variant}|switch{ids}|k{kappa:g}|eval{len(seeds)}"
+        by_id = {p["id"]: p for p in self.collectors().values()}
+        switching: list[SwitchingPolicy] = []
+
+        def build(missing):
+            z_of = dict(zip(rank["policies"], rank["z_pi"], strict=True))
+            switching.append(SwitchingPolicy(
+                fetch_value(self.api, run.model), np.asarray(cell["z_e"]),
+                [Member(p, np.asarray(z_of[p]), self.actor(by_id[p])) for p in members],
+                kappa))
+            return PolicyList(switching)
+
+        got = self.returns(variant, [key], build, seeds)[key]
+        result.zero_shot, result.acted = float(np.mean(got)), "switching"
+        result.predicted["zero_shot"] = predicted[members[0]]
+        if switching:
+            result.switch_shares = switching[0].shares()
 
     @staticmethod
     def apply_fallback(result: Evaluated, candidates, chosen: Mapping[str, int],

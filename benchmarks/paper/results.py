@@ -76,6 +76,7 @@ def algorithm_results(plan: Plan, evaluated: Mapping[int, Mapping[int, Evaluated
         "seeds": sorted(evaluated),
         "models": {str(s): runs[s].model["id"] for s in sorted(evaluated)},
         "method": method(evaluated),
+        "acted": sorted({e.acted for by_v in evaluated.values() for e in by_v.values()}),
         "zero_shot": scores.aggregate(by_seed(lambda e: e.zero_shot), variants),
         "online": online,
         "train_s": {str(s): train_seconds(runs[s].job) for s in sorted(evaluated)},

@@ -9,7 +9,7 @@ import typer
 
 from client.errors import Rejected, UsageError, cli_errors
 from client.settings import choices, connect, json_option, server_option, token_option
-from shared.choices import ADAPT_INITS, SELECTIONS
+from shared.choices import ACTS, ADAPT_INITS, SELECTIONS
 from shared.domains import DOMAINS
 
 if TYPE_CHECKING:
@@ -18,10 +18,12 @@ if TYPE_CHECKING:
 Domain = choices("Domain", list(DOMAINS))
 Selection = choices("Selection", SELECTIONS)
 Init = choices("Init", ADAPT_INITS)
+Act = choices("Act", ACTS)
 REPORT_KEYS = ("domain", "variant", "params", "model", "probe_return", "adapted_return",
                "selection", "extra_episodes", "adaptation", "predicted_value", "probe_policy",
                "probe_returns", "adapted_returns", "nearest", "chosen_step", "acted_with",
-               "acting_policy", "ranked_policy", "predicted_std", "gain_confident", "baselines")
+               "acting_policy", "ranked_policy", "predicted_std", "gain_confident", "baselines",
+               "switch_shares")
 
 
 def _parse_params(pairs: list[str]) -> dict[str, float]:
@@ -57,12 +59,19 @@ def run_command(
     seed: int = typer.Option(0, min=0, help="Seed of the probe, the starts and the episodes."),
     baselines: bool = typer.Option(False, help="Also roll out every training collector: the "
                                    "blind and the perfect pick among them."),
+    act: Act | None = typer.Option(None, help="decoded (the adapted z_pi through the "  # type: ignore[valid-type]
+                                   "decoder) or switching (at every state the best by V of "
+                                   "the V-ranked collectors); default: the model's tuned rule."),
+    pool: int | None = typer.Option(None, min=1, help="Collectors switched among (default: "
+                                    "the model's)."),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option("the report"),
 ) -> None:
     """Probe the variant for 50 steps, infer z_e, adapt z_pi, act with the decoded policy (or
-    with the V-ranked collector's own policy where the gain is not predicted with confidence)."""
+    with the V-ranked collector's own policy where the gain is not predicted with confidence),
+    or, for models tuned to switch, with the best by V at every state of the V-ranked
+    collectors' own policies."""
     from client.adaptation import RunOptions, run
     from shared.domains import variant_params
 
@@ -76,7 +85,8 @@ def run_command(
         raise UsageError(f"--variant/--param: {error}") from None
     options = RunOptions(episodes=episodes, select=select.value, ga_steps=steps, starts=starts,
                          record_every=record_every, init=init.value, seed=seed,
-                         baselines=baselines)
+                         baselines=baselines, act=None if act is None else act.value,
+                         pool=pool)
     with connect(server, token) as api:
         try:
             report = run(api, domain_name, variant, params, model, options)

@@ -85,11 +85,12 @@ def _print(rows: list[dict[str, Any]], result: Any, final_model: int | None) -> 
 
     table = Table(title=f"{result.domain}: best settings on train variants "
                   f"{result.validation_variants}")
-    for column in ("kappa", "radius", "steps", "lr", "mean return"):
+    for column in ("act", "pool", "kappa", "radius", "steps", "lr", "mean return"):
         table.add_column(column)
     for row in sorted(rows, key=lambda r: -r["mean_return"])[:8]:
-        table.add_row(str(row["kappa"]), str(row["radius"]), str(row["steps"]), str(row["lr"]),
-                      f"{row['mean_return']:.3f}")
+        pool = str(row["pool"]) if row["act"] == "switching" else ""
+        table.add_row(row["act"], pool, str(row["kappa"]), str(row["radius"]),
+                      str(row["steps"]), str(row["lr"]), f"{row['mean_return']:.3f}")
     console = Console()
     console.print(table)
     console.print(f"chosen: {result.chosen} ({result.episodes} evaluation episodes)"

@@ -76,6 +76,12 @@ class TrainConfig:
     # embeddings (per-dimension std of their centroids)
     adapt_kappa: float = 1.0
     adapt_radius: float = 1.0
+    # how a client acts with the answer: "decoded" (phi_pi^dec at the adapted z_pi, or the
+    # V-ranked collector where the gain is not confident) or "switching" (at every state
+    # the best by V(s, z_e, z_pi) of the adapt_pool V-ranked collectors' own policies,
+    # client/switching.py); chosen by client tune
+    adapt_act: str = "decoded"
+    adapt_pool: int = 3
     # leave-variants-out validation: train variants whose episodes training leaves out, and
     # policies (the collectors trained on those variants) whose episodes it leaves out
     exclude_variants: tuple[int, ...] = ()
@@ -97,6 +103,9 @@ class TrainConfig:
 def _jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
+
+ADAPT_ACTS = ("decoded", "switching")
+"""How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
 
 _TUPLE_FIELDS = {f.name for f in fields(TrainConfig) if "tuple" in str(f.type)}
 
@@ -129,6 +138,8 @@ def _validate(config: TrainConfig) -> None:
         )
         >= 0,
         "progress_every must be >= 1": config.progress_every >= 1,
+        f"adapt_act must be one of {ADAPT_ACTS}": config.adapt_act in ADAPT_ACTS,
+        "adapt_pool must be >= 1": config.adapt_pool >= 1,
         "value_heads must be >= 2": config.value_heads >= 2,
         "rank_weight, adapt_kappa and adapt_radius must be >= 0": min(
             config.rank_weight, config.adapt_kappa, config.adapt_radius

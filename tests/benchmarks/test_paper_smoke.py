@@ -258,10 +258,11 @@ def test_conservative_models_are_tuned_on_train_variants_and_fall_back(smoke_run
     assert held and set(held) <= set(SPEC.train_variants)
     assert not set(held) & set(SPEC.test_variants)
     assert set(tuning["overrides"]) == {"adapt_kappa", "adapt_radius", "adapt_steps",
-                                        "adapt_lr"}
+                                        "adapt_lr", "adapt_act", "adapt_pool"}
     best = max(row["mean_return"] for row in tuning["scores"])
     chosen = next(r for r in tuning["scores"]
                   if all(r[k.removeprefix("adapt_")] == v for k, v in tuning["overrides"].items()))
     assert chosen["mean_return"] == best
     entry = results["algorithms"]["pandr-c"]
     assert math.isfinite(entry["zero_shot"]["mean"])
+    assert entry["acted"] == [tuning["overrides"]["adapt_act"]]

@@ -8,11 +8,21 @@ import json
 import numpy as np
 
 from client.adaptation import RunOptions, choose_policy, fetch_decoder
-from client.tuning import GRID, validation_variants
+from client.tuning import GRID, PICK_ONLY, validation_variants
 from shared.domains import get_domain, make_env
 from tests.integration.conftest import DOMAIN, run_client
 
 SPEC = get_domain(DOMAIN)
+
+
+def test_the_grid_offers_picking_then_switching_then_ascent() -> None:
+    assert GRID[0] == PICK_ONLY and GRID[0].steps == 0 and GRID[0].act == "decoded"
+    switching = [s for s in GRID if s.act == "switching"]
+    assert switching == list(GRID[1 : 1 + len(switching)])
+    assert {s.pool for s in switching} >= {2, 3} and all(s.steps == 0 for s in switching)
+    assert len(set(GRID)) == len(GRID)
+    assert set(GRID[-1].overrides()) == {"adapt_kappa", "adapt_radius", "adapt_steps",
+                                         "adapt_lr", "adapt_act", "adapt_pool"}
 
 
 def test_validation_variants_are_train_variants_only() -> None:
@@ -53,8 +63,9 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server,
     config = final["config"]["train_config"]
     assert config["tuned_on"] == held and config["exclude_variants"] == []
     assert (config["adapt_kappa"], config["adapt_radius"], config["adapt_steps"],
-            config["adapt_lr"]) == (chosen["kappa"], chosen["radius"], chosen["steps"],
-                                    chosen["lr"])
+            config["adapt_lr"], config["adapt_act"], config["adapt_pool"]) == (
+        chosen["kappa"], chosen["radius"], chosen["steps"], chosen["lr"], chosen["act"],
+        chosen["pool"])
     assert set(final["config"]["variant_ids"]) == set(SPEC.train_variants)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import get_args
 
 from server.learning.algorithms import ALGORITHMS
-from server.learning.presets import PRESETS
+from server.learning.presets import ADAPT_ACTS, PRESETS
 from shared import choices
 from shared.training_schemas import AdaptIn, JobState, OutcomeIn
 
@@ -21,6 +21,7 @@ def test_train_presets_are_the_servers_presets() -> None:
 def test_adaptation_choices_are_the_request_schemas() -> None:
     assert choices.ADAPT_INITS == get_args(AdaptIn.model_fields["init"].annotation)
     assert choices.SELECTIONS == get_args(OutcomeIn.model_fields["selection"].annotation)
+    assert choices.ACTS == ADAPT_ACTS
 
 
 def test_the_client_job_states_are_the_schemas() -> None:
