@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from client.adaptation import RunOptions, choose_policy, fetch_decoder
 from client.tuning import GRID, PICK_ONLY, validation_variants
@@ -113,3 +114,20 @@ def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
     assert len(returns) == len(SPEC.train_variants)
     assert baselines["perfect_pick"] == max(returns)
     assert np.isclose(baselines["blind_mean"], np.mean(returns))
+
+
+def test_client_run_switches_among_the_top_collectors(live_server, smoke_models) -> None:
+    api = live_server.client()
+    model = smoke_models["pandr-c"]["model"]
+    done = run_client("run", "--domain", DOMAIN, "--variant", str(SPEC.test_variants[0]),
+                      "--model", str(model), "--episodes", "2", "--act", "switching",
+                      "--pool", "3", "--server", live_server.url, "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["acted_with"] == "switching" and report["extra_episodes"] == 0
+    shares = report["switch_shares"]
+    assert shares and sum(shares.values()) == pytest.approx(1.0)
+    # at most the pool's three members acted, all of them training collectors
+    assert report["ranked_policy"] is not None and len(shares) <= 3
+    trained = set(api.get_model(model)["config"]["policy_ids"])
+    assert {int(k) for k in shares} <= trained
