@@ -35,6 +35,7 @@ from client.switching import Member, SwitchingPolicy, pool
 from shared.domains import get_domain, make_env
 
 VALIDATION_SHARE = 0.2
+PROBES = 3  # probes per held-out variant: each its own probe collector, z_e and seeds
 
 
 @dataclass(frozen=True)
@@ -102,10 +103,10 @@ def held_out_collectors(api: PandrClient, domain: str, dataset: str,
 
 def score_settings(api: PandrClient, model: dict[str, Any], variants: Sequence[int],
                    grid: Sequence[AdaptSettings], episodes: int, seed: int,
-                   on_variant: Callable[[int], None] | None = None
+                   on_variant: Callable[[int], None] | None = None, probes: int = PROBES
                    ) -> tuple[list[dict[str, Any]], int]:
-    """Mean return over `variants` of acting with each setting's answer; the rows, and the
-    number of evaluation episodes spent."""
+    """Mean return over `variants` x `probes` cases of acting with each setting's answer;
+    the rows (`returns` per case, variant-major), and the evaluation episodes spent."""
     domain = model["domain"]
     allowed = set(get_domain(domain).train_variants)
     decoder = fetch_decoder(api, model)
@@ -114,10 +115,12 @@ def score_settings(api: PandrClient, model: dict[str, Any], variants: Sequence[i
     for variant in variants:
         if variant not in allowed:
             raise ValueError(f"validation: variant {variant} is not a train variant of {domain}")
-        per_setting, used = _score_variant(api, model, decoder, variant, grid, episodes, seed)
-        spent += used
-        for i, value in enumerate(per_setting):
-            returns[i].append(value)
+        for probe in range(probes):
+            per_setting, used = _score_variant(api, model, decoder, variant, grid, episodes,
+                                               seed, probe)
+            spent += used
+            for i, value in enumerate(per_setting):
+                returns[i].append(value)
         if on_variant is not None:
             on_variant(variant)
     rows = [{**asdict(setting), "mean_return": float(np.mean(returns[i])),
@@ -126,18 +129,19 @@ def score_settings(api: PandrClient, model: dict[str, Any], variants: Sequence[i
 
 
 def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: int,
-                   grid: Sequence[AdaptSettings], episodes: int, seed: int
+                   grid: Sequence[AdaptSettings], episodes: int, seed: int, probe: int = 0
                    ) -> tuple[list[float], int]:
     domain = model["domain"]
 
     def make():
         return make_env(domain, variant)
 
-    seeds = [seed * 1000 + 500 + i for i in range(episodes)]
+    seeds = [seed * 1000 + 500 + 50 * probe + i for i in range(episodes)]
     probes = [row for row in training_collectors(api, model)
               if row["id"] in set(model["config"]["policy_ids"])]
-    probe_row = probes[np.random.default_rng(seed + variant).integers(len(probes))]
-    context = rollout.probe(make, collector_actor(api, probe_row), 50, seed=seed * 1000 + variant)
+    probe_row = probes[np.random.default_rng([seed + variant, probe]).integers(len(probes))]
+    context = rollout.probe(make, collector_actor(api, probe_row), 50,
+                            seed=seed * 1000 + variant + 100 * probe)
     z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
     states = rollout.initial_states(make, seeds[:8])
     options = RunOptions(select="predicted", seed=seed)
@@ -179,6 +183,16 @@ def _acting_key(choice, answer: dict[str, Any], setting: AdaptSettings) -> tuple
 
 
 def choose(rows: Sequence[dict[str, Any]], grid: Sequence[AdaptSettings]) -> AdaptSettings:
-    """The best mean return; the earliest (most conservative) setting among ties."""
+    """The one-standard-error rule (Breiman et al., 1984): the earliest (most conservative)
+    setting whose mean return is within one standard error of the best's, the error that
+    of the paired differences over the validation cases. The best of 70-odd noisy means is
+    biased upwards; a less conservative setting must beat the others by more than the
+    noise to be chosen."""
     best = max(range(len(rows)), key=lambda i: (rows[i]["mean_return"], -i))
+    top = np.asarray(rows[best]["returns"], dtype=np.float64)
+    for i, row in enumerate(rows):
+        gap = top - np.asarray(row["returns"], dtype=np.float64)
+        error = gap.std(ddof=1) / np.sqrt(gap.size) if gap.size > 1 else 0.0
+        if gap.mean() <= error:
+            return grid[i]
     return grid[best]

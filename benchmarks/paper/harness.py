@@ -49,7 +49,8 @@ GA_STEPS = 100
 TABLE_STEPS = (10, 20, 50, 100, 200)
 EVAL_EVERY: tuple[scores.Every, ...] = (1, 2, 5, 10, 20, "last")
 START_STATES = 8
-TUNING_EPISODES = 3  # evaluation episodes per setting and held-out train variant
+TUNING_PROBES = 3  # probes per held-out train variant
+TUNING_EPISODES = 3  # evaluation episodes per setting and probe of a held-out train variant
 FINAL = {"succeeded", "failed", "cancelled", "interrupted"}
 SMOKE_ALGORITHMS = ("pandr", "pdvf", "pandr-no-mi", "pandr-c")
 log = logging.getLogger("paper")
@@ -274,13 +275,13 @@ class Harness:
             return self.cells.get(key)
         held = validation_variants(self.plan.domain)
         excluded = held_out_collectors(self.api, self.plan.domain, self.plan.dataset, held)
-        job = self.api.submit_job(self.plan.dataset, algorithm, seed=0,
-                                  preset=self.plan.train_preset,
-                                  config={"exclude_variants": held,
-                                          "exclude_policies": excluded})
+        config = {"exclude_variants": held, "exclude_policies": excluded}
+        job = self._finished_job(algorithm, 0, config) or self.api.submit_job(
+            self.plan.dataset, algorithm, seed=0, preset=self.plan.train_preset, config=config)
         log.info("tuning %s on held-out train variants %s: job %d", algorithm, held, job["id"])
         run = self.wait_model(job)
-        rows, spent = score_settings(self.api, run.model, held, GRID, TUNING_EPISODES, 0)
+        rows, spent = score_settings(self.api, run.model, held, GRID, TUNING_EPISODES, 0,
+                                     probes=TUNING_PROBES)
         chosen = choose(rows, GRID)
         value = {"validation_variants": held, "excluded_policies": excluded,
                  "validation_model": run.model["id"], "overrides": chosen.overrides(),
@@ -288,6 +289,18 @@ class Harness:
         log.info("tuning %s chose %s (%d episodes)", algorithm, chosen, spent)
         self.cells.put(key, value)
         return value
+
+    def _finished_job(self, algorithm: str, seed: int,
+                      config: Mapping[str, Any]) -> dict[str, Any] | None:
+        """A succeeded job of this plan's dataset and preset with exactly this config (a
+        rerun reuses its model: training is deterministic given seed and config)."""
+        for job in sorted(self.api.list_jobs(), key=lambda j: -j["id"]):
+            if (job["state"] == "succeeded" and job["dataset"] == self.plan.dataset
+                    and job["preset"] == self.plan.train_preset
+                    and job["algorithm"] == algorithm and job["seed"] == seed
+                    and job["config"] == dict(config)):
+                return job
+        return None
 
     def submit_missing(self) -> dict[tuple[str, int], dict[str, Any]]:
         """Job (or finished model's job) per planned (algorithm, seed); submits what lacks."""

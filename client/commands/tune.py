@@ -19,15 +19,18 @@ def tune(
     algo: Algorithm = typer.Option("pandr-c", "--algo", help="A conservative algorithm."),  # type: ignore[valid-type]
     seed: int = typer.Option(0, min=0, help="Training seed of the validation and final models."),
     preset: Preset = typer.Option("bench", help="Training preset."),  # type: ignore[valid-type]
-    episodes: int = typer.Option(3, min=1, help="Evaluation episodes per setting and variant."),
+    episodes: int = typer.Option(3, min=1, help="Evaluation episodes per setting and probe."),
+    probes: int = typer.Option(3, min=1, help="Probes per held-out variant (each its own "
+                               "probe collector and z_e)."),
     final: bool = typer.Option(True, help="Train the final model with the chosen settings."),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option("the tuning result"),
 ) -> None:
     """Hold out some train variants (and their collectors), adapt there with every setting
-    of the grid, keep the best by rollouts, and train the final model with it (its config
-    records the choice in adapt_* and tuned_on). Test variants are never used."""
+    of the grid, keep the most conservative within one standard error of the best by
+    rollouts, and train the final model with it (its config records the choice in adapt_*
+    and tuned_on). Test variants are never used."""
     from rich.console import Console
 
     from client.commands.train import follow_job
@@ -54,7 +57,8 @@ def tune(
                          seed=seed, preset=preset.value,
                          config={"exclude_variants": held, "exclude_policies": collectors})
         rows, spent = score_settings(api, model, held, GRID, episodes, seed,
-                                     on_variant=lambda v: console.print(f"scored variant {v}"))
+                                     on_variant=lambda v: console.print(f"scored variant {v}"),
+                                     probes=probes)
         result = TuningResult(domain=domain.value, validation_variants=held,
                               validation_model=model["id"], chosen=choose(rows, GRID),
                               scores=rows, episodes=spent)

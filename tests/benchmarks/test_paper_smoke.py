@@ -17,6 +17,7 @@ import pytest
 from benchmarks.paper import scores
 from benchmarks.paper.harness import Seeds
 from client import rollout
+from client.tuning import GRID, choose
 from shared.domains import get_domain, make_env
 from shared.policy import actor_from_safetensors
 from tests.integration.conftest import DOMAIN
@@ -259,10 +260,8 @@ def test_conservative_models_are_tuned_on_train_variants_and_fall_back(smoke_run
     assert not set(held) & set(SPEC.test_variants)
     assert set(tuning["overrides"]) == {"adapt_kappa", "adapt_radius", "adapt_steps",
                                         "adapt_lr", "adapt_act", "adapt_pool"}
-    best = max(row["mean_return"] for row in tuning["scores"])
-    chosen = next(r for r in tuning["scores"]
-                  if all(r[k.removeprefix("adapt_")] == v for k, v in tuning["overrides"].items()))
-    assert chosen["mean_return"] == best
+    chosen = choose(tuning["scores"], GRID)
+    assert chosen.overrides() == tuning["overrides"]
     entry = results["algorithms"]["pandr-c"]
     assert math.isfinite(entry["zero_shot"]["mean"])
     assert entry["acted"] == [tuning["overrides"]["adapt_act"]]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from client.adaptation import RunOptions, choose_policy, fetch_decoder
-from client.tuning import GRID, PICK_ONLY, validation_variants
+from client.tuning import GRID, PICK_ONLY, PROBES, AdaptSettings, choose, validation_variants
 from shared.domains import get_domain, make_env
 from tests.integration.conftest import DOMAIN, run_client
 
@@ -24,6 +24,26 @@ def test_the_grid_offers_picking_then_switching_then_ascent() -> None:
     assert len(set(GRID)) == len(GRID)
     assert set(GRID[-1].overrides()) == {"adapt_kappa", "adapt_radius", "adapt_steps",
                                          "adapt_lr", "adapt_act", "adapt_pool"}
+
+
+def rows(*returns: list[float]) -> list[dict]:
+    return [{"returns": r, "mean_return": float(np.mean(r))} for r in returns]
+
+
+def test_choose_keeps_the_most_conservative_setting_within_one_standard_error() -> None:
+    grid = GRID[:3]
+    # the third is best by 0.01 on average, but its paired gap over the first varies
+    # more than that: the first (pick only) is kept
+    noisy = rows([0.5, 0.6, 0.7, 0.8], [0.3, 0.3, 0.3, 0.3], [0.6, 0.5, 0.8, 0.74])
+    assert choose(noisy, grid) == grid[0]
+    # a gain of 0.1 in every case is far beyond its (zero) spread: the third is chosen
+    clear = rows([0.5, 0.6, 0.7, 0.8], [0.3, 0.3, 0.3, 0.3], [0.6, 0.7, 0.8, 0.9])
+    assert choose(clear, grid) == grid[2]
+    # the second is within one error of the best, the first is not: the second
+    middle = rows([0.1, 0.1, 0.1, 0.1], [0.55, 0.75, 0.78, 0.88], [0.6, 0.7, 0.8, 0.9])
+    assert choose(middle, grid) == grid[1]
+    # one case: no spread to judge by, the best mean wins (the earliest among ties)
+    assert choose(rows([0.2], [0.4], [0.4]), grid) == grid[1]
 
 
 def test_validation_variants_are_train_variants_only() -> None:
@@ -55,11 +75,9 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server,
     assert set(train_config["exclude_policies"]) == trained_there
     assert not set(validation["config"]["policy_ids"]) & trained_there
     assert len(result["scores"]) == len(GRID)
-    assert all(len(row["returns"]) == len(held) for row in result["scores"])
-    best = max(row["mean_return"] for row in result["scores"])
+    assert all(len(row["returns"]) == len(held) * PROBES for row in result["scores"])
     chosen = result["chosen"]
-    assert next(r for r in result["scores"] if all(r[k] == chosen[k] for k in chosen)
-                )["mean_return"] == best
+    assert AdaptSettings(**chosen) == choose(result["scores"], GRID)
     final = api.get_model(result["final_model"])
     config = final["config"]["train_config"]
     assert config["tuned_on"] == held and config["exclude_variants"] == []
