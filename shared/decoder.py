@@ -78,10 +78,7 @@ class Decoder:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> Decoder:
-        header = header_metadata(data, "decoder")
-        if DECODER_CONFIG_KEY not in header:
-            raise ValueError(f"decoder: the file has no {DECODER_CONFIG_KEY!r} metadata")
-        config = DecoderConfig.from_json(json.loads(header[DECODER_CONFIG_KEY]))
+        config = DecoderConfig.from_json(header_config(data, DECODER_CONFIG_KEY, "decoder"))
         return cls(config, load_safetensors(data))
 
     def policy(self, z_pi: np.ndarray) -> DecodedPolicy:
@@ -97,3 +94,11 @@ def header_metadata(data: bytes, what: str) -> dict[str, str]:
     if size > len(data) - 8:
         raise ValueError(f"{what}: truncated safetensors header")
     return json.loads(data[8 : 8 + size]).get("__metadata__", {}) or {}
+
+
+def header_config(data: bytes, key: str, what: str) -> dict[str, Any]:
+    """The JSON config a pandr file keeps in its safetensors metadata under `key`."""
+    header = header_metadata(data, what)
+    if key not in header:
+        raise ValueError(f"{what}: the file has no {key!r} metadata")
+    return json.loads(header[key])

@@ -15,7 +15,6 @@ policy: `ValueFunction.bound(states, z_e, z_pi)` once per env step.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Any
@@ -23,7 +22,7 @@ from typing import Any
 import numpy as np
 from safetensors.numpy import load as load_safetensors
 
-from shared.decoder import header_metadata
+from shared.decoder import header_config
 
 VALUE_FORMAT = "pandr-value"
 VALUE_CONFIG_KEY = "pandr_value_config"
@@ -106,10 +105,7 @@ class ValueFunction:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> ValueFunction:
-        header = header_metadata(data, "value")
-        if VALUE_CONFIG_KEY not in header:
-            raise ValueError(f"value: the file has no {VALUE_CONFIG_KEY!r} metadata")
-        config = ValueConfig.from_json(json.loads(header[VALUE_CONFIG_KEY]))
+        config = ValueConfig.from_json(header_config(data, VALUE_CONFIG_KEY, "value"))
         return cls(config, load_safetensors(data))
 
     def heads(self, states: np.ndarray, z_e: np.ndarray, z_pi: np.ndarray) -> np.ndarray:
