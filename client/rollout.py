@@ -57,28 +57,55 @@ def initial_states(make: EnvFactory, seeds: Sequence[int]) -> np.ndarray:
 def evaluate(make: EnvFactory, policy: Policy, seeds: Sequence[int],
              batch: int = EVAL_BATCH) -> list[float]:
     """Undiscounted return of one episode per reset seed, in seed order."""
-    envs = [make() for _ in range(min(batch, len(seeds)))]
-    returns: dict[int, float] = {}
-    pending = iter(enumerate(seeds))
-    slots: list[list[Any]] = []  # [env, episode index, observation, return so far]
+    return evaluate_jobs(make, _OneRow(policy), [(0, s) for s in seeds], batch)
+
+
+class RowPolicies(Protocol):
+    """Several policies stepped as one batch: row r of `rows` says which acts for state r."""
+
+    def act(self, observations: np.ndarray, rows: np.ndarray) -> np.ndarray: ...
+
+
+class _OneRow:
+    def __init__(self, policy: Policy) -> None:
+        self.policy = policy
+
+    def act(self, observations: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return self.policy.act(observations)
+
+
+def evaluate_jobs(make: EnvFactory, policies: RowPolicies, jobs: Sequence[tuple[int, int]],
+                  envs: int = EVAL_BATCH) -> list[float]:
+    """Undiscounted return of one episode per job (policy row, reset seed), in job order.
+
+    Up to `envs` environments step together, every policy's forward pass serving its rows
+    of the batch at once; a finished env takes the next job.
+    """
+    pool = [make() for _ in range(min(envs, len(jobs)))]
+    returns = [0.0] * len(jobs)
+    pending = iter(enumerate(jobs))
+    slots: list[list[Any]] = []  # [env, job index, policy row, observation, return]
 
     def start(env: gym.Env) -> None:
         nxt = next(pending, None)
         if nxt is not None:
-            observation, _ = env.reset(seed=int(nxt[1]))
-            slots.append([env, nxt[0], observation, 0.0])
+            index, (row, seed) = nxt
+            observation, _ = env.reset(seed=int(seed))
+            slots.append([env, index, int(row), observation, 0.0])
 
-    for env in envs:
+    for env in pool:
         start(env)
     while slots:
-        actions = policy.act(np.stack([slot[2] for slot in slots]))
+        observations = np.stack([slot[3] for slot in slots])
+        rows = np.asarray([slot[2] for slot in slots], dtype=np.int64)
+        actions = policies.act(observations, rows)
         for slot, action in zip(list(slots), actions, strict=True):
             observation, reward, terminated, truncated, _ = slot[0].step(np.asarray(action))
-            slot[2], slot[3] = observation, slot[3] + float(reward)
+            slot[3], slot[4] = observation, slot[4] + float(reward)
             if terminated or truncated:
-                returns[slot[1]] = slot[3]
+                returns[slot[1]] = slot[4]
                 slots.remove(slot)
                 start(slot[0])
-    for env in envs:
+    for env in pool:
         env.close()
-    return [returns[i] for i in range(len(seeds))]
+    return returns

@@ -9,15 +9,15 @@ episode of a lockstep evaluation, so one forward pass serves all envs of a step:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import Any, Protocol
+from collections.abc import Sequence
+from typing import Protocol
 
-import gymnasium as gym
 import numpy as np
 
+from client import rollout
 from shared.decoder import Decoder
 
-EnvFactory = Callable[[], gym.Env]
+EnvFactory = rollout.EnvFactory
 LOCKSTEP_ENVS = 64
 
 
@@ -104,38 +104,8 @@ class RandomPolicy:
 def evaluate_lockstep(make: EnvFactory, policies: PolicySet,
                       jobs: Sequence[tuple[int, int]],
                       envs: int = LOCKSTEP_ENVS) -> list[float]:
-    """Undiscounted return of one episode per job (policy row, reset seed), in job order.
-
-    Up to `envs` environments step together; a finished env takes the next job.
-    """
-    pool = [make() for _ in range(min(envs, len(jobs)))]
-    returns = [0.0] * len(jobs)
-    pending = iter(enumerate(jobs))
-    slots: list[list[Any]] = []  # [env, job index, policy row, observation, return]
-
-    def start(env: gym.Env) -> None:
-        nxt = next(pending, None)
-        if nxt is not None:
-            index, (row, seed) = nxt
-            observation, _ = env.reset(seed=int(seed))
-            slots.append([env, index, int(row), observation, 0.0])
-
-    for env in pool:
-        start(env)
-    while slots:
-        observations = np.stack([slot[3] for slot in slots])
-        rows = np.asarray([slot[2] for slot in slots], dtype=np.int64)
-        actions = policies.act(observations, rows)
-        for slot, action in zip(list(slots), actions, strict=True):
-            observation, reward, terminated, truncated, _ = slot[0].step(np.asarray(action))
-            slot[3], slot[4] = observation, slot[4] + float(reward)
-            if terminated or truncated:
-                returns[slot[1]] = slot[4]
-                slots.remove(slot)
-                start(slot[0])
-    for env in pool:
-        env.close()
-    return returns
+    """Undiscounted return of one episode per job (policy row, reset seed), in job order."""
+    return rollout.evaluate_jobs(make, policies, jobs, envs)
 
 
 def returns_by_row(make: EnvFactory, policies: PolicySet, seeds: Sequence[int],
