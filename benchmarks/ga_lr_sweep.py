@@ -1,13 +1,15 @@
-"""Gradient-ascent lr against the zero-shot return, on a server's pandr models.
+"""Gradient-ascent lr against the zero-shot return, on validation models.
 
-    .venv/bin/python benchmarks/ga_lr_sweep.py --server URL [--domain spaceship-charge]
-        [--models 3] [--lr 0.01 0.05 0.2 1.0]
+    .venv/bin/python benchmarks/ga_lr_sweep.py --server URL --models ID [ID ...]
+        [--lr 0.01 0.05 0.2 1.0]
 
-For the first `--models` pandr models of the domain: per test variant a 50-step probe with
-a training collector, /infer-context, one /adapt per lr (100 steps, starts at the
-collectors' z_pi, 8 initial states), and each answer's z_pi decoded and rolled out for 5
-episodes, with the paper benchmark's reset seeds. Prints the mean return per model and
-over all, and writes JSON (default benchmarks/results/ga-lr-<domain>.json).
+Each model must hold train variants out of its training data (`exclude_variants`, as
+`client tune`'s validation model does): the sweep runs in those variants only, so what it
+shows may steer a choice; test variants are never used. Per held-out variant a 50-step
+probe with a training collector, /infer-context, one /adapt per lr (100 steps, starts at
+the collectors' z_pi, 8 initial states), and each answer's z_pi decoded and rolled out
+for 5 episodes, with the paper benchmark's reset seeds. Prints the mean return per model
+and over all, and writes JSON (default benchmarks/results/ga-lr-<domain>.json).
 """
 
 from __future__ import annotations
@@ -52,21 +54,36 @@ def variant_returns(api: PandrClient, model: dict[str, Any], variant: int,
     return [float(np.mean(row)) for row in rows]
 
 
+def held_out_variants(model: dict[str, Any]) -> list[int]:
+    """The train variants the model's training left out (never a test variant)."""
+    train = set(get_domain(model["domain"]).train_variants)
+    excluded = model["config"]["train_config"].get("exclude_variants") or []
+    return [v for v in excluded if v in train]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--server", required=True)
-    parser.add_argument("--domain", default="spaceship-charge")
-    parser.add_argument("--models", type=int, default=3)
+    parser.add_argument("--models", type=int, nargs="+", required=True,
+                        help="validation models (trained with exclude_variants)")
     parser.add_argument("--lr", type=float, nargs="+", default=[0.01, 0.05, 0.2, 1.0])
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
-    tests = get_domain(args.domain).test_variants
     with PandrClient(args.server, timeout=300) as api:
-        models = [m for m in api.list_models(domain=args.domain)
-                  if m["algorithm"] == "pandr"][: args.models]
+        models = [api.get_model(m) for m in args.models]
+        domains = {m["domain"] for m in models}
+        if len(domains) != 1:
+            parser.error(f"--models: the models belong to several domains {sorted(domains)}")
+        domain = domains.pop()
+        held = {m["id"]: held_out_variants(m) for m in models}
+        for model_id, variants in held.items():
+            if not variants:
+                parser.error(f"--models: model {model_id} holds no train variant out of its "
+                             "training (train it with exclude_variants, or use client tune's "
+                             "validation model)")
         per_model = {}
         for model in models:
-            by_variant = [variant_returns(api, model, v, args.lr) for v in tests]
+            by_variant = [variant_returns(api, model, v, args.lr) for v in held[model["id"]]]
             per_model[model["id"]] = [float(np.mean(col)) for col in zip(*by_variant,
                                                                        strict=True)]
     means = [float(np.mean(col)) for col in zip(*per_model.values(), strict=True)]
@@ -74,8 +91,9 @@ def main() -> int:
     print("|---|" + "---|" * len(args.lr))
     for name, row in [*per_model.items(), ("mean", means)]:
         print(f"| {name} | " + " | ".join(f"{x:.3f}" for x in row) + " |")
-    output = args.output or RESULTS / f"ga-lr-{args.domain}.json"
-    output.write_text(json.dumps({"domain": args.domain, "lr": args.lr, "test_variants": tests,
+    output = args.output or RESULTS / f"ga-lr-{domain}.json"
+    output.write_text(json.dumps({"domain": domain, "lr": args.lr,
+                                  "validation_variants": {str(k): v for k, v in held.items()},
                                   "per_model": per_model, "mean": means}, indent=1))
     print(f"wrote {output}")
     return 0
