@@ -24,6 +24,17 @@ class JobIn(BaseModel):
                                description="overrides of the preset's training config")
 
 
+class LossPoint(BaseModel):
+    """One progress report of a training stage: its step and the losses at that step."""
+
+    step: int
+    losses: dict[str, float]
+
+
+HISTORY_POINTS = 200
+"""At most this many LossPoints per stage in JobOut.history (server.worker.LossHistory)."""
+
+
 class JobOut(BaseModel):
     id: int
     state: JobState
@@ -34,6 +45,11 @@ class JobOut(BaseModel):
     config: dict[str, Any]
     progress: dict[str, Any]
     losses: dict[str, Any]
+    history: dict[str, list[LossPoint]] | None = Field(
+        default=None, description="the loss curves: per stage, up to 200 points "
+        "{step, losses} in step order, evenly thinned as training goes on (one every "
+        "progress_every steps until then); the stage's latest report is last. Null in "
+        "the list (GET /jobs)")
     model: int | None
     error: str | None
     created: datetime

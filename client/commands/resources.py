@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import typer
 
-from client.errors import Failed, UsageError, cli_errors
+from client.errors import Failed, Rejected, UsageError, cli_errors
 from client.settings import (
     choices,
     connect,
@@ -131,15 +132,25 @@ def jobs(
     follow: bool = typer.Option(False, "--follow", help="Follow the job until it ends."),
     cancel: bool = typer.Option(False, "--cancel", help="Cancel the job."),
     state: JobState | None = typer.Option(None, help="Only jobs in this state."),  # type: ignore[valid-type]
+    plot: Path | None = typer.Option(None, "--plot", metavar="FILE", dir_okay=False,
+                                     help="Write a PNG of the job's losses per stage "
+                                     "(after --follow, the final ones; needs the [plots] "
+                                     "extra)."),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option(),
 ) -> None:
     """List the training jobs, show one, follow it (--follow) or cancel it (--cancel)."""
-    if (follow or cancel) and job_id is None:
-        raise UsageError("JOB_ID: --follow and --cancel need a job id")
+    if (follow or cancel or plot) and job_id is None:
+        raise UsageError("JOB_ID: --follow, --cancel and --plot need a job id")
     if follow and cancel:
         raise UsageError("--cancel: give --follow or --cancel, not both")
+    if plot is not None:
+        if cancel:
+            raise UsageError("--plot: give --plot or --cancel, not both")
+        from client.plots import require_matplotlib
+
+        require_matplotlib("client jobs --plot")
     with connect(server, token) as api:
         if job_id is None:
             result: Any = api.list_jobs(state.value if state else None)
@@ -152,13 +163,21 @@ def jobs(
                                      cancel_on_interrupt=False)
         else:
             result = api.get_job(job_id)
+    if plot is not None:
+        from client.plots import plot_job_history
+
+        try:
+            drawn = plot_job_history(result, plot)
+        except ValueError as error:
+            raise Rejected(f"--plot: {error}") from None
+        typer.echo(f"wrote {plot} ({', '.join(drawn)})", err=True)
     if as_json:
         echo_json(result)
     elif job_id is None:
         print_table("jobs", JOB_COLUMNS, result)
     else:
         print_fields(f"job {job_id}", {k: v for k, v in result.items()
-                                       if k not in ("config", "losses")})
+                                       if k not in ("config", "losses", "history")})
     if follow and result["state"] != "succeeded":
         raise Failed(f"job {job_id} {result['state']}: {result.get('error') or ''}".rstrip())
 

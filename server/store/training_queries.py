@@ -57,7 +57,7 @@ def list_jobs(session: Session, state: str | None = None) -> list[JobOut]:
     query = select(Job, Dataset.name).join(Dataset, Dataset.id == Job.dataset_id).order_by(Job.id)
     if state is not None:
         query = query.where(Job.state == state)
-    return [job_out(job, name) for job, name in session.execute(query)]
+    return [job_out(job, name, history=False) for job, name in session.execute(query)]
 
 
 def cancel_job(session: Session, job_id: int) -> JobOut:
@@ -76,10 +76,16 @@ def cancel_job(session: Session, job_id: int) -> JobOut:
     return job_out(job, session.get(Dataset, job.dataset_id).name)
 
 
-def job_out(job: Job, dataset_name: str) -> JobOut:
+def job_out(job: Job, dataset_name: str, history: bool = True) -> JobOut:
+    """The job resource. The worker keeps the loss history in the progress JSON column
+    (server.worker.JobContext), so no migration was needed; it is answered as its own
+    field, and only for one job (the list would carry up to 600 points per job)."""
+    progress = dict(job.progress or {})
+    curves = progress.pop("history", None) or {}
     return JobOut(id=job.id, state=job.state, dataset=dataset_name, algorithm=job.algorithm,
                   seed=job.seed, preset=job.preset, config=job.config,
-                  progress=job.progress or {}, losses=job.losses or {}, model=job.model_id,
+                  progress=progress, losses=job.losses or {}, model=job.model_id,
+                  history=curves if history else None,
                   error=job.error, created=job.created, started=job.started,
                   finished=job.finished)
 

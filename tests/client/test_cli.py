@@ -135,6 +135,28 @@ def test_a_missing_extra_names_it_in_one_line() -> None:
         "pip install 'pandr[collect]'"]
 
 
+def test_plot_without_matplotlib_names_the_extra_in_one_line(tmp_path) -> None:
+    # matplotlib absent (the [plots] extra): refused before any request, nothing written.
+    png = tmp_path / "curves.png"
+    code = ("import sys; sys.modules['matplotlib'] = None; sys.argv = ['client', 'jobs', "
+            f"'1', '--plot', {str(png)!r}, '--server', 'http://127.0.0.1:9']; "
+            "from client.cli import app; app()")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 6, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "client jobs: client jobs --plot needs the [plots] extra (matplotlib is not "
+        "installed): pip install 'pandr[plots]'"]
+    assert not png.exists()
+
+
+def test_plot_needs_one_job_and_no_cancel(tmp_path) -> None:
+    png = str(tmp_path / "curves.png")
+    assert_one_line(invoke("jobs", "--plot", png, *DOWN), 2, "JOB_ID", "--plot")
+    assert_one_line(invoke("jobs", "3", "--cancel", "--plot", png, *DOWN), 2, "--plot")
+    assert_one_line(invoke("jobs", "3", "--plot", png, *DOWN), 3, "cannot reach the server")
+
+
 def test_executor_choices_are_make_executors_kinds() -> None:
     with pytest.raises(ValueError, match=f"known: {', '.join(EXECUTORS)}\\)"):
         make_executor("bogus")
