@@ -55,7 +55,8 @@ def test_listing_domains_builds_no_env() -> None:
 def test_server_commands_import_nothing_heavy(command: list[str]) -> None:
     # Port 9 (discard) refuses the connection: the command runs up to its first request.
     answer = probe([[*command, "--server", "http://127.0.0.1:9"]],
-                   extra=("client.adaptation", "client.api", "shared.decoder", "shared.value",
-                          "shared.policy", "shared.codec", "shared.training_schemas"))
+                   extra=("client.adaptation", "client.sdk", "client.api", "shared.decoder",
+                          "shared.value", "shared.policy", "shared.codec",
+                          "shared.training_schemas"))
     assert list(answer["codes"].values()) == [3], answer
     assert answer["heavy"] == []
