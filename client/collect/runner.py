@@ -35,6 +35,7 @@ from client.api import PandrClient
 from client.collect.executors import Executor, UnitOutcome
 from client.collect.gate import failing_collectors, gate_threshold
 from client.collect.presets import Preset, ppo_settings
+from client.collect.resume import TrainedCollectors
 from client.collect.rollout import PairJob, PairResult, collect_pair
 from client.collect.training import CollectorJob, CollectorResult, Snapshot, train_collector
 from shared.domains import DomainSpec, get_domain
@@ -112,6 +113,8 @@ class CollectReport:
     collectors_trained: list[int] = field(default_factory=list)
     gate: list[GateDecision] = field(default_factory=list)
     collectors_skipped: list[int] = field(default_factory=list)
+    # trained by a run that stopped before uploading them, loaded from the client's disk
+    collectors_resumed: list[int] = field(default_factory=list)
     pairs_collected: list[tuple[int, int]] = field(default_factory=list)
     pairs_skipped: list[tuple[int, int]] = field(default_factory=list)
     # (variant, collector variant, episodes on the server) for pairs holding a wrong count.
@@ -277,21 +280,39 @@ def train_collectors(client: PandrClient, plan: CollectionPlan, executor: Execut
     report.collectors_skipped = sorted(report.collectors)
     jobs = [plan.collector_job(v) for v in plan.collector_variants if v not in report.collectors]
     progress.collectors(len(plan.collector_variants), len(report.collectors))
-    results = _run_collector_jobs(executor, jobs, progress, report)
-    results = apply_gate(plan, executor, progress, report, results)
+    trained = TrainedCollectors.for_run(client.base_url, plan.dataset)
+    results = _run_collector_jobs(executor, jobs, progress, report, trained)
+    results = apply_gate(plan, executor, progress, report, results, trained)
     for variant in sorted(results):
         _upload(client, plan, report, results[variant], stored)
+    trained.clear()
 
 
 def _run_collector_jobs(executor: Executor, jobs: list[CollectorJob], progress: CollectProgress,
-                        report: CollectReport) -> dict[int, CollectorResult]:
+                        report: CollectReport, trained: TrainedCollectors | None = None
+                        ) -> dict[int, CollectorResult]:
+    """Train the jobs (those a stopped run finished before come from `trained`), each
+    kept on disk there as soon as it finishes."""
     results: dict[int, CollectorResult] = {}
-    for outcome in executor.run(train_collector, jobs, ordered=True):
+    todo = []
+    for job in jobs:
+        kept = trained.load(job) if trained is not None else None
+        if kept is None:
+            todo.append(job)
+            continue
+        results[kept.variant] = kept
+        report.collectors_resumed.append(kept.variant)
+        report.collector_steps += kept.steps
+        progress.unit_done("collector", kept.steps,
+                           f"v{kept.variant}: return {kept.stats['return_mean']:.3g} (resumed)")
+    for outcome in executor.run(train_collector, todo, ordered=True):
         _note_retry(outcome, report)
         if not outcome.ok:
             report.failures.append(f"{outcome.job.label()}: {outcome.error}")
             continue
         result: CollectorResult = outcome.result
+        if trained is not None:
+            trained.save(outcome.job, result)
         results[result.variant] = result
         report.collector_steps += result.steps
         progress.unit_done("collector", result.steps,
@@ -300,8 +321,8 @@ def _run_collector_jobs(executor: Executor, jobs: list[CollectorJob], progress: 
 
 
 def apply_gate(plan: CollectionPlan, executor: Executor, progress: CollectProgress,
-               report: CollectReport, results: dict[int, CollectorResult]
-               ) -> dict[int, CollectorResult]:
+               report: CollectReport, results: dict[int, CollectorResult],
+               trained: TrainedCollectors | None = None) -> dict[int, CollectorResult]:
     """Retrain once (next derived seed) each new collector the quality gate fails; keep the
     better of the two by improvement over random. Stored collectors count in the yardstick
     but are not judged again (they were gated by the run that stored them)."""
@@ -314,7 +335,7 @@ def apply_gate(plan: CollectionPlan, executor: Executor, progress: CollectProgre
     if not failing:
         return results
     retrained = _run_collector_jobs(executor, [plan.collector_job(v, attempt=1) for v in failing],
-                                    progress, report)
+                                    progress, report, trained)
     for variant in failing:
         first, second = results[variant], retrained.get(variant)
         keep_second = second is not None and second.improvement > first.improvement

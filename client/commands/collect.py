@@ -103,6 +103,7 @@ def report_json(plan: CollectionPlan, report: CollectReport) -> dict:
             "seed": plan.seed, "ok": report.ok, "interrupted": report.interrupted,
             "collectors_trained": len(report.collectors_trained),
             "collectors_skipped": len(report.collectors_skipped),
+            "collectors_resumed": sorted(report.collectors_resumed),
             "collector_steps": report.collector_steps,
             "pairs_collected": len(report.pairs_collected),
             "pairs_skipped": len(report.pairs_skipped), "rollout_steps": report.rollout_steps,
