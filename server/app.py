@@ -8,12 +8,23 @@ from contextlib import asynccontextmanager
 import torch
 from fastapi import APIRouter, Depends, FastAPI
 
-from server.api import adaptation, datasets, domains, episodes, health, jobs, models, policies
+from server.api import (
+    adaptation,
+    datasets,
+    domains,
+    episodes,
+    health,
+    jobs,
+    metrics,
+    models,
+    policies,
+)
 from server.api.errors import install_error_handlers
 from server.auth import authorize
 from server.db import make_engine, make_sessionmaker
 from server.inference import AdaptationService, ModelCache
 from server.jobs import JobRunner, mark_unfinished_interrupted
+from server.metrics import Metrics, RequestMetrics
 from server.middleware import BodySizeLimit
 from server.migrations import script_directory
 from server.openapi import install_openapi
@@ -30,6 +41,7 @@ ROUTERS: list[APIRouter] = [
     policies.router,
     jobs.router,
     models.router,
+    metrics.router,
 ]
 
 
@@ -60,12 +72,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.sessionmaker = sessions
     app.state.job_runner = runner
-    app.state.adaptation_service = AdaptationService(
-        engine, ModelCache(settings.checkpoints_dir, settings.model_cache_size))
+    cache = ModelCache(settings.checkpoints_dir, settings.model_cache_size)
+    app.state.adaptation_service = AdaptationService(engine, cache)
+    # a registry per app, never prometheus-client's global one: apps side by side count apart
+    app.state.metrics = Metrics(sessions, cache)
     app.state.scripts = script_directory()
     for router in ROUTERS:
         app.include_router(router)
     install_error_handlers(app)
     install_openapi(app, settings)
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
+    # the last added is the outermost: the latency covers the body limit's 413s too
+    app.add_middleware(RequestMetrics, metrics=app.state.metrics,
+                       routes=[route for router in ROUTERS for route in router.routes])
     return app

@@ -7,7 +7,7 @@ import sys
 
 # What `pip install 'pandr[server]'` adds and server.cli needs before any command runs.
 SERVER_PACKAGES = ("fastapi", "uvicorn", "sqlalchemy", "alembic", "pydantic_settings",
-                   "torch", "psycopg")
+                   "torch", "psycopg", "prometheus_client")
 EXIT_MISSING_EXTRA = 6
 
 

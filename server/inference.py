@@ -61,23 +61,37 @@ DECODER_CONFIG_KEY = "pandr_decoder_config"
 VALUE_CONFIG_KEY = "pandr_value_config"
 
 
+@dataclass(frozen=True)
+class CacheStats:
+    hits: int
+    misses: int
+    loaded: int
+
+
 class ModelCache:
     """Loaded models by id and weights digest, least recently used evicted first; safe
-    across threads."""
+    across threads. It counts its hits and misses (the /metrics page reads them)."""
 
     def __init__(self, checkpoints_dir: Path, capacity: int = 8) -> None:
         self.checkpoints_dir = checkpoints_dir
         self.capacity = capacity
         self._models: OrderedDict[tuple[int, str], TrainedModel] = OrderedDict()
         self._lock = threading.Lock()
+        self._hits = self._misses = 0
+
+    def stats(self) -> CacheStats:
+        with self._lock:
+            return CacheStats(self._hits, self._misses, len(self._models))
 
     def get(self, ref: ModelRef, read_config: Callable[[], dict[str, Any]]) -> TrainedModel:
         """The model of `ref`, loaded (config from `read_config()`) if not cached."""
         key = (ref.id, ref.weights_sha256)
         with self._lock:
             if key in self._models:
+                self._hits += 1
                 self._models.move_to_end(key)
                 return self._models[key]
+            self._misses += 1
         blob = read_verified(self.checkpoints_dir, ref.weights_file, ref.weights_sha256)
         model = model_from_safetensors(blob, read_config())
         with self._lock:

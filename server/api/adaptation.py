@@ -47,12 +47,15 @@ def adaptation_service(request: Request) -> inference.AdaptationService:
 
 
 async def _serve(service: Callable[[Any], inference.Served], body: InferContextIn | AdaptIn,
-                 inline: bool) -> Response:
+                 inline: bool, observe: Callable[[float], None] | None = None) -> Response:
     """`service(body)` on the loop (`inline`) or in one worker thread; its bytes are the
     answer (already the response model's JSON, so FastAPI does not validate it again),
-    its timings go in a Server-Timing header. Inline saves the hand-over to a thread,
-    which on a busy machine waits for a core; only requests known to be short run inline."""
+    its timings go in a Server-Timing header, and the computation's seconds to `observe`
+    (a metric). Inline saves the hand-over to a thread, which on a busy machine waits for
+    a core; only requests known to be short run inline."""
     served = service(body) if inline else await anyio.to_thread.run_sync(service, body)
+    if observe is not None:
+        observe(served.compute_s)
     return Response(served.content, media_type=JSON,
                     headers={"Server-Timing": served.server_timing()})
 
@@ -82,9 +85,11 @@ async def infer_context(body: InferContextIn, request: Request) -> Response:
 
 @_json_post("/adapt", response_model=AdaptOut)
 async def adapt(body: AdaptIn, request: Request) -> Response:
-    limit = request.app.state.settings.inline_adapt_work
+    state = request.app.state
+    limit = state.settings.inline_adapt_work
     return await _serve(adaptation_service(request).adapt_json, body,
-                        inline=limit > 0 and adapt_work(body) <= limit)
+                        inline=limit > 0 and adapt_work(body) <= limit,
+                        observe=state.metrics.adapt_compute_seconds.observe)
 
 
 @router.get("/models/{model_id}/decoder", response_class=Response,

@@ -29,8 +29,18 @@ _BODY_DOC = {"requestBody": {"required": True, "content": {
                         415: {"description": "neither JSON nor the binary format"}})
 def post_episodes(name: str, request: Request, body: bytes = Depends(raw_body),
                   session: Session = Depends(get_session)) -> EpisodeIds:
-    episodes = parse_episodes(media_type(request), body)
-    return EpisodeIds(ids=ingest.insert_episodes(session, name, episodes))
+    content_type = media_type(request)
+    episodes = parse_episodes(content_type, body)
+    ids = ingest.insert_episodes(session, name, episodes)
+    count_ingested(request, content_type, len(ids), len(body))
+    return EpisodeIds(ids=ids)
+
+
+def count_ingested(request: Request, content_type: str, episodes: int, body_bytes: int) -> None:
+    metrics = request.app.state.metrics
+    body_format = "binary" if content_type == CONTENT_TYPE else "json"
+    metrics.episodes_ingested.labels(body_format).inc(episodes)
+    metrics.bytes_ingested.labels(body_format).inc(body_bytes)
 
 
 def parse_episodes(content_type: str, body: bytes) -> EpisodeBatch | list[dict[str, Any]]:
