@@ -7,16 +7,20 @@ all (refused, timed out) raises ServerUnreachable(url, reason).
 
 Retries (stamina, capped exponential backoff): a connection that never opened is retried
 for every request (nothing was sent); a 503 (the server's "database busy", with
-Retry-After) and a dropped connection are retried only for requests that change nothing
-or are safe to repeat: GET, HEAD, DELETE (cancelling twice cancels once) and
-POST /infer-context (computes, stores nothing). Uploads and other POSTs are not retried
-on 503: the server does not make them idempotent yet (docs/client.md).
+Retry-After) and a dropped connection or lost answer are retried only for requests that
+change nothing or are safe to repeat: GET, HEAD, DELETE (cancelling twice cancels once),
+POST /infer-context (computes, stores nothing), and the episode uploads and job
+submissions, which send an `Idempotency-Key` (a fresh uuid4 per request, kept across its
+retries): the server answers a resend with its first answer and stores nothing twice.
+The other POSTs (/datasets, /policies, /adapt, outcomes) are not retried on 503 or a
+dropped connection (docs/client.md).
 """
 
 from __future__ import annotations
 
 import base64
 import os
+import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -36,6 +40,7 @@ RETRY_AFTER_MAX_S = 10.0
 """A server's Retry-After is honoured up to this many seconds."""
 _SAFE_METHODS = {"GET", "HEAD", "OPTIONS", "DELETE"}
 _SAFE_POSTS = {"/infer-context"}
+IDEMPOTENCY_HEADER = "Idempotency-Key"
 DEFAULT_REQUEST_BYTES = 16 * 1024 * 1024
 """post_episodes splits a list into requests of about this many bytes of arrays each."""
 
@@ -115,6 +120,9 @@ class PandrClient:
         Lists larger than `max_request_bytes` of arrays go as several requests, one after
         the other, each stored in its own transaction: if one is refused, the earlier ones
         stay stored. In binary, the next request is encoded while the current one is sent.
+        Each request carries an Idempotency-Key of its own, kept across its retries: a
+        request whose answer was lost is resent, and the server answers the resend with
+        the ids it stored the first time instead of storing the batch again.
         """
         chunks = list(_chunks(episodes, max_request_bytes))
         path = f"/datasets/{dataset}/episodes"
@@ -122,15 +130,15 @@ class PandrClient:
             ids: list[int] = []
             for chunk in chunks:
                 body = {"episodes": [_episode_json(e) for e in chunk]}
-                ids.extend(self._json("POST", path, json=body)["ids"])
+                ids.extend(self._keyed_json("POST", path, json=body)["ids"])
             return ids
         return self._post_binary_chunks(path, chunks)
 
     def _post_binary_chunks(self, path: str, chunks: list[list[Mapping[str, Any]]]) -> list[int]:
         headers = {"Content-Type": CONTENT_TYPE}
         if len(chunks) == 1:
-            return self._json("POST", path, content=encode_episodes(chunks[0]),
-                              headers=headers)["ids"]
+            return self._keyed_json("POST", path, content=encode_episodes(chunks[0]),
+                                    headers=headers)["ids"]
         ids: list[int] = []
         with ThreadPoolExecutor(1, thread_name_prefix="pandr-encode") as encoder:
             pending = encoder.submit(encode_episodes, chunks[0])
@@ -138,7 +146,8 @@ class PandrClient:
                 content = pending.result()
                 if index + 1 < len(chunks):
                     pending = encoder.submit(encode_episodes, chunks[index + 1])
-                ids.extend(self._json("POST", path, content=content, headers=headers)["ids"])
+                ids.extend(self._keyed_json("POST", path, content=content,
+                                            headers=headers)["ids"])
         return ids
 
     def list_episodes(self, dataset: str, variant: int | None = None,
@@ -200,9 +209,12 @@ class PandrClient:
 
     def submit_job(self, dataset: str, algorithm: str, seed: int = 0, preset: str = "bench",
                    config: Mapping[str, Any] | None = None) -> Json:
+        """Queue a training job (202, the job as queued). The request carries an
+        Idempotency-Key, kept across its retries, so a resend after a lost answer gets
+        the same job back instead of queueing a second one."""
         body = {"dataset": dataset, "algorithm": algorithm, "seed": seed, "preset": preset,
                 "config": dict(config or {})}
-        return self._json("POST", "/jobs", json=body)
+        return self._keyed_json("POST", "/jobs", json=body)
 
     def get_job(self, job_id: int) -> Json:
         return self._json("GET", f"/jobs/{job_id}")
@@ -267,8 +279,17 @@ class PandrClient:
     def _json(self, method: str, path: str, **kwargs: Any) -> Any:
         return self._request(method, path, **kwargs).json()
 
-    def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
-        retry = _retry_hook(method in _SAFE_METHODS or (method == "POST" and path in _SAFE_POSTS))
+    def _keyed_json(self, method: str, path: str, headers: Mapping[str, str] | None = None,
+                    **kwargs: Any) -> Any:
+        """`_json` with a fresh Idempotency-Key, the same for every retry of the request,
+        which makes the request safe to retry."""
+        keyed = {**(headers or {}), IDEMPOTENCY_HEADER: str(uuid.uuid4())}
+        return self._request(method, path, headers=keyed, keyed=True, **kwargs).json()
+
+    def _request(self, method: str, path: str, keyed: bool = False,
+                 **kwargs: Any) -> httpx.Response:
+        retry = _retry_hook(keyed or method in _SAFE_METHODS
+                            or (method == "POST" and path in _SAFE_POSTS), keyed)
         try:
             for attempt in stamina.retry_context(on=retry, attempts=self.retry_attempts,
                                                  timeout=RETRY_TIMEOUT_S, wait_initial=0.1,
@@ -293,15 +314,20 @@ def parse_server_timing(header: str) -> dict[str, float]:
     return metrics
 
 
-def _retry_hook(repeatable: bool) -> Callable[[Exception], bool | float]:
-    """stamina's backoff hook: whether to retry, or after how many seconds (Retry-After)."""
+def _retry_hook(repeatable: bool, keyed: bool = False) -> Callable[[Exception], bool | float]:
+    """stamina's backoff hook: whether to retry, or after how many seconds (Retry-After).
+    `keyed`: the request carries an Idempotency-Key, and a 409 about the key (a racing
+    request with it was being answered) is retried too."""
     def hook(error: Exception) -> bool | float:
         if isinstance(error, httpx.ConnectError | httpx.ConnectTimeout):
             return True  # the request never left: repeating it cannot do anything twice
         if not repeatable:
             return False
         if isinstance(error, ApiError):
-            return error.retry_after if error.status == 503 else False
+            if error.status == 503:
+                return error.retry_after
+            return (keyed and error.status == 409
+                    and error.detail.startswith(f"{IDEMPOTENCY_HEADER}:"))
         return isinstance(error, httpx.TransportError)
     return hook
 

@@ -9,8 +9,8 @@ every one of them (docs/operations.md, "Metrics", lists the metrics).
   limit, so its 413s count too) times every HTTP request to its last byte and labels it
   with the route's template (`/datasets/{name}/episodes`, never the raw path, so the
   label set stays small) or `unmatched`.
-- `/adapt`'s computation time, episodes and bytes ingested: observed by the routes
-  (server/api/).
+- `/adapt`'s computation time, episodes and bytes ingested, idempotent replays: observed
+  by the routes (server/api/).
 - Jobs by state and the model cache's hits and misses are read when scraped: the jobs
   from the store (one GROUP BY), the cache from its own counts.
 """
@@ -73,6 +73,10 @@ class Metrics:
             "pandr_episode_bytes_ingested",
             "Request-body bytes of the stored episode batches, as sent (binary or JSON).",
             ["format"], registry=self.registry)
+        self.idempotent_replays = Counter(
+            "pandr_idempotent_replays",
+            "Requests answered with the stored first answer of their Idempotency-Key.",
+            ["route"], registry=self.registry)
         self.registry.register(StoreCollector(sessions))
         self.registry.register(ModelCacheCollector(cache))
         ProcessCollector(registry=self.registry)

@@ -1,10 +1,14 @@
-"""Helpers the routers share: content-type checks and the raw body."""
+"""Helpers the routers share: content-type checks, the raw body, the Idempotency-Key
+header and answers stored under it."""
 
 from __future__ import annotations
 
-from fastapi import HTTPException, Request
+from fastapi import Header, HTTPException, Request, Response
+
+from server.store import idempotency
 
 JSON = "application/json"
+REPLAYED_HEADER = "Idempotent-Replayed"
 
 
 def media_type(request: Request) -> str:
@@ -21,3 +25,24 @@ def require_json(request: Request) -> None:
 async def raw_body(request: Request) -> bytes:
     """Dependency: the whole body (the size limit applies while it streams in)."""
     return await request.body()
+
+
+def idempotency_key(key: str | None = Header(
+    default=None, alias=idempotency.HEADER, min_length=1,
+    max_length=idempotency.MAX_KEY_LENGTH, pattern=idempotency.KEY_PATTERN,
+    description="A new random key per request (a uuid4), kept when the request is resent: "
+                "a resend with the key and the same body gets the first answer back and "
+                "stores nothing again; with another body it is refused (422).",
+)) -> str | None:
+    """Dependency: the request's Idempotency-Key, None without one."""
+    return key
+
+
+def stored_answer_response(request: Request, answer: idempotency.Answer, route: str) -> Response:
+    """The answer as sent the first time; a replay says so in a header (and counts)."""
+    headers = {}
+    if answer.replayed:
+        headers[REPLAYED_HEADER] = "true"
+        request.app.state.metrics.idempotent_replays.labels(route).inc()
+    return Response(answer.content, status_code=answer.status, media_type=JSON,
+                    headers=headers)

@@ -9,10 +9,16 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
-from server.api.common import JSON, media_type, raw_body
+from server.api.common import (
+    JSON,
+    idempotency_key,
+    media_type,
+    raw_body,
+    stored_answer_response,
+)
 from server.api.errors import describe_validation_errors
 from server.db import get_session
-from server.store import ingest, queries
+from server.store import idempotency, ingest, queries
 from server.store.errors import Invalid
 from shared.codec import CONTENT_TYPE, EpisodeBatch, decode_batch, encode_episodes
 from shared.schemas import EpisodeBatchIn, EpisodeIds, EpisodeOut, EpisodePage
@@ -25,15 +31,21 @@ _BODY_DOC = {"requestBody": {"required": True, "content": {
 
 
 @router.post("/datasets/{name}/episodes", status_code=201, openapi_extra=_BODY_DOC,
+             response_model=EpisodeIds,
              responses={413: {"description": "body over the limit"},
                         415: {"description": "neither JSON nor the binary format"}})
 def post_episodes(name: str, request: Request, body: bytes = Depends(raw_body),
-                  session: Session = Depends(get_session)) -> EpisodeIds:
-    content_type = media_type(request)
-    episodes = parse_episodes(content_type, body)
-    ids = ingest.insert_episodes(session, name, episodes)
-    count_ingested(request, content_type, len(ids), len(body))
-    return EpisodeIds(ids=ids)
+                  key: str | None = Depends(idempotency_key),
+                  session: Session = Depends(get_session)) -> Response:
+    claim = idempotency.Claim.of(key, idempotency.EPISODES_ROUTE, name, body)
+    answer = idempotency.find_answer(session, claim) if claim is not None else None
+    if answer is None:  # a resend is answered before its body is even parsed
+        content_type = media_type(request)
+        episodes = parse_episodes(content_type, body)
+        answer = ingest.store_batch(session, name, episodes, claim)
+        if not answer.replayed:
+            count_ingested(request, content_type, len(episodes), len(body))
+    return stored_answer_response(request, answer, idempotency.EPISODES_ROUTE)
 
 
 def count_ingested(request: Request, content_type: str, episodes: int, body_bytes: int) -> None:

@@ -2,21 +2,27 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Query, Request, status
+from fastapi import APIRouter, Depends, Query, Request, Response, status
 from sqlalchemy.orm import Session
 
+from server.api.common import idempotency_key, raw_body, stored_answer_response
 from server.db import get_session
-from server.store import training_queries
+from server.store import idempotency, training_queries
 from shared.training_schemas import JobIn, JobOut, JobState
 
 router = APIRouter(tags=["jobs"])
 
 
 @router.post("/jobs", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut)
-def submit_job(body: JobIn, request: Request, session: Session = Depends(get_session)) -> JobOut:
-    job = training_queries.submit_job(session, body)
-    request.app.state.job_runner.notify()
-    return job
+def submit_job(body: JobIn, request: Request, raw: bytes = Depends(raw_body),
+               key: str | None = Depends(idempotency_key),
+               session: Session = Depends(get_session)) -> Response:
+    # `raw` is the body FastAPI parsed into `body` (read once, kept by the request)
+    claim = idempotency.Claim.of(key, idempotency.JOBS_ROUTE, None, raw)
+    answer = training_queries.submit_job(session, body, claim)
+    if not answer.replayed:
+        request.app.state.job_runner.notify()
+    return stored_answer_response(request, answer, idempotency.JOBS_ROUTE)
 
 
 @router.get("/jobs", response_model=list[JobOut])

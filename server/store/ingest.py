@@ -2,7 +2,8 @@
 
 Everything is checked before the write transaction opens, and the whole batch goes in
 with one Core executemany in one write transaction (BEGIN IMMEDIATE on SQLite): a rejected
-batch stores nothing, and the write lock is held only for the insert itself.
+batch stores nothing, and the write lock is held only for the insert itself. With an
+Idempotency-Key, the key and the answer are stored in that same transaction.
 """
 
 from __future__ import annotations
@@ -16,29 +17,57 @@ from sqlalchemy.orm import Session
 
 from server.db import begin_write
 from server.store.errors import Invalid
+from server.store.idempotency import Answer, Claim, write_once
 from server.store.models import Policy, episodes_table, utc_now
 from server.store.queries import check_variant, domain_spec, find_dataset
 from shared.codec import CodecError, EpisodeBatch, batch_from_episodes
 from shared.domains import DomainSpec
+from shared.schemas import EpisodeIds
 
 
 def insert_episodes(session: Session, dataset_name: str,
                     episodes: EpisodeBatch | Sequence[Mapping[str, Any]]) -> list[int]:
     """Store a batch (decoded binary, or EPISODE dicts) in a dataset; returns the new ids."""
+    rows = checked_rows(session, dataset_name, episodes)
+    begin_write(session)
+    ids = _insert(session, rows)
+    session.commit()
+    return ids
+
+
+def store_batch(session: Session, dataset_name: str,
+                episodes: EpisodeBatch | Sequence[Mapping[str, Any]],
+                claim: Claim | None = None) -> Answer:
+    """`POST /datasets/{name}/episodes`: insert_episodes, answered as 201 `{"ids": [...]}`;
+    with a claim (an Idempotency-Key), its key and answer go in the batch's transaction,
+    and a key answered already returns that answer with nothing stored
+    (server/store/idempotency.py)."""
+    rows = checked_rows(session, dataset_name, episodes)
+
+    def write() -> Answer:
+        return Answer(201, EpisodeIds(ids=_insert(session, rows)).model_dump_json().encode())
+
+    return write_once(session, claim, write)
+
+
+def checked_rows(session: Session, dataset_name: str,
+                 episodes: EpisodeBatch | Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The batch checked against its dataset, as insert parameters; the read transaction
+    is ended, so that the write can start afresh (BEGIN IMMEDIATE on SQLite)."""
     dataset = find_dataset(session, dataset_name)
     spec = domain_spec(dataset.domain)
     batch = _as_batch(episodes, spec)
     check_against_domain(batch, spec)
     _check_policies(session, batch, spec)
     rows = episode_rows(batch, dataset.id)
-    session.rollback()  # end the read transaction; the write starts afresh below
-    begin_write(session)
+    session.rollback()
+    return rows
+
+
+def _insert(session: Session, rows: list[dict[str, Any]]) -> list[int]:
     if session.get_bind().dialect.name == "sqlite":
-        ids = _insert_numbered(session, rows)
-    else:
-        ids = _insert_returning(session, rows)
-    session.commit()
-    return ids
+        return _insert_numbered(session, rows)
+    return _insert_returning(session, rows)
 
 
 def _insert_numbered(session: Session, rows: list[dict[str, Any]]) -> list[int]:

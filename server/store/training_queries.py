@@ -9,17 +9,24 @@ from sqlalchemy.orm import Session
 
 from server.db import begin_write
 from server.store.errors import Conflict, Invalid, NotFound
+from server.store.idempotency import Answer, Claim, find_answer, write_once
 from server.store.models import Dataset, Episode, utc_now
 from server.store.queries import find_dataset, has_nul
 from server.store.training import UNFINISHED_STATES, Job, Model
 from shared.training_schemas import JobIn, JobOut, ModelOut
 
 
-def submit_job(session: Session, request: JobIn) -> JobOut:
+def submit_job(session: Session, request: JobIn, claim: Claim | None = None) -> Answer:
+    """A queued job, answered as 202 with the job; with a claim (an Idempotency-Key), its
+    key and answer go in the job's transaction, and a key answered already returns that
+    answer (the job as it was then) with nothing queued (server/store/idempotency.py)."""
     # learning is imported here so that the store's import stays light for the routes
     from server.learning.algorithms import get_algorithm
     from server.learning.presets import make_config
 
+    if claim is not None and (earlier := find_answer(session, claim)) is not None:
+        session.rollback()
+        return earlier  # a resend: answered before its checks, as it was the first time
     dataset = find_dataset(session, request.dataset)
     try:
         get_algorithm(request.algorithm)
@@ -33,13 +40,16 @@ def submit_job(session: Session, request: JobIn) -> JobOut:
     if _episode_count(session, dataset.id) == 0:
         raise Invalid(f"dataset: dataset {dataset.name!r} holds no episodes to train on")
     session.commit()  # end the read transaction: a writer must start with BEGIN IMMEDIATE
-    begin_write(session)
-    job = Job(dataset_id=dataset.id, algorithm=request.algorithm, seed=request.seed,
-              preset=request.preset, config=request.config, state="queued", progress={},
-              losses={}, created=utc_now())
-    session.add(job)
-    session.commit()
-    return job_out(job, dataset.name)
+
+    def write() -> Answer:
+        job = Job(dataset_id=dataset.id, algorithm=request.algorithm, seed=request.seed,
+                  preset=request.preset, config=request.config, state="queued", progress={},
+                  losses={}, cancel_requested=False, created=utc_now())
+        session.add(job)
+        session.flush()
+        return Answer(202, job_out(job, dataset.name).model_dump_json().encode())
+
+    return write_once(session, claim, write)
 
 
 def _episode_count(session: Session, dataset_id: int) -> int:

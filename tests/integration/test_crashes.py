@@ -6,7 +6,9 @@
   `interrupted` (or `failed`), no model row, no checkpoint file of the job;
 - the server in the middle of a large batch upload: after the restart the database
   passes its integrity check (SQLite's `PRAGMA integrity_check`, or amcheck on Postgres)
-  and the batch is wholly present or wholly absent.
+  and the batch is wholly present or wholly absent; its resend with the same
+  Idempotency-Key is answered from the stored key where the batch is present and stores
+  it where it is absent, so the batch ends stored once.
 
 Every test runs on SQLite and on Postgres (`backend`).
 """
@@ -244,19 +246,23 @@ def big_batch() -> bytes:
         for i in range(UPLOAD_EPISODES)])
 
 
-def post_batch(server: LiveServer, dataset: str, body: bytes) -> httpx.Response:
+def post_batch(server: LiveServer, dataset: str, body: bytes,
+               key: str | None = None) -> httpx.Response:
+    headers = {"Content-Type": CONTENT_TYPE, "Authorization": f"Bearer {TOKEN}"}
+    if key is not None:
+        headers["Idempotency-Key"] = key
     return httpx.post(f"{server.url}/datasets/{dataset}/episodes", content=body, timeout=120,
-                      headers={"Content-Type": CONTENT_TYPE, "Authorization": f"Bearer {TOKEN}"})
+                      headers=headers)
 
 
 def upload_and_kill(server: LiveServer, dataset: str, body: bytes,
-                    delay_s: float) -> list[int | str]:
+                    delay_s: float, key: str) -> list[int | str]:
     """Post `body` in a thread, SIGKILL the server `delay_s` later; the client's answer."""
     answers: list[int | str] = []
 
     def upload() -> None:
         try:
-            answers.append(post_batch(server, dataset, body).status_code)
+            answers.append(post_batch(server, dataset, body, key).status_code)
         except httpx.TransportError as error:
             answers.append(type(error).__name__)
 
@@ -279,7 +285,8 @@ def test_kill_9_during_a_batch_upload_leaves_all_or_nothing(server, backend: Bac
     for fraction in KILL_AT:
         dataset = f"upload-killed-{int(fraction * 100)}"
         client_of(server).create_dataset(dataset, UPLOAD_DOMAIN)
-        answers = upload_and_kill(server, dataset, body, fraction * whole_s)
+        key = f"kill-{int(fraction * 100)}-{secrets.token_hex(8)}"
+        answers = upload_and_kill(server, dataset, body, fraction * whole_s, key)
         server.start()
         backend.check_integrity(server)
         stored = client_of(server).dataset_summary(dataset)["episodes"]
@@ -288,6 +295,11 @@ def test_kill_9_during_a_batch_upload_leaves_all_or_nothing(server, backend: Bac
             assert stored == UPLOAD_EPISODES, "an acknowledged batch was lost"
         listed = len(client_of(server).list_episodes(dataset, limit=10_000)["episodes"])
         assert listed == stored
+        # the resend after the crash: the key went in with the batch or not at all
+        resent = post_batch(server, dataset, body, key)
+        assert resent.status_code == 201, resent.text
+        assert (resent.headers.get("idempotent-replayed") == "true") == (stored > 0)
+        assert client_of(server).dataset_summary(dataset)["episodes"] == UPLOAD_EPISODES
         outcomes[fraction] = (answers, stored)
     print(f"whole upload {whole_s:.2f} s; killed at fraction -> (answer, stored): {outcomes}")
     assert client_of(server).dataset_summary("upload-whole")["episodes"] == UPLOAD_EPISODES

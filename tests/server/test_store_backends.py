@@ -25,7 +25,8 @@ from server.store.training import Job
 from tests.server.test_migrations import tables
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-STORE_TABLES = {"datasets", "policies", "episodes", "jobs", "models", "adaptations"}
+STORE_TABLES = {"datasets", "policies", "episodes", "jobs", "models", "adaptations",
+                "idempotency_keys"}
 JOBS = 60
 CLAIMERS = 6
 
