@@ -70,7 +70,8 @@ class RunReport:
     chosen_step: int = 0
     # "decoded": the adapted z_pi through the decoder; "collector": the V-ranked training
     # collector's own policy (the fallback); "switching": the best by V at every state of
-    # the pool's collectors; chosen by prediction or, online, by rollouts
+    # the pool's collectors; "probe": the probe collector, not adapted; chosen by
+    # prediction or, online, by rollouts
     acted_with: str = "decoded"
     acting_policy: int | None = None
     ranked_policy: int | None = None
@@ -173,7 +174,8 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
                        init=options.init, record_every=options.record_every, seed=options.seed)
     decoder = fetch_decoder(api, model)
     switching = switching_policy(api, model, answer, inferred["z_e"], options)
-    choice = choose_policy(api, make, decoder, answer, options, switching)
+    probe = (collector, policy_row["id"]) if acting_rule(model, options)[0] == "probe" else None
+    choice = choose_policy(api, make, decoder, answer, options, switching, probe)
     adapted = rollout.evaluate(make, choice.policy, seeds)
     probe_returns = rollout.evaluate(make, collector, seeds)
     baselines = collector_baselines(api, model, make, seeds) if options.baselines else None
@@ -254,12 +256,14 @@ class Choice:
 
 
 def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, Any],
-                  options: RunOptions, switching: SwitchingPolicy | None = None) -> Choice:
-    """The fallback rule. Predicted selection: the switching policy where the model acts
-    by switching; else the decoded z_pi where the server predicts it beats the V-ranked
-    collector with confidence, else that collector's own policy (no decoder loss).
-    Online: every recorded candidate, that collector and the switching policy rolled
-    out, the best measured kept."""
+                  options: RunOptions, switching: SwitchingPolicy | None = None,
+                  probe: tuple[Any, int] | None = None) -> Choice:
+    """The fallback rule. Predicted selection: the probe collector (actor, policy id)
+    where given (the model acts "probe": validation found no adaptation worth it); the
+    switching policy where the model acts by switching; else the decoded z_pi where the
+    server predicts it beats the V-ranked collector with confidence, else that
+    collector's own policy (no decoder loss). Online: every recorded candidate, that
+    collector and the switching policy rolled out, the best measured kept."""
     ranked = answer.get("ranked")
     ranked_id = None if ranked is None else ranked["policy"]
 
@@ -270,6 +274,8 @@ def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, An
         return select_online(make, decoder, answer["candidates"], options,
                              None if ranked_id is None else ranked_actor(), ranked_id,
                              switching)
+    if probe is not None:
+        return Choice(probe[0], "probe", probe[1], 0, 0)
     if switching is not None:
         return Choice(switching, "switching", None, 0, 0)
     if ranked_id is not None and not answer.get("gain_confident", True):

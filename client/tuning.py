@@ -53,19 +53,21 @@ class AdaptSettings:
                 "adapt_pool": self.pool}
 
 
-# Ordered from the most to the least conservative: ties go to the earlier setting. The
-# first is no ascent at all (0 steps: the answer is a collector's embedding, whose bound
-# never beats the V-ranked collector, so `client run` acts with that collector): picking
-# is always a candidate, so validation can choose not to adapt. Then switching among the
-# top 2, 3, 5 and all collectors (kappa the lower bound's weight at each state: 1, 0),
-# which acts with collectors' own networks only; then ascent through the decoder.
+# Ordered from the most to the least conservative: the one-standard-error rule (choose)
+# prefers the earlier. The first is no adaptation at all: the probe collector acts on.
+# Then picking without ascent (0 steps: the answer is a collector's embedding, whose
+# bound never beats the V-ranked collector, so `client run` acts with that collector).
+# Then switching among the top 2, 3, 5 and all collectors (kappa the lower bound's
+# weight at each state: 1, 0), which acts with collectors' own networks only; then
+# ascent through the decoder. So validation can choose not to adapt, or only to pick.
+PROBE_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01, act="probe")
 PICK_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01)
 ALL_COLLECTORS = 1000  # a pool larger than any dataset's collectors: all of them
 SWITCHING: tuple[AdaptSettings, ...] = tuple(
     AdaptSettings(kappa, 0.0, 0, 0.01, act="switching", pool=size)
     for size, kappa in itertools.product((2, 3, 5, ALL_COLLECTORS), (1.0, 0.0))
 )
-GRID: tuple[AdaptSettings, ...] = (PICK_ONLY, *SWITCHING, *(
+GRID: tuple[AdaptSettings, ...] = (PROBE_ONLY, PICK_ONLY, *SWITCHING, *(
     AdaptSettings(kappa, radius, steps, lr)
     for kappa, radius, steps, lr in itertools.product(
         (2.0, 1.0, 0.5, 0.0), (0.25, 0.5, 1.0, 2.0), (20, 100), (0.01, 0.1))
@@ -140,8 +142,8 @@ def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: in
     probes = [row for row in training_collectors(api, model)
               if row["id"] in set(model["config"]["policy_ids"])]
     probe_row = probes[np.random.default_rng([seed + variant, probe]).integers(len(probes))]
-    context = rollout.probe(make, collector_actor(api, probe_row), 50,
-                            seed=seed * 1000 + variant + 100 * probe)
+    probe_actor = collector_actor(api, probe_row)
+    context = rollout.probe(make, probe_actor, 50, seed=seed * 1000 + variant + 100 * probe)
     z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
     states = rollout.initial_states(make, seeds[:8])
     options = RunOptions(select="predicted", seed=seed)
@@ -154,7 +156,8 @@ def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: in
                            init="policies", seed=seed)
         switching = (_switching(api, model, answer, z_e, setting, actors)
                      if setting.act == "switching" else None)
-        choice = choose_policy(api, make, decoder, answer, options, switching)
+        probe_only = (probe_actor, probe_row["id"]) if setting.act == "probe" else None
+        choice = choose_policy(api, make, decoder, answer, options, switching, probe_only)
         key = _acting_key(choice, answer, setting)
         if key not in cache:
             cache[key] = float(np.mean(rollout.evaluate(make, choice.policy, seeds)))
@@ -174,7 +177,7 @@ def _switching(api: PandrClient, model: dict[str, Any], answer: dict[str, Any], 
 
 def _acting_key(choice, answer: dict[str, Any], setting: AdaptSettings) -> tuple:
     """Settings that act identically share one set of rollouts."""
-    if choice.acted_with == "collector":
+    if choice.acted_with in ("collector", "probe"):  # one collector's own policy
         return (choice.acting_policy,)
     if choice.acted_with == "switching":
         members = tuple(m.policy_id for m in choice.policy.members)

@@ -24,4 +24,4 @@ ALGORITHMS: tuple[str, ...] = (
 TRAIN_PRESETS: tuple[str, ...] = ("smoke", "quick", "bench", "paper")
 ADAPT_INITS: tuple[str, ...] = ("random", "policies")
 SELECTIONS: tuple[str, ...] = ("predicted", "online")
-ACTS: tuple[str, ...] = ("decoded", "switching")
+ACTS: tuple[str, ...] = ("decoded", "switching", "probe")

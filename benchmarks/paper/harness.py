@@ -468,8 +468,13 @@ class Harness:
         self.add_ranking(run, variant, cell, decoder, result)
         if _conservative(run.algorithm):
             self.apply_fallback(result, candidates, chosen, _kappa(run))
-            if _train_config(run).get("adapt_act") == "switching":
+            act = _train_config(run).get("adapt_act")
+            if act == "switching":
                 self.apply_switching(run, variant, cell, result)
+            elif act == "probe":  # validation chose not to adapt: the probe collector acts
+                probe = cell["probe_policy"]
+                result.zero_shot = float(np.mean(self.raw["train"][probe][variant]))
+                result.acted = "probe"
         return result
 
     def apply_switching(self, run: ModelRun, variant: int, cell: Mapping[str, Any],

@@ -77,9 +77,10 @@ class TrainConfig:
     adapt_kappa: float = 1.0
     adapt_radius: float = 1.0
     # how a client acts with the answer: "decoded" (phi_pi^dec at the adapted z_pi, or the
-    # V-ranked collector where the gain is not confident) or "switching" (at every state
+    # V-ranked collector where the gain is not confident), "switching" (at every state
     # the best by V(s, z_e, z_pi) of the adapt_pool V-ranked collectors' own policies,
-    # client/switching.py); chosen by client tune
+    # client/switching.py) or "probe" (no adaptation: the probe collector acts on, where
+    # validation found that nothing the model picks beats it); chosen by client tune
     adapt_act: str = "decoded"
     adapt_pool: int = 3
     # leave-variants-out validation: train variants whose episodes training leaves out, and
@@ -104,7 +105,7 @@ def _jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
-ADAPT_ACTS = ("decoded", "switching")
+ADAPT_ACTS = ("decoded", "switching", "probe")
 """How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
 
 _TUPLE_FIELDS = {f.name for f in fields(TrainConfig) if "tuple" in str(f.type)}

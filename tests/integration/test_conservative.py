@@ -9,17 +9,26 @@ import numpy as np
 import pytest
 
 from client.adaptation import RunOptions, choose_policy, fetch_decoder
-from client.tuning import GRID, PICK_ONLY, PROBES, AdaptSettings, choose, validation_variants
+from client.tuning import (
+    GRID,
+    PICK_ONLY,
+    PROBE_ONLY,
+    PROBES,
+    AdaptSettings,
+    choose,
+    validation_variants,
+)
 from shared.domains import get_domain, make_env
 from tests.integration.conftest import DOMAIN, run_client
 
 SPEC = get_domain(DOMAIN)
 
 
-def test_the_grid_offers_picking_then_switching_then_ascent() -> None:
-    assert GRID[0] == PICK_ONLY and GRID[0].steps == 0 and GRID[0].act == "decoded"
+def test_the_grid_offers_no_adaptation_then_picking_then_switching_then_ascent() -> None:
+    assert GRID[0] == PROBE_ONLY and GRID[0].act == "probe"
+    assert GRID[1] == PICK_ONLY and GRID[1].steps == 0 and GRID[1].act == "decoded"
     switching = [s for s in GRID if s.act == "switching"]
-    assert switching == list(GRID[1 : 1 + len(switching)])
+    assert switching == list(GRID[2 : 2 + len(switching)])
     assert {s.pool for s in switching} >= {2, 3} and all(s.steps == 0 for s in switching)
     assert len(set(GRID)) == len(GRID)
     assert set(GRID[-1].overrides()) == {"adapt_kappa", "adapt_radius", "adapt_steps",
@@ -149,3 +158,16 @@ def test_client_run_switches_among_the_top_collectors(live_server, smoke_models)
     assert report["ranked_policy"] is not None and len(shares) <= 3
     trained = set(api.get_model(model)["config"]["policy_ids"])
     assert {int(k) for k in shares} <= trained
+
+
+def test_client_run_without_adaptation_acts_with_the_probe_collector(live_server,
+                                                                     smoke_models) -> None:
+    model = smoke_models["pandr-c"]["model"]
+    done = run_client("run", "--domain", DOMAIN, "--variant", str(SPEC.test_variants[2]),
+                      "--model", str(model), "--episodes", "2", "--act", "probe",
+                      "--server", live_server.url, "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["acted_with"] == "probe" and report["acting_policy"] == report["probe_policy"]
+    # the same policy on the same reset seeds
+    assert report["adapted_returns"] == report["probe_returns"]
