@@ -49,7 +49,7 @@ GA_STEPS = 100
 TABLE_STEPS = (10, 20, 50, 100, 200)
 EVAL_EVERY: tuple[scores.Every, ...] = (1, 2, 5, 10, 20, "last")
 START_STATES = 8
-TUNING_PROBES = 3  # probes per held-out train variant
+TUNING_PROBES = 3  # probes per held-out train variant (--smoke: 1, its structure only)
 TUNING_EPISODES = 3  # evaluation episodes per setting and probe of a held-out train variant
 FINAL = {"succeeded", "failed", "cancelled", "interrupted"}
 SMOKE_ALGORITHMS = ("pandr", "pdvf", "pandr-no-mi", "pandr-c")
@@ -281,7 +281,7 @@ class Harness:
         log.info("tuning %s on held-out train variants %s: job %d", algorithm, held, job["id"])
         run = self.wait_model(job)
         rows, spent = score_settings(self.api, run.model, held, GRID, TUNING_EPISODES, 0,
-                                     probes=TUNING_PROBES)
+                                     probes=1 if self.plan.mode == "smoke" else TUNING_PROBES)
         chosen = choose(rows, GRID)
         value = {"validation_variants": held, "excluded_policies": excluded,
                  "validation_model": run.model["id"], "overrides": chosen.overrides(),
