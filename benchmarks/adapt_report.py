@@ -27,18 +27,31 @@ def rows_for(api: PandrClient, domain: str, model: int, probes: int, episodes: i
     for variant in get_domain(domain).test_variants:
         for seed in range(probes):
             for steps in (0, None):
-                report = run(api, domain, variant, {}, model,
-                             RunOptions(episodes=episodes, seed=seed, baselines=True,
-                                        ga_steps=steps))
+                report = run(
+                    api,
+                    domain,
+                    variant,
+                    {},
+                    model,
+                    RunOptions(episodes=episodes, seed=seed, baselines=True, ga_steps=steps),
+                )
                 baselines = report.baselines or {}
-                rows.append({
-                    "model": model, "variant": variant, "probe_seed": seed,
-                    "ga_steps": "model's" if steps is None else steps,
-                    "adapted": report.adapted_return, "probe": report.probe_return,
-                    "ranked": baselines["collectors"].get(str(report.ranked_policy)),
-                    "blind": baselines["blind_mean"], "perfect": baselines["perfect_pick"],
-                    "acted_with": report.acted_with, "chosen_step": report.chosen_step,
-                    "gain_confident": report.gain_confident})
+                rows.append(
+                    {
+                        "model": model,
+                        "variant": variant,
+                        "probe_seed": seed,
+                        "ga_steps": "model's" if steps is None else steps,
+                        "adapted": report.adapted_return,
+                        "probe": report.probe_return,
+                        "ranked": baselines["collectors"].get(str(report.ranked_policy)),
+                        "blind": baselines["blind_mean"],
+                        "perfect": baselines["perfect_pick"],
+                        "acted_with": report.acted_with,
+                        "chosen_step": report.chosen_step,
+                        "gain_confident": report.gain_confident,
+                    }
+                )
     return rows
 
 
@@ -47,10 +60,16 @@ def summary(rows: list[dict]) -> list[dict]:
     for model in sorted({r["model"] for r in rows}):
         for steps in (0, "model's"):
             chosen = [r for r in rows if r["model"] == model and r["ga_steps"] == steps]
-            out.append({"model": model, "ga_steps": steps,
-                        **{k: float(np.mean([r[k] for r in chosen])) for k in COLUMNS},
-                        "collector_share": float(np.mean([r["acted_with"] == "collector"
-                                                          for r in chosen]))})
+            out.append(
+                {
+                    "model": model,
+                    "ga_steps": steps,
+                    **{k: float(np.mean([r[k] for r in chosen])) for k in COLUMNS},
+                    "collector_share": float(
+                        np.mean([r["acted_with"] == "collector" for r in chosen])
+                    ),
+                }
+            )
     return out
 
 
@@ -64,18 +83,24 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     with PandrClient(args.server) as api:
-        rows = [row for model in args.models.split(",")
-                for row in rows_for(api, args.domain, int(model), args.probes, args.episodes)]
+        rows = [
+            row
+            for model in args.models.split(",")
+            for row in rows_for(api, args.domain, int(model), args.probes, args.episodes)
+        ]
     table = summary(rows)
     print("| model | GA steps | " + " | ".join(COLUMNS) + " | collector acted |")
     print("|---" * (len(COLUMNS) + 3) + "|")
     for row in table:
-        print(f"| {row['model']} | {row['ga_steps']} | "
-              + " | ".join(f"{row[k]:.3f}" for k in COLUMNS)
-              + f" | {row['collector_share']:.2f} |")
+        print(
+            f"| {row['model']} | {row['ga_steps']} | "
+            + " | ".join(f"{row[k]:.3f}" for k in COLUMNS)
+            + f" | {row['collector_share']:.2f} |"
+        )
     if args.out:
-        args.out.write_text(json.dumps({"domain": args.domain, "summary": table, "rows": rows},
-                                       indent=1) + "\n")
+        args.out.write_text(
+            json.dumps({"domain": args.domain, "summary": table, "rows": rows}, indent=1) + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -66,19 +66,22 @@ def cases() -> list[Case]:
         text = " ".join(command)
         if script is not None:
             rows.append(Case(f"client {text}", [script, *command], text, "now"))
-        rows.append(Case(f"python -c '{CLI}' {text}", [python, "-c", CLI, *command], text,
-                         "now"))
-        rows.append(Case(f"python -c '{CLI_GYMNASIUM_FIRST}' {text}",
-                         [python, "-c", CLI_GYMNASIUM_FIRST, *command], text,
-                         "gymnasium first"))
+        rows.append(Case(f"python -c '{CLI}' {text}", [python, "-c", CLI, *command], text, "now"))
+        rows.append(
+            Case(
+                f"python -c '{CLI_GYMNASIUM_FIRST}' {text}",
+                [python, "-c", CLI_GYMNASIUM_FIRST, *command],
+                text,
+                "gymnasium first",
+            )
+        )
     return rows
 
 
 def environment() -> dict[str, str]:
     """This checkout first on the path (an editable install elsewhere comes after it)."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH"))
-                                        if p)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH")) if p)
     env.pop("PANDR_DEBUG", None)
     return env
 
@@ -102,8 +105,11 @@ def run_once(case: Case, env: dict[str, str]) -> dict[str, float]:
     wall = time.perf_counter() - started
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"{case.name}: exit {os.waitstatus_to_exitcode(status)}")
-    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime,
-            "peak_rss_mb": usage.ru_maxrss / 1024}  # ru_maxrss: KiB on Linux
+    return {
+        "wall_s": wall,
+        "cpu_s": usage.ru_utime + usage.ru_stime,
+        "peak_rss_mb": usage.ru_maxrss / 1024,
+    }  # ru_maxrss: KiB on Linux
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -116,8 +122,12 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def summary(values: list[float]) -> dict[str, float]:
-    return {"median": statistics.median(values), "p90": percentile(values, 0.9),
-            "min": min(values), "max": max(values)}
+    return {
+        "median": statistics.median(values),
+        "p90": percentile(values, 0.9),
+        "min": min(values),
+        "max": max(values),
+    }
 
 
 def measure(selected: list[Case], runs: int, env: dict[str, str]) -> list[dict[str, Any]]:
@@ -131,14 +141,19 @@ def measure(selected: list[Case], runs: int, env: dict[str, str]) -> list[dict[s
     rows = []
     for case in selected:
         got = samples[case.name]
-        rows.append({
-            "case": case.name, "group": case.group, "command": case.command,
-            "argv": shlex.join(case.argv), "runs": runs,
-            "wall_s": summary([s["wall_s"] for s in got]),
-            "cpu_s": summary([s["cpu_s"] for s in got]),
-            "peak_rss_mb": summary([s["peak_rss_mb"] for s in got]),
-            "wall_samples_s": [round(s["wall_s"], 4) for s in got],
-        })
+        rows.append(
+            {
+                "case": case.name,
+                "group": case.group,
+                "command": case.command,
+                "argv": shlex.join(case.argv),
+                "runs": runs,
+                "wall_s": summary([s["wall_s"] for s in got]),
+                "cpu_s": summary([s["cpu_s"] for s in got]),
+                "peak_rss_mb": summary([s["peak_rss_mb"] for s in got]),
+                "wall_samples_s": [round(s["wall_s"], 4) for s in got],
+            }
+        )
     return rows
 
 
@@ -146,28 +161,39 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """`client domains --json` now (the console script where installed) against the target,
     and what importing Gymnasium first adds to it (median wall and CPU time)."""
     now = [r for r in rows if r["command"] == "domains --json" and r["group"] == "now"][0]
-    first = [r for r in rows if r["command"] == "domains --json"
-             and r["group"] == "gymnasium first"][0]
-    return {"case": now["case"], "median_wall_s": now["wall_s"]["median"],
-            "target_s": TARGET_S, "met": now["wall_s"]["median"] < TARGET_S,
-            "gymnasium_first_adds_wall_s": first["wall_s"]["median"] - now["wall_s"]["median"],
-            "gymnasium_first_adds_cpu_s": first["cpu_s"]["median"] - now["cpu_s"]["median"],
-            "gymnasium_first_adds_rss_mb": (first["peak_rss_mb"]["median"]
-                                            - now["peak_rss_mb"]["median"])}
+    first = [
+        r for r in rows if r["command"] == "domains --json" and r["group"] == "gymnasium first"
+    ][0]
+    return {
+        "case": now["case"],
+        "median_wall_s": now["wall_s"]["median"],
+        "target_s": TARGET_S,
+        "met": now["wall_s"]["median"] < TARGET_S,
+        "gymnasium_first_adds_wall_s": first["wall_s"]["median"] - now["wall_s"]["median"],
+        "gymnasium_first_adds_cpu_s": first["cpu_s"]["median"] - now["cpu_s"]["median"],
+        "gymnasium_first_adds_rss_mb": (
+            first["peak_rss_mb"]["median"] - now["peak_rss_mb"]["median"]
+        ),
+    }
 
 
 def print_table(rows: list[dict[str, Any]], load: tuple[list[float], list[float]]) -> None:
-    print(f"load average before {', '.join(f'{x:.2f}' for x in load[0])}, "
-          f"after {', '.join(f'{x:.2f}' for x in load[1])}")
+    print(
+        f"load average before {', '.join(f'{x:.2f}' for x in load[0])}, "
+        f"after {', '.join(f'{x:.2f}' for x in load[1])}"
+    )
     width = max(len(row["case"]) for row in rows)
-    header = (f"{'case':<{width}} {'wall p50 s':>10} {'p90 s':>6} {'CPU p50 s':>9} "
-              f"{'RSS p50 MB':>10}")
+    header = (
+        f"{'case':<{width}} {'wall p50 s':>10} {'p90 s':>6} {'CPU p50 s':>9} {'RSS p50 MB':>10}"
+    )
     print(header)
     print("-" * len(header))
     for row in rows:
-        print(f"{row['case']:<{width}} {row['wall_s']['median']:>10.3f} "
-              f"{row['wall_s']['p90']:>6.3f} {row['cpu_s']['median']:>9.3f} "
-              f"{row['peak_rss_mb']['median']:>10.1f}")
+        print(
+            f"{row['case']:<{width}} {row['wall_s']['median']:>10.3f} "
+            f"{row['wall_s']['p90']:>6.3f} {row['cpu_s']['median']:>9.3f} "
+            f"{row['peak_rss_mb']['median']:>10.1f}"
+        )
 
 
 def main() -> None:
@@ -182,19 +208,29 @@ def main() -> None:
     load_after = list(os.getloadavg())
     print_table(rows, (load_before, load_after))
     result = verdict(rows)
-    print(f"client domains --json: median {result['median_wall_s']:.3f} s (target < "
-          f"{TARGET_S} s: {'met' if result['met'] else 'not met'}); Gymnasium first adds "
-          f"{result['gymnasium_first_adds_wall_s']:.3f} s wall, "
-          f"{result['gymnasium_first_adds_cpu_s']:.3f} s CPU, "
-          f"{result['gymnasium_first_adds_rss_mb']:.1f} MB")
-    report = {"measured": datetime.now(UTC).isoformat(timespec="seconds"),
-              "command": shlex.join([Path(sys.executable).name, "benchmarks/cli.py",
-                                     *sys.argv[1:]]),
-              "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                          "python": platform.python_version()},
-              "git_commit": git_commit(), "niceness": os.nice(0),
-              "runs": args.runs, "load_average_before": load_before,
-              "load_average_after": load_after, "rows": rows, "verdict": result}
+    print(
+        f"client domains --json: median {result['median_wall_s']:.3f} s (target < "
+        f"{TARGET_S} s: {'met' if result['met'] else 'not met'}); Gymnasium first adds "
+        f"{result['gymnasium_first_adds_wall_s']:.3f} s wall, "
+        f"{result['gymnasium_first_adds_cpu_s']:.3f} s CPU, "
+        f"{result['gymnasium_first_adds_rss_mb']:.1f} MB"
+    )
+    report = {
+        "measured": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": shlex.join([Path(sys.executable).name, "benchmarks/cli.py", *sys.argv[1:]]),
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+        "git_commit": git_commit(),
+        "niceness": os.nice(0),
+        "runs": args.runs,
+        "load_average_before": load_before,
+        "load_average_after": load_after,
+        "rows": rows,
+        "verdict": result,
+    }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     tmp_output = args.output.with_suffix(".json.tmp")
     tmp_output.write_text(json.dumps(report, indent=2) + "\n")
@@ -203,8 +239,12 @@ def main() -> None:
 
 def git_commit() -> str | None:
     try:
-        done = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
-                              capture_output=True, text=True, timeout=10)
+        done = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except OSError:
         return None
     return done.stdout.strip() or None

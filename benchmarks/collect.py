@@ -30,8 +30,12 @@ from shared.domains import DOMAINS, make_env
 
 RESULTS = Path(__file__).resolve().parent / "results" / "collect.json"
 TARGET = 0.5
-DEFAULT_STEPS = {"spaceship-charge": 500_000, "swimmer-fluid": 100_000,
-                 "halfcheetah-mass": 100_000, "ant-wind": 50_000}
+DEFAULT_STEPS = {
+    "spaceship-charge": 500_000,
+    "swimmer-fluid": 100_000,
+    "halfcheetah-mass": 100_000,
+    "ant-wind": 50_000,
+}
 
 
 class RawStepper:
@@ -100,15 +104,30 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--domains", default=",".join(DOMAINS))
-    parser.add_argument("--steps", type=int, default=None,
-                        help="PPO steps per domain (default: a per-domain figure)")
-    parser.add_argument("--raw-fraction", type=float, default=0.25,
-                        help="raw env steps per slice, as a fraction of one update's")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=JSON", help="override a PPO setting, e.g. n_envs=64")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="PPO steps per domain (default: a per-domain figure)",
+    )
+    parser.add_argument(
+        "--raw-fraction",
+        type=float,
+        default=0.25,
+        help="raw env steps per slice, as a fraction of one update's",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=JSON",
+        help="override a PPO setting, e.g. n_envs=64",
+    )
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -119,9 +138,14 @@ def main() -> None:
         steps = args.steps or DEFAULT_STEPS[domain]
         rows.append(measure(domain, steps, settings, args.raw_fraction))
         print_row(rows[-1])
-    report = {"machine": platform.node(), "python": platform.python_version(),
-              "torch_threads": torch.get_num_threads(), "target_ratio": TARGET,
-              "measured_at": time.strftime("%Y-%m-%d %H:%M:%S"), "domains": rows}
+    report = {
+        "machine": platform.node(),
+        "python": platform.python_version(),
+        "torch_threads": torch.get_num_threads(),
+        "target_ratio": TARGET,
+        "measured_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "domains": rows,
+    }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.output}")
@@ -132,8 +156,11 @@ def print_row(row: dict[str, Any]) -> None:
         print(f"{'domain':<18} {'raw steps/s':>12} {'train steps/s':>14} {'ratio':>7}  target")
         print_row.header = True  # type: ignore[attr-defined]
     flag = "ok" if row["meets_target"] else "below"
-    print(f"{row['domain']:<18} {row['raw_steps_per_s']:>12,.0f} "
-          f"{row['train_steps_per_s']:>14,.0f} {row['ratio']:>7.0%}  {flag}", flush=True)
+    print(
+        f"{row['domain']:<18} {row['raw_steps_per_s']:>12,.0f} "
+        f"{row['train_steps_per_s']:>14,.0f} {row['ratio']:>7.0%}  {flag}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

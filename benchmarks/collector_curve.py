@@ -30,8 +30,9 @@ from shared.domains import make_env
 
 
 def parse() -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("domain")
     p.add_argument("variant", type=int)
     p.add_argument("--steps", type=int, default=1_000_000)
@@ -61,8 +62,11 @@ def evaluate(args: argparse.Namespace, model: PPO, venv: VecNormalize) -> dict[s
             total, steps, done = total + float(reward), steps + 1, terminated or truncated
         returns.append(total)
         lengths.append(steps)
-    return {"ret": round(float(np.mean(returns)), 1), "min": round(float(np.min(returns)), 1),
-            "len": float(np.mean(lengths))}
+    return {
+        "ret": round(float(np.mean(returns)), 1),
+        "min": round(float(np.min(returns)), 1),
+        "len": float(np.mean(lengths)),
+    }
 
 
 class Curve(BaseCallback):
@@ -73,9 +77,11 @@ class Curve(BaseCallback):
     def _on_step(self) -> bool:
         if self.num_timesteps >= self.next:
             self.next += self.args.every
-            row: dict[str, Any] = {"steps": self.num_timesteps,
-                                   **evaluate(self.args, self.model, self.venv),
-                                   "wall": round(time.perf_counter() - self.start, 1)}
+            row: dict[str, Any] = {
+                "steps": self.num_timesteps,
+                **evaluate(self.args, self.model, self.venv),
+                "wall": round(time.perf_counter() - self.start, 1),
+            }
             print(json.dumps(row), flush=True)
         return True
 
@@ -83,20 +89,35 @@ class Curve(BaseCallback):
 def main() -> None:
     args = parse()
     torch.set_num_threads(1)
-    env = LeanDummyVecEnv([lambda: make_env(args.domain, args.variant)
-                           for _ in range(args.n_envs)])
+    env = LeanDummyVecEnv([lambda: make_env(args.domain, args.variant) for _ in range(args.n_envs)])
     env.seed(args.seed)
     venv = VecNormalize(env, gamma=args.gamma, clip_obs=10.0, clip_reward=10.0)
-    model = PPO("MlpPolicy", venv, learning_rate=lambda progress: args.lr * progress,
-                n_steps=args.n_steps, batch_size=args.batch, n_epochs=args.epochs,
-                gamma=args.gamma, gae_lambda=args.gae, seed=args.seed, device="cpu",
-                policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]},
-                               "activation_fn": torch.nn.Tanh, "log_std_init": args.log_std})
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        learning_rate=lambda progress: args.lr * progress,
+        n_steps=args.n_steps,
+        batch_size=args.batch,
+        n_epochs=args.epochs,
+        gamma=args.gamma,
+        gae_lambda=args.gae,
+        seed=args.seed,
+        device="cpu",
+        policy_kwargs={
+            "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+            "activation_fn": torch.nn.Tanh,
+            "log_std_init": args.log_std,
+        },
+    )
     model.set_logger(Logger(folder=None, output_formats=[]))
     start = time.perf_counter()
     model.learn(args.steps, callback=Curve(args, venv, start))
-    print(json.dumps({"done": True, "wall": round(time.perf_counter() - start, 1),
-                      "args": vars(args)}), flush=True)
+    print(
+        json.dumps(
+            {"done": True, "wall": round(time.perf_counter() - start, 1), "args": vars(args)}
+        ),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -37,8 +37,10 @@ def _gate(stats: dict[str, Any]) -> str:
     if not gate:
         return ""
     second = gate["retrain_return"]
-    return (f"retrained (first {gate['first_return']:.4g}, retrain "
-            f"{'failed' if second is None else f'{second:.4g}'}; kept {gate['kept_attempt']})")
+    return (
+        f"retrained (first {gate['first_return']:.4g}, retrain "
+        f"{'failed' if second is None else f'{second:.4g}'}; kept {gate['kept_attempt']})"
+    )
 
 
 def table(api: PandrClient, dataset: str) -> str:
@@ -47,18 +49,23 @@ def table(api: PandrClient, dataset: str) -> str:
     policies = dataset_policies(api, dataset, info["domain"])
     rows = policies["collector"]
     first = rows[0]["stats"] if rows else {}
-    lines = [f"**{spec.name}** (`{dataset}`: {info['episodes']:,} episodes, "
-             f"{info['transitions']:,} transitions; {first.get('training_steps', 0):,} PPO steps "
-             "per collector)", "",
-             "| variant | split | params | collector return | random return | train wall s "
-             "| gate |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"**{spec.name}** (`{dataset}`: {info['episodes']:,} episodes, "
+        f"{info['transitions']:,} transitions; {first.get('training_steps', 0):,} PPO steps "
+        "per collector)",
+        "",
+        "| variant | split | params | collector return | random return | train wall s | gate |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for policy in rows:
         stats, variant = policy["stats"], spec.variant(policy["variant"])
         params = ", ".join(f"{k}={v:g}" for k, v in variant.params.items())
-        lines.append(f"| {variant.id} | {variant.split} | {params} | "
-                     f"{stats['return_mean']:.4g} +- {stats['return_std']:.3g} | "
-                     f"{stats['random_return_mean']:.3g} +- {stats['random_return_std']:.3g} | "
-                     f"{stats['train_wall_s']:.0f} | {_gate(stats)} |")
+        lines.append(
+            f"| {variant.id} | {variant.split} | {params} | "
+            f"{stats['return_mean']:.4g} +- {stats['return_std']:.3g} | "
+            f"{stats['random_return_mean']:.3g} +- {stats['random_return_std']:.3g} | "
+            f"{stats['train_wall_s']:.0f} | {_gate(stats)} |"
+        )
     lines += ["", *_summary(spec, rows), ""]
     if policies["snapshot"]:
         lines += _snapshot_lines(policies["snapshot"])
@@ -69,11 +76,16 @@ def _summary(spec: Any, rows: list[dict]) -> list[str]:
     lines = []
     for split in ("train", "test"):
         own = [p["stats"]["return_mean"] for p in rows if spec.variant(p["variant"]).split == split]
-        rand = [p["stats"]["random_return_mean"] for p in rows
-                if spec.variant(p["variant"]).split == split]
+        rand = [
+            p["stats"]["random_return_mean"]
+            for p in rows
+            if spec.variant(p["variant"]).split == split
+        ]
         if own:
-            lines.append(f"{split} collectors: mean {statistics.fmean(own):.4g}, min "
-                         f"{min(own):.4g} against random {statistics.fmean(rand):.3g}.")
+            lines.append(
+                f"{split} collectors: mean {statistics.fmean(own):.4g}, min "
+                f"{min(own):.4g} against random {statistics.fmean(rand):.3g}."
+            )
     return lines
 
 
@@ -81,13 +93,17 @@ def _snapshot_lines(snapshots: list[dict]) -> list[str]:
     by_index: dict[int, list[float]] = {}
     for policy in snapshots:
         by_index.setdefault(policy["stats"]["snapshot"], []).append(policy["stats"]["return_mean"])
-    lines = ["| snapshot | PPO steps (first collector) | mean return on own variant | min |",
-             "|---|---|---|---|"]
+    lines = [
+        "| snapshot | PPO steps (first collector) | mean return on own variant | min |",
+        "|---|---|---|---|",
+    ]
     for index, returns in sorted(by_index.items()):
-        steps = next(p["stats"]["training_steps"] for p in snapshots
-                     if p["stats"]["snapshot"] == index)
-        lines.append(f"| s{index} | {steps:,} | {statistics.fmean(returns):.4g} | "
-                     f"{min(returns):.4g} |")
+        steps = next(
+            p["stats"]["training_steps"] for p in snapshots if p["stats"]["snapshot"] == index
+        )
+        lines.append(
+            f"| s{index} | {steps:,} | {statistics.fmean(returns):.4g} | {min(returns):.4g} |"
+        )
     return [*lines, ""]
 
 

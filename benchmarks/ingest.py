@@ -51,13 +51,19 @@ def make_episodes(count: int, steps: int, seed: int = 0) -> list[dict]:
     episodes = []
     for i in range(count):
         variant = spec.variants[i % len(spec.train_variants)]
-        episodes.append({
-            "variant": variant.id, "params": dict(variant.params), "policy": None, "seed": i,
-            "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
-            "actions": rng.standard_normal((steps, spec.action_dim)),
-            "rewards": rng.standard_normal(steps),
-            "terminated": False, "truncated": True,
-        })
+        episodes.append(
+            {
+                "variant": variant.id,
+                "params": dict(variant.params),
+                "policy": None,
+                "seed": i,
+                "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
+                "actions": rng.standard_normal((steps, spec.action_dim)),
+                "rewards": rng.standard_normal(steps),
+                "terminated": False,
+                "truncated": True,
+            }
+        )
     return episodes
 
 
@@ -71,14 +77,24 @@ def batches(episodes: list[dict], size: int) -> list[list[dict]]:
 
 def direct_rows(batch: list[dict], dataset_id: int) -> list[dict]:
     created = utc_now()
-    return [{
-        "dataset_id": dataset_id, "variant": e["variant"], "params": e["params"],
-        "policy_id": None, "seed": e["seed"], "length": len(e["rewards"]),
-        "episode_return": float(e["rewards"].sum()), "terminated": e["terminated"],
-        "truncated": e["truncated"], "created": created,
-        "observations": e["observations"].tobytes(), "actions": e["actions"].tobytes(),
-        "rewards": e["rewards"].tobytes(),
-    } for e in batch]
+    return [
+        {
+            "dataset_id": dataset_id,
+            "variant": e["variant"],
+            "params": e["params"],
+            "policy_id": None,
+            "seed": e["seed"],
+            "length": len(e["rewards"]),
+            "episode_return": float(e["rewards"].sum()),
+            "terminated": e["terminated"],
+            "truncated": e["truncated"],
+            "created": created,
+            "observations": e["observations"].tobytes(),
+            "actions": e["actions"].tobytes(),
+            "rewards": e["rewards"].tobytes(),
+        }
+        for e in batch
+    ]
 
 
 def time_direct(url: str, episodes: list[dict], batch_size: int, name: str) -> float:
@@ -116,8 +132,13 @@ def time_http(url: str, episodes: list[dict], batch_size: int, name: str) -> flo
 
 def row(label: str, seconds: list[float], episodes: int, megabytes: float) -> dict:
     median = statistics.median(seconds)
-    return {"path": label, "seconds_median": median, "seconds_all": seconds,
-            "episodes_per_s": episodes / median, "mb_per_s": megabytes / median}
+    return {
+        "path": label,
+        "seconds_median": median,
+        "seconds_all": seconds,
+        "episodes_per_s": episodes / median,
+        "mb_per_s": megabytes / median,
+    }
 
 
 def main() -> None:
@@ -135,8 +156,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="pandr-ingest-") as tmp:
         direct_url = f"sqlite:///{Path(tmp) / 'direct.sqlite3'}"
         upgrade(direct_url)
-        with LiveServer(Path(tmp) / "http", args=["--no-access-log", "--log-level", "warning"],
-                        log_path=Path(tmp) / "server.log") as server:
+        with LiveServer(
+            Path(tmp) / "http",
+            args=["--no-access-log", "--log-level", "warning"],
+            log_path=Path(tmp) / "server.log",
+        ) as server:
             for repeat in range(args.repeats):  # alternate, so drift hits both alike
                 direct_s.append(time_direct(direct_url, episodes, args.batch, f"d{repeat}"))
                 http_s.append(time_http(server.url, episodes, args.batch, f"h{repeat}"))
@@ -146,23 +170,37 @@ def main() -> None:
     ratio = http["episodes_per_s"] / direct["episodes_per_s"]
     # each repeat runs direct then http back to back: their ratio is less exposed to drift
     pair_ratios = [d / h for d, h in zip(direct_s, http_s, strict=True)]
-    print(f"{args.episodes} episodes x {args.steps} steps ({DOMAIN}), {megabytes:.1f} MB, "
-          f"batches of {args.batch}, median of {args.repeats}")
+    print(
+        f"{args.episodes} episodes x {args.steps} steps ({DOMAIN}), {megabytes:.1f} MB, "
+        f"batches of {args.batch}, median of {args.repeats}"
+    )
     print(f"{'path':<44} {'episodes/s':>11} {'MB/s':>8} {'median s':>9}")
     for result in (direct, http):
-        print(f"{result['path']:<44} {result['episodes_per_s']:>11.0f} "
-              f"{result['mb_per_s']:>8.1f} {result['seconds_median']:>9.3f}")
-    print(f"http / direct: {ratio:.2f} (target >= 0.50); per repeat: "
-          f"{', '.join(f'{r:.2f}' for r in pair_ratios)} "
-          f"(median {statistics.median(pair_ratios):.2f})")
+        print(
+            f"{result['path']:<44} {result['episodes_per_s']:>11.0f} "
+            f"{result['mb_per_s']:>8.1f} {result['seconds_median']:>9.3f}"
+        )
+    print(
+        f"http / direct: {ratio:.2f} (target >= 0.50); per repeat: "
+        f"{', '.join(f'{r:.2f}' for r in pair_ratios)} "
+        f"(median {statistics.median(pair_ratios):.2f})"
+    )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     report = {
         "measured": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                    "python": platform.python_version()},
-        "episodes": args.episodes, "steps": args.steps, "batch": args.batch,
-        "repeats": args.repeats, "payload_mb": megabytes,
-        "direct": direct, "http": http, "ratio_http_over_direct": ratio,
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+        "episodes": args.episodes,
+        "steps": args.steps,
+        "batch": args.batch,
+        "repeats": args.repeats,
+        "payload_mb": megabytes,
+        "direct": direct,
+        "http": http,
+        "ratio_http_over_direct": ratio,
         "ratio_per_repeat": pair_ratios,
         "load_average": os.getloadavg(),
     }

@@ -16,8 +16,16 @@ from pathlib import Path
 from client.api import PandrClient
 
 METRICS = ("env_id_accuracy", "policy_id_accuracy", "club_mi", "value_r2")
-ORDER = ("pandr", "pdvf", "pdvf-cer", "pdvf-naga", "pandr-no-mi", "pandr-qa",
-         "pandr-no-min-mi", "pandr-no-max-mi")
+ORDER = (
+    "pandr",
+    "pdvf",
+    "pdvf-cer",
+    "pdvf-naga",
+    "pandr-no-mi",
+    "pandr-qa",
+    "pandr-no-min-mi",
+    "pandr-no-max-mi",
+)
 
 
 def summarise(models: list[dict]) -> dict[str, dict]:
@@ -30,15 +38,19 @@ def summarise(models: list[dict]) -> dict[str, dict]:
         entry: dict = {"seeds": sorted(m["seed"] for m in rows), "models": [m["id"] for m in rows]}
         for metric in METRICS:
             values = [m["metrics"][metric] for m in rows if m["metrics"].get(metric) is not None]
-            entry[metric] = {"mean": statistics.fmean(values),
-                             "std": statistics.pstdev(values) if len(values) > 1 else 0.0}
+            entry[metric] = {
+                "mean": statistics.fmean(values),
+                "std": statistics.pstdev(values) if len(values) > 1 else 0.0,
+            }
         summary[algorithm] = entry
     return summary
 
 
 def markdown(summary: dict[str, dict]) -> str:
-    lines = ["| algorithm | seeds | " + " | ".join(METRICS) + " |",
-             "|---" * (len(METRICS) + 2) + "|"]
+    lines = [
+        "| algorithm | seeds | " + " | ".join(METRICS) + " |",
+        "|---" * (len(METRICS) + 2) + "|",
+    ]
     for algorithm, entry in summary.items():
         cells = [f"{entry[m]['mean']:.3f} +- {entry[m]['std']:.3f}" for m in METRICS]
         lines.append(f"| {algorithm} | {len(entry['seeds'])} | " + " | ".join(cells) + " |")

@@ -47,9 +47,14 @@ def server_env(data_dir: Path, overrides: Mapping[str, str]) -> dict[str, str]:
 
 
 class LiveServer:
-    def __init__(self, data_dir: Path, env: Mapping[str, str] | None = None,
-                 port: int | None = None, args: Sequence[str] = (),
-                 log_path: Path | None = None) -> None:
+    def __init__(
+        self,
+        data_dir: Path,
+        env: Mapping[str, str] | None = None,
+        port: int | None = None,
+        args: Sequence[str] = (),
+        log_path: Path | None = None,
+    ) -> None:
         """`env`: variables over the cleaned environment; `args`: extra `server serve`
         options (e.g. --no-access-log); `log_path`: the server's stdout and stderr
         (default `<data_dir>-server.log` beside the data dir)."""
@@ -72,8 +77,17 @@ class LiveServer:
         return PandrClient(self.url, **kwargs)
 
     def command(self) -> list[str]:
-        return [sys.executable, "-m", "server.cli", "serve", "--host", HOST,
-                "--port", str(self.port), *self.args]
+        return [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "serve",
+            "--host",
+            HOST,
+            "--port",
+            str(self.port),
+            *self.args,
+        ]
 
     def start(self, timeout_s: float = READY_TIMEOUT_S) -> LiveServer:
         if self.process is not None and self.process.poll() is None:
@@ -81,9 +95,14 @@ class LiveServer:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         log = open(self.log_path, "ab")  # noqa: SIM115 - the child process owns it
         try:
-            self.process = subprocess.Popen(self.command(), cwd=REPO_ROOT, env=self.env,
-                                            stdout=log, stderr=subprocess.STDOUT,
-                                            start_new_session=True)
+            self.process = subprocess.Popen(
+                self.command(),
+                cwd=REPO_ROOT,
+                env=self.env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         finally:
             log.close()
         self._wait_ready(timeout_s)
@@ -134,6 +153,10 @@ class LiveServer:
     def __enter__(self) -> LiveServer:
         return self.start() if self.process is None or self.process.poll() is not None else self
 
-    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
-                 trace: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        trace: TracebackType | None,
+    ) -> None:
         self.stop()

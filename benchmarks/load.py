@@ -79,37 +79,53 @@ class Tally:
 
     def summary(self, wall_s: float) -> dict[str, Any]:
         ms = np.asarray(self.latencies_s) * 1000
-        quantile = (lambda q: round(float(np.percentile(ms, q)), 1)) if len(ms) else (
-            lambda q: None)
-        return {"requests": len(ms), "requests_per_s": round(len(ms) / wall_s, 2),
-                "errors": len(self.errors), "p50_ms": quantile(50), "p95_ms": quantile(95),
-                "p99_ms": quantile(99), "max_ms": quantile(100),
-                "first_errors": self.errors[:MAX_ERRORS_KEPT]}
+        quantile = (
+            (lambda q: round(float(np.percentile(ms, q)), 1)) if len(ms) else (lambda q: None)
+        )
+        return {
+            "requests": len(ms),
+            "requests_per_s": round(len(ms) / wall_s, 2),
+            "errors": len(self.errors),
+            "p50_ms": quantile(50),
+            "p95_ms": quantile(95),
+            "p99_ms": quantile(99),
+            "max_ms": quantile(100),
+            "first_errors": self.errors[:MAX_ERRORS_KEPT],
+        }
 
 
 def spaceship_episodes(rng: np.random.Generator, count: int, writer: int) -> list[dict]:
     spec = get_domain(DOMAIN)
     steps = spec.episode_length
-    return [{"variant": spec.train_variants[writer % len(spec.train_variants)], "params": {},
-             "policy": None, "seed": int(rng.integers(1 << 62)),
-             "observations": rng.uniform(0, 5, (steps + 1, spec.observation_dim)),
-             "actions": rng.uniform(-1, 1, (steps, spec.action_dim)),
-             "rewards": rng.standard_normal(steps), "terminated": True, "truncated": False}
-            for _ in range(count)]
+    return [
+        {
+            "variant": spec.train_variants[writer % len(spec.train_variants)],
+            "params": {},
+            "policy": None,
+            "seed": int(rng.integers(1 << 62)),
+            "observations": rng.uniform(0, 5, (steps + 1, spec.observation_dim)),
+            "actions": rng.uniform(-1, 1, (steps, spec.action_dim)),
+            "rewards": rng.standard_normal(steps),
+            "terminated": True,
+            "truncated": False,
+        }
+        for _ in range(count)
+    ]
 
 
 def probe_z_e(client: PandrClient, model: int, steps: int = 50) -> list[float]:
     spec = get_domain(DOMAIN)
     rng = np.random.default_rng(0)
-    context = {"observations": rng.uniform(0, 5, (steps, spec.observation_dim)),
-               "actions": rng.uniform(-1, 1, (steps, spec.action_dim)),
-               "rewards": np.zeros(steps),
-               "next_observations": rng.uniform(0, 5, (steps, spec.observation_dim))}
+    context = {
+        "observations": rng.uniform(0, 5, (steps, spec.observation_dim)),
+        "actions": rng.uniform(-1, 1, (steps, spec.action_dim)),
+        "rewards": np.zeros(steps),
+        "next_observations": rng.uniform(0, 5, (steps, spec.observation_dim)),
+    }
     return client.infer_context(model, context)["z_e"]
 
 
-def wait_for_state(client: PandrClient, job_id: int, states: set[str],
-                   timeout_s: float) -> dict:
+def wait_for_state(client: PandrClient, job_id: int, states: set[str], timeout_s: float) -> dict:
     deadline = time.monotonic() + timeout_s
     job = client.get_job(job_id)
     while job["state"] not in states and time.monotonic() < deadline:
@@ -118,8 +134,16 @@ def wait_for_state(client: PandrClient, job_id: int, states: set[str],
     return job
 
 
-def run_load(url: str, token: str | None, train_dataset: str, model: int, seconds: float,
-             writers: int = 8, adapters: int = 20, episodes_per_request: int = 4) -> dict:
+def run_load(
+    url: str,
+    token: str | None,
+    train_dataset: str,
+    model: int,
+    seconds: float,
+    writers: int = 8,
+    adapters: int = 20,
+    episodes_per_request: int = 4,
+) -> dict:
     """The load run against a server holding `train_dataset` and the trained `model`."""
     admin = PandrClient(url, token=token, timeout=REQUEST_TIMEOUT_S)
     dataset = f"load-{uuid.uuid4().hex[:10]}"
@@ -147,15 +171,13 @@ def run_load(url: str, token: str | None, train_dataset: str, model: int, second
     def adapt(_index: int) -> None:
         with PandrClient(url, token=token, timeout=REQUEST_TIMEOUT_S) as client:
             while time.monotonic() < deadline:
-                adapts.timed(lambda: client.adapt(model, INITIAL_STATES, z_e=z_e,
-                                                  **ADAPT_OPTIONS))
+                adapts.timed(lambda: client.adapt(model, INITIAL_STATES, z_e=z_e, **ADAPT_OPTIONS))
 
     load_start = os.getloadavg()[0]
     started = time.perf_counter()
-    threads = ([threading.Thread(target=write, args=(i,), name=f"writer-{i}")
-                for i in range(writers)]
-               + [threading.Thread(target=adapt, args=(i,), name=f"adapter-{i}")
-                  for i in range(adapters)])
+    threads = [
+        threading.Thread(target=write, args=(i,), name=f"writer-{i}") for i in range(writers)
+    ] + [threading.Thread(target=adapt, args=(i,), name=f"adapter-{i}") for i in range(adapters)]
     for thread in threads:
         thread.start()
     for thread in threads:
@@ -165,39 +187,52 @@ def run_load(url: str, token: str | None, train_dataset: str, model: int, second
 
     job_at_end = admin.get_job(job["id"])
     admin.cancel_job(job["id"])
-    job_final = wait_for_state(admin, job["id"], {"cancelled", "succeeded", "failed",
-                                                  "interrupted"}, 120)
+    job_final = wait_for_state(
+        admin, job["id"], {"cancelled", "succeeded", "failed", "interrupted"}, 120
+    )
     ids_posted = [i for ids in posted for i in ids]
     ids_stored = [e["id"] for e in admin.iter_episodes(dataset)]
     stored = admin.dataset_summary(dataset)["episodes"]
     adaptations_recorded = len(admin.list_adaptations(model)) - adaptations_before
     admin.close()
     return {
-        "seconds": round(wall_s, 2), "writers": writers, "adapters": adapters,
+        "seconds": round(wall_s, 2),
+        "writers": writers,
+        "adapters": adapters,
         "episodes_per_request": episodes_per_request,
-        "episode_steps": get_domain(DOMAIN).episode_length, "adapt_options": ADAPT_OPTIONS,
-        "writes": writes.summary(wall_s), "adapt": adapts.summary(wall_s),
-        "episodes_posted": len(ids_posted), "episodes_stored": stored,
+        "episode_steps": get_domain(DOMAIN).episode_length,
+        "adapt_options": ADAPT_OPTIONS,
+        "writes": writes.summary(wall_s),
+        "adapt": adapts.summary(wall_s),
+        "episodes_posted": len(ids_posted),
+        "episodes_stored": stored,
         "episodes_listed": len(ids_stored),
         "episodes_lost": len(set(ids_posted) - set(ids_stored)),
         "episodes_unexpected": len(set(ids_stored) - set(ids_posted)),
         "duplicate_ids": len(ids_posted) - len(set(ids_posted)),
         "adaptations_answered": len(adapts.latencies_s),
         "adaptations_recorded": adaptations_recorded,
-        "training_job": {"id": job["id"], "state_at_end": job_at_end["state"],
-                         "progress_at_end": job_at_end.get("progress"),
-                         "final_state": job_final["state"]},
+        "training_job": {
+            "id": job["id"],
+            "state_at_end": job_at_end["state"],
+            "progress_at_end": job_at_end.get("progress"),
+            "final_state": job_final["state"],
+        },
         "load_average_1m": {"start": round(load_start, 2), "end": round(load_end, 2)},
         "dataset": dataset,
     }
 
 
 def books_balance(report: dict) -> bool:
-    return (report["writes"]["errors"] == 0 and report["adapt"]["errors"] == 0
-            and report["episodes_posted"] == report["episodes_stored"]
-            == report["episodes_listed"] and report["episodes_lost"] == 0
-            and report["episodes_unexpected"] == 0 and report["duplicate_ids"] == 0
-            and report["adaptations_recorded"] == report["adaptations_answered"])
+    return (
+        report["writes"]["errors"] == 0
+        and report["adapt"]["errors"] == 0
+        and report["episodes_posted"] == report["episodes_stored"] == report["episodes_listed"]
+        and report["episodes_lost"] == 0
+        and report["episodes_unexpected"] == 0
+        and report["duplicate_ids"] == 0
+        and report["adaptations_recorded"] == report["adaptations_answered"]
+    )
 
 
 # Setting up a server of our own
@@ -205,8 +240,21 @@ def books_balance(report: dict) -> bool:
 
 def prepare(url: str, token: str) -> int:
     """Collect the smoke dataset and train a pandr smoke model; returns the model id."""
-    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
-               "smoke", "--dataset", SMOKE_DATASET, "--server", url, "--quiet"]
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "collect",
+        "--domain",
+        DOMAIN,
+        "--preset",
+        "smoke",
+        "--dataset",
+        SMOKE_DATASET,
+        "--server",
+        url,
+        "--quiet",
+    ]
     subprocess.run(command, cwd=REPO_ROOT, check=True, env={**os.environ, "PANDR_TOKEN": token})
     with PandrClient(url, token=token) as client:
         job = client.submit_job(SMOKE_DATASET, "pandr", preset="smoke")
@@ -220,25 +268,41 @@ def print_table(report: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"load: {report['writers']} writers, 1 training job, "
-                        f"{report['adapters']} /adapt clients, {report['seconds']} s")
+    table = Table(
+        title=f"load: {report['writers']} writers, 1 training job, "
+        f"{report['adapters']} /adapt clients, {report['seconds']} s"
+    )
     for column in ("requests", "requests/s", "errors", "p50 ms", "p95 ms", "p99 ms", "max ms"):
         table.add_column(column, justify="right")
     table.add_column("kind", justify="left")
     for kind in ("writes", "adapt"):
         row = report[kind]
-        table.add_row(*(str(row[k]) for k in ("requests", "requests_per_s", "errors", "p50_ms",
-                                              "p95_ms", "p99_ms", "max_ms")),
-                      "POST episodes" if kind == "writes" else "POST /adapt")
+        table.add_row(
+            *(
+                str(row[k])
+                for k in (
+                    "requests",
+                    "requests_per_s",
+                    "errors",
+                    "p50_ms",
+                    "p95_ms",
+                    "p99_ms",
+                    "max_ms",
+                )
+            ),
+            "POST episodes" if kind == "writes" else "POST /adapt",
+        )
     console = Console()
     console.print(table)
-    console.print(f"episodes posted {report['episodes_posted']}, stored "
-                  f"{report['episodes_stored']}, listed {report['episodes_listed']}, lost "
-                  f"{report['episodes_lost']}; adaptations answered "
-                  f"{report['adaptations_answered']}, recorded "
-                  f"{report['adaptations_recorded']}; training job "
-                  f"{report['training_job']['state_at_end']} at the end; load average "
-                  f"{report['load_average_1m']['start']} -> {report['load_average_1m']['end']}")
+    console.print(
+        f"episodes posted {report['episodes_posted']}, stored "
+        f"{report['episodes_stored']}, listed {report['episodes_listed']}, lost "
+        f"{report['episodes_lost']}; adaptations answered "
+        f"{report['adaptations_answered']}, recorded "
+        f"{report['adaptations_recorded']}; training job "
+        f"{report['training_job']['state_at_end']} at the end; load average "
+        f"{report['load_average_1m']['start']} -> {report['load_average_1m']['end']}"
+    )
 
 
 def main() -> int:
@@ -256,21 +320,47 @@ def main() -> int:
         if args.dataset is None or args.model is None:
             parser.error("--server needs --dataset and --model")
         # the clients send PANDR_TOKEN from the environment, if set
-        report = run_load(args.server, None, args.dataset, args.model, args.seconds,
-                          args.writers, args.adapters, args.episodes_per_request)
+        report = run_load(
+            args.server,
+            None,
+            args.dataset,
+            args.model,
+            args.seconds,
+            args.writers,
+            args.adapters,
+            args.episodes_per_request,
+        )
     else:
         token = secrets.token_hex(16)
-        with tempfile.TemporaryDirectory(prefix="pandr-load-") as temp, \
-                LiveServer(Path(temp) / "data", env={"PANDR_TOKEN": token},
-                           args=["--no-access-log"],
-                           log_path=Path(temp) / "server.log") as server:
+        with (
+            tempfile.TemporaryDirectory(prefix="pandr-load-") as temp,
+            LiveServer(
+                Path(temp) / "data",
+                env={"PANDR_TOKEN": token},
+                args=["--no-access-log"],
+                log_path=Path(temp) / "server.log",
+            ) as server,
+        ):
             model = prepare(server.url, token)
-            report = run_load(server.url, token, SMOKE_DATASET, model, args.seconds,
-                              args.writers, args.adapters, args.episodes_per_request)
-    report.update(date=datetime.now(UTC).isoformat(timespec="seconds"),
-                  machine={"cpus": os.cpu_count(), "platform": platform.platform(),
-                           "python": platform.python_version()},
-                  books_balance=books_balance(report))
+            report = run_load(
+                server.url,
+                token,
+                SMOKE_DATASET,
+                model,
+                args.seconds,
+                args.writers,
+                args.adapters,
+                args.episodes_per_request,
+            )
+    report.update(
+        date=datetime.now(UTC).isoformat(timespec="seconds"),
+        machine={
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+        },
+        books_balance=books_balance(report),
+    )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2) + "\n")
     print_table(report)

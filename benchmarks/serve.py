@@ -89,8 +89,21 @@ class Case:
 
 
 def collect(url: str) -> None:
-    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
-               "smoke", "--dataset", DATASET, "--server", url, "--quiet"]
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "collect",
+        "--domain",
+        DOMAIN,
+        "--preset",
+        "smoke",
+        "--dataset",
+        DATASET,
+        "--server",
+        url,
+        "--quiet",
+    ]
     subprocess.run(command, cwd=REPO_ROOT, check=True)
 
 
@@ -112,8 +125,9 @@ def load_model(client: PandrClient, model_id: int) -> TrainedModel:
     return model_from_safetensors(client.get_model_weights(model_id), config)
 
 
-def make_inputs(model: TrainedModel, context_steps: int, states: int,
-                seed: int = 0) -> dict[str, np.ndarray]:
+def make_inputs(
+    model: TrainedModel, context_steps: int, states: int, seed: int = 0
+) -> dict[str, np.ndarray]:
     spec = model.spec
     rng = np.random.default_rng(seed)
     return {
@@ -130,18 +144,24 @@ class StdlibClient:
 
     def __init__(self, url: str, timeout_s: float = 60.0) -> None:
         parsed = urlsplit(url)
-        self.connection = http.client.HTTPConnection(parsed.hostname, parsed.port,
-                                                      timeout=timeout_s)
+        self.connection = http.client.HTTPConnection(
+            parsed.hostname, parsed.port, timeout=timeout_s
+        )
 
     def post(self, path: str, body: dict) -> Answered:
-        self.connection.request("POST", path, body=json.dumps(body).encode(),
-                                headers={"content-type": "application/json"})
+        self.connection.request(
+            "POST",
+            path,
+            body=json.dumps(body).encode(),
+            headers={"content-type": "application/json"},
+        )
         response = self.connection.getresponse()
         content = response.read()
         if response.status != 200:
             raise RuntimeError(f"POST {path}: {response.status} {content[:300]!r}")
-        return Answered(json.loads(content), parse_server_timing(
-            response.getheader("server-timing")))
+        return Answered(
+            json.loads(content), parse_server_timing(response.getheader("server-timing"))
+        )
 
     def close(self) -> None:
         self.connection.close()
@@ -159,36 +179,63 @@ class HttpxClient:
         return Answered(response.json(), parse_server_timing(response.headers["server-timing"]))
 
 
-def cases(clients: dict[str, StdlibClient | HttpxClient], model: TrainedModel, model_id: int,
-          inputs: dict[str, np.ndarray], steps: int, starts: int) -> list[Case]:
+def cases(
+    clients: dict[str, StdlibClient | HttpxClient],
+    model: TrainedModel,
+    model_id: int,
+    inputs: dict[str, np.ndarray],
+    steps: int,
+    starts: int,
+) -> list[Case]:
     keys = ("observations", "actions", "rewards", "next_observations")
     context = {key: inputs[key].tolist() for key in keys}
-    z_e = inference.encode_context(model, inputs["observations"], inputs["actions"],
-                                   inputs["next_observations"]).tolist()
+    z_e = inference.encode_context(
+        model, inputs["observations"], inputs["actions"], inputs["next_observations"]
+    ).tolist()
     states = inputs["initial_states"]
     infer_body = {"model": model_id, "context": context}
-    adapt_body = {"model": model_id, "z_e": z_e, "initial_states": states.tolist(),
-                  "steps": steps, "starts": starts}
+    adapt_body = {
+        "model": model_id,
+        "z_e": z_e,
+        "initial_states": states.tolist(),
+        "steps": steps,
+        "starts": starts,
+    }
 
     def post(path: str, body: dict) -> dict[str, Callable[[], Answered]]:
-        return {name: functools.partial(client.post, path, body)
-                for name, client in clients.items()}
+        return {
+            name: functools.partial(client.post, path, body) for name, client in clients.items()
+        }
 
     def local_infer() -> Any:
-        obs, act, nxt = (np.asarray(context[k], np.float32) for k in
-                         ("observations", "actions", "next_observations"))
+        obs, act, nxt = (
+            np.asarray(context[k], np.float32)
+            for k in ("observations", "actions", "next_observations")
+        )
         return inference.encode_context(model, obs, act, nxt)
 
     def local_adapt() -> Any:
-        return inference.adapt(model, np.asarray(z_e, np.float32),
-                               np.asarray(states, np.float32), steps=steps, starts=starts)
+        return inference.adapt(
+            model,
+            np.asarray(z_e, np.float32),
+            np.asarray(states, np.float32),
+            steps=steps,
+            starts=starts,
+        )
 
     label = f"{len(states)} state{'s' if len(states) > 1 else ''}"
-    return [Case(f"/infer-context ({len(context['actions'])} steps)", post("/infer-context",
-                                                                           infer_body),
-                 local_infer),
-            Case(f"/adapt ({steps} steps, {starts} starts, {label})", post("/adapt", adapt_body),
-                 local_adapt)]
+    return [
+        Case(
+            f"/infer-context ({len(context['actions'])} steps)",
+            post("/infer-context", infer_body),
+            local_infer,
+        ),
+        Case(
+            f"/adapt ({steps} steps, {starts} starts, {label})",
+            post("/adapt", adapt_body),
+            local_adapt,
+        ),
+    ]
 
 
 def check_same_answer(case: Case) -> None:
@@ -201,8 +248,9 @@ def check_same_answer(case: Case) -> None:
         else:
             expected, got = np.asarray(local["z_pi"]), np.asarray(remote["z_pi"])
         if not np.allclose(expected, got, rtol=1e-5, atol=1e-6):
-            raise RuntimeError(f"{case.name}: the answer through {client} differs from the "
-                               "in-process one")
+            raise RuntimeError(
+                f"{case.name}: the answer through {client} differs from the in-process one"
+            )
 
 
 def process_cpu_s(pid: int | None) -> float | None:
@@ -263,9 +311,11 @@ def time_pairs(case: Case, requests: int, warmup: int, server_pid: int | None) -
 
 def percentiles(ms: list[float]) -> dict[str, float]:
     ordered = sorted(ms)
-    return {"p50_ms": statistics.median(ordered),
-            "p99_ms": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))],
-            "mean_ms": statistics.fmean(ordered)}
+    return {
+        "p50_ms": statistics.median(ordered),
+        "p99_ms": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))],
+        "mean_ms": statistics.fmean(ordered),
+    }
 
 
 def floor_ms(http: httpx.Client, requests: int) -> dict[str, float]:
@@ -280,69 +330,100 @@ def floor_ms(http: httpx.Client, requests: int) -> dict[str, float]:
 
 def client_row(timings: ClientTimings, local_p50_ms: float) -> dict[str, Any]:
     remote = percentiles(timings.http_ms)
-    pair_ratios = [h / max(loc, 1e-9) for h, loc in zip(timings.http_ms, timings.local_ms,
-                                                         strict=True)]
-    service_extra = [s - c for s, c in zip(timings.server_service_ms, timings.server_compute_ms,
-                                           strict=True)]
+    pair_ratios = [
+        h / max(loc, 1e-9) for h, loc in zip(timings.http_ms, timings.local_ms, strict=True)
+    ]
+    service_extra = [
+        s - c for s, c in zip(timings.server_service_ms, timings.server_compute_ms, strict=True)
+    ]
     outside = [h - s for h, s in zip(timings.http_ms, timings.server_service_ms, strict=True)]
-    return {"http": remote, "ratio_p50": remote["p50_ms"] / local_p50_ms,
-            "samples_ms": [round(ms, 3) for ms in timings.http_ms],
-            "ratio_per_pair_median": statistics.median(pair_ratios),
-            "server_breakdown_p50_ms": {
-                "computation": statistics.median(timings.server_compute_ms),
-                "service_around_it": statistics.median(service_extra),
-                "outside_the_service": statistics.median(outside)}}
+    return {
+        "http": remote,
+        "ratio_p50": remote["p50_ms"] / local_p50_ms,
+        "samples_ms": [round(ms, 3) for ms in timings.http_ms],
+        "ratio_per_pair_median": statistics.median(pair_ratios),
+        "server_breakdown_p50_ms": {
+            "computation": statistics.median(timings.server_compute_ms),
+            "service_around_it": statistics.median(service_extra),
+            "outside_the_service": statistics.median(outside),
+        },
+    }
 
 
 def measure(case: Case, requests: int, warmup: int, server_pid: int | None) -> dict[str, Any]:
     check_same_answer(case)
     timings = time_pairs(case, requests, warmup, server_pid)
     local = percentiles(timings.local_ms)
-    return {"endpoint": case.name, "requests": requests, "in_process": local,
-            "in_process_samples_ms": [round(ms, 3) for ms in timings.local_ms],
-            "clients": {name: client_row(client, local["p50_ms"])
-                        for name, client in timings.clients.items()},
-            "in_process_cpu_ms": timings.local_cpu_ms,
-            "server_cpu_ms_per_request": timings.server_cpu_ms}
+    return {
+        "endpoint": case.name,
+        "requests": requests,
+        "in_process": local,
+        "in_process_samples_ms": [round(ms, 3) for ms in timings.local_ms],
+        "clients": {
+            name: client_row(client, local["p50_ms"]) for name, client in timings.clients.items()
+        },
+        "in_process_cpu_ms": timings.local_cpu_ms,
+        "server_cpu_ms_per_request": timings.server_cpu_ms,
+    }
 
 
 def print_table(rows: list[dict[str, Any]], floor: dict[str, float], requests: int) -> None:
-    print(f"{requests} requests per endpoint and client, each after the same computation in "
-          f"process; one torch thread; load average "
-          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"{requests} requests per endpoint and client, each after the same computation in "
+        f"process; one torch thread; load average "
+        f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
     print(f"{'':<42} {'in process':>17} {'http.client':>24} {'httpx':>24}")
-    print(f"{'endpoint':<42} {'p50':>8} {'p99':>8} {'p50':>8} {'p99':>7} {'ratio':>7} "
-          f"{'p50':>8} {'p99':>7} {'ratio':>7} {'CPU in-proc':>11} {'CPU server':>10}")
+    print(
+        f"{'endpoint':<42} {'p50':>8} {'p99':>8} {'p50':>8} {'p99':>7} {'ratio':>7} "
+        f"{'p50':>8} {'p99':>7} {'ratio':>7} {'CPU in-proc':>11} {'CPU server':>10}"
+    )
     for row in rows:
         local, server_cpu = row["in_process"], row["server_cpu_ms_per_request"]
         line = f"{row['endpoint']:<42} {local['p50_ms']:>8.2f} {local['p99_ms']:>8.2f}"
         for client in CLIENTS:
             measured = row["clients"][client]
-            line += (f" {measured['http']['p50_ms']:>8.2f} {measured['http']['p99_ms']:>7.2f} "
-                     f"{measured['ratio_p50']:>7.2f}")
-        print(f"{line} {row['in_process_cpu_ms']:>11.2f} "
-              f"{'-' if server_cpu is None else f'{server_cpu:.2f}':>10}")
-    print(f"{'GET /health through httpx (HTTP floor)':<42} {'':>17} {'':>24} "
-          f"{floor['p50_ms']:>8.2f} {floor['p99_ms']:>7.2f}")
-    print("\nWhere an HTTP request's time goes (p50 ms, from the answers' Server-Timing): the "
-          "computation in the server; the service around it (model lookup, Adaptation row, "
-          "JSON); outside the service (HTTP both ways, uvicorn, the route, the client)")
-    print(f"{'endpoint':<42} {'computation':>11} {'service':>8} "
-          + " ".join(f"{'outside, ' + client:>20}" for client in CLIENTS))
+            line += (
+                f" {measured['http']['p50_ms']:>8.2f} {measured['http']['p99_ms']:>7.2f} "
+                f"{measured['ratio_p50']:>7.2f}"
+            )
+        print(
+            f"{line} {row['in_process_cpu_ms']:>11.2f} "
+            f"{'-' if server_cpu is None else f'{server_cpu:.2f}':>10}"
+        )
+    print(
+        f"{'GET /health through httpx (HTTP floor)':<42} {'':>17} {'':>24} "
+        f"{floor['p50_ms']:>8.2f} {floor['p99_ms']:>7.2f}"
+    )
+    print(
+        "\nWhere an HTTP request's time goes (p50 ms, from the answers' Server-Timing): the "
+        "computation in the server; the service around it (model lookup, Adaptation row, "
+        "JSON); outside the service (HTTP both ways, uvicorn, the route, the client)"
+    )
+    print(
+        f"{'endpoint':<42} {'computation':>11} {'service':>8} "
+        + " ".join(f"{'outside, ' + client:>20}" for client in CLIENTS)
+    )
     for row in rows:
         parts = row["clients"][VERDICT_CLIENT]["server_breakdown_p50_ms"]
         outside = " ".join(
             f"{row['clients'][c]['server_breakdown_p50_ms']['outside_the_service']:>20.2f}"
-            for c in CLIENTS)
-        print(f"{row['endpoint']:<42} {parts['computation']:>11.2f} "
-              f"{parts['service_around_it']:>8.2f} {outside}")
+            for c in CLIENTS
+        )
+        print(
+            f"{row['endpoint']:<42} {parts['computation']:>11.2f} "
+            f"{parts['service_around_it']:>8.2f} {outside}"
+        )
 
 
 def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The targets on the 1-state /adapt row, through http.client; httpx's beside them."""
     first = next(row for row in rows if row["endpoint"].startswith("/adapt"))
-    result: dict[str, Any] = {"client": VERDICT_CLIENT, "ratio_target": TARGET_RATIO,
-                              "p50_target_ms": TARGET_ADAPT_P50_MS}
+    result: dict[str, Any] = {
+        "client": VERDICT_CLIENT,
+        "ratio_target": TARGET_RATIO,
+        "p50_target_ms": TARGET_ADAPT_P50_MS,
+    }
     for client in CLIENTS:
         measured = first["clients"][client]
         prefix = "" if client == VERDICT_CLIENT else f"{client}_"
@@ -350,14 +431,17 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
         result[f"{prefix}adapt_http_p50_ms"] = measured["http"]["p50_ms"]
         result[f"{prefix}ratio_met"] = measured["ratio_p50"] <= TARGET_RATIO
         result[f"{prefix}p50_met"] = measured["http"]["p50_ms"] < TARGET_ADAPT_P50_MS
-        print(f"/adapt HTTP / in-process p50 through {client}: {measured['ratio_p50']:.2f} "
-              f"(target <= {TARGET_RATIO}); HTTP p50 {measured['http']['p50_ms']:.2f} ms "
-              f"(target < {TARGET_ADAPT_P50_MS} ms)")
+        print(
+            f"/adapt HTTP / in-process p50 through {client}: {measured['ratio_p50']:.2f} "
+            f"(target <= {TARGET_RATIO}); HTTP p50 {measured['http']['p50_ms']:.2f} ms "
+            f"(target < {TARGET_ADAPT_P50_MS} ms)"
+        )
     return result
 
 
-def run(url: str, model_id: int, args: argparse.Namespace,
-        server_pid: int | None = None) -> dict[str, Any]:
+def run(
+    url: str, model_id: int, args: argparse.Namespace, server_pid: int | None = None
+) -> dict[str, Any]:
     torch.set_num_threads(1)  # as the server (server/app.py lifespan)
     with PandrClient(url) as api:
         model = load_model(api, model_id)
@@ -371,27 +455,38 @@ def run(url: str, model_id: int, args: argparse.Namespace,
             selected = cases(clients, model, model_id, inputs, args.steps, args.starts)
             if rows:  # /infer-context does not depend on the initial states: once is enough
                 selected = selected[1:]
-            rows.extend(measure(case, args.requests, args.warmup, server_pid)
-                        for case in selected)
+            rows.extend(measure(case, args.requests, args.warmup, server_pid) for case in selected)
         floor = floor_ms(http, args.requests)
     stdlib.close()
     print_table(rows, floor, args.requests)
-    return {"model": model_id, "rows": rows, "health_floor": floor, "verdict": verdict(rows),
-            "load_average_before": load_before, "load_average_after": os.getloadavg()}
+    return {
+        "model": model_id,
+        "rows": rows,
+        "health_floor": floor,
+        "verdict": verdict(rows),
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
+    }
 
 
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--server", help="benchmark this server instead of starting one")
     parser.add_argument("--model", type=int, help="with --server: the pandr model to use")
-    parser.add_argument("--server-pid", type=int,
-                        help="with --server: its process id, for the server CPU column")
+    parser.add_argument(
+        "--server-pid", type=int, help="with --server: its process id, for the server CPU column"
+    )
     parser.add_argument("--requests", type=int, default=300)
     parser.add_argument("--warmup", type=int, default=30)
     parser.add_argument("--steps", type=int, default=100, help="gradient-ascent steps")
     parser.add_argument("--starts", type=int, default=16)
-    parser.add_argument("--states", type=int, nargs="+", default=[1, 5],
-                        help="initial-state counts to time /adapt with (client run sends 5)")
+    parser.add_argument(
+        "--states",
+        type=int,
+        nargs="+",
+        default=[1, 5],
+        help="initial-state counts to time /adapt with (client run sends 5)",
+    )
     parser.add_argument("--context-steps", type=int, default=50)
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -405,8 +500,10 @@ def main() -> None:
     if args.server is not None:
         report = run(args.server, args.model, args, args.server_pid)
     else:
-        with tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp, \
-                LiveServer(Path(tmp) / "data", log_path=Path(tmp) / "server.log") as server:
+        with (
+            tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp,
+            LiveServer(Path(tmp) / "data", log_path=Path(tmp) / "server.log") as server,
+        ):
             collect(server.url)
             with server.client() as api:
                 model_id = train(api)
@@ -415,12 +512,22 @@ def main() -> None:
 
 
 def write_report(report: dict[str, Any], args: argparse.Namespace) -> None:
-    report = {"measured": datetime.now(UTC).isoformat(timespec="seconds"),
-              "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                          "python": platform.python_version(), "torch": torch.__version__},
-              "domain": DOMAIN, "server": args.server or "own (smoke collection + training)",
-              "steps": args.steps, "starts": args.starts, "context_steps": args.context_steps,
-              "warmup": args.warmup, **report}
+    report = {
+        "measured": datetime.now(UTC).isoformat(timespec="seconds"),
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+        },
+        "domain": DOMAIN,
+        "server": args.server or "own (smoke collection + training)",
+        "steps": args.steps,
+        "starts": args.starts,
+        "context_steps": args.context_steps,
+        "warmup": args.warmup,
+        **report,
+    }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     tmp_output = args.output.with_suffix(".json.tmp")
     tmp_output.write_text(json.dumps(report, indent=2) + "\n")
@@ -440,16 +547,26 @@ def plot(report: dict[str, Any], path: Path) -> None:
     rows = report["rows"]
     adapt = next(row for row in rows if row["endpoint"].startswith("/adapt"))
     fig, (cdf, bars) = plt.subplots(1, 2, figsize=(12, 4.2))
-    series = {"in process": adapt["in_process_samples_ms"],
-              **{client: adapt["clients"][client]["samples_ms"] for client in CLIENTS}}
+    series = {
+        "in process": adapt["in_process_samples_ms"],
+        **{client: adapt["clients"][client]["samples_ms"] for client in CLIENTS},
+    }
     for label, samples in series.items():
         ordered = np.sort(samples)
         cdf.plot(ordered, np.arange(1, len(ordered) + 1) / len(ordered), label=label)
-    cdf.axvline(TARGET_RATIO * adapt["in_process"]["p50_ms"], color="grey", linestyle="--",
-                label=f"{TARGET_RATIO}x in-process p50")
+    cdf.axvline(
+        TARGET_RATIO * adapt["in_process"]["p50_ms"],
+        color="grey",
+        linestyle="--",
+        label=f"{TARGET_RATIO}x in-process p50",
+    )
     right = 1.15 * max(np.percentile(samples, 99) for samples in series.values())
-    cdf.set(xlim=(0, right), xlabel="ms (up to the slowest p99; longer tails cut off)",
-            ylabel="fraction of requests", title=adapt["endpoint"])
+    cdf.set(
+        xlim=(0, right),
+        xlabel="ms (up to the slowest p99; longer tails cut off)",
+        ylabel="fraction of requests",
+        title=adapt["endpoint"],
+    )
     cdf.legend(fontsize=8)
     labels, parts = [], {"computation": [], "service_around_it": [], "outside_the_service": []}
     for row in rows:

@@ -135,30 +135,41 @@ def newest_model(api: PandrClient, domain: str) -> dict[str, Any]:
     return max(models, key=lambda m: m["id"])
 
 
-def probe_collector(api: PandrClient, model: dict[str, Any], chosen: int | None,
-                    seed: int) -> dict[str, Any]:
+def probe_collector(
+    api: PandrClient, model: dict[str, Any], chosen: int | None, seed: int
+) -> dict[str, Any]:
     """A training collector of the model's dataset (the paper probes with one of them)."""
     policies = training_collectors(api, model)
     if chosen is not None:
         policies = [p for p in policies if p["id"] == chosen]
         if not policies:
-            raise LookupError(f"probe_policy: {chosen} is not a training collector of "
-                              f"dataset {model['dataset']!r}")
+            raise LookupError(
+                f"probe_policy: {chosen} is not a training collector of "
+                f"dataset {model['dataset']!r}"
+            )
     if not policies:
-        raise LookupError(f"probe_policy: dataset {model['dataset']!r} has no training "
-                          "collectors on the server")
+        raise LookupError(
+            f"probe_policy: dataset {model['dataset']!r} has no training collectors on the server"
+        )
     return policies[np.random.default_rng(seed).integers(len(policies))]
 
 
-def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, float],
-        model_id: int | None, options: RunOptions) -> RunReport:
+def run(
+    api: PandrClient,
+    domain: str,
+    variant: int | None,
+    params: dict[str, float],
+    model_id: int | None,
+    options: RunOptions,
+) -> RunReport:
     if options.select not in SELECTIONS:
         raise ValueError(f"select: expected one of {SELECTIONS}, got {options.select!r}")
     resolved = variant_params(domain, variant, **params)
     model = api.get_model(model_id) if model_id is not None else newest_model(api, domain)
     if model["domain"] != domain:
-        raise ValueError(f"model: model {model['id']} belongs to {model['domain']!r}, "
-                         f"not {domain!r}")
+        raise ValueError(
+            f"model: model {model['id']} belongs to {model['domain']!r}, not {domain!r}"
+        )
 
     def make():
         return make_env(domain, variant, **params)
@@ -169,9 +180,18 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
     context = rollout.probe(make, collector, options.probe_steps, seed=options.seed * 1000)
     inferred = api.infer_context(model["id"], context, domain=domain)
     starts = rollout.initial_states(make, seeds[: min(len(seeds), 8)])
-    answer = api.adapt(model["id"], starts, z_e=inferred["z_e"], domain=domain,
-                       steps=options.ga_steps, starts=options.starts, lr=options.lr,
-                       init=options.init, record_every=options.record_every, seed=options.seed)
+    answer = api.adapt(
+        model["id"],
+        starts,
+        z_e=inferred["z_e"],
+        domain=domain,
+        steps=options.ga_steps,
+        starts=options.starts,
+        lr=options.lr,
+        init=options.init,
+        record_every=options.record_every,
+        seed=options.seed,
+    )
     decoder = fetch_decoder(api, model)
     switching = switching_policy(api, model, answer, inferred["z_e"], options)
     probe = (collector, policy_row["id"]) if acting_rule(model, options)[0] == "probe" else None
@@ -181,35 +201,58 @@ def run(api: PandrClient, domain: str, variant: int | None, params: dict[str, fl
     baselines = collector_baselines(api, model, make, seeds) if options.baselines else None
     api.record_outcome(answer["adaptation"], adapted, options.select)
     ranked = answer.get("ranked") or {}
-    return RunReport(domain=domain, variant=variant, params=resolved, model=model["id"],
-                     probe_policy=policy_row["id"], probe_return=float(np.mean(probe_returns)),
-                     adapted_return=float(np.mean(adapted)), selection=options.select,
-                     extra_episodes=choice.extra_episodes, adaptation=answer["adaptation"],
-                     predicted_value=answer["predicted_value"], nearest=inferred["nearest"],
-                     probe_returns=probe_returns, adapted_returns=adapted,
-                     chosen_step=choice.step, acted_with=choice.acted_with,
-                     acting_policy=choice.acting_policy, ranked_policy=ranked.get("policy"),
-                     predicted_std=float(answer.get("predicted_std", 0.0)),
-                     gain_confident=bool(answer.get("gain_confident", True)),
-                     baselines=baselines,
-                     switch_shares=(choice.policy.shares()
-                                    if isinstance(choice.policy, SwitchingPolicy) else None))
+    return RunReport(
+        domain=domain,
+        variant=variant,
+        params=resolved,
+        model=model["id"],
+        probe_policy=policy_row["id"],
+        probe_return=float(np.mean(probe_returns)),
+        adapted_return=float(np.mean(adapted)),
+        selection=options.select,
+        extra_episodes=choice.extra_episodes,
+        adaptation=answer["adaptation"],
+        predicted_value=answer["predicted_value"],
+        nearest=inferred["nearest"],
+        probe_returns=probe_returns,
+        adapted_returns=adapted,
+        chosen_step=choice.step,
+        acted_with=choice.acted_with,
+        acting_policy=choice.acting_policy,
+        ranked_policy=ranked.get("policy"),
+        predicted_std=float(answer.get("predicted_std", 0.0)),
+        gain_confident=bool(answer.get("gain_confident", True)),
+        baselines=baselines,
+        switch_shares=(
+            choice.policy.shares() if isinstance(choice.policy, SwitchingPolicy) else None
+        ),
+    )
 
 
-def switching_policy(api: PandrClient, model: dict[str, Any], answer: dict[str, Any],
-                     z_e: Any, options: RunOptions) -> SwitchingPolicy | None:
+def switching_policy(
+    api: PandrClient, model: dict[str, Any], answer: dict[str, Any], z_e: Any, options: RunOptions
+) -> SwitchingPolicy | None:
     """The switching policy over the answer's top-`pool` collectors when the model (or
     the options) act by switching, else None."""
     act, size = acting_rule(model, options)
     rows = answer.get("policies") or []
     if act != "switching" or not rows:
         return None
-    members = [Member(row["policy"], np.asarray(row["z_pi"]),
-                      collector_actor(api, api.get_policy(row["policy"])))
-               for row in pool(rows, size)]
+    members = [
+        Member(
+            row["policy"],
+            np.asarray(row["z_pi"]),
+            collector_actor(api, api.get_policy(row["policy"])),
+        )
+        for row in pool(rows, size)
+    ]
     config = model.get("config", {}).get("train_config", {})
-    return SwitchingPolicy(fetch_value(api, model), np.asarray(z_e), members,
-                           kappa=float(config.get("adapt_kappa", 0.0)))
+    return SwitchingPolicy(
+        fetch_value(api, model),
+        np.asarray(z_e),
+        members,
+        kappa=float(config.get("adapt_kappa", 0.0)),
+    )
 
 
 def training_collectors(api: PandrClient, model: dict[str, Any]) -> list[dict[str, Any]]:
@@ -217,31 +260,41 @@ def training_collectors(api: PandrClient, model: dict[str, Any]) -> list[dict[st
     snapshots of a `bench-snapshots` dataset are policies of the data, not collectors)."""
     spec = get_domain(model["domain"])
     prefix = f"{model['dataset']}/collector-v"
-    rows = [p for p in api.list_policies(model["domain"])
-            if _is_collector(p.get("name") or "", prefix) and p["variant"] in spec.train_variants]
+    rows = [
+        p
+        for p in api.list_policies(model["domain"])
+        if _is_collector(p.get("name") or "", prefix) and p["variant"] in spec.train_variants
+    ]
     return sorted(rows, key=lambda p: p["id"])
 
 
 def _is_collector(name: str, prefix: str) -> bool:
     """`<dataset>/collector-v<variant>`; not a PPO snapshot (`...-v<variant>-s<k>`)."""
-    return name.startswith(prefix) and name[len(prefix):].isdigit()
+    return name.startswith(prefix) and name[len(prefix) :].isdigit()
 
 
-def collector_baselines(api: PandrClient, model: dict[str, Any], make,
-                        seeds: list[int]) -> dict[str, Any]:
+def collector_baselines(
+    api: PandrClient, model: dict[str, Any], make, seeds: list[int]
+) -> dict[str, Any]:
     """Every training collector's mean return on these seeds; the blind pick (their mean)
     and the perfect pick (their best) in this variant."""
-    returns = {row["id"]: float(np.mean(rollout.evaluate(make, collector_actor(api, row), seeds)))
-               for row in training_collectors(api, model)}
+    returns = {
+        row["id"]: float(np.mean(rollout.evaluate(make, collector_actor(api, row), seeds)))
+        for row in training_collectors(api, model)
+    }
     best = max(returns, key=returns.get)
-    return {"blind_mean": float(np.mean(list(returns.values()))),
-            "perfect_pick": returns[best], "perfect_pick_policy": best,
-            "collectors": {str(k): v for k, v in returns.items()}}
+    return {
+        "blind_mean": float(np.mean(list(returns.values()))),
+        "perfect_pick": returns[best],
+        "perfect_pick_policy": best,
+        "collectors": {str(k): v for k, v in returns.items()},
+    }
 
 
 def collector_actor(api: PandrClient, policy_row: dict[str, Any]):
-    return actor_from_safetensors(api.get_policy_weights(policy_row["id"]),
-                                  policy_row["architecture"])
+    return actor_from_safetensors(
+        api.get_policy_weights(policy_row["id"]), policy_row["architecture"]
+    )
 
 
 @dataclass(frozen=True)
@@ -255,9 +308,15 @@ class Choice:
     extra_episodes: int
 
 
-def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, Any],
-                  options: RunOptions, switching: SwitchingPolicy | None = None,
-                  probe: tuple[Any, int] | None = None) -> Choice:
+def choose_policy(
+    api: PandrClient,
+    make,
+    decoder: Decoder,
+    answer: dict[str, Any],
+    options: RunOptions,
+    switching: SwitchingPolicy | None = None,
+    probe: tuple[Any, int] | None = None,
+) -> Choice:
     """The fallback rule. Predicted selection: the probe collector (actor, policy id)
     where given (the model acts "probe": validation found no adaptation worth it); the
     switching policy where the model acts by switching; else the decoded z_pi where the
@@ -271,35 +330,48 @@ def choose_policy(api: PandrClient, make, decoder: Decoder, answer: dict[str, An
         return collector_actor(api, api.get_policy(ranked_id))
 
     if options.select == "online":
-        return select_online(make, decoder, answer["candidates"], options,
-                             None if ranked_id is None else ranked_actor(), ranked_id,
-                             switching)
+        return select_online(
+            make,
+            decoder,
+            answer["candidates"],
+            options,
+            None if ranked_id is None else ranked_actor(),
+            ranked_id,
+            switching,
+        )
     if probe is not None:
         return Choice(probe[0], "probe", probe[1], 0, 0)
     if switching is not None:
         return Choice(switching, "switching", None, 0, 0)
     if ranked_id is not None and not answer.get("gain_confident", True):
         return Choice(ranked_actor(), "collector", ranked_id, 0, 0)
-    return Choice(decoder.policy(np.asarray(answer["z_pi"])), "decoded", None,
-                  answer["step"], 0)
+    return Choice(decoder.policy(np.asarray(answer["z_pi"])), "decoded", None, answer["step"], 0)
 
 
-def select_online(make, decoder: Decoder, candidates: list[dict[str, Any]],
-                  options: RunOptions, collector: Any = None,
-                  collector_id: int | None = None,
-                  switching: SwitchingPolicy | None = None) -> Choice:
+def select_online(
+    make,
+    decoder: Decoder,
+    candidates: list[dict[str, Any]],
+    options: RunOptions,
+    collector: Any = None,
+    collector_id: int | None = None,
+    switching: SwitchingPolicy | None = None,
+) -> Choice:
     """The paper's protocol: roll out every recorded candidate (and the V-ranked collector's
     own policy and the switching policy, when given), keep the best measured one; extra
     episodes count them all."""
     seeds = [options.seed * 1000 + 900 + i for i in range(options.online_episodes)]
-    options_list = [(decoder.policy(np.asarray(c["z_pi"])), "decoded", None, c["step"])
-                    for c in candidates]
+    options_list = [
+        (decoder.policy(np.asarray(c["z_pi"])), "decoded", None, c["step"]) for c in candidates
+    ]
     if collector is not None:
         options_list.append((collector, "collector", collector_id, 0))
     if switching is not None:
         options_list.append((switching, "switching", None, 0))
-    scored = [(float(np.mean(rollout.evaluate(make, policy, seeds))), i)
-              for i, (policy, *_rest) in enumerate(options_list)]
+    scored = [
+        (float(np.mean(rollout.evaluate(make, policy, seeds))), i)
+        for i, (policy, *_rest) in enumerate(options_list)
+    ]
     best = max(scored, key=lambda pair: pair[0])[1]
     policy, acted_with, acting, step = options_list[best]
     return Choice(policy, acted_with, acting, step, len(options_list) * len(seeds))

@@ -50,16 +50,21 @@ __all__ = ["ApiError", "PandrClient", "ServerUnreachable", "parse_server_timing"
 
 
 class PandrClient:
-    def __init__(self, base_url: str = DEFAULT_URL, token: str | None = None,
-                 timeout: float = DEFAULT_TIMEOUT_S,
-                 transport: httpx.BaseTransport | None = None,
-                 retry_attempts: int = RETRY_ATTEMPTS) -> None:
+    def __init__(
+        self,
+        base_url: str = DEFAULT_URL,
+        token: str | None = None,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        transport: httpx.BaseTransport | None = None,
+        retry_attempts: int = RETRY_ATTEMPTS,
+    ) -> None:
         token = token if token is not None else os.environ.get("PANDR_TOKEN") or None
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.base_url = base_url.rstrip("/")
         self.retry_attempts = retry_attempts
-        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout,
-                                  transport=transport)
+        self._http = httpx.Client(
+            base_url=self.base_url, headers=headers, timeout=timeout, transport=transport
+        )
 
     def close(self) -> None:
         self._http.close()
@@ -87,8 +92,7 @@ class PandrClient:
         body = {"name": name, "domain": domain, "description": description}
         return self._json("POST", "/datasets", json=body)
 
-    def get_or_create_dataset(self, name: str, domain: str,
-                              description: str | None = None) -> Json:
+    def get_or_create_dataset(self, name: str, domain: str, description: str | None = None) -> Json:
         """The dataset `name`, created if missing; ValueError if it has another domain."""
         try:
             return self.create_dataset(name, domain, description)
@@ -97,8 +101,9 @@ class PandrClient:
                 raise
         dataset = self.get_dataset(name)
         if dataset["domain"] != domain:
-            raise ValueError(f"dataset {name!r} belongs to domain {dataset['domain']!r}, "
-                             f"not {domain!r}")
+            raise ValueError(
+                f"dataset {name!r} belongs to domain {dataset['domain']!r}, not {domain!r}"
+            )
         return dataset
 
     def get_dataset(self, name: str) -> Json:
@@ -112,9 +117,13 @@ class PandrClient:
 
     # Episodes
 
-    def post_episodes(self, dataset: str, episodes: Sequence[Mapping[str, Any]],
-                      binary: bool = True,
-                      max_request_bytes: int = DEFAULT_REQUEST_BYTES) -> list[int]:
+    def post_episodes(
+        self,
+        dataset: str,
+        episodes: Sequence[Mapping[str, Any]],
+        binary: bool = True,
+        max_request_bytes: int = DEFAULT_REQUEST_BYTES,
+    ) -> list[int]:
         """Store EPISODE dicts; returns their ids in order.
 
         Lists larger than `max_request_bytes` of arrays go as several requests, one after
@@ -137,8 +146,9 @@ class PandrClient:
     def _post_binary_chunks(self, path: str, chunks: list[list[Mapping[str, Any]]]) -> list[int]:
         headers = {"Content-Type": CONTENT_TYPE}
         if len(chunks) == 1:
-            return self._keyed_json("POST", path, content=encode_episodes(chunks[0]),
-                                    headers=headers)["ids"]
+            return self._keyed_json(
+                "POST", path, content=encode_episodes(chunks[0]), headers=headers
+            )["ids"]
         ids: list[int] = []
         with ThreadPoolExecutor(1, thread_name_prefix="pandr-encode") as encoder:
             pending = encoder.submit(encode_episodes, chunks[0])
@@ -146,21 +156,33 @@ class PandrClient:
                 content = pending.result()
                 if index + 1 < len(chunks):
                     pending = encoder.submit(encode_episodes, chunks[index + 1])
-                ids.extend(self._keyed_json("POST", path, content=content,
-                                            headers=headers)["ids"])
+                ids.extend(self._keyed_json("POST", path, content=content, headers=headers)["ids"])
         return ids
 
-    def list_episodes(self, dataset: str, variant: int | None = None,
-                      policy: int | None = None, limit: int | None = None,
-                      offset: int | None = None) -> Json:
+    def list_episodes(
+        self,
+        dataset: str,
+        variant: int | None = None,
+        policy: int | None = None,
+        limit: int | None = None,
+        offset: int | None = None,
+    ) -> Json:
         """One page: `{"total", "limit", "offset", "episodes": [metadata, ...]}`."""
-        params = {key: value for key, value in
-                  (("variant", variant), ("policy", policy), ("limit", limit),
-                   ("offset", offset)) if value is not None}
+        params = {
+            key: value
+            for key, value in (
+                ("variant", variant),
+                ("policy", policy),
+                ("limit", limit),
+                ("offset", offset),
+            )
+            if value is not None
+        }
         return self._json("GET", f"/datasets/{dataset}/episodes", params=params)
 
-    def iter_episodes(self, dataset: str, variant: int | None = None,
-                      policy: int | None = None, page: int = 1000) -> Iterator[Json]:
+    def iter_episodes(
+        self, dataset: str, variant: int | None = None, policy: int | None = None, page: int = 1000
+    ) -> Iterator[Json]:
         """Every episode's metadata, page by page."""
         offset = 0
         while True:
@@ -173,26 +195,40 @@ class PandrClient:
     def get_episode(self, episode_id: int, binary: bool = False) -> Json:
         """EPISODE with float64 arrays, plus its `id`."""
         if binary:
-            response = self._request("GET", f"/episodes/{episode_id}",
-                                     headers={"Accept": CONTENT_TYPE})
+            response = self._request(
+                "GET", f"/episodes/{episode_id}", headers={"Accept": CONTENT_TYPE}
+            )
             (episode,) = decode_episodes(response.content)
             return {"id": episode_id, **episode}
         answer = self._json("GET", f"/episodes/{episode_id}")
-        episode = {key: answer[key] for key in
-                   ("variant", "params", "policy", "seed", "terminated", "truncated")}
+        episode = {
+            key: answer[key]
+            for key in ("variant", "params", "policy", "seed", "terminated", "truncated")
+        }
         for key in ("observations", "actions", "rewards"):
             episode[key] = np.asarray(answer[key], dtype=np.float64)
         return {"id": episode_id, **episode}
 
     # Collector policies
 
-    def create_policy(self, domain: str, variant: int | None, architecture: Mapping[str, Any],
-                      weights: bytes, stats: Mapping[str, Any] | None = None,
-                      name: str | None = None) -> int:
+    def create_policy(
+        self,
+        domain: str,
+        variant: int | None,
+        architecture: Mapping[str, Any],
+        weights: bytes,
+        stats: Mapping[str, Any] | None = None,
+        name: str | None = None,
+    ) -> int:
         """Upload a collector policy; `weights` are safetensors bytes. Returns its id."""
-        body = {"domain": domain, "variant": variant, "name": name,
-                "architecture": dict(architecture), "stats": dict(stats or {}),
-                "weights": base64.b64encode(weights).decode("ascii")}
+        body = {
+            "domain": domain,
+            "variant": variant,
+            "name": name,
+            "architecture": dict(architecture),
+            "stats": dict(stats or {}),
+            "weights": base64.b64encode(weights).decode("ascii"),
+        }
         return int(self._json("POST", "/policies", json=body)["id"])
 
     def list_policies(self, domain: str | None = None) -> list[Json]:
@@ -207,13 +243,24 @@ class PandrClient:
 
     # Training jobs and models
 
-    def submit_job(self, dataset: str, algorithm: str, seed: int = 0, preset: str = "bench",
-                   config: Mapping[str, Any] | None = None) -> Json:
+    def submit_job(
+        self,
+        dataset: str,
+        algorithm: str,
+        seed: int = 0,
+        preset: str = "bench",
+        config: Mapping[str, Any] | None = None,
+    ) -> Json:
         """Queue a training job (202, the job as queued). The request carries an
         Idempotency-Key, kept across its retries, so a resend after a lost answer gets
         the same job back instead of queueing a second one."""
-        body = {"dataset": dataset, "algorithm": algorithm, "seed": seed, "preset": preset,
-                "config": dict(config or {})}
+        body = {
+            "dataset": dataset,
+            "algorithm": algorithm,
+            "seed": seed,
+            "preset": preset,
+            "config": dict(config or {}),
+        }
         return self._keyed_json("POST", "/jobs", json=body)
 
     def get_job(self, job_id: int) -> Json:
@@ -225,10 +272,14 @@ class PandrClient:
     def cancel_job(self, job_id: int) -> Json:
         return self._json("DELETE", f"/jobs/{job_id}")
 
-    def list_models(self, domain: str | None = None, dataset: str | None = None,
-                    algorithm: str | None = None) -> list[Json]:
-        params = {k: v for k, v in (("domain", domain), ("dataset", dataset),
-                                    ("algorithm", algorithm)) if v is not None}
+    def list_models(
+        self, domain: str | None = None, dataset: str | None = None, algorithm: str | None = None
+    ) -> list[Json]:
+        params = {
+            k: v
+            for k, v in (("domain", domain), ("dataset", dataset), ("algorithm", algorithm))
+            if v is not None
+        }
         return self._json("GET", "/models", params=params)
 
     def get_model(self, model_id: int) -> Json:
@@ -248,26 +299,37 @@ class PandrClient:
         metadata; a 409 ApiError for a model with a quadratic value (pdvf)."""
         return self._request("GET", f"/models/{model_id}/value").content
 
-    def infer_context(self, model: int, context: Mapping[str, Any],
-                      domain: str | None = None) -> Json:
+    def infer_context(
+        self, model: int, context: Mapping[str, Any], domain: str | None = None
+    ) -> Json:
         body = {"model": model, "domain": domain, "context": _context_json(context)}
         return self._json("POST", "/infer-context", json=body)
 
-    def adapt(self, model: int, initial_states: Any, z_e: Sequence[float] | None = None,
-              context: Mapping[str, Any] | None = None, domain: str | None = None,
-              **options: Any) -> Json:
+    def adapt(
+        self,
+        model: int,
+        initial_states: Any,
+        z_e: Sequence[float] | None = None,
+        context: Mapping[str, Any] | None = None,
+        domain: str | None = None,
+        **options: Any,
+    ) -> Json:
         """`POST /adapt`; options: steps, lr, starts, init, record_every, seed."""
-        body: Json = {"model": model, "domain": domain,
-                      "initial_states": np.asarray(initial_states, np.float64).tolist(),
-                      **{k: v for k, v in options.items() if v is not None}}
+        body: Json = {
+            "model": model,
+            "domain": domain,
+            "initial_states": np.asarray(initial_states, np.float64).tolist(),
+            **{k: v for k, v in options.items() if v is not None},
+        }
         if z_e is not None:
             body["z_e"] = [float(v) for v in z_e]
         if context is not None:
             body["context"] = _context_json(context)
         return self._json("POST", "/adapt", json=body)
 
-    def record_outcome(self, adaptation: int, returns: Sequence[float],
-                       selection: str = "predicted") -> Json:
+    def record_outcome(
+        self, adaptation: int, returns: Sequence[float], selection: str = "predicted"
+    ) -> Json:
         body = {"returns": [float(r) for r in returns], "selection": selection}
         return self._json("POST", f"/adaptations/{adaptation}/outcome", json=body)
 
@@ -279,22 +341,30 @@ class PandrClient:
     def _json(self, method: str, path: str, **kwargs: Any) -> Any:
         return self._request(method, path, **kwargs).json()
 
-    def _keyed_json(self, method: str, path: str, headers: Mapping[str, str] | None = None,
-                    **kwargs: Any) -> Any:
+    def _keyed_json(
+        self, method: str, path: str, headers: Mapping[str, str] | None = None, **kwargs: Any
+    ) -> Any:
         """`_json` with a fresh Idempotency-Key, the same for every retry of the request,
         which makes the request safe to retry."""
         keyed = {**(headers or {}), IDEMPOTENCY_HEADER: str(uuid.uuid4())}
         return self._request(method, path, headers=keyed, keyed=True, **kwargs).json()
 
-    def _request(self, method: str, path: str, keyed: bool = False,
-                 **kwargs: Any) -> httpx.Response:
-        retry = _retry_hook(keyed or method in _SAFE_METHODS
-                            or (method == "POST" and path in _SAFE_POSTS), keyed)
+    def _request(
+        self, method: str, path: str, keyed: bool = False, **kwargs: Any
+    ) -> httpx.Response:
+        retry = _retry_hook(
+            keyed or method in _SAFE_METHODS or (method == "POST" and path in _SAFE_POSTS), keyed
+        )
         try:
-            for attempt in stamina.retry_context(on=retry, attempts=self.retry_attempts,
-                                                 timeout=RETRY_TIMEOUT_S, wait_initial=0.1,
-                                                 wait_max=5.0, wait_jitter=0.3,
-                                                 name="pandr-client"):
+            for attempt in stamina.retry_context(
+                on=retry,
+                attempts=self.retry_attempts,
+                timeout=RETRY_TIMEOUT_S,
+                wait_initial=0.1,
+                wait_max=5.0,
+                wait_jitter=0.3,
+                name="pandr-client",
+            ):
                 with attempt:
                     response = self._http.request(method, path, **kwargs)
                     if response.status_code >= 400:
@@ -318,6 +388,7 @@ def _retry_hook(repeatable: bool, keyed: bool = False) -> Callable[[Exception], 
     """stamina's backoff hook: whether to retry, or after how many seconds (Retry-After).
     `keyed`: the request carries an Idempotency-Key, and a 409 about the key (a racing
     request with it was being answered) is retried too."""
+
     def hook(error: Exception) -> bool | float:
         if isinstance(error, httpx.ConnectError | httpx.ConnectTimeout):
             return True  # the request never left: repeating it cannot do anything twice
@@ -326,9 +397,11 @@ def _retry_hook(repeatable: bool, keyed: bool = False) -> Callable[[Exception], 
         if isinstance(error, ApiError):
             if error.status == 503:
                 return error.retry_after
-            return (keyed and error.status == 409
-                    and error.detail.startswith(f"{IDEMPOTENCY_HEADER}:"))
+            return (
+                keyed and error.status == 409 and error.detail.startswith(f"{IDEMPOTENCY_HEADER}:")
+            )
         return isinstance(error, httpx.TransportError)
+
     return hook
 
 
@@ -346,8 +419,9 @@ def _reason(error: httpx.TransportError) -> str:
 
 
 def _api_error(response: httpx.Response, method: str, path: str) -> ApiError:
-    return ApiError(response.status_code, _detail(response), method, path,
-                    retry_after=_retry_after(response))
+    return ApiError(
+        response.status_code, _detail(response), method, path, retry_after=_retry_after(response)
+    )
 
 
 def _detail(response: httpx.Response) -> str:
@@ -359,8 +433,10 @@ def _detail(response: httpx.Response) -> str:
 
 
 def _episode_json(episode: Mapping[str, Any]) -> Json:
-    body: Json = {key: None if episode.get(key) is None else int(episode[key])
-                  for key in ("variant", "policy", "seed")}
+    body: Json = {
+        key: None if episode.get(key) is None else int(episode[key])
+        for key in ("variant", "policy", "seed")
+    }
     body["params"] = {name: float(value) for name, value in (episode.get("params") or {}).items()}
     body["terminated"] = bool(episode.get("terminated", False))
     body["truncated"] = bool(episode.get("truncated", False))
@@ -369,13 +445,15 @@ def _episode_json(episode: Mapping[str, Any]) -> Json:
     return body
 
 
-def _chunks(episodes: Sequence[Mapping[str, Any]],
-            max_bytes: int) -> Iterator[list[Mapping[str, Any]]]:
+def _chunks(
+    episodes: Sequence[Mapping[str, Any]], max_bytes: int
+) -> Iterator[list[Mapping[str, Any]]]:
     chunk: list[Mapping[str, Any]] = []
     size = 0
     for episode in episodes:
-        episode_bytes = sum(np.asarray(episode[key]).size * 8
-                            for key in ("observations", "actions", "rewards"))
+        episode_bytes = sum(
+            np.asarray(episode[key]).size * 8 for key in ("observations", "actions", "rewards")
+        )
         if chunk and size + episode_bytes > max_bytes:
             yield chunk
             chunk, size = [], 0
@@ -386,5 +464,7 @@ def _chunks(episodes: Sequence[Mapping[str, Any]],
 
 
 def _context_json(context: Mapping[str, Any]) -> Json:
-    return {key: np.asarray(context[key], dtype=np.float64).tolist()
-            for key in ("observations", "actions", "rewards", "next_observations")}
+    return {
+        key: np.asarray(context[key], dtype=np.float64).tolist()
+        for key in ("observations", "actions", "rewards", "next_observations")
+    }

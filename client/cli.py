@@ -26,9 +26,14 @@ class OneLineErrors(TyperGroup):
     """Usage errors as one line (`client run: --domain: 'nope' is not one of ...`), not a
     box; Ctrl-C as exit 130."""
 
-    def main(self, args: Any = None, prog_name: str | None = None,
-             complete_var: str | None = None, standalone_mode: bool = True,
-             **extra: Any) -> Any:
+    def main(
+        self,
+        args: Any = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        **extra: Any,
+    ) -> Any:
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, False, **extra)
         try:
@@ -51,11 +56,15 @@ class OneLineErrors(TyperGroup):
         sys.exit(code or 0)
 
 
-app = typer.Typer(cls=OneLineErrors, no_args_is_help=True, add_completion=False,
-                  help="pandr client: drive the environments, talk to a pandr server over "
-                       "HTTP.\n\nEvery command that talks to the server takes --server "
-                       "(PANDR_SERVER) and --token (PANDR_TOKEN).",
-                  epilog=exit_code_help())
+app = typer.Typer(
+    cls=OneLineErrors,
+    no_args_is_help=True,
+    add_completion=False,
+    help="pandr client: drive the environments, talk to a pandr server over "
+    "HTTP.\n\nEvery command that talks to the server takes --server "
+    "(PANDR_SERVER) and --token (PANDR_TOKEN).",
+    epilog=exit_code_help(),
+)
 
 
 def _version(value: bool) -> None:
@@ -69,10 +78,15 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def main(
-    debug: bool = typer.Option(False, "--debug", envvar="PANDR_DEBUG",
-                               help="Show the traceback of a failure (also PANDR_DEBUG=1)."),
-    _: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                           help="Print the version and exit."),
+    debug: bool = typer.Option(
+        False,
+        "--debug",
+        envvar="PANDR_DEBUG",
+        help="Show the traceback of a failure (also PANDR_DEBUG=1).",
+    ),
+    _: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
 ) -> None:
     """pandr client."""
     set_debug(debug)

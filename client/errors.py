@@ -27,7 +27,7 @@ EXIT_CODES: dict[int, str] = {
     EXIT_USAGE: "usage: a bad option, file or JSON, or an unknown name (nothing was sent)",
     EXIT_UNREACHABLE: "the server could not be reached (refused, timed out, bad URL)",
     EXIT_REJECTED: "refused input: the server's 4xx (unknown dataset, invalid field, token) "
-                   "or a name that does not exist there",
+    "or a name that does not exist there",
     EXIT_SERVER_ERROR: "the server failed (5xx, after the retries)",
     EXIT_MISSING_EXTRA: "the command needs an optional extra that is not installed",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C)",
@@ -37,8 +37,14 @@ EXIT_CODES: dict[int, str] = {
 class ApiError(Exception):
     """The server answered 4xx or 5xx; `detail` is its message (it names the field)."""
 
-    def __init__(self, status: int, detail: str, method: str = "", url: str = "",
-                 retry_after: float | bool = True) -> None:
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        method: str = "",
+        url: str = "",
+        retry_after: float | bool = True,
+    ) -> None:
         where = " ".join(part for part in (method, url) if part)
         super().__init__(f"{status} {where}: {detail}" if where else f"{status}: {detail}")
         self.status = status
@@ -69,8 +75,10 @@ class MissingExtra(ImportError):
     """A command needs an optional dependency group (`pip install 'pandr[NAME]'`)."""
 
     def __init__(self, extra: str, command: str, module: str) -> None:
-        super().__init__(f"{command} needs the [{extra}] extra ({module} is not installed): "
-                         f"pip install 'pandr[{extra}]'")
+        super().__init__(
+            f"{command} needs the [{extra}] extra ({module} is not installed): "
+            f"pip install 'pandr[{extra}]'"
+        )
         self.extra = extra
 
 
@@ -123,6 +131,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 def cli_errors(name: str) -> Callable[[F], F]:
     """Run a command so that an expected failure prints `client NAME: <line>` to stderr and
     exits with its code; with --debug or PANDR_DEBUG=1 the traceback is printed first."""
+
     def wrap(command: F) -> F:
         @functools.wraps(command)
         def run(*args: Any, **kwargs: Any) -> Any:
@@ -137,5 +146,7 @@ def cli_errors(name: str) -> Callable[[F], F]:
                 code, line = known
                 print(f"client {name}: {line}", file=sys.stderr)
                 raise SystemExit(code) from None
+
         return run  # type: ignore[return-value]
+
     return wrap

@@ -47,15 +47,22 @@ def plot_job_history(job: dict[str, Any], path: Path) -> list[str]:
         steps = [point["step"] for point in points]
         names = sorted({name for point in points for name in point["losses"]})
         for name in names:
-            axis.plot(steps, [point["losses"].get(name, float("nan")) for point in points],
-                      label=name, linewidth=1.2)
+            axis.plot(
+                steps,
+                [point["losses"].get(name, float("nan")) for point in points],
+                label=name,
+                linewidth=1.2,
+            )
         axis.set_title(stage)
         axis.set_xlabel("step")
         axis.grid(alpha=0.3)
         axis.legend(fontsize=7)
     axes[0][0].set_ylabel("loss")
-    figure.suptitle(f"job {job['id']}: {job['algorithm']} on {job['dataset']} "
-                    f"({job['preset']} preset, seed {job['seed']}, {job['state']})", fontsize=10)
+    figure.suptitle(
+        f"job {job['id']}: {job['algorithm']} on {job['dataset']} "
+        f"({job['preset']} preset, seed {job['seed']}, {job['state']})",
+        fontsize=10,
+    )
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, format="png", dpi=110)

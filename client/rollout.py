@@ -28,15 +28,18 @@ def probe(make: EnvFactory, policy: Policy, steps: int, seed: int) -> dict[str, 
     the context always holds `steps` transitions.
     """
     env = make()
-    rows: dict[str, list[Any]] = {"observations": [], "actions": [], "rewards": [],
-                                  "next_observations": []}
+    rows: dict[str, list[Any]] = {
+        "observations": [],
+        "actions": [],
+        "rewards": [],
+        "next_observations": [],
+    }
     episode = 0
     observation, _ = env.reset(seed=seed)
     while len(rows["actions"]) < steps:
         action = np.asarray(policy.act(observation[None, :])[0], dtype=np.float64)
         next_observation, reward, terminated, truncated, _ = env.step(action)
-        for key, value in zip(rows, (observation, action, reward, next_observation),
-                              strict=True):
+        for key, value in zip(rows, (observation, action, reward, next_observation), strict=True):
             rows[key].append(value)
         observation = next_observation
         if terminated or truncated:
@@ -54,8 +57,9 @@ def initial_states(make: EnvFactory, seeds: Sequence[int]) -> np.ndarray:
     return states
 
 
-def evaluate(make: EnvFactory, policy: Policy, seeds: Sequence[int],
-             batch: int = EVAL_BATCH) -> list[float]:
+def evaluate(
+    make: EnvFactory, policy: Policy, seeds: Sequence[int], batch: int = EVAL_BATCH
+) -> list[float]:
     """Undiscounted return of one episode per reset seed, in seed order."""
     return evaluate_jobs(make, _OneRow(policy), [(0, s) for s in seeds], batch)
 
@@ -74,8 +78,9 @@ class _OneRow:
         return self.policy.act(observations)
 
 
-def evaluate_jobs(make: EnvFactory, policies: RowPolicies, jobs: Sequence[tuple[int, int]],
-                  envs: int = EVAL_BATCH) -> list[float]:
+def evaluate_jobs(
+    make: EnvFactory, policies: RowPolicies, jobs: Sequence[tuple[int, int]], envs: int = EVAL_BATCH
+) -> list[float]:
     """Undiscounted return of one episode per job (policy row, reset seed), in job order.
 
     Up to `envs` environments step together, every policy's forward pass serving its rows

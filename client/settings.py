@@ -26,13 +26,19 @@ def default_server() -> str:
 
 
 def server_option() -> Any:
-    return typer.Option(DEFAULT_SERVER, "--server", envvar="PANDR_SERVER",
-                        help="The pandr server's base URL.")
+    return typer.Option(
+        DEFAULT_SERVER, "--server", envvar="PANDR_SERVER", help="The pandr server's base URL."
+    )
 
 
 def token_option() -> Any:
-    return typer.Option(None, "--token", envvar="PANDR_TOKEN", show_default=False,
-                        help="Bearer token for the server (the server's PANDR_TOKEN).")
+    return typer.Option(
+        None,
+        "--token",
+        envvar="PANDR_TOKEN",
+        show_default=False,
+        help="Bearer token for the server (the server's PANDR_TOKEN).",
+    )
 
 
 def json_option(what: str = "the result") -> Any:
@@ -55,8 +61,9 @@ def parse_json_object(text: str, option: str) -> dict[str, Any]:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as error:
-        raise UsageError(f"{option}: not valid JSON ({error.msg} at line {error.lineno}, "
-                         f"column {error.colno})") from None
+        raise UsageError(
+            f"{option}: not valid JSON ({error.msg} at line {error.lineno}, column {error.colno})"
+        ) from None
     if not isinstance(value, dict):
         raise UsageError(f"{option}: expected a JSON object, got {type(value).__name__}")
     return value

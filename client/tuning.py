@@ -48,9 +48,14 @@ class AdaptSettings:
     pool: int = 3
 
     def overrides(self) -> dict[str, float | int | str]:
-        return {"adapt_kappa": self.kappa, "adapt_radius": self.radius,
-                "adapt_steps": self.steps, "adapt_lr": self.lr, "adapt_act": self.act,
-                "adapt_pool": self.pool}
+        return {
+            "adapt_kappa": self.kappa,
+            "adapt_radius": self.radius,
+            "adapt_steps": self.steps,
+            "adapt_lr": self.lr,
+            "adapt_act": self.act,
+            "adapt_pool": self.pool,
+        }
 
 
 # Ordered from the most to the least conservative: the one-standard-error rule (choose)
@@ -67,11 +72,17 @@ SWITCHING: tuple[AdaptSettings, ...] = tuple(
     AdaptSettings(kappa, 0.0, 0, 0.01, act="switching", pool=size)
     for size, kappa in itertools.product((2, 3, 5, ALL_COLLECTORS), (1.0, 0.0))
 )
-GRID: tuple[AdaptSettings, ...] = (PROBE_ONLY, PICK_ONLY, *SWITCHING, *(
-    AdaptSettings(kappa, radius, steps, lr)
-    for kappa, radius, steps, lr in itertools.product(
-        (2.0, 1.0, 0.5, 0.0), (0.25, 0.5, 1.0, 2.0), (20, 100), (0.01, 0.1))
-))
+GRID: tuple[AdaptSettings, ...] = (
+    PROBE_ONLY,
+    PICK_ONLY,
+    *SWITCHING,
+    *(
+        AdaptSettings(kappa, radius, steps, lr)
+        for kappa, radius, steps, lr in itertools.product(
+            (2.0, 1.0, 0.5, 0.0), (0.25, 0.5, 1.0, 2.0), (20, 100), (0.01, 0.1)
+        )
+    ),
+)
 
 
 @dataclass
@@ -95,18 +106,27 @@ def validation_variants(domain: str, share: float = VALIDATION_SHARE) -> list[in
     return [train[i] for i in sorted(set(picks.tolist()))]
 
 
-def held_out_collectors(api: PandrClient, domain: str, dataset: str,
-                        variants: Sequence[int]) -> list[int]:
+def held_out_collectors(
+    api: PandrClient, domain: str, dataset: str, variants: Sequence[int]
+) -> list[int]:
     """Policy ids of the dataset's collectors trained on the held-out variants."""
-    return [row["id"] for row in training_collectors(api, {"domain": domain,
-                                                           "dataset": dataset})
-            if row["variant"] in set(variants)]
+    return [
+        row["id"]
+        for row in training_collectors(api, {"domain": domain, "dataset": dataset})
+        if row["variant"] in set(variants)
+    ]
 
 
-def score_settings(api: PandrClient, model: dict[str, Any], variants: Sequence[int],
-                   grid: Sequence[AdaptSettings], episodes: int, seed: int,
-                   on_variant: Callable[[int], None] | None = None, probes: int = PROBES
-                   ) -> tuple[list[dict[str, Any]], int]:
+def score_settings(
+    api: PandrClient,
+    model: dict[str, Any],
+    variants: Sequence[int],
+    grid: Sequence[AdaptSettings],
+    episodes: int,
+    seed: int,
+    on_variant: Callable[[int], None] | None = None,
+    probes: int = PROBES,
+) -> tuple[list[dict[str, Any]], int]:
     """Mean return over `variants` x `probes` cases of acting with each setting's answer;
     the rows (`returns` per case, variant-major), and the evaluation episodes spent."""
     domain = model["domain"]
@@ -118,29 +138,42 @@ def score_settings(api: PandrClient, model: dict[str, Any], variants: Sequence[i
         if variant not in allowed:
             raise ValueError(f"validation: variant {variant} is not a train variant of {domain}")
         for probe in range(probes):
-            per_setting, used = _score_variant(api, model, decoder, variant, grid, episodes,
-                                               seed, probe)
+            per_setting, used = _score_variant(
+                api, model, decoder, variant, grid, episodes, seed, probe
+            )
             spent += used
             for i, value in enumerate(per_setting):
                 returns[i].append(value)
         if on_variant is not None:
             on_variant(variant)
-    rows = [{**asdict(setting), "mean_return": float(np.mean(returns[i])),
-             "returns": returns[i]} for i, setting in enumerate(grid)]
+    rows = [
+        {**asdict(setting), "mean_return": float(np.mean(returns[i])), "returns": returns[i]}
+        for i, setting in enumerate(grid)
+    ]
     return rows, spent
 
 
-def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: int,
-                   grid: Sequence[AdaptSettings], episodes: int, seed: int, probe: int = 0
-                   ) -> tuple[list[float], int]:
+def _score_variant(
+    api: PandrClient,
+    model: dict[str, Any],
+    decoder,
+    variant: int,
+    grid: Sequence[AdaptSettings],
+    episodes: int,
+    seed: int,
+    probe: int = 0,
+) -> tuple[list[float], int]:
     domain = model["domain"]
 
     def make():
         return make_env(domain, variant)
 
     seeds = [seed * 1000 + 500 + 50 * probe + i for i in range(episodes)]
-    probes = [row for row in training_collectors(api, model)
-              if row["id"] in set(model["config"]["policy_ids"])]
+    probes = [
+        row
+        for row in training_collectors(api, model)
+        if row["id"] in set(model["config"]["policy_ids"])
+    ]
     probe_row = probes[np.random.default_rng([seed + variant, probe]).integers(len(probes))]
     probe_actor = collector_actor(api, probe_row)
     context = rollout.probe(make, probe_actor, 50, seed=seed * 1000 + variant + 100 * probe)
@@ -151,11 +184,23 @@ def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: in
     actors: dict[int, Any] = {}
     scores = []
     for setting in grid:
-        answer = api.adapt(model["id"], states, z_e=z_e, domain=domain, steps=setting.steps,
-                           lr=setting.lr, kappa=setting.kappa, radius=setting.radius,
-                           init="policies", seed=seed)
-        switching = (_switching(api, model, answer, z_e, setting, actors)
-                     if setting.act == "switching" else None)
+        answer = api.adapt(
+            model["id"],
+            states,
+            z_e=z_e,
+            domain=domain,
+            steps=setting.steps,
+            lr=setting.lr,
+            kappa=setting.kappa,
+            radius=setting.radius,
+            init="policies",
+            seed=seed,
+        )
+        switching = (
+            _switching(api, model, answer, z_e, setting, actors)
+            if setting.act == "switching"
+            else None
+        )
         probe_only = (probe_actor, probe_row["id"]) if setting.act == "probe" else None
         choice = choose_policy(api, make, decoder, answer, options, switching, probe_only)
         key = _acting_key(choice, answer, setting)
@@ -165,8 +210,14 @@ def _score_variant(api: PandrClient, model: dict[str, Any], decoder, variant: in
     return scores, len(cache) * len(seeds)
 
 
-def _switching(api: PandrClient, model: dict[str, Any], answer: dict[str, Any], z_e: Any,
-               setting: AdaptSettings, actors: dict[int, Any]) -> SwitchingPolicy:
+def _switching(
+    api: PandrClient,
+    model: dict[str, Any],
+    answer: dict[str, Any],
+    z_e: Any,
+    setting: AdaptSettings,
+    actors: dict[int, Any],
+) -> SwitchingPolicy:
     members = []
     for row in pool(answer["policies"], setting.pool):
         if row["policy"] not in actors:

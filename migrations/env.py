@@ -35,8 +35,12 @@ def database_url() -> str:
 
 
 def run_migrations_offline() -> None:
-    context.configure(url=database_url(), target_metadata=target_metadata,
-                      literal_binds=True, render_as_batch=True)
+    context.configure(
+        url=database_url(),
+        target_metadata=target_metadata,
+        literal_binds=True,
+        render_as_batch=True,
+    )
     with context.begin_transaction():
         context.run_migrations()
 
@@ -57,15 +61,20 @@ def run_migrations_online() -> None:
 def _migrate(connection) -> None:
     # transactional_ddl: server.db emits BEGIN itself, so SQLite DDL is transactional and
     # all pending migrations plus the foreign key check commit or roll back together.
-    context.configure(connection=connection, target_metadata=target_metadata,
-                      render_as_batch=True, transactional_ddl=True,
-                      transaction_per_migration=False)
+    context.configure(
+        connection=connection,
+        target_metadata=target_metadata,
+        render_as_batch=True,
+        transactional_ddl=True,
+        transaction_per_migration=False,
+    )
     with context.begin_transaction():
         if connection.dialect.name == "postgresql":
             # replicas starting together: one migrates, the others wait here, then find
             # the schema at head (the lock ends with the transaction)
-            connection.execute(text("SELECT pg_advisory_xact_lock(:key)"),
-                               {"key": MIGRATION_LOCK_KEY})
+            connection.execute(
+                text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK_KEY}
+            )
         context.run_migrations()
         if connection.dialect.name == "sqlite":
             problems = connection.execute(text("PRAGMA foreign_key_check")).fetchall()

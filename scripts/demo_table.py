@@ -14,31 +14,40 @@ COLUMNS = ("probe", "blind pick", "perfect pick", "adapted")
 
 def _row(run: dict) -> list[float]:
     baselines = run.get("baselines") or {}
-    return [run["probe_return"], baselines.get("blind_mean", float("nan")),
-            baselines.get("perfect_pick", float("nan")), run["adapted_return"]]
+    return [
+        run["probe_return"],
+        baselines.get("blind_mean", float("nan")),
+        baselines.get("perfect_pick", float("nan")),
+        run["adapted_return"],
+    ]
 
 
 def main(path: str, wall_s: str) -> None:
     runs = [json.loads(line) for line in open(path) if line.strip()]
-    table = Table(title=f"pandr-c adaptation on {runs[0]['domain']} test variants "
-                  f"(model {runs[0]['model']})")
+    table = Table(
+        title=f"pandr-c adaptation on {runs[0]['domain']} test variants (model {runs[0]['model']})"
+    )
     for column in ("variant", *COLUMNS, "acted with", "gain"):
         table.add_column(column)
     rows = [_row(run) for run in runs]
     for run, row in zip(runs, rows, strict=True):
-        acted = "decoded" if run.get("acting_policy") is None else \
-            f"policy {run['acting_policy']}"
-        table.add_row(str(run["variant"]), *(f"{v:.3f}" for v in row), acted,
-                      f"{row[3] - row[0]:+.3f}")
+        acted = "decoded" if run.get("acting_policy") is None else f"policy {run['acting_policy']}"
+        table.add_row(
+            str(run["variant"]), *(f"{v:.3f}" for v in row), acted, f"{row[3] - row[0]:+.3f}"
+        )
     means = [sum(row[i] for row in rows) / len(rows) for i in range(len(COLUMNS))]
     table.add_row("mean", *(f"{v:.3f}" for v in means), "", f"{means[3] - means[0]:+.3f}")
     console = Console()
     console.print(table)
-    console.print("probe: the collector that probed, acting unadapted; blind pick: the mean "
-                  "training collector; perfect pick: the best of them on this variant; "
-                  "adapted: what client run acted with")
-    console.print(f"mean gain over the probe collector: {means[3] - means[0]:+.3f}; "
-                  f"wall time so far: {wall_s} s")
+    console.print(
+        "probe: the collector that probed, acting unadapted; blind pick: the mean "
+        "training collector; perfect pick: the best of them on this variant; "
+        "adapted: what client run acted with"
+    )
+    console.print(
+        f"mean gain over the probe collector: {means[3] - means[0]:+.3f}; "
+        f"wall time so far: {wall_s} s"
+    )
 
 
 if __name__ == "__main__":

@@ -65,9 +65,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner.stop()
         engine.dispose()
 
-    app = FastAPI(title="pandr", version="0.1.0", lifespan=lifespan,
-                  description="PAnDR as a service: offline experience store and training.",
-                  dependencies=[Depends(authorize)])
+    app = FastAPI(
+        title="pandr",
+        version="0.1.0",
+        lifespan=lifespan,
+        description="PAnDR as a service: offline experience store and training.",
+        dependencies=[Depends(authorize)],
+    )
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = sessions
@@ -83,6 +87,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_openapi(app, settings)
     app.add_middleware(BodySizeLimit, max_body_bytes=settings.max_body_bytes)
     # the last added is the outermost: the latency covers the body limit's 413s too
-    app.add_middleware(RequestMetrics, metrics=app.state.metrics,
-                       routes=[route for router in ROUTERS for route in router.routes])
+    app.add_middleware(
+        RequestMetrics,
+        metrics=app.state.metrics,
+        routes=[route for router in ROUTERS for route in router.routes],
+    )
     return app

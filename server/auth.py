@@ -45,12 +45,16 @@ async def authorize(request: Request) -> None:
     if not requires_token(settings, request.method, request.url.path):
         return
     authorization = request.headers.get("authorization")
-    if authorization is not None and token_matches(settings.token.get_secret_value(),
-                                                   authorization):
+    if authorization is not None and token_matches(
+        settings.token.get_secret_value(), authorization
+    ):
         return
     await _drain(request)
-    detail = ("authorization: this request needs an 'Authorization: Bearer <token>' header"
-              if authorization is None else "authorization: the bearer token is not valid")
+    detail = (
+        "authorization: this request needs an 'Authorization: Bearer <token>' header"
+        if authorization is None
+        else "authorization: the bearer token is not valid"
+    )
     raise HTTPException(401, detail, headers=_CHALLENGE)
 
 
@@ -69,11 +73,14 @@ def secure_schema(schema: dict[str, Any], settings: Settings) -> None:
     if settings.token is None:
         return
     schema.setdefault("components", {}).setdefault("securitySchemes", {})[SCHEME_NAME] = {
-        "type": "http", "scheme": "bearer"}
+        "type": "http",
+        "scheme": "bearer",
+    }
     for path, operations in schema.get("paths", {}).items():
         for method, operation in operations.items():
             if requires_token(settings, method, path):
                 operation["security"] = [{SCHEME_NAME: []}]
                 operation.setdefault("responses", {})["401"] = {
                     "description": "a bearer token is required (PANDR_TOKEN is set)",
-                    "content": {"application/json": {"schema": ERROR_SCHEMA}}}
+                    "content": {"application/json": {"schema": ERROR_SCHEMA}},
+                }

@@ -42,8 +42,9 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def write_model_files(directory: Path, stem: str, weights: bytes,
-                      sidecar: dict[str, Any]) -> tuple[str, str]:
+def write_model_files(
+    directory: Path, stem: str, weights: bytes, sidecar: dict[str, Any]
+) -> tuple[str, str]:
     """Write `<stem>.safetensors` and `<stem>.json`; returns (weights file name, sha256)."""
     weights_name = f"{stem}.safetensors"
     atomic_write(directory / weights_name, weights)

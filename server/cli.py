@@ -8,8 +8,11 @@ import uvicorn
 from server.migrations import SchemaTooNewError, upgrade
 from server.settings import Settings
 
-app = typer.Typer(help="pandr server: the offline experience store and training service.",
-                  no_args_is_help=True, add_completion=False)
+app = typer.Typer(
+    help="pandr server: the offline experience store and training service.",
+    no_args_is_help=True,
+    add_completion=False,
+)
 
 
 @app.callback()
@@ -24,8 +27,7 @@ def _migrate_or_exit(settings: Settings) -> None:
     except SchemaTooNewError as error:
         typer.echo(f"pandr server: refusing to start: {error}", err=True)
         raise typer.Exit(code=3) from None
-    typer.echo(f"pandr server: database schema at {status.current} (head {status.head})",
-               err=True)
+    typer.echo(f"pandr server: database schema at {status.current} (head {status.head})", err=True)
 
 
 @app.command()
@@ -40,8 +42,9 @@ def serve(
 
     settings = Settings()
     _migrate_or_exit(settings)
-    uvicorn.run(create_app(settings), host=host, port=port, log_level=log_level,
-                access_log=access_log)
+    uvicorn.run(
+        create_app(settings), host=host, port=port, log_level=log_level, access_log=access_log
+    )
 
 
 @app.command()

@@ -48,7 +48,7 @@ def normalise_url(url: str) -> str:
     psycopg2, which pandr does not install); other URLs pass unchanged."""
     for scheme in _POSTGRES_SCHEMES:
         if url.startswith(scheme):
-            return "postgresql+psycopg://" + url[len(scheme):]
+            return "postgresql+psycopg://" + url[len(scheme) :]
     return url
 
 
@@ -64,8 +64,13 @@ def make_engine(url: str, *, foreign_keys: bool = True) -> Engine:
     """
     url = normalise_url(url)
     if not url.startswith("sqlite"):
-        return create_engine(url, pool_pre_ping=True, json_serializer=json_text_strict,
-                             pool_size=PG_POOL_SIZE, max_overflow=PG_MAX_OVERFLOW)
+        return create_engine(
+            url,
+            pool_pre_ping=True,
+            json_serializer=json_text_strict,
+            pool_size=PG_POOL_SIZE,
+            max_overflow=PG_MAX_OVERFLOW,
+        )
     engine = create_engine(
         url,
         json_serializer=json_text,

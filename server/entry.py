@@ -6,8 +6,16 @@ from __future__ import annotations
 import sys
 
 # What `pip install 'pandr[server]'` adds and server.cli needs before any command runs.
-SERVER_PACKAGES = ("fastapi", "uvicorn", "sqlalchemy", "alembic", "pydantic_settings",
-                   "torch", "psycopg", "prometheus_client")
+SERVER_PACKAGES = (
+    "fastapi",
+    "uvicorn",
+    "sqlalchemy",
+    "alembic",
+    "pydantic_settings",
+    "torch",
+    "psycopg",
+    "prometheus_client",
+)
 EXIT_MISSING_EXTRA = 6
 
 
@@ -22,6 +30,9 @@ def main() -> None:
         package = (error.name or "").partition(".")[0]
         if package not in SERVER_PACKAGES:
             raise
-        print(f"server: needs the [server] extra ({package} is not installed): "
-              "pip install 'pandr[server]'", file=sys.stderr)
+        print(
+            f"server: needs the [server] extra ({package} is not installed): "
+            "pip install 'pandr[server]'",
+            file=sys.stderr,
+        )
         raise SystemExit(EXIT_MISSING_EXTRA) from None

@@ -112,8 +112,7 @@ class Served:
     service_s: float
 
     def server_timing(self) -> str:
-        return (f"compute;dur={self.compute_s * 1e3:.3f}, "
-                f"service;dur={self.service_s * 1e3:.3f}")
+        return f"compute;dur={self.compute_s * 1e3:.3f}, service;dur={self.service_s * 1e3:.3f}"
 
 
 def _served(call: Callable[[Any], tuple[BaseModel, float]], request: Any) -> Served:
@@ -132,14 +131,16 @@ class AdaptationService:
         self.cache = cache
         self.queries = ServingQueries(engine)
 
-    def _model_for(self, connection: DBAPIConnection, model_id: int,
-                   domain: str | None) -> tuple[ModelRef, TrainedModel]:
+    def _model_for(
+        self, connection: DBAPIConnection, model_id: int, domain: str | None
+    ) -> tuple[ModelRef, TrainedModel]:
         ref = self.queries.model_ref(connection, model_id)
         if ref is None:
             raise NotFound(f"model: no model with id {model_id}")
         if domain is not None and domain != ref.domain:
-            raise Invalid(f"model: model {model_id} belongs to domain {ref.domain!r}, "
-                          f"not {domain!r}")
+            raise Invalid(
+                f"model: model {model_id} belongs to domain {ref.domain!r}, not {domain!r}"
+            )
         return ref, self.cache.get(ref, lambda: self.queries.model_config(connection, ref.id))
 
     def infer_context(self, request: InferContextIn) -> tuple[InferContextOut, float]:
@@ -149,8 +150,9 @@ class AdaptationService:
         start = time.perf_counter()
         z_e = _embed_context(model, request.context, "context")
         compute_s = time.perf_counter() - start
-        return InferContextOut(model=ref.id, z_e=z_e.tolist(),
-                               nearest=_nearest(model, z_e)), compute_s
+        return InferContextOut(
+            model=ref.id, z_e=z_e.tolist(), nearest=_nearest(model, z_e)
+        ), compute_s
 
     def adapt(self, request: AdaptIn) -> tuple[AdaptOut, float]:
         """Adapt z_pi, record the Adaptation row (committed before this returns); the
@@ -160,29 +162,56 @@ class AdaptationService:
             z_e = _resolve_z_e(model, request)
             states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
             start = time.perf_counter()
-            result = inference.adapt(model, z_e, states, steps=request.steps, lr=request.lr,
-                                     starts=request.starts, init=request.init,
-                                     record_every=request.record_every, seed=request.seed,
-                                     kappa=request.kappa, radius=request.radius)
+            result = inference.adapt(
+                model,
+                z_e,
+                states,
+                steps=request.steps,
+                lr=request.lr,
+                starts=request.starts,
+                init=request.init,
+                record_every=request.record_every,
+                seed=request.seed,
+                kappa=request.kappa,
+                radius=request.radius,
+            )
             compute_s = time.perf_counter() - start
             z_e_list = z_e.tolist()
-            candidates = [{"step": c["step"], "z_pi": c["z_pi"],
-                           "predicted_value": c["predicted_value"],
-                           "predicted_std": c["predicted_std"]}
-                          for c in result["candidates"]]
-            adaptation_id = self.queries.insert_adaptation(connection, NewAdaptation(
-                model_id=ref.id, request=request.model_dump(exclude={"context",
-                                                                     "initial_states"}),
-                z_e=z_e_list, z_pi=result["z_pi"],
-                predicted_value=result["predicted_value"], candidates=candidates,
-                created=utc_now()))
-        answer = AdaptOut(adaptation=adaptation_id, model=ref.id, method=result["method"],
-                          z_e=z_e_list, z_pi=result["z_pi"],
-                          predicted_value=result["predicted_value"],
-                          predicted_std=result["predicted_std"], step=result["step"],
-                          candidates=[Candidate(**c) for c in candidates],
-                          policies=result["policies"], ranked=result["ranked"],
-                          gain_confident=result["gain_confident"])
+            candidates = [
+                {
+                    "step": c["step"],
+                    "z_pi": c["z_pi"],
+                    "predicted_value": c["predicted_value"],
+                    "predicted_std": c["predicted_std"],
+                }
+                for c in result["candidates"]
+            ]
+            adaptation_id = self.queries.insert_adaptation(
+                connection,
+                NewAdaptation(
+                    model_id=ref.id,
+                    request=request.model_dump(exclude={"context", "initial_states"}),
+                    z_e=z_e_list,
+                    z_pi=result["z_pi"],
+                    predicted_value=result["predicted_value"],
+                    candidates=candidates,
+                    created=utc_now(),
+                ),
+            )
+        answer = AdaptOut(
+            adaptation=adaptation_id,
+            model=ref.id,
+            method=result["method"],
+            z_e=z_e_list,
+            z_pi=result["z_pi"],
+            predicted_value=result["predicted_value"],
+            predicted_std=result["predicted_std"],
+            step=result["step"],
+            candidates=[Candidate(**c) for c in candidates],
+            policies=result["policies"],
+            ranked=result["ranked"],
+            gain_confident=result["gain_confident"],
+        )
         return answer, compute_s
 
     def infer_context_json(self, request: InferContextIn) -> Served:
@@ -207,15 +236,15 @@ class AdaptationService:
         try:
             blob, config = value_to_safetensors(model)
         except ValueError as error:
-            raise Conflict(f"model: model {ref.id} ({model.algorithm}) has no value file: "
-                           f"{error}") from None
+            raise Conflict(
+                f"model: model {ref.id} ({model.algorithm}) has no value file: {error}"
+            ) from None
         return _with_config(blob, config, VALUE_CONFIG_KEY)
 
 
 def _with_config(blob: bytes, config: dict[str, Any], key: str) -> bytes:
     """The safetensors file `blob` with `config` as JSON under `key` in its header metadata."""
-    return safetensors.torch.save(safetensors.torch.load(blob),
-                                  metadata={key: json.dumps(config)})
+    return safetensors.torch.save(safetensors.torch.load(blob), metadata={key: json.dumps(config)})
 
 
 def _matrix(rows: list[list[float]], field: str, columns: int) -> np.ndarray:
@@ -231,11 +260,15 @@ def _context_arrays(model: TrainedModel, context: Context, field: str) -> tuple[
     steps = len(context.actions)
     for name in ("observations", "rewards", "next_observations"):
         if len(getattr(context, name)) != steps:
-            raise Invalid(f"{field}.{name}: has {len(getattr(context, name))} rows but "
-                          f"actions has {steps}; every field needs one row per transition")
-    return (_matrix(context.observations, f"{field}.observations", spec.obs_dim),
-            _matrix(context.actions, f"{field}.actions", spec.act_dim),
-            _matrix(context.next_observations, f"{field}.next_observations", spec.obs_dim))
+            raise Invalid(
+                f"{field}.{name}: has {len(getattr(context, name))} rows but "
+                f"actions has {steps}; every field needs one row per transition"
+            )
+    return (
+        _matrix(context.observations, f"{field}.observations", spec.obs_dim),
+        _matrix(context.actions, f"{field}.actions", spec.act_dim),
+        _matrix(context.next_observations, f"{field}.next_observations", spec.obs_dim),
+    )
 
 
 def _embed_context(model: TrainedModel, context: Context, field: str) -> np.ndarray:
@@ -247,8 +280,9 @@ def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
     centroids = model.env_centroids.numpy()
     distances = np.linalg.norm(centroids - z_e[None, :], axis=1)
     order = np.argsort(distances)[:NEAREST]
-    return [NearestVariant(variant=model.variant_ids[i], distance=float(distances[i]))
-            for i in order]
+    return [
+        NearestVariant(variant=model.variant_ids[i], distance=float(distances[i])) for i in order
+    ]
 
 
 def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:
@@ -283,9 +317,15 @@ def list_adaptations(session: Session, model_id: int | None) -> list[AdaptationO
 def adaptation_out(adaptation: Adaptation) -> AdaptationOut:
     returns = adaptation.returns
     return AdaptationOut(
-        id=adaptation.id, model=adaptation.model_id, z_e=adaptation.z_e, z_pi=adaptation.z_pi,
+        id=adaptation.id,
+        model=adaptation.model_id,
+        z_e=adaptation.z_e,
+        z_pi=adaptation.z_pi,
         predicted_value=adaptation.predicted_value,
-        candidates=[Candidate(**c) for c in adaptation.candidates], returns=returns,
+        candidates=[Candidate(**c) for c in adaptation.candidates],
+        returns=returns,
         selection=adaptation.selection,
         return_mean=float(np.mean(returns)) if returns else None,
-        created=adaptation.created, outcome_recorded=adaptation.outcome_recorded)
+        created=adaptation.created,
+        outcome_recorded=adaptation.outcome_recorded,
+    )

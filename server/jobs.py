@@ -56,8 +56,12 @@ def mark_unfinished_interrupted(sessions: sessionmaker[Session]) -> int:
         result = session.execute(
             update(Job)
             .where(Job.state.in_(UNFINISHED_STATES))
-            .values(state="interrupted", finished=utc_now(), worker_pid=None,
-                    error="the server stopped before the job finished")
+            .values(
+                state="interrupted",
+                finished=utc_now(),
+                worker_pid=None,
+                error="the server stopped before the job finished",
+            )
         )
         session.commit()
         return result.rowcount or 0
@@ -71,11 +75,19 @@ def interrupt_orphaned_jobs(sessions: sessionmaker[Session]) -> int:
         running = session.scalars(
             select(Job.id).where(Job.state == "running").with_for_update(skip_locked=True)
         ).all()
-        orphans = [job_id for job_id in running if session.scalar(
-            select(func.pg_try_advisory_xact_lock(JOB_LOCK_SPACE, job_id)))]
+        orphans = [
+            job_id
+            for job_id in running
+            if session.scalar(select(func.pg_try_advisory_xact_lock(JOB_LOCK_SPACE, job_id)))
+        ]
         if orphans:
-            session.execute(update(Job).where(Job.id.in_(orphans)).values(
-                state="interrupted", finished=utc_now(), worker_pid=None, error=ORPHAN_ERROR))
+            session.execute(
+                update(Job)
+                .where(Job.id.in_(orphans))
+                .values(
+                    state="interrupted", finished=utc_now(), worker_pid=None, error=ORPHAN_ERROR
+                )
+            )
             log.warning("interrupted orphaned jobs %s", orphans)
         session.commit()
         return len(orphans)
@@ -118,8 +130,13 @@ def claim_next_job(sessions: sessionmaker[Session], locks: JobLocks | None = Non
     """
     with sessions() as session:
         begin_write(session)
-        job = session.scalar(select(Job).where(Job.state == "queued").order_by(Job.id)
-                             .limit(1).with_for_update(skip_locked=True))
+        job = session.scalar(
+            select(Job)
+            .where(Job.state == "queued")
+            .order_by(Job.id)
+            .limit(1)
+            .with_for_update(skip_locked=True)
+        )
         if job is None:
             session.rollback()
             return None
@@ -211,9 +228,15 @@ class JobRunner:
         """A claimed job whose worker could not start fails (else it would stay running)."""
         with self.sessions() as session:
             begin_write(session)
-            session.execute(update(Job).where(Job.id == job_id).values(
-                state="failed", finished=utc_now(),
-                error=f"the worker could not start: {type(error).__name__}: {error}"))
+            session.execute(
+                update(Job)
+                .where(Job.id == job_id)
+                .values(
+                    state="failed",
+                    finished=utc_now(),
+                    error=f"the worker could not start: {type(error).__name__}: {error}",
+                )
+            )
             session.commit()
         if self._locks is not None:
             self._locks.release(job_id)
@@ -236,7 +259,9 @@ class JobRunner:
         with open(stderr_path, "wb") as stderr:
             process = subprocess.Popen(
                 [sys.executable, "-m", "server.worker", str(job_id), str(os.getpid())],
-                stdout=subprocess.DEVNULL, stderr=stderr, env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=stderr,
+                env=env,
             )
         with self.sessions() as session:
             begin_write(session)
@@ -260,8 +285,10 @@ class JobRunner:
             if job is not None and job.state in UNFINISHED_STATES:
                 job.state = state
                 job.finished = utc_now()
-                job.error = (f"worker exited with code {running.process.returncode}: "
-                             f"{_tail(running.stderr_path)}")
+                job.error = (
+                    f"worker exited with code {running.process.returncode}: "
+                    f"{_tail(running.stderr_path)}"
+                )
             session.commit()
         if self._locks is not None:
             self._locks.release(running.job_id)

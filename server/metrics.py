@@ -44,12 +44,43 @@ UNMATCHED = "unmatched"
 METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
 """Method labels; any other method a client invents is labelled `other`, so that no
 request can add label values beyond these, the route templates and the status codes."""
-LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0,
-                   10.0, 30.0, 60.0)
+LATENCY_BUCKETS = (
+    0.001,
+    0.0025,
+    0.005,
+    0.01,
+    0.025,
+    0.05,
+    0.1,
+    0.25,
+    0.5,
+    1.0,
+    2.5,
+    5.0,
+    10.0,
+    30.0,
+    60.0,
+)
 """Seconds. In process, `/adapt` with few steps answers in about a millisecond; a large
 batch upload under load takes seconds."""
-COMPUTE_BUCKETS = (0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1,
-                   0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
+COMPUTE_BUCKETS = (
+    0.0001,
+    0.00025,
+    0.0005,
+    0.001,
+    0.0025,
+    0.005,
+    0.01,
+    0.025,
+    0.05,
+    0.1,
+    0.25,
+    0.5,
+    1.0,
+    2.5,
+    5.0,
+    10.0,
+)
 
 
 class Metrics:
@@ -60,23 +91,35 @@ class Metrics:
         self.request_seconds = Histogram(
             "pandr_http_request_duration_seconds",
             "Time from a request's arrival to its answer's last byte, by route template.",
-            ["method", "route", "status"], buckets=LATENCY_BUCKETS, registry=self.registry)
+            ["method", "route", "status"],
+            buckets=LATENCY_BUCKETS,
+            registry=self.registry,
+        )
         self.adapt_compute_seconds = Histogram(
             "pandr_adapt_compute_seconds",
             "The computation of each answered /adapt (gradient ascent or closed form), "
             "without the model lookup, the adaptation row and the JSON.",
-            buckets=COMPUTE_BUCKETS, registry=self.registry)
+            buckets=COMPUTE_BUCKETS,
+            registry=self.registry,
+        )
         self.episodes_ingested = Counter(
-            "pandr_episodes_ingested", "Episodes stored by POST /datasets/{name}/episodes.",
-            ["format"], registry=self.registry)
+            "pandr_episodes_ingested",
+            "Episodes stored by POST /datasets/{name}/episodes.",
+            ["format"],
+            registry=self.registry,
+        )
         self.bytes_ingested = Counter(
             "pandr_episode_bytes_ingested",
             "Request-body bytes of the stored episode batches, as sent (binary or JSON).",
-            ["format"], registry=self.registry)
+            ["format"],
+            registry=self.registry,
+        )
         self.idempotent_replays = Counter(
             "pandr_idempotent_replays",
             "Requests answered with the stored first answer of their Idempotency-Key.",
-            ["route"], registry=self.registry)
+            ["route"],
+            registry=self.registry,
+        )
         self.registry.register(StoreCollector(sessions))
         self.registry.register(ModelCacheCollector(cache))
         ProcessCollector(registry=self.registry)
@@ -101,8 +144,9 @@ class StoreCollector:
     def collect(self) -> Iterable[Metric]:
         try:
             with self.sessions() as session:
-                counts = dict(session.execute(
-                    select(Job.state, func.count()).group_by(Job.state)).all())
+                counts = dict(
+                    session.execute(select(Job.state, func.count()).group_by(Job.state)).all()
+                )
         except Exception as error:  # an unreachable store must not take the scrape down
             log.warning("metrics: cannot count jobs: %s", error)
             return []
@@ -113,8 +157,11 @@ class StoreCollector:
 
     @staticmethod
     def _family() -> GaugeMetricFamily:
-        return GaugeMetricFamily("pandr_jobs", "Training jobs in the store, by state "
-                                 "(counted when scraped).", labels=["state"])
+        return GaugeMetricFamily(
+            "pandr_jobs",
+            "Training jobs in the store, by state (counted when scraped).",
+            labels=["state"],
+        )
 
 
 class ModelCacheCollector:
@@ -133,12 +180,17 @@ class ModelCacheCollector:
     @staticmethod
     def _families(hits: int, misses: int, loaded: int) -> list[Metric]:
         return [
-            CounterMetricFamily("pandr_model_cache_hits", "Model lookups served from the "
-                                "cache.", value=hits),
-            CounterMetricFamily("pandr_model_cache_misses", "Model lookups that loaded the "
-                                "checkpoint (sha256 checked).", value=misses),
-            GaugeMetricFamily("pandr_model_cache_models", "Models loaded in the cache now.",
-                              value=loaded),
+            CounterMetricFamily(
+                "pandr_model_cache_hits", "Model lookups served from the cache.", value=hits
+            ),
+            CounterMetricFamily(
+                "pandr_model_cache_misses",
+                "Model lookups that loaded the checkpoint (sha256 checked).",
+                value=misses,
+            ),
+            GaugeMetricFamily(
+                "pandr_model_cache_models", "Models loaded in the cache now.", value=loaded
+            ),
         ]
 
 

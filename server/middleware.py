@@ -16,8 +16,10 @@ DRAIN_FACTOR = 16
 
 
 def too_large_detail(limit: int, what: str) -> str:
-    return (f"body: the request body exceeds the limit of {limit} bytes ({what}); "
-            "split it into smaller requests")
+    return (
+        f"body: the request body exceeds the limit of {limit} bytes ({what}); "
+        "split it into smaller requests"
+    )
 
 
 class BodyTooLarge(HTTPException):
@@ -59,9 +61,16 @@ async def drain(receive: Receive, limit: int) -> None:
 
 async def _send_413(send: Send, detail: str) -> None:
     payload = json.dumps({"detail": detail}).encode()
-    await send({"type": "http.response.start", "status": 413,
-                "headers": [(b"content-type", b"application/json"),
-                            (b"content-length", str(len(payload)).encode())]})
+    await send(
+        {
+            "type": "http.response.start",
+            "status": 413,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(payload)).encode()),
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": payload})
 
 

@@ -89,7 +89,8 @@ def _run(database_url: str, action) -> SchemaStatus:
         config = alembic_config(database_url)
         with engine.connect() as connection:
             config.attributes["connection"] = connection.execution_options(
-                **{BEGIN_MODE_OPTION: "IMMEDIATE"})
+                **{BEGIN_MODE_OPTION: "IMMEDIATE"}
+            )
             action(config)
         return schema_status(engine)
     finally:

@@ -27,16 +27,21 @@ def document_errors(schema: dict[str, Any]) -> None:
         components.pop("ValidationError", None)
     for operations in schema.get("paths", {}).values():
         for operation in operations.values():
-            operation.setdefault("responses", {}).setdefault("default", {
-                "description": "an error: `detail` names the field and the problem",
-                "content": {"application/json": {"schema": ERROR_SCHEMA}}})
+            operation.setdefault("responses", {}).setdefault(
+                "default",
+                {
+                    "description": "an error: `detail` names the field and the problem",
+                    "content": {"application/json": {"schema": ERROR_SCHEMA}},
+                },
+            )
 
 
 def install_openapi(app: FastAPI, settings: Settings) -> None:
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            schema = get_openapi(title=app.title, version=app.version,
-                                 description=app.description, routes=app.routes)
+            schema = get_openapi(
+                title=app.title, version=app.version, description=app.description, routes=app.routes
+            )
             document_errors(schema)
             secure_schema(schema, settings)
             app.openapi_schema = schema

@@ -134,27 +134,57 @@ def run_job(job_id: int, parent_pid: int) -> int:
         arrays = load_dataset_arrays(session, dataset.name)
         algorithm, seed, domain, dataset_id = job.algorithm, job.seed, dataset.domain, dataset.id
     try:
-        model = train(OfflineData.from_arrays(arrays), algorithm, config, seed,
-                      progress=context.progress, should_stop=context.should_stop)
+        model = train(
+            OfflineData.from_arrays(arrays),
+            algorithm,
+            config,
+            seed,
+            progress=context.progress,
+            should_stop=context.should_stop,
+        )
     except Cancelled:
         state = "cancelled" if os.getppid() == parent_pid else "interrupted"
         context._update(state=state, finished=utc_now(), progress=context.current_progress())
         return 0
     except Exception as error:
-        context._update(state="failed", finished=utc_now(), progress=context.current_progress(),
-                        error=f"{type(error).__name__}: {error}\n{traceback.format_exc()[-1500:]}")
+        context._update(
+            state="failed",
+            finished=utc_now(),
+            progress=context.current_progress(),
+            error=f"{type(error).__name__}: {error}\n{traceback.format_exc()[-1500:]}",
+        )
         return 1
-    save_model(settings, sessions, job_id, dataset_id, domain, model, context._losses,
-               context.current_progress())
+    save_model(
+        settings,
+        sessions,
+        job_id,
+        dataset_id,
+        domain,
+        model,
+        context._losses,
+        context.current_progress(),
+    )
     return 0
 
 
-def save_model(settings: Settings, sessions, job_id: int, dataset_id: int, domain: str,
-               model, losses: dict[str, Any], progress: dict[str, Any] | None = None) -> None:
+def save_model(
+    settings: Settings,
+    sessions,
+    job_id: int,
+    dataset_id: int,
+    domain: str,
+    model,
+    losses: dict[str, Any],
+    progress: dict[str, Any] | None = None,
+) -> None:
     weights, model_config = model_to_safetensors(model)
     stem = f"model-{job_id}-{uuid.uuid4().hex[:12]}"
-    sidecar = {"domain": domain, "algorithm": model.algorithm, "config": model_config,
-               "metrics": model_config["metrics"]}
+    sidecar = {
+        "domain": domain,
+        "algorithm": model.algorithm,
+        "config": model_config,
+        "metrics": model_config["metrics"],
+    }
     weights_file, digest = write_model_files(settings.checkpoints_dir, stem, weights, sidecar)
     with sessions() as session:
         begin_write(session)
@@ -164,10 +194,18 @@ def save_model(settings: Settings, sessions, job_id: int, dataset_id: int, domai
             # unreferenced, as after a crash between its rename and this commit
             print(f"job {job_id} is {job.state}: its model is not recorded", file=sys.stderr)
             return
-        row = Model(job_id=job_id, dataset_id=dataset_id, domain=domain,
-                    algorithm=model.algorithm, seed=job.seed, config=model_config,
-                    metrics=model_config["metrics"], weights_file=weights_file,
-                    weights_sha256=digest, created=utc_now())
+        row = Model(
+            job_id=job_id,
+            dataset_id=dataset_id,
+            domain=domain,
+            algorithm=model.algorithm,
+            seed=job.seed,
+            config=model_config,
+            metrics=model_config["metrics"],
+            weights_file=weights_file,
+            weights_sha256=digest,
+            created=utc_now(),
+        )
         session.add(row)
         session.flush()
         job.model_id = row.id

@@ -73,18 +73,22 @@ class EpisodeBatch:
         """One EPISODE dict per episode; arrays are views into the batch's arrays."""
         episodes = []
         for meta, (obs_rows, step_rows) in zip(self.meta, self.episode_slices(), strict=True):
-            episodes.append({
-                **meta,
-                "observations": self.observations[obs_rows],
-                "actions": self.actions[step_rows],
-                "rewards": self.rewards[step_rows],
-            })
+            episodes.append(
+                {
+                    **meta,
+                    "observations": self.observations[obs_rows],
+                    "actions": self.actions[step_rows],
+                    "rewards": self.rewards[step_rows],
+                }
+            )
         return episodes
 
 
-def batch_from_episodes(episodes: Sequence[Mapping[str, Any]],
-                        observation_dim: int | None = None,
-                        action_dim: int | None = None) -> EpisodeBatch:
+def batch_from_episodes(
+    episodes: Sequence[Mapping[str, Any]],
+    observation_dim: int | None = None,
+    action_dim: int | None = None,
+) -> EpisodeBatch:
     """Concatenate EPISODE dicts (arrays or nested lists) into a checked batch.
 
     With `observation_dim` / `action_dim` each episode's widths are checked against them
@@ -110,9 +114,11 @@ def encode_episodes(episodes: Sequence[Mapping[str, Any]]) -> bytes:
     return _safetensors_bytes(observations, actions, rewards, lengths, meta)
 
 
-def _checked_parts(episodes: Sequence[Mapping[str, Any]], observation_dim: int | None = None,
-                   action_dim: int | None = None) -> tuple[list[np.ndarray], list[np.ndarray],
-                                                           list[np.ndarray], list[dict]]:
+def _checked_parts(
+    episodes: Sequence[Mapping[str, Any]],
+    observation_dim: int | None = None,
+    action_dim: int | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[dict]]:
     if not episodes:
         raise CodecError("episodes: the batch is empty")
     observations, actions, rewards = [], [], []
@@ -129,21 +135,37 @@ def _checked_parts(episodes: Sequence[Mapping[str, Any]], observation_dim: int |
     return observations, actions, rewards, meta
 
 
-def _safetensors_bytes(observations: list[np.ndarray], actions: list[np.ndarray],
-                       rewards: list[np.ndarray], lengths: np.ndarray,
-                       meta: list[dict[str, Any]]) -> bytes:
+def _safetensors_bytes(
+    observations: list[np.ndarray],
+    actions: list[np.ndarray],
+    rewards: list[np.ndarray],
+    lengths: np.ndarray,
+    meta: list[dict[str, Any]],
+) -> bytes:
     """The safetensors layout written directly: header, then each tensor's parts in turn.
 
     The header is padded with spaces to a multiple of 8 bytes, as the reference writer
     does, so the data after it stays 8-byte aligned for zero-copy reads.
     """
     tensors = [
-        ("observations", "F64", (sum(len(o) for o in observations), observations[0].shape[1]),
-         [np.ascontiguousarray(o, dtype="<f8") for o in observations]),
-        ("actions", "F64", (sum(len(a) for a in actions), actions[0].shape[1]),
-         [np.ascontiguousarray(a, dtype="<f8") for a in actions]),
-        ("rewards", "F64", (sum(len(r) for r in rewards),),
-         [np.ascontiguousarray(r, dtype="<f8") for r in rewards]),
+        (
+            "observations",
+            "F64",
+            (sum(len(o) for o in observations), observations[0].shape[1]),
+            [np.ascontiguousarray(o, dtype="<f8") for o in observations],
+        ),
+        (
+            "actions",
+            "F64",
+            (sum(len(a) for a in actions), actions[0].shape[1]),
+            [np.ascontiguousarray(a, dtype="<f8") for a in actions],
+        ),
+        (
+            "rewards",
+            "F64",
+            (sum(len(r) for r in rewards),),
+            [np.ascontiguousarray(r, dtype="<f8") for r in rewards],
+        ),
         ("lengths", "I64", (len(lengths),), [np.ascontiguousarray(lengths, dtype="<i8")]),
     ]
     body = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "episodes": meta}
@@ -153,8 +175,11 @@ def _safetensors_bytes(observations: list[np.ndarray], actions: list[np.ndarray]
     offset = 0
     for name, dtype, shape, parts in tensors:
         size = sum(part.nbytes for part in parts)
-        header[name] = {"dtype": dtype, "shape": list(shape),
-                        "data_offsets": [offset, offset + size]}
+        header[name] = {
+            "dtype": dtype,
+            "shape": list(shape),
+            "data_offsets": [offset, offset + size],
+        }
         offset += size
     header_bytes = json.dumps(header, separators=(",", ":")).encode()
     header_bytes += b" " * (-len(header_bytes) % 8)
@@ -211,9 +236,7 @@ def _check_finite(batch: EpisodeBatch) -> None:
             continue
         bad_row = int(np.flatnonzero(~finite.reshape(len(array), -1).all(axis=1))[0])
         episode, row = _locate_row(batch, name, bad_row)
-        raise CodecError(
-            f"episodes[{episode}].{name}: NaN or infinity is not allowed (row {row})"
-        )
+        raise CodecError(f"episodes[{episode}].{name}: NaN or infinity is not allowed (row {row})")
 
 
 def _locate_row(batch: EpisodeBatch, name: str, row: int) -> tuple[int, int]:
@@ -230,9 +253,7 @@ def _read_metadata(data: bytes) -> dict[str, str]:
         raise CodecError("body: too short for a safetensors file (needs an 8-byte header size)")
     (header_size,) = struct.unpack("<Q", data[:8])
     if header_size > len(data) - 8:
-        raise CodecError(
-            f"body: malformed safetensors: header size {header_size} exceeds the body"
-        )
+        raise CodecError(f"body: malformed safetensors: header size {header_size} exceeds the body")
     try:
         header = json.loads(bytes(data[8 : 8 + header_size]))
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
@@ -324,7 +345,8 @@ def _check_finite_episode(index: int, obs: np.ndarray, act: np.ndarray, rew: np.
         if not finite.all():
             row = int(np.flatnonzero(~finite.reshape(len(array), -1).all(axis=1))[0])
             raise CodecError(
-                f"episodes[{index}].{name}: NaN or infinity is not allowed (row {row})")
+                f"episodes[{index}].{name}: NaN or infinity is not allowed (row {row})"
+            )
 
 
 def _check_widths(arrays: list[np.ndarray], name: str, expected: int | None) -> None:
@@ -332,9 +354,7 @@ def _check_widths(arrays: list[np.ndarray], name: str, expected: int | None) -> 
     reference = "episode 0 has" if expected is None else "expected"
     for i, array in enumerate(arrays):
         if array.shape[1] != width:
-            raise CodecError(
-                f"episodes[{i}].{name}: width {array.shape[1]}, {reference} {width}"
-            )
+            raise CodecError(f"episodes[{i}].{name}: width {array.shape[1]}, {reference} {width}")
 
 
 def _episode_meta(episode: Any, index: int, strict: bool = False) -> dict[str, Any]:

@@ -34,17 +34,22 @@ class DecoderConfig:
             raise ValueError(f"format: expected {DECODER_FORMAT!r}, got {data.get('format')!r}")
         if data.get("activation", "relu") != "relu" or data.get("output") != "tanh_bounded":
             raise ValueError("decoder: only ReLU networks with tanh-bounded output are known")
-        return cls(int(data["obs_dim"]), int(data["act_dim"]), int(data["z_dim"]),
-                   tuple(int(h) for h in data["hidden"]),
-                   tuple(float(v) for v in data["action_low"]),
-                   tuple(float(v) for v in data["action_high"]))
+        return cls(
+            int(data["obs_dim"]),
+            int(data["act_dim"]),
+            int(data["z_dim"]),
+            tuple(int(h) for h in data["hidden"]),
+            tuple(float(v) for v in data["action_low"]),
+            tuple(float(v) for v in data["action_high"]),
+        )
 
 
 class DecodedPolicy:
     """Acts with phi_pi^dec for one fixed z_pi: `act(observations)` batched or single."""
 
-    def __init__(self, config: DecoderConfig, tensors: dict[str, np.ndarray],
-                 z_pi: np.ndarray) -> None:
+    def __init__(
+        self, config: DecoderConfig, tensors: dict[str, np.ndarray], z_pi: np.ndarray
+    ) -> None:
         z = np.asarray(z_pi, dtype=np.float64).ravel()
         if z.shape != (config.z_dim,):
             raise ValueError(f"z_pi: expected {config.z_dim} numbers, got {z.shape[0]}")
@@ -52,11 +57,16 @@ class DecodedPolicy:
         self._mean = tensors["obs_mean"].astype(np.float64)
         self._std = tensors["obs_std"].astype(np.float64)
         count = len(config.hidden) + 1
-        self._layers = [(tensors[f"net.{2 * i}.weight"].astype(np.float64).T,
-                         tensors[f"net.{2 * i}.bias"].astype(np.float64)) for i in range(count)]
+        self._layers = [
+            (
+                tensors[f"net.{2 * i}.weight"].astype(np.float64).T,
+                tensors[f"net.{2 * i}.bias"].astype(np.float64),
+            )
+            for i in range(count)
+        ]
         # z_pi is fixed per policy: fold its part of the first layer into that layer's bias.
         first_w, first_b = self._layers[0]
-        self._layers[0] = (first_w[: config.obs_dim], first_b + z @ first_w[config.obs_dim:])
+        self._layers[0] = (first_w[: config.obs_dim], first_b + z @ first_w[config.obs_dim :])
         low = np.asarray(config.action_low)
         high = np.asarray(config.action_high)
         self._mid, self._half = (high + low) / 2, (high - low) / 2

@@ -60,8 +60,10 @@ class ActorConfig:
         if (self.obs_clip is None) != (self.obs_epsilon is None):
             raise ValueError("obs_clip/obs_epsilon: give both or neither")
         if self.obs_clip is not None and not (self.obs_clip > 0 and self.obs_epsilon >= 0):
-            raise ValueError(f"obs_clip/obs_epsilon: expected obs_clip > 0 and obs_epsilon "
-                             f">= 0, got {self.obs_clip!r} and {self.obs_epsilon!r}")
+            raise ValueError(
+                f"obs_clip/obs_epsilon: expected obs_clip > 0 and obs_epsilon "
+                f">= 0, got {self.obs_clip!r} and {self.obs_epsilon!r}"
+            )
         if self.activation not in _ACTIVATIONS:
             raise ValueError(
                 f"activation: unknown {self.activation!r} (known: {', '.join(_ACTIVATIONS)})"
@@ -204,8 +206,9 @@ def _check_tensors(config: ActorConfig, tensors: dict[str, np.ndarray]) -> None:
     if set(tensors) != set(expected):
         missing = sorted(set(expected) - set(tensors))
         extra = sorted(set(tensors) - set(expected))
-        raise ValueError(f"weights: tensors do not match the config (missing {missing}, "
-                         f"unexpected {extra})")
+        raise ValueError(
+            f"weights: tensors do not match the config (missing {missing}, unexpected {extra})"
+        )
     for name, shape in expected.items():
         if tuple(tensors[name].shape) != shape:
             raise ValueError(

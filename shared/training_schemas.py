@@ -16,12 +16,15 @@ class JobIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     dataset: str = Field(pattern=DATASET_NAME_PATTERN)
-    algorithm: str = Field(description="pandr, pdvf, pdvf-cer, pdvf-naga, pandr-no-mi, "
-                           "pandr-qa, pandr-no-min-mi or pandr-no-max-mi")
+    algorithm: str = Field(
+        description="pandr, pdvf, pdvf-cer, pdvf-naga, pandr-no-mi, "
+        "pandr-qa, pandr-no-min-mi or pandr-no-max-mi"
+    )
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     preset: str = Field(default="bench", description="smoke, bench or paper")
-    config: JsonObject = Field(default_factory=dict,
-                               description="overrides of the preset's training config")
+    config: JsonObject = Field(
+        default_factory=dict, description="overrides of the preset's training config"
+    )
 
 
 class LossPoint(BaseModel):
@@ -46,10 +49,12 @@ class JobOut(BaseModel):
     progress: dict[str, Any]
     losses: dict[str, Any]
     history: dict[str, list[LossPoint]] | None = Field(
-        default=None, description="the loss curves: per stage, up to 200 points "
+        default=None,
+        description="the loss curves: per stage, up to 200 points "
         "{step, losses} in step order, evenly thinned as training goes on (one every "
         "progress_every steps until then); the stage's latest report is last. Null in "
-        "the list (GET /jobs)")
+        "the list (GET /jobs)",
+    )
     model: int | None
     error: str | None
     created: datetime
@@ -114,19 +119,33 @@ class AdaptIn(_Strict):
     z_e: list[float] | None = Field(default=None, description="the env embedding, or give context")
     context: Context | None = None
     initial_states: list[list[float]] = Field(min_length=1, max_length=MAX_INITIAL_STATES)
-    steps: int | None = Field(default=None, ge=0, le=MAX_ADAPT_STEPS,
-                              description="GA steps; default: the model's (adapt_steps)")
+    steps: int | None = Field(
+        default=None,
+        ge=0,
+        le=MAX_ADAPT_STEPS,
+        description="GA steps; default: the model's (adapt_steps)",
+    )
     lr: float | None = Field(default=None, gt=0, le=1e4)
     starts: int | None = Field(default=None, ge=1, le=MAX_ADAPT_STARTS)
     init: Literal["random", "policies"] = Field(
-        default="policies", description="GA starts: the training collectors' embeddings "
-        "(measured best, docs/results.md) or random draws around them")
+        default="policies",
+        description="GA starts: the training collectors' embeddings "
+        "(measured best, docs/results.md) or random draws around them",
+    )
     record_every: int | None = Field(default=None, ge=1, le=MAX_ADAPT_STEPS)
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
-    kappa: float | None = Field(default=None, ge=0, le=100, description="conservative "
-                                "models: weight of the ensemble's std; default: the model's")
-    radius: float | None = Field(default=None, ge=0, le=100, description="conservative "
-                                 "models: trust radius; default: the model's")
+    kappa: float | None = Field(
+        default=None,
+        ge=0,
+        le=100,
+        description="conservative models: weight of the ensemble's std; default: the model's",
+    )
+    radius: float | None = Field(
+        default=None,
+        ge=0,
+        le=100,
+        description="conservative models: trust radius; default: the model's",
+    )
 
 
 class Candidate(BaseModel):
@@ -140,8 +159,10 @@ class PolicyScore(BaseModel):
     """A training collector's embedding as the value scores it for this z_e."""
 
     policy: int
-    z_pi: list[float] = Field(description="the collector's embedding: the model's mean z_pi "
-                              "of its data (its policy centroid)")
+    z_pi: list[float] = Field(
+        description="the collector's embedding: the model's mean z_pi "
+        "of its data (its policy centroid)"
+    )
     predicted_value: float
     predicted_std: float
 
@@ -153,16 +174,20 @@ class AdaptOut(BaseModel):
     z_e: list[float]
     z_pi: list[float]
     predicted_value: float
-    predicted_std: float = Field(description="the value ensemble's spread at z_pi (0 for "
-                                 "one value head)")
+    predicted_std: float = Field(
+        description="the value ensemble's spread at z_pi (0 for one value head)"
+    )
     step: int
     candidates: list[Candidate]
     policies: list[PolicyScore] = Field(description="every training collector scored")
-    ranked: PolicyScore | None = Field(description="the V-ranked collector: the best of "
-                                       "policies by predicted value")
-    gain_confident: bool = Field(description="z_pi's lower bound beats the V-ranked "
-                                 "collector's predicted value; if not, act with that "
-                                 "collector's own policy")
+    ranked: PolicyScore | None = Field(
+        description="the V-ranked collector: the best of policies by predicted value"
+    )
+    gain_confident: bool = Field(
+        description="z_pi's lower bound beats the V-ranked "
+        "collector's predicted value; if not, act with that "
+        "collector's own policy"
+    )
 
 
 class OutcomeIn(_Strict):

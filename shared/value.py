@@ -43,11 +43,18 @@ class ValueConfig:
         if data.get("format") != VALUE_FORMAT:
             raise ValueError(f"format: expected {VALUE_FORMAT!r}, got {data.get('format')!r}")
         if data.get("activation", "relu") != "relu":
-            raise ValueError(f"activation: only ReLU value networks are known, got "
-                             f"{data.get('activation')!r}")
-        return cls(int(data["obs_dim"]), int(data["env_dim"]), int(data["policy_dim"]),
-                   tuple(int(h) for h in data["hidden"]), int(data["heads"]),
-                   float(data["return_low"]), float(data["return_high"]))
+            raise ValueError(
+                f"activation: only ReLU value networks are known, got {data.get('activation')!r}"
+            )
+        return cls(
+            int(data["obs_dim"]),
+            int(data["env_dim"]),
+            int(data["policy_dim"]),
+            tuple(int(h) for h in data["hidden"]),
+            int(data["heads"]),
+            float(data["return_low"]),
+            float(data["return_high"]),
+        )
 
     def __post_init__(self) -> None:
         if self.heads < 1:
@@ -57,8 +64,10 @@ class ValueConfig:
 
     def head_shapes(self) -> dict[str, tuple[int, ...]]:
         """Every tensor of one head (names without the `heads.{e}.` prefix) and its shape."""
-        shapes: dict[str, tuple[int, ...]] = {"obs_mean": (self.obs_dim,),
-                                              "obs_std": (self.obs_dim,)}
+        shapes: dict[str, tuple[int, ...]] = {
+            "obs_mean": (self.obs_dim,),
+            "obs_std": (self.obs_dim,),
+        }
         widths = [self.obs_dim + self.env_dim + self.policy_dim, *self.hidden, 1]
         for i, (width_in, width_out) in enumerate(pairwise(widths)):
             shapes[f"net.{2 * i}.weight"] = (width_out, width_in)
@@ -75,21 +84,26 @@ class ValueFunction:
     """
 
     def __init__(self, config: ValueConfig, tensors: dict[str, np.ndarray]) -> None:
-        expected = {f"heads.{e}.{name}": shape for e in range(config.heads)
-                    for name, shape in config.head_shapes().items()}
+        expected = {
+            f"heads.{e}.{name}": shape
+            for e in range(config.heads)
+            for name, shape in config.head_shapes().items()
+        }
         for name, shape in expected.items():
             if name not in tensors:
                 raise ValueError(f"value: the file has no tensor {name!r}")
             if tuple(tensors[name].shape) != shape:
-                raise ValueError(f"value: {name} has shape {tuple(tensors[name].shape)}, "
-                                 f"expected {shape}")
+                raise ValueError(
+                    f"value: {name} has shape {tuple(tensors[name].shape)}, expected {shape}"
+                )
         self.config = config
 
         def stacked(name: str, transpose: bool = False) -> np.ndarray:
             array = np.stack([tensors[f"heads.{e}.{name}"] for e in range(config.heads)])
             # (E, in, out), contiguous: x @ W.T for every head in one stacked matmul
-            return np.ascontiguousarray(array.transpose(0, 2, 1) if transpose else array,
-                                        dtype=np.float64)
+            return np.ascontiguousarray(
+                array.transpose(0, 2, 1) if transpose else array, dtype=np.float64
+            )
 
         self._mean = stacked("obs_mean")[:, None, :]  # (E, 1, obs)
         self._std = stacked("obs_std")[:, None, :]
@@ -99,9 +113,13 @@ class ValueFunction:
         self._first_env = np.ascontiguousarray(first[:, obs : obs + env])
         self._first_policy = np.ascontiguousarray(first[:, obs + env :])
         self._first_bias = stacked("net.0.bias")[:, None, :]  # (E, 1, H0)
-        self._layers = [(stacked(f"net.{2 * i}.weight", transpose=True),
-                         stacked(f"net.{2 * i}.bias")[:, None, :])
-                        for i in range(1, len(config.hidden) + 1)]
+        self._layers = [
+            (
+                stacked(f"net.{2 * i}.weight", transpose=True),
+                stacked(f"net.{2 * i}.bias")[:, None, :],
+            )
+            for i in range(1, len(config.hidden) + 1)
+        ]
 
     @classmethod
     def from_bytes(cls, data: bytes) -> ValueFunction:
@@ -129,8 +147,9 @@ class ValueFunction:
         weight_t, bias = self._layers[-1]
         return (h @ weight_t + bias).reshape(heads, count, candidates)
 
-    def bound(self, states: np.ndarray, z_e: np.ndarray, z_pi: np.ndarray,
-              kappa: float = 0.0) -> np.ndarray:
+    def bound(
+        self, states: np.ndarray, z_e: np.ndarray, z_pi: np.ndarray, kappa: float = 0.0
+    ) -> np.ndarray:
         """(N, K): the heads' mean - kappa * their population std, in normalised units
         (one head: its prediction, whatever kappa)."""
         values = self.heads(states, z_e, z_pi)

@@ -128,8 +128,9 @@ def backend(request: pytest.FixtureRequest) -> Backend:
 
 
 @pytest.fixture(scope="session")
-def store_server(backend: Backend, request: pytest.FixtureRequest,
-                 tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def store_server(
+    backend: Backend, request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     """A shared server per backend: `live_server` on SQLite, its twin on Postgres."""
     if backend.cluster is None:
         yield request.getfixturevalue("live_server")
@@ -162,16 +163,28 @@ def database_url(backend: Backend, tmp_path: Path) -> str:
 @pytest.fixture
 def unique_name(request: pytest.FixtureRequest):
     """unique_name("prefix") -> a dataset name no other test uses."""
+
     def make(prefix: str = "ds") -> str:
         test = re.sub(r"[^A-Za-z0-9._-]+", "-", request.node.name)[:40]
         return f"{prefix}-{test}-{uuid.uuid4().hex[:8]}"
+
     return make
 
 
 @pytest.fixture(scope="session")
 def smoke_dataset(live_server) -> str:
-    done = run_client("collect", "--domain", DOMAIN, "--preset", "smoke", "--dataset",
-                      SMOKE_DATASET, "--server", live_server.url, "--quiet")
+    done = run_client(
+        "collect",
+        "--domain",
+        DOMAIN,
+        "--preset",
+        "smoke",
+        "--dataset",
+        SMOKE_DATASET,
+        "--server",
+        live_server.url,
+        "--quiet",
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     return SMOKE_DATASET
 
@@ -180,6 +193,8 @@ def smoke_dataset(live_server) -> str:
 def smoke_models(live_server, smoke_dataset) -> dict[str, dict]:
     """One finished smoke model per algorithm name in ("pandr", "pdvf", "pandr-c"), by job."""
     client = live_server.client()
-    jobs = {algo: client.submit_job(smoke_dataset, algo, seed=0, preset="smoke")
-            for algo in ("pandr", "pdvf", "pandr-c")}
+    jobs = {
+        algo: client.submit_job(smoke_dataset, algo, seed=0, preset="smoke")
+        for algo in ("pandr", "pdvf", "pandr-c")
+    }
     return {algo: wait_for_job(client, job["id"]) for algo, job in jobs.items()}

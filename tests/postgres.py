@@ -27,8 +27,10 @@ SUPERUSER = "pandr"
 REQUIRE_ENV = "PANDR_REQUIRE_POSTGRES"
 START_TIMEOUT_S = 60
 # A test cluster: many short databases, servers with pools, no durability across an OS crash.
-SERVER_OPTIONS = ("-c fsync=off -c synchronous_commit=off -c full_page_writes=off "
-                  "-c max_connections=400 -c shared_buffers=64MB")
+SERVER_OPTIONS = (
+    "-c fsync=off -c synchronous_commit=off -c full_page_writes=off "
+    "-c max_connections=400 -c shared_buffers=64MB"
+)
 
 
 class PostgresUnavailable(RuntimeError):
@@ -52,11 +54,16 @@ def find_bindir() -> Path:
         initdb = shutil.which("initdb")
         candidates.append(str(Path(initdb).resolve().parent) if initdb else "")
     for candidate in candidates:
-        if candidate and (Path(candidate) / "initdb").is_file() \
-                and (Path(candidate) / "pg_ctl").is_file():
+        if (
+            candidate
+            and (Path(candidate) / "initdb").is_file()
+            and (Path(candidate) / "pg_ctl").is_file()
+        ):
             return Path(candidate)
-    raise PostgresUnavailable("no Postgres server binaries (initdb, pg_ctl): install "
-                              "Debian's postgresql or set PANDR_PG_BIN")
+    raise PostgresUnavailable(
+        "no Postgres server binaries (initdb, pg_ctl): install "
+        "Debian's postgresql or set PANDR_PG_BIN"
+    )
 
 
 def _free_port() -> int:
@@ -80,18 +87,38 @@ class PostgresCluster:
             command = ["runuser", "-u", "postgres", "--", *command]
         done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
         if done.returncode != 0:
-            raise PostgresUnavailable(f"{args[0]} failed ({done.returncode}): "
-                                      f"{done.stdout}{done.stderr}")
+            raise PostgresUnavailable(
+                f"{args[0]} failed ({done.returncode}): {done.stdout}{done.stderr}"
+            )
 
     def start(self) -> PostgresCluster:
         if self._as_user:
             user = pwd.getpwnam("postgres")
             os.chown(self.root, user.pw_uid, user.pw_gid)
-        self._run("initdb", "-D", str(self.data), "-U", SUPERUSER, "--auth=trust",
-                  "--encoding=UTF8", "--no-sync")
+        self._run(
+            "initdb",
+            "-D",
+            str(self.data),
+            "-U",
+            SUPERUSER,
+            "--auth=trust",
+            "--encoding=UTF8",
+            "--no-sync",
+        )
         options = f"-k {self.root} -h {HOST} -p {self.port} {SERVER_OPTIONS}"
-        self._run("pg_ctl", "start", "-D", str(self.data), "-w", "-t", str(START_TIMEOUT_S),
-                  "-l", str(self.root / "server.log"), "-o", options)
+        self._run(
+            "pg_ctl",
+            "start",
+            "-D",
+            str(self.data),
+            "-w",
+            "-t",
+            str(START_TIMEOUT_S),
+            "-l",
+            str(self.root / "server.log"),
+            "-o",
+            options,
+        )
         return self
 
     def stop(self) -> None:
@@ -104,8 +131,9 @@ class PostgresCluster:
         return f"postgresql+psycopg://{SUPERUSER}@{HOST}:{self.port}/{database}"
 
     def admin(self, database: str = "postgres") -> psycopg.Connection:
-        return psycopg.connect(host=HOST, port=self.port, user=SUPERUSER, dbname=database,
-                               autocommit=True)
+        return psycopg.connect(
+            host=HOST, port=self.port, user=SUPERUSER, dbname=database, autocommit=True
+        )
 
     def create_database(self, prefix: str = "pandr") -> str:
         """A new empty database; its SQLAlchemy URL."""
@@ -127,7 +155,8 @@ def check_integrity(cluster: PostgresCluster, url: str) -> None:
         indexes = connection.execute(
             "SELECT c.oid::regclass::text FROM pg_index i JOIN pg_class c ON c.oid = i.indexrelid "
             "JOIN pg_am a ON a.oid = c.relam JOIN pg_namespace n ON n.oid = c.relnamespace "
-            "WHERE a.amname = 'btree' AND n.nspname = 'public'").fetchall()
+            "WHERE a.amname = 'btree' AND n.nspname = 'public'"
+        ).fetchall()
         for (index,) in indexes:
             connection.execute("SELECT bt_index_check(%s::regclass, true)", (index,))
         orphans = connection.execute(

@@ -45,12 +45,16 @@ class DecodedSet:
         z = np.asarray(z_pis, dtype=np.float64).reshape(-1, config.z_dim)
         self._mean = tensors["obs_mean"].astype(np.float64)
         self._std = tensors["obs_std"].astype(np.float64)
-        layers = [(tensors[f"net.{2 * i}.weight"].astype(np.float64).T,
-                   tensors[f"net.{2 * i}.bias"].astype(np.float64))
-                  for i in range(len(config.hidden) + 1)]
+        layers = [
+            (
+                tensors[f"net.{2 * i}.weight"].astype(np.float64).T,
+                tensors[f"net.{2 * i}.bias"].astype(np.float64),
+            )
+            for i in range(len(config.hidden) + 1)
+        ]
         first_w, first_b = layers[0]
         self._first_w = np.ascontiguousarray(first_w[: config.obs_dim])
-        self._first_bias = first_b[None, :] + _linear(z, first_w[config.obs_dim:])
+        self._first_bias = first_b[None, :] + _linear(z, first_w[config.obs_dim :])
         self._rest = [(np.ascontiguousarray(w), b) for w, b in layers[1:]]
         low, high = np.asarray(config.action_low), np.asarray(config.action_high)
         self._mid, self._half = (high + low) / 2, (high - low) / 2
@@ -101,17 +105,21 @@ class RandomPolicy:
         return self.rng.uniform(self.low, self.high, size=(count, self.low.shape[0]))
 
 
-def evaluate_lockstep(make: EnvFactory, policies: PolicySet,
-                      jobs: Sequence[tuple[int, int]],
-                      envs: int = LOCKSTEP_ENVS) -> list[float]:
+def evaluate_lockstep(
+    make: EnvFactory,
+    policies: PolicySet,
+    jobs: Sequence[tuple[int, int]],
+    envs: int = LOCKSTEP_ENVS,
+) -> list[float]:
     """Undiscounted return of one episode per job (policy row, reset seed), in job order."""
     return rollout.evaluate_jobs(make, policies, jobs, envs)
 
 
-def returns_by_row(make: EnvFactory, policies: PolicySet, seeds: Sequence[int],
-                   envs: int = LOCKSTEP_ENVS) -> list[list[float]]:
+def returns_by_row(
+    make: EnvFactory, policies: PolicySet, seeds: Sequence[int], envs: int = LOCKSTEP_ENVS
+) -> list[list[float]]:
     """Every policy of the set on every seed: returns[row][i] for seeds[i]."""
     jobs = [(row, seed) for row in range(len(policies)) for seed in seeds]
     flat = evaluate_lockstep(make, policies, jobs, envs)
     n = len(seeds)
-    return [flat[row * n:(row + 1) * n] for row in range(len(policies))]
+    return [flat[row * n : (row + 1) * n] for row in range(len(policies))]

@@ -39,8 +39,14 @@ from shared.policy import actor_from_safetensors
 REPO = Path(__file__).resolve().parents[2]
 
 MAIN = ("pandr", "pdvf", "pandr-c")  # the default --main: these get --seeds-main seeds
-ABLATIONS = ("pdvf-cer", "pdvf-naga", "pandr-no-mi", "pandr-qa", "pandr-no-min-mi",
-             "pandr-no-max-mi")
+ABLATIONS = (
+    "pdvf-cer",
+    "pdvf-naga",
+    "pandr-no-mi",
+    "pandr-qa",
+    "pandr-no-min-mi",
+    "pandr-no-max-mi",
+)
 # Quadratic values (no GA, no tables); an algorithm not named here is told apart by its
 # /adapt answer's method.
 CLOSED_FORM = {"pdvf", "pdvf-cer", "pandr-qa"}
@@ -79,8 +85,9 @@ class Plan:
 
     def runs(self) -> list[tuple[str, int]]:
         """(algorithm, seed) in training order: main algorithms first, seed by seed."""
-        order = sorted(self.algorithms,
-                       key=lambda a: (a not in self.main, self.algorithms.index(a)))
+        order = sorted(
+            self.algorithms, key=lambda a: (a not in self.main, self.algorithms.index(a))
+        )
         depth = max(self.seeds_main, self.seeds_ablation)
         return [(a, s) for s in range(depth) for a in order if s in self.seeds(a)]
 
@@ -215,8 +222,8 @@ class Harness:
             found = {}
             for policy in sorted(self.api.list_policies(self.plan.domain), key=lambda p: p["id"]):
                 name = policy.get("name") or ""
-                if name.startswith(prefix) and name[len(prefix):].isdigit():
-                    found[int(name[len(prefix):])] = policy
+                if name.startswith(prefix) and name[len(prefix) :].isdigit():
+                    found[int(name[len(prefix) :])] = policy
             self._policies = found
         return self._policies
 
@@ -238,25 +245,46 @@ class Harness:
             return
         log.info("collecting %s (preset %s)", self.plan.dataset, self.plan.collect_preset)
         start = time.monotonic()
-        command = [sys.executable, "-m", "client.cli", "collect", "--domain", self.plan.domain,
-                   "--preset", self.plan.collect_preset, "--dataset", self.plan.dataset,
-                   "--server", self.api.base_url, "--workers", str(workers), "--quiet"]
+        command = [
+            sys.executable,
+            "-m",
+            "client.cli",
+            "collect",
+            "--domain",
+            self.plan.domain,
+            "--preset",
+            self.plan.collect_preset,
+            "--dataset",
+            self.plan.dataset,
+            "--server",
+            self.api.base_url,
+            "--workers",
+            str(workers),
+            "--quiet",
+        ]
         done = subprocess.run(command, cwd=REPO, capture_output=True, text=True)
         log.info("collect exited %d:\n%s%s", done.returncode, done.stdout, done.stderr)
         if done.returncode != 0:
             raise RuntimeError(f"collect failed with status {done.returncode}")
         self._policies = None
         previous = self.cells.get(f"collect|{self.plan.dataset}") or {"wall_s": 0.0}
-        self.cells.put(f"collect|{self.plan.dataset}",
-                       {"wall_s": previous["wall_s"] + time.monotonic() - start,
-                        "preset": self.plan.collect_preset})
+        self.cells.put(
+            f"collect|{self.plan.dataset}",
+            {
+                "wall_s": previous["wall_s"] + time.monotonic() - start,
+                "preset": self.plan.collect_preset,
+            },
+        )
 
     # Training
 
     def _ours(self, job: Mapping[str, Any]) -> bool:
-        return (job["dataset"] == self.plan.dataset and job["preset"] == self.plan.train_preset
-                and job["algorithm"] in self.plan.algorithms
-                and job["config"] == self.job_config(job["algorithm"]))
+        return (
+            job["dataset"] == self.plan.dataset
+            and job["preset"] == self.plan.train_preset
+            and job["algorithm"] in self.plan.algorithms
+            and job["config"] == self.job_config(job["algorithm"])
+        )
 
     def job_config(self, algorithm: str) -> dict[str, Any]:
         """The training-config overrides of the benchmark's jobs: none, or for a
@@ -277,28 +305,46 @@ class Harness:
         excluded = held_out_collectors(self.api, self.plan.domain, self.plan.dataset, held)
         config = {"exclude_variants": held, "exclude_policies": excluded}
         job = self._finished_job(algorithm, 0, config) or self.api.submit_job(
-            self.plan.dataset, algorithm, seed=0, preset=self.plan.train_preset, config=config)
+            self.plan.dataset, algorithm, seed=0, preset=self.plan.train_preset, config=config
+        )
         log.info("tuning %s on held-out train variants %s: job %d", algorithm, held, job["id"])
         run = self.wait_model(job)
-        rows, spent = score_settings(self.api, run.model, held, GRID, TUNING_EPISODES, 0,
-                                     probes=1 if self.plan.mode == "smoke" else TUNING_PROBES)
+        rows, spent = score_settings(
+            self.api,
+            run.model,
+            held,
+            GRID,
+            TUNING_EPISODES,
+            0,
+            probes=1 if self.plan.mode == "smoke" else TUNING_PROBES,
+        )
         chosen = choose(rows, GRID)
-        value = {"validation_variants": held, "excluded_policies": excluded,
-                 "validation_model": run.model["id"], "overrides": chosen.overrides(),
-                 "scores": rows, "episodes": spent}
+        value = {
+            "validation_variants": held,
+            "excluded_policies": excluded,
+            "validation_model": run.model["id"],
+            "overrides": chosen.overrides(),
+            "scores": rows,
+            "episodes": spent,
+        }
         log.info("tuning %s chose %s (%d episodes)", algorithm, chosen, spent)
         self.cells.put(key, value)
         return value
 
-    def _finished_job(self, algorithm: str, seed: int,
-                      config: Mapping[str, Any]) -> dict[str, Any] | None:
+    def _finished_job(
+        self, algorithm: str, seed: int, config: Mapping[str, Any]
+    ) -> dict[str, Any] | None:
         """A succeeded job of this plan's dataset and preset with exactly this config (a
         rerun reuses its model: training is deterministic given seed and config)."""
         for job in sorted(self.api.list_jobs(), key=lambda j: -j["id"]):
-            if (job["state"] == "succeeded" and job["dataset"] == self.plan.dataset
-                    and job["preset"] == self.plan.train_preset
-                    and job["algorithm"] == algorithm and job["seed"] == seed
-                    and job["config"] == dict(config)):
+            if (
+                job["state"] == "succeeded"
+                and job["dataset"] == self.plan.dataset
+                and job["preset"] == self.plan.train_preset
+                and job["algorithm"] == algorithm
+                and job["seed"] == seed
+                and job["config"] == dict(config)
+            ):
                 return job
         return None
 
@@ -311,10 +357,15 @@ class Harness:
         for algorithm, seed in self.plan.runs():
             if (algorithm, seed) not in jobs:
                 jobs[(algorithm, seed)] = self.api.submit_job(
-                    self.plan.dataset, algorithm, seed=seed, preset=self.plan.train_preset,
-                    config=self.job_config(algorithm))
-                log.info("submitted %s seed %d: job %d", algorithm, seed,
-                         jobs[(algorithm, seed)]["id"])
+                    self.plan.dataset,
+                    algorithm,
+                    seed=seed,
+                    preset=self.plan.train_preset,
+                    config=self.job_config(algorithm),
+                )
+                log.info(
+                    "submitted %s seed %d: job %d", algorithm, seed, jobs[(algorithm, seed)]["id"]
+                )
         return jobs
 
     def wait_model(self, job: dict[str, Any], retries: int = 1) -> ModelRun:
@@ -323,17 +374,30 @@ class Harness:
             time.sleep(2.0)
             job = self.api.get_job(job["id"])
             if time.monotonic() - last_log > 60:
-                log.info("waiting for job %d (%s seed %d): %s %s", job["id"], job["algorithm"],
-                         job["seed"], job["state"], job["progress"].get("fraction"))
+                log.info(
+                    "waiting for job %d (%s seed %d): %s %s",
+                    job["id"],
+                    job["algorithm"],
+                    job["seed"],
+                    job["state"],
+                    job["progress"].get("fraction"),
+                )
                 last_log = time.monotonic()
         if job["state"] == "interrupted" and retries > 0:
             log.info("job %d was interrupted: submitting again", job["id"])
-            again = self.api.submit_job(job["dataset"], job["algorithm"], seed=job["seed"],
-                                        preset=job["preset"], config=job["config"])
+            again = self.api.submit_job(
+                job["dataset"],
+                job["algorithm"],
+                seed=job["seed"],
+                preset=job["preset"],
+                config=job["config"],
+            )
             return self.wait_model(again, retries - 1)
         if job["state"] != "succeeded":
-            raise RuntimeError(f"job {job['id']} ({job['algorithm']} seed {job['seed']}) "
-                               f"ended {job['state']}: {job['error']}")
+            raise RuntimeError(
+                f"job {job['id']} ({job['algorithm']} seed {job['seed']}) "
+                f"ended {job['state']}: {job['error']}"
+            )
         return ModelRun(job["algorithm"], job["seed"], self.api.get_model(job["model"]), job)
 
     # Rollouts
@@ -347,8 +411,9 @@ class Harness:
             self._actors[policy["id"]] = actor_from_safetensors(weights, policy["architecture"])
         return self._actors[policy["id"]]
 
-    def returns(self, variant: int, keys: Sequence[str], build, seeds: Sequence[int],
-                envs: int = 64) -> dict[str, list[float]]:
+    def returns(
+        self, variant: int, keys: Sequence[str], build, seeds: Sequence[int], envs: int = 64
+    ) -> dict[str, list[float]]:
         """Cached returns per key; `build(missing_keys)` makes the policy set to fill gaps."""
         missing = [k for k in dict.fromkeys(keys) if k not in self.cells]
         if missing:
@@ -369,13 +434,21 @@ class Harness:
         env.close()
         for v in tests:
             seeds = Seeds.evaluation(v, self.plan.episodes)
-            policies = {f"ret|policy:{p['weights_sha256'][:16]}|v{v}|eval{len(seeds)}": p
-                        for p in [collectors[v], *train.values()]}
+            policies = {
+                f"ret|policy:{p['weights_sha256'][:16]}|v{v}|eval{len(seeds)}": p
+                for p in [collectors[v], *train.values()]
+            }
             random_key = f"ret|random|v{v}|eval{len(seeds)}"
 
             def build(missing, policies=policies, v=v, random_key=random_key):
-                return PolicyList([RandomPolicy(low, high, seed=v) if k == random_key
-                                   else self.actor(policies[k]) for k in missing])
+                return PolicyList(
+                    [
+                        RandomPolicy(low, high, seed=v)
+                        if k == random_key
+                        else self.actor(policies[k])
+                        for k in missing
+                    ]
+                )
 
             got = self.returns(v, [*policies, random_key], build, seeds)
             keys = list(policies)
@@ -383,11 +456,19 @@ class Harness:
             for key in keys[1:]:
                 train_returns[policies[key]["id"]][v] = got[key]
             random_returns[v] = got[random_key]
-            log.info("baselines v%d: oracle %.4g, train mean %.4g, random %.4g", v,
-                     np.mean(oracle[v]), np.mean([np.mean(r[v]) for r in train_returns.values()]),
-                     np.mean(random_returns[v]))
-        self.raw = {"oracle": oracle, "train": train_returns, "random": random_returns,
-                    "oracle_policies": oracle_ids}
+            log.info(
+                "baselines v%d: oracle %.4g, train mean %.4g, random %.4g",
+                v,
+                np.mean(oracle[v]),
+                np.mean([np.mean(r[v]) for r in train_returns.values()]),
+                np.mean(random_returns[v]),
+            )
+        self.raw = {
+            "oracle": oracle,
+            "train": train_returns,
+            "random": random_returns,
+            "oracle_policies": oracle_ids,
+        }
         return self.raw
 
     # Adaptation
@@ -401,28 +482,53 @@ class Harness:
             return self.cells.get(key)
         make = self.make(variant)
         policy = probe_collector(self.api, run.model, None, run.seed)
-        context = rollout.probe(make, self.actor(policy), PROBE_STEPS,
-                                seed=Seeds.probe(variant, run.seed))
+        context = rollout.probe(
+            make, self.actor(policy), PROBE_STEPS, seed=Seeds.probe(variant, run.seed)
+        )
         inferred = self.api.infer_context(run.model["id"], context, domain=self.plan.domain)
         starts = rollout.initial_states(make, Seeds.starts(variant))
-        answer = self.api.adapt(run.model["id"], starts, z_e=inferred["z_e"],
-                                domain=self.plan.domain, steps=steps, record_every=1,
-                                init=self.plan.init, seed=run.seed)
-        value = {"probe_policy": policy["id"], "z_e": inferred["z_e"],
-                 "nearest": inferred["nearest"][:3], "method": answer["method"],
-                 "candidates": [{"step": c["step"], "z_pi": c["z_pi"],
-                                 "predicted_value": c["predicted_value"],
-                                 "predicted_std": c.get("predicted_std", 0.0)}
-                                for c in answer["candidates"]]}
+        answer = self.api.adapt(
+            run.model["id"],
+            starts,
+            z_e=inferred["z_e"],
+            domain=self.plan.domain,
+            steps=steps,
+            record_every=1,
+            init=self.plan.init,
+            seed=run.seed,
+        )
+        value = {
+            "probe_policy": policy["id"],
+            "z_e": inferred["z_e"],
+            "nearest": inferred["nearest"][:3],
+            "method": answer["method"],
+            "candidates": [
+                {
+                    "step": c["step"],
+                    "z_pi": c["z_pi"],
+                    "predicted_value": c["predicted_value"],
+                    "predicted_std": c.get("predicted_std", 0.0),
+                }
+                for c in answer["candidates"]
+            ],
+        }
         self.cells.put(key, value)
         return value
 
-    def decoded_returns(self, run: ModelRun, variant: int, decoder,
-                        z_pis: Mapping[Any, Sequence[float]], seeds: Sequence[int],
-                        tag: str) -> dict[Any, float]:
+    def decoded_returns(
+        self,
+        run: ModelRun,
+        variant: int,
+        decoder,
+        z_pis: Mapping[Any, Sequence[float]],
+        seeds: Sequence[int],
+        tag: str,
+    ) -> dict[Any, float]:
         """Mean return of the decoder at each z_pi on `seeds` (cells keyed by z_pi's hash)."""
-        keys = {name: f"ret|{run.key}|v{variant}|z{z_hash(z)}|{tag}{len(seeds)}"
-                for name, z in z_pis.items()}
+        keys = {
+            name: f"ret|{run.key}|v{variant}|z{z_hash(z)}|{tag}{len(seeds)}"
+            for name, z in z_pis.items()
+        }
         by_key = {k: name for name, k in keys.items()}
 
         def build(missing):
@@ -438,22 +544,30 @@ class Harness:
         plan = self.plan
 
         def scored(indices: Sequence[int], seeds: Sequence[int], tag: str) -> dict[int, float]:
-            return self.decoded_returns(run, variant, decoder,
-                                        {i: candidates[i]["z_pi"] for i in indices}, seeds, tag)
+            return self.decoded_returns(
+                run, variant, decoder, {i: candidates[i]["z_pi"] for i in indices}, seeds, tag
+            )
 
         selection_seeds = Seeds.selection(variant, plan.online_episodes)
         if closed:
             measured = scored(range(len(candidates)), selection_seeds, "sel")
-            chosen = {"zero_shot": 0,
-                      "online": scores.best_measured(measured, list(range(len(candidates))))}
+            chosen = {
+                "zero_shot": 0,
+                "online": scores.best_measured(measured, list(range(len(candidates)))),
+            }
             extra = {"online": len(candidates) * plan.online_episodes}
         else:
             chosen, extra = self._ga_choices(run, candidates, scored, selection_seeds)
-        evaluation = scored(sorted(set(chosen.values())), Seeds.evaluation(variant, plan.episodes),
-                            "eval")
-        result = Evaluated(zero_shot=evaluation[chosen["zero_shot"]],
-                           online=evaluation[chosen["online"]], online_extra=extra["online"],
-                           probe_policy=cell["probe_policy"], method=cell["method"])
+        evaluation = scored(
+            sorted(set(chosen.values())), Seeds.evaluation(variant, plan.episodes), "eval"
+        )
+        result = Evaluated(
+            zero_shot=evaluation[chosen["zero_shot"]],
+            online=evaluation[chosen["online"]],
+            online_extra=extra["online"],
+            probe_policy=cell["probe_policy"],
+            method=cell["method"],
+        )
         result.predicted["zero_shot"] = candidates[chosen["zero_shot"]]["predicted_value"]
         for name, index in chosen.items():
             kind, _, what = name.partition(":")
@@ -477,14 +591,16 @@ class Harness:
                 result.acted = "probe"
         return result
 
-    def apply_switching(self, run: ModelRun, variant: int, cell: Mapping[str, Any],
-                        result: Evaluated) -> None:
+    def apply_switching(
+        self, run: ModelRun, variant: int, cell: Mapping[str, Any], result: Evaluated
+    ) -> None:
         """`client run`'s switching rule for a model tuned to switch: zero-shot acts at every
         state with the best by V of the adapt_pool train collectors V ranks first."""
         rank = self.ranking_cell(run, variant, cell)
         train = self.raw["train"]
-        predicted = {p: v for p, v in zip(rank["policies"], rank["predicted"], strict=True)
-                     if p in train}
+        predicted = {
+            p: v for p, v in zip(rank["policies"], rank["predicted"], strict=True) if p in train
+        }
         config = _train_config(run)
         members = scores.ranked(predicted)[: int(config.get("adapt_pool", 3))]
         kappa = float(config.get("adapt_kappa", 0.0))
@@ -496,10 +612,14 @@ class Harness:
 
         def build(missing):
             z_of = dict(zip(rank["policies"], rank["z_pi"], strict=True))
-            switching.append(SwitchingPolicy(
-                fetch_value(self.api, run.model), np.asarray(cell["z_e"]),
-                [Member(p, np.asarray(z_of[p]), self.actor(by_id[p])) for p in members],
-                kappa))
+            switching.append(
+                SwitchingPolicy(
+                    fetch_value(self.api, run.model),
+                    np.asarray(cell["z_e"]),
+                    [Member(p, np.asarray(z_of[p]), self.actor(by_id[p])) for p in members],
+                    kappa,
+                )
+            )
             return PolicyList(switching)
 
         got = self.returns(variant, [key], build, seeds)[key]
@@ -509,8 +629,9 @@ class Harness:
             result.switch_shares = switching[0].shares()
 
     @staticmethod
-    def apply_fallback(result: Evaluated, candidates, chosen: Mapping[str, int],
-                       kappa: float) -> None:
+    def apply_fallback(
+        result: Evaluated, candidates, chosen: Mapping[str, int], kappa: float
+    ) -> None:
         """`client run`'s rule for the zero-shot choices of a conservative model: where a
         candidate's lower bound does not beat the V-ranked collector's predicted value,
         the collector's own policy acts (its return replaces the decoded one)."""
@@ -535,7 +656,8 @@ class Harness:
         model_id = run.model["id"]
         if model_id not in self._trained:
             self._trained[model_id] = model_from_safetensors(
-                self.api.get_model_weights(model_id), run.model["config"])
+                self.api.get_model_weights(model_id), run.model["config"]
+            )
         return self._trained[model_id]
 
     def ranking_cell(self, run: ModelRun, variant: int, cell: Mapping[str, Any]) -> dict[str, Any]:
@@ -550,46 +672,70 @@ class Harness:
         states = rollout.initial_states(self.make(variant), Seeds.starts(variant))
         centroids = model.policy_centroids.numpy()
         values = inference.predict_value(model, cell["z_e"], centroids, states)
-        value: dict[str, Any] = {"policies": [int(p) for p in model.policy_ids],
-                                 "predicted": [float(x) for x in values],
-                                 "z_pi": centroids.tolist()}
+        value: dict[str, Any] = {
+            "policies": [int(p) for p in model.policy_ids],
+            "predicted": [float(x) for x in values],
+            "z_pi": centroids.tolist(),
+        }
         if cell["method"] == "gradient_ascent":
-            answer = self.api.adapt(run.model["id"], states, z_e=cell["z_e"],
-                                    domain=self.plan.domain, steps=0, init="policies",
-                                    starts=len(centroids), seed=run.seed)
+            answer = self.api.adapt(
+                run.model["id"],
+                states,
+                z_e=cell["z_e"],
+                domain=self.plan.domain,
+                steps=0,
+                init="policies",
+                starts=len(centroids),
+                seed=run.seed,
+            )
             distance = np.linalg.norm(centroids - np.asarray(answer["z_pi"]), axis=1)
             value["server_pick"] = value["policies"][int(np.argmin(distance))]
             value["server_predicted"] = float(answer["predicted_value"])
         self.cells.put(key, value)
         return value
 
-    def add_ranking(self, run: ModelRun, variant: int, cell: Mapping[str, Any], decoder,
-                    result: Evaluated) -> None:
+    def add_ranking(
+        self, run: ModelRun, variant: int, cell: Mapping[str, Any], decoder, result: Evaluated
+    ) -> None:
         """The V-ranked collector, the decoder at its embedding (0 GA steps), the
         equal-budget online pick and Spearman's rho of V's ranking, into `result`."""
         assert self.raw is not None, "baselines() first"
         rank = self.ranking_cell(run, variant, cell)
         train = self.raw["train"]
-        predicted = {p: v for p, v in zip(rank["policies"], rank["predicted"], strict=True)
-                     if p in train}
+        predicted = {
+            p: v for p, v in zip(rank["policies"], rank["predicted"], strict=True) if p in train
+        }
         if not predicted:
-            raise RuntimeError(f"model {run.model['id']}: none of its policies "
-                               f"{rank['policies']} is a train collector of {self.plan.dataset}")
+            raise RuntimeError(
+                f"model {run.model['id']}: none of its policies "
+                f"{rank['policies']} is a train collector of {self.plan.dataset}"
+            )
         realised = {p: float(np.mean(train[p][variant])) for p in predicted}
         order = scores.ranked(predicted)
         top = order[0]
         if "server_pick" in rank and rank["server_pick"] != top:
-            log.warning("%s v%d: the server's pick %d is not V's top %d here (a near tie?)",
-                        run.key, variant, rank["server_pick"], top)
-        result.spearman = scores.spearman([predicted[p] for p in order],
-                                          [realised[p] for p in order])
+            log.warning(
+                "%s v%d: the server's pick %d is not V's top %d here (a near tie?)",
+                run.key,
+                variant,
+                rank["server_pick"],
+                top,
+            )
+        result.spearman = scores.spearman(
+            [predicted[p] for p in order], [realised[p] for p in order]
+        )
         result.picks["v_ranked"] = result.picks["decoded_0"] = top
         result.baselines["v_ranked"] = realised[top]
         result.predicted["v_ranked"] = predicted[top]
         z_top = rank["z_pi"][rank["policies"].index(top)]
         result.baselines["decoded_0"] = self.decoded_returns(
-            run, variant, decoder, {"top": z_top},
-            Seeds.evaluation(variant, self.plan.episodes), "eval")["top"]
+            run,
+            variant,
+            decoder,
+            {"top": z_top},
+            Seeds.evaluation(variant, self.plan.episodes),
+            "eval",
+        )["top"]
         result.budget = result.online_extra
         counts = scores.budget_counts(order, result.budget)
         pick = scores.best_by_rollouts(self.selection_returns(variant, counts), counts, order)
@@ -602,10 +748,16 @@ class Harness:
         every model with that budget, whichever collectors V ranks first."""
         by_id = {p["id"]: p for p in self.collectors().values()}
         count = max(counts.values())
-        policies = {f"ret|policy:{by_id[c]['weights_sha256'][:16]}|v{variant}|sel{count}":
-                    by_id[c] for c in counts}
-        got = self.returns(variant, list(policies), lambda missing: PolicyList(
-            [self.actor(policies[k]) for k in missing]), Seeds.selection(variant, count))
+        policies = {
+            f"ret|policy:{by_id[c]['weights_sha256'][:16]}|v{variant}|sel{count}": by_id[c]
+            for c in counts
+        }
+        got = self.returns(
+            variant,
+            list(policies),
+            lambda missing: PolicyList([self.actor(policies[k]) for k in missing]),
+            Seeds.selection(variant, count),
+        )
         return {policies[k]["id"]: got[k] for k in policies}
 
     def _ga_choices(self, run: ModelRun, candidates, scored, seeds):
@@ -619,9 +771,10 @@ class Harness:
             needed |= {step_index[s] for s in scores.steps_for_every(1, last)}
         measured = scored(sorted(needed), seeds, "sel")
         kappa, own_steps = _kappa(run), _own_steps(run)
-        chosen = {"zero_shot": scores.best_predicted(candidates, own_steps, kappa),
-                  "online": scores.best_measured(measured,
-                                                       [step_index[s] for s in main_steps])}
+        chosen = {
+            "zero_shot": scores.best_predicted(candidates, own_steps, kappa),
+            "online": scores.best_measured(measured, [step_index[s] for s in main_steps]),
+        }
         extra = {"online": len(main_steps) * plan.online_episodes}
         if not tables:
             return chosen, extra
@@ -641,12 +794,20 @@ class Harness:
         out = {}
         for v in self.spec.test_variants:
             out[v] = self.evaluate(run, v, decoder)
-            log.info("%s seed %d v%d: zero-shot %.4g, online %.4g (+%d episodes); V-ranked "
-                     "collector %.4g, decoded at 0 steps %.4g, equal-budget pick %.4g, rho %s",
-                     run.algorithm, run.seed, v, out[v].zero_shot, out[v].online,
-                     out[v].online_extra, out[v].baselines["v_ranked"],
-                     out[v].baselines["decoded_0"], out[v].baselines["equal_budget"],
-                     "undefined" if out[v].spearman is None else f"{out[v].spearman:.3f}")
+            log.info(
+                "%s seed %d v%d: zero-shot %.4g, online %.4g (+%d episodes); V-ranked "
+                "collector %.4g, decoded at 0 steps %.4g, equal-budget pick %.4g, rho %s",
+                run.algorithm,
+                run.seed,
+                v,
+                out[v].zero_shot,
+                out[v].online,
+                out[v].online_extra,
+                out[v].baselines["v_ranked"],
+                out[v].baselines["decoded_0"],
+                out[v].baselines["equal_budget"],
+                "undefined" if out[v].spearman is None else f"{out[v].spearman:.3f}",
+            )
         return out
 
     # z_e of every variant
@@ -660,16 +821,24 @@ class Harness:
                 key = f"zemb|{run.key}|v{variant.id}|p{j}"
                 if key not in self.cells:
                     policy = train[j % len(train)]
-                    context = rollout.probe(self.make(variant.id), self.actor(policy),
-                                            PROBE_STEPS, seed=Seeds.pca(variant.id, j))
-                    inferred = self.api.infer_context(run.model["id"], context,
-                                                      domain=self.plan.domain)
+                    context = rollout.probe(
+                        self.make(variant.id),
+                        self.actor(policy),
+                        PROBE_STEPS,
+                        seed=Seeds.pca(variant.id, j),
+                    )
+                    inferred = self.api.infer_context(
+                        run.model["id"], context, domain=self.plan.domain
+                    )
                     self.cells.put(key, {"z_e": inferred["z_e"], "probe_policy": policy["id"]})
-                points.append({"variant": variant.id, "split": variant.split,
-                               "z_e": self.cells.get(key)["z_e"]})
+                points.append(
+                    {
+                        "variant": variant.id,
+                        "split": variant.split,
+                        "z_e": self.cells.get(key)["z_e"],
+                    }
+                )
         return points
-
-
 
 
 def _conservative(algorithm: str) -> bool:
@@ -683,8 +852,9 @@ def _train_config(run: ModelRun) -> Mapping[str, Any]:
 
 def _kappa(run: ModelRun) -> float:
     """The lower bound's kappa the model adapts with (0 for a single value head)."""
-    return float(_train_config(run).get("adapt_kappa", 0.0)) if _conservative(run.algorithm) \
-        else 0.0
+    return (
+        float(_train_config(run).get("adapt_kappa", 0.0)) if _conservative(run.algorithm) else 0.0
+    )
 
 
 def _own_steps(run: ModelRun) -> int:

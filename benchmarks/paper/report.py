@@ -37,11 +37,13 @@ PAPER_EVERY: tuple[str, ...] = tuple(ANCHOR_DATA["eval_every"]["K"])
 PAPER_GA_TABLE: dict[str, list[list[float]]] = ANCHOR_DATA["ga_steps"]["domains"]
 PAPER_EVERY_TABLE: dict[str, list[list[float]]] = ANCHOR_DATA["eval_every"]["domains"]
 
-BASELINE_ROWS = (("oracle", "oracle (PPO trained on the test variant)"),
-                 ("train_mean", "train collectors, mean (blind pick)"),
-                 ("train_best", "train collectors, best per variant (perfect pick)"),
-                 ("probe", "probe collector, no adaptation"),
-                 ("random", "random policy"))
+BASELINE_ROWS = (
+    ("oracle", "oracle (PPO trained on the test variant)"),
+    ("train_mean", "train collectors, mean (blind pick)"),
+    ("train_best", "train collectors, best per variant (perfect pick)"),
+    ("probe", "probe collector, no adaptation"),
+    ("random", "random policy"),
+)
 
 
 def fmt(value: float | None, scale: float | None = None) -> str:
@@ -75,18 +77,24 @@ def load_results(results_dir: Path) -> dict[str, dict[str, Any]]:
 
 def baseline_value(results: Mapping[str, Any], name: str) -> float:
     base = results["baselines"]
-    return {"oracle": base["oracle"]["mean"], "train_mean": base["train_collectors"]["mean"],
-            "train_best": base["train_collectors"]["best"], "probe": base["probe"]["mean"],
-            "random": base["random"]["mean"]}[name]
+    return {
+        "oracle": base["oracle"]["mean"],
+        "train_mean": base["train_collectors"]["mean"],
+        "train_best": base["train_collectors"]["best"],
+        "probe": base["probe"]["mean"],
+        "random": base["random"]["mean"],
+    }[name]
 
 
 def baseline_per_variant(results: Mapping[str, Any], name: str, variant: str) -> float:
     base = results["baselines"]
-    table = {"oracle": lambda: base["oracle"]["per_variant"][variant]["mean"],
-             "train_mean": lambda: base["train_collectors"]["per_variant"][variant]["mean"],
-             "train_best": lambda: base["train_collectors"]["per_variant"][variant]["best"],
-             "probe": lambda: base["probe"]["per_variant"][variant]["mean"],
-             "random": lambda: base["random"]["per_variant"][variant]["mean"]}
+    table = {
+        "oracle": lambda: base["oracle"]["per_variant"][variant]["mean"],
+        "train_mean": lambda: base["train_collectors"]["per_variant"][variant]["mean"],
+        "train_best": lambda: base["train_collectors"]["per_variant"][variant]["best"],
+        "probe": lambda: base["probe"]["per_variant"][variant]["mean"],
+        "random": lambda: base["random"]["per_variant"][variant]["mean"],
+    }
     return table[name]()
 
 
@@ -141,7 +149,7 @@ def header_lines() -> list[str]:
         "(`record_every=1`), lr from the training config.",
         "- **zero-shot**: the best-predicted candidate over GA steps <= 100 (what `/adapt` "
         "with `steps=100` answers): no episodes besides the probe and the evaluation. "
-        "\"z_pi after N steps\" in the GA-steps table is the same with N.",
+        '"z_pi after N steps" in the GA-steps table is the same with N.',
         "- **online** (the paper's protocol): every candidate at steps 0, K, 2K, ..., 100 "
         "(K = 1 by default: every iterate) is rolled out on selection seeds, the best "
         "measured is kept and reported on the evaluation seeds (the paper reports the "
@@ -210,8 +218,11 @@ def weak_oracle(results: Mapping[str, Any]) -> str:
         words.append("weak: below the mean train collector")
     elif oracle["mean"] < train["best"]:
         words.append("weak: below the perfect pick")
-    below = [f"v{v}" for v in oracle["per_variant"]
-             if oracle["per_variant"][v]["mean"] < train["per_variant"][v]["mean"]]
+    below = [
+        f"v{v}"
+        for v in oracle["per_variant"]
+        if oracle["per_variant"][v]["mean"] < train["per_variant"][v]["mean"]
+    ]
     if below:
         words.append(f"below the mean train collector on {', '.join(below)}")
     return "; ".join(words) if words else "ok"
@@ -220,8 +231,9 @@ def weak_oracle(results: Mapping[str, Any]) -> str:
 def interval_text(interval: Mapping[str, float] | None) -> str:
     if interval is None:
         return "not in this run"
-    return (f"{fmt(interval['point'], 1.0)} [{fmt(interval['low'], 1.0)}, "
-            f"{fmt(interval['high'], 1.0)}]")
+    return (
+        f"{fmt(interval['point'], 1.0)} [{fmt(interval['low'], 1.0)}, {fmt(interval['high'], 1.0)}]"
+    )
 
 
 def difference(results: Mapping[str, Any], algorithm: str, name: str) -> str:
@@ -239,7 +251,7 @@ def headline_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
         "steps), the probe collector, a perfect pick among the train collectors, and the "
         "oracle. Headroom: oracle minus the mean train collector. The differences are in "
         "normalised units (oracle - random = 1), paired over (seed x variant), with 95% "
-        "bootstrap CIs: what gradient ascent adds over V's own pick. \"not in this run\": "
+        'bootstrap CIs: what gradient ascent adds over V\'s own pick. "not in this run": '
         "the domain's JSON predates that field.",
         "",
         f"| domain | {LEAD} zero-shot | V-ranked collector | decoded, 0 GA steps | probe "
@@ -256,16 +268,24 @@ def headline_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
         scale = base["oracle"]["mean"]
         lead = results["algorithms"].get(LEAD)
         own = (lead or {}).get("baselines", {})
-        row = [domain + (" (smoke run: not a result)" if results.get("mode") == "smoke" else ""),
-               pm(lead["zero_shot"], scale) if lead else "not run",
-               mean_entry(own.get("v_ranked"), scale), mean_entry(own.get("decoded_0"), scale),
-               fmt(base["probe"]["mean"], scale), fmt(base["train_collectors"]["best"], scale),
-               fmt(scale, scale), fmt(base["train_collectors"]["mean"], scale),
-               f"{fmt(base['headroom']['gap'], scale)} +- {fmt(base['headroom']['gap_se'], scale)}",
-               weak_oracle(results), difference(results, LEAD, "zero_shot-v_ranked"),
-               difference(results, LEAD, "zero_shot-decoded_0"),
-               "; ".join(f"{name} {fmt(entry['zero_shot']['mean'], scale)}"
-                         for name, entry in results["algorithms"].items())]
+        row = [
+            domain + (" (smoke run: not a result)" if results.get("mode") == "smoke" else ""),
+            pm(lead["zero_shot"], scale) if lead else "not run",
+            mean_entry(own.get("v_ranked"), scale),
+            mean_entry(own.get("decoded_0"), scale),
+            fmt(base["probe"]["mean"], scale),
+            fmt(base["train_collectors"]["best"], scale),
+            fmt(scale, scale),
+            fmt(base["train_collectors"]["mean"], scale),
+            f"{fmt(base['headroom']['gap'], scale)} +- {fmt(base['headroom']['gap_se'], scale)}",
+            weak_oracle(results),
+            difference(results, LEAD, "zero_shot-v_ranked"),
+            difference(results, LEAD, "zero_shot-decoded_0"),
+            "; ".join(
+                f"{name} {fmt(entry['zero_shot']['mean'], scale)}"
+                for name, entry in results["algorithms"].items()
+            ),
+        ]
         lines.append("| " + " | ".join(row) + " |")
     return [*lines, ""]
 
@@ -294,23 +314,33 @@ def anchor_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
             for algo in ("pandr", "pdvf"):
                 for sel in ("online", "zero_shot"):
                     cells.append(pm(algos[algo][sel], scale) if algo in algos else "not run")
-            ours = [*cells, fmt(scale, scale),
-                    fmt(baseline_value(results, "train_mean"), scale)]
+            ours = [*cells, fmt(scale, scale), fmt(baseline_value(results, "train_mean"), scale)]
             if results.get("mode") == "smoke":
                 ours[0] += " (smoke run: not a result)"
-        lines.append(f"| {domain} | " + " | ".join(ANCHORS[domain]) + " | "
-                     + " | ".join(ours) + " |")
-    lines += ["", "The paper's appendix tables against ours (PAnDR, mean over the 5 test "
-              "variants; the paper's over its test environments):", ""]
-    lines.append("| domain | table | " + " | ".join(
-        [f"{n} steps" for n in PAPER_GA_STEPS] + [f"K={k}" for k in PAPER_EVERY]) + " |")
+        lines.append(
+            f"| {domain} | " + " | ".join(ANCHORS[domain]) + " | " + " | ".join(ours) + " |"
+        )
+    lines += [
+        "",
+        "The paper's appendix tables against ours (PAnDR, mean over the 5 test "
+        "variants; the paper's over its test environments):",
+        "",
+    ]
+    lines.append(
+        "| domain | table | "
+        + " | ".join([f"{n} steps" for n in PAPER_GA_STEPS] + [f"K={k}" for k in PAPER_EVERY])
+        + " |"
+    )
     lines.append("|---|---|" + "---|" * (len(PAPER_GA_STEPS) + len(PAPER_EVERY)))
     for domain in DOMAIN_ORDER:
         paper_ga = np.mean(PAPER_GA_TABLE[domain], axis=0)
         paper_k = np.mean(PAPER_EVERY_TABLE[domain], axis=0)
         scale = float(paper_ga[-1])
-        lines.append(f"| {domain} | paper | " + " | ".join(
-            fmt(float(x), scale) for x in [*paper_ga, *paper_k]) + " |")
+        lines.append(
+            f"| {domain} | paper | "
+            + " | ".join(fmt(float(x), scale) for x in [*paper_ga, *paper_k])
+            + " |"
+        )
         pandr = all_results.get(domain, {}).get("algorithms", {}).get("pandr", {})
         if "ga_steps" in pandr:
             ga = pandr["ga_steps"]["online"]
@@ -319,8 +349,11 @@ def anchor_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
             row += [fmt(every[k]["mean"], scale) for k in PAPER_EVERY]
             lines.append(f"| {domain} | ours (online) | " + " | ".join(row) + " |")
         else:
-            missing = ("no results yet" if domain not in all_results
-                       else "not in this run (`--tables` left pandr out)")
+            missing = (
+                "no results yet"
+                if domain not in all_results
+                else "not in this run (`--tables` left pandr out)"
+            )
             lines.append(f"| {domain} | ours | {missing} |" + " |" * 10)
     return [*lines, ""]
 
@@ -328,8 +361,12 @@ def anchor_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
 def selection_table(results: Mapping[str, Any], selection: str) -> list[str]:
     variants = [str(v) for v in results["test_variants"]]
     scale = baseline_value(results, "oracle")
-    head = "| algorithm | seeds | " + " | ".join(f"v{v}" for v in variants) + \
-        " | mean | normalised | captured |" + (" extra episodes |" if selection == "online" else "")
+    head = (
+        "| algorithm | seeds | "
+        + " | ".join(f"v{v}" for v in variants)
+        + " | mean | normalised | captured |"
+        + (" extra episodes |" if selection == "online" else "")
+    )
     lines = [head, "|---|---|" + "---|" * (len(variants) + 3 + (selection == "online"))]
     noisy = not results["baselines"]["headroom"]["significant"]
     for name, entry in results["algorithms"].items():
@@ -349,8 +386,10 @@ def selection_table(results: Mapping[str, Any], selection: str) -> list[str]:
 def baseline_table(results: Mapping[str, Any]) -> list[str]:
     variants = [str(v) for v in results["test_variants"]]
     scale = baseline_value(results, "oracle")
-    lines = ["| baseline | " + " | ".join(f"v{v}" for v in variants) + " | mean |",
-             "|---|" + "---|" * (len(variants) + 1)]
+    lines = [
+        "| baseline | " + " | ".join(f"v{v}" for v in variants) + " | mean |",
+        "|---|" + "---|" * (len(variants) + 1),
+    ]
     for name, label in BASELINE_ROWS:
         row = [fmt(baseline_per_variant(results, name, v), scale) for v in variants]
         mean = fmt(baseline_value(results, name), scale)
@@ -358,8 +397,10 @@ def baseline_table(results: Mapping[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
-OLDER_RUN = ("Not in this run: its JSON predates the per-model baselines and the ranking "
-             "diagnostics (a rerun of the domain computes them, reusing its cells).")
+OLDER_RUN = (
+    "Not in this run: its JSON predates the per-model baselines and the ranking "
+    "diagnostics (a rerun of the domain computes them, reusing its cells)."
+)
 
 
 def ascent_table(results: Mapping[str, Any]) -> list[str]:
@@ -367,26 +408,43 @@ def ascent_table(results: Mapping[str, Any]) -> list[str]:
     if not any("baselines" in e for e in results["algorithms"].values()):
         return [OLDER_RUN, ""]
     scale = baseline_value(results, "oracle")
-    lines = ["| algorithm | zero-shot | V-ranked collector | decoded, 0 GA steps | zero-shot - "
-             "V-ranked | zero-shot - decoded, 0 steps | online (extra episodes) | equal-budget "
-             "pick | online - equal-budget |", "|---|" + "---|" * 8]
+    lines = [
+        "| algorithm | zero-shot | V-ranked collector | decoded, 0 GA steps | zero-shot - "
+        "V-ranked | zero-shot - decoded, 0 steps | online (extra episodes) | equal-budget "
+        "pick | online - equal-budget |",
+        "|---|" + "---|" * 8,
+    ]
     for name, entry in results["algorithms"].items():
         own = entry.get("baselines")
         if own is None:
             extra = fmt(entry["online"]["extra_episodes"], 10.0)
             online = f"{pm(entry['online'], scale)} ({extra})"
-            lines.append(f"| {name} | {pm(entry['zero_shot'], scale)} |"
-                         + " not in this run |" * 4 + f" {online} |" + " not in this run |" * 2)
+            lines.append(
+                f"| {name} | {pm(entry['zero_shot'], scale)} |"
+                + " not in this run |" * 4
+                + f" {online} |"
+                + " not in this run |" * 2
+            )
             continue
         online = entry["online"]
-        lines.append("| " + " | ".join([
-            name, pm(entry["zero_shot"], scale), pm(own["v_ranked"], scale),
-            pm(own["decoded_0"], scale), difference(results, name, "zero_shot-v_ranked"),
-            difference(results, name, "zero_shot-decoded_0"),
-            f"{pm(online, scale)} ({fmt(online['extra_episodes'], 10.0)})",
-            f"{pm(own['equal_budget'], scale)} "
-            f"({fmt(own['equal_budget']['extra_episodes'], 10.0)})",
-            difference(results, name, "online-equal_budget")]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    name,
+                    pm(entry["zero_shot"], scale),
+                    pm(own["v_ranked"], scale),
+                    pm(own["decoded_0"], scale),
+                    difference(results, name, "zero_shot-v_ranked"),
+                    difference(results, name, "zero_shot-decoded_0"),
+                    f"{pm(online, scale)} ({fmt(online['extra_episodes'], 10.0)})",
+                    f"{pm(own['equal_budget'], scale)} "
+                    f"({fmt(own['equal_budget']['extra_episodes'], 10.0)})",
+                    difference(results, name, "online-equal_budget"),
+                ]
+            )
+            + " |"
+        )
     return [*lines, ""]
 
 
@@ -403,9 +461,11 @@ def ranking_table(results: Mapping[str, Any]) -> list[str]:
     if not any("ranking" in e for e in results["algorithms"].values()):
         return [OLDER_RUN, ""]
     variants = [str(v) for v in results["test_variants"]]
-    lines = ["| algorithm | " + " | ".join(f"rho v{v}" for v in variants) + " | rho, mean | "
-             "gap: zero-shot | gap: V-ranked collector | gap: decoded, 0 steps |",
-             "|---|" + "---|" * (len(variants) + 4)]
+    lines = [
+        "| algorithm | " + " | ".join(f"rho v{v}" for v in variants) + " | rho, mean | "
+        "gap: zero-shot | gap: V-ranked collector | gap: decoded, 0 steps |",
+        "|---|" + "---|" * (len(variants) + 4),
+    ]
     for name, entry in results["algorithms"].items():
         rank = entry.get("ranking")
         if rank is None:
@@ -419,33 +479,53 @@ def ranking_table(results: Mapping[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
-SELECTION_LABELS = {"zero_shot": "zero-shot", "online": "online", "v_ranked": "V-ranked",
-                    "decoded_0": "decoded, 0 steps", "equal_budget": "equal-budget pick"}
+SELECTION_LABELS = {
+    "zero_shot": "zero-shot",
+    "online": "online",
+    "v_ranked": "V-ranked",
+    "decoded_0": "decoded, 0 steps",
+    "equal_budget": "equal-budget pick",
+}
 
 
 def statistics_lines(results: Mapping[str, Any]) -> list[str]:
     found = results.get("statistics")
     if not found:
-        return ["Interval estimates: not in this run (its JSON predates the (seed x variant) "
-                "cells they need).", ""]
-    lines = [f"Interval estimates (normalised scores over (seed x variant), 95% "
-             f"stratified-bootstrap CIs, {found['reps']} resamples):", "",
-             "| algorithm | selection | cells (seeds x variants) | mean [95% CI] | "
-             "IQM [95% CI] |", "|---|---|---|---|---|"]
+        return [
+            "Interval estimates: not in this run (its JSON predates the (seed x variant) "
+            "cells they need).",
+            "",
+        ]
+    lines = [
+        f"Interval estimates (normalised scores over (seed x variant), 95% "
+        f"stratified-bootstrap CIs, {found['reps']} resamples):",
+        "",
+        "| algorithm | selection | cells (seeds x variants) | mean [95% CI] | IQM [95% CI] |",
+        "|---|---|---|---|---|",
+    ]
     for name, per in found["algorithms"].items():
         for sel, label in SELECTION_LABELS.items():
             if sel not in per:
                 continue
             row = per[sel]
-            lines.append(f"| {name} | {label} | {row['runs']} x {row['tasks']} | "
-                         f"{interval_text(row['mean'])} | {interval_text(row['iqm'])} |")
+            lines.append(
+                f"| {name} | {label} | {row['runs']} x {row['tasks']} | "
+                f"{interval_text(row['mean'])} | {interval_text(row['iqm'])} |"
+            )
     pairs = found.get("probability_of_improvement", {})
     if pairs:
-        lines += ["", "Probability of improvement P(X > Y) [95% CI]:", "",
-                  "| X > Y | zero-shot | online |", "|---|---|---|"]
+        lines += [
+            "",
+            "Probability of improvement P(X > Y) [95% CI]:",
+            "",
+            "| X > Y | zero-shot | online |",
+            "|---|---|---|",
+        ]
         for pair, row in pairs.items():
-            lines.append(f"| {pair.replace('>', ' > ')} | {interval_text(row.get('zero_shot'))}"
-                         f" | {interval_text(row.get('online'))} |")
+            lines.append(
+                f"| {pair.replace('>', ' > ')} | {interval_text(row.get('zero_shot'))}"
+                f" | {interval_text(row.get('online'))} |"
+            )
     return [*lines, ""]
 
 
@@ -458,92 +538,140 @@ def ga_lines(results: Mapping[str, Any], domain: str) -> list[str]:
             continue
         ga = entry["ga_steps"]
         steps = list(ga["online"])
-        lines += [f"GA steps, {name} (rows: test variants, then the mean; online K = 1 "
-                  "over the first N steps, then zero-shot after N steps):", "",
-                  "| variant | " + " | ".join(f"{n} steps" for n in steps) + " |",
-                  "|---|" + "---|" * len(steps)]
+        lines += [
+            f"GA steps, {name} (rows: test variants, then the mean; online K = 1 "
+            "over the first N steps, then zero-shot after N steps):",
+            "",
+            "| variant | " + " | ".join(f"{n} steps" for n in steps) + " |",
+            "|---|" + "---|" * len(steps),
+        ]
         for v in variants:
-            lines.append(f"| v{v} | " + " | ".join(
-                pm(ga["online"][n]["per_variant"][v], scale) for n in steps) + " |")
-        lines.append("| mean, online | " + " | ".join(pm(ga["online"][n], scale)
-                                                      for n in steps) + " |")
-        lines.append("| extra episodes | " + " | ".join(
-            str(ga["online"][n]["extra_episodes"]) for n in steps) + " |")
-        lines.append("| mean, zero-shot | " + " | ".join(pm(ga["zero_shot"][n], scale)
-                                                         for n in steps) + " |")
+            lines.append(
+                f"| v{v} | "
+                + " | ".join(pm(ga["online"][n]["per_variant"][v], scale) for n in steps)
+                + " |"
+            )
+        lines.append(
+            "| mean, online | " + " | ".join(pm(ga["online"][n], scale) for n in steps) + " |"
+        )
+        lines.append(
+            "| extra episodes | "
+            + " | ".join(str(ga["online"][n]["extra_episodes"]) for n in steps)
+            + " |"
+        )
+        lines.append(
+            "| mean, zero-shot | " + " | ".join(pm(ga["zero_shot"][n], scale) for n in steps) + " |"
+        )
         gaps = entry.get("ranking", {}).get("exploitation_gap")
         if gaps is not None:
-            lines.append("| exploitation gap, zero-shot (normalised) | " + " | ".join(
-                defined(gaps.get(f"ga:{n}")) for n in steps) + " |")
-        lines.append("| paper (PAnDR, mean) | " + " | ".join(
-            fmt(float(x), scale) for x in np.mean(PAPER_GA_TABLE[domain], axis=0)) + " |")
+            lines.append(
+                "| exploitation gap, zero-shot (normalised) | "
+                + " | ".join(defined(gaps.get(f"ga:{n}")) for n in steps)
+                + " |"
+            )
+        lines.append(
+            "| paper (PAnDR, mean) | "
+            + " | ".join(fmt(float(x), scale) for x in np.mean(PAPER_GA_TABLE[domain], axis=0))
+            + " |"
+        )
         every = entry["eval_every"]["K"]
         ks = list(every)
-        lines += ["", f"Evaluation frequency K, {name} ({entry['eval_every']['ga_steps']} GA "
-                  "steps):", "", "| variant | " + " | ".join(f"K={k}" for k in ks) + " |",
-                  "|---|" + "---|" * len(ks)]
+        lines += [
+            "",
+            f"Evaluation frequency K, {name} ({entry['eval_every']['ga_steps']} GA steps):",
+            "",
+            "| variant | " + " | ".join(f"K={k}" for k in ks) + " |",
+            "|---|" + "---|" * len(ks),
+        ]
         for v in variants:
-            lines.append(f"| v{v} | " + " | ".join(
-                pm(every[k]["per_variant"][v], scale) for k in ks) + " |")
+            lines.append(
+                f"| v{v} | " + " | ".join(pm(every[k]["per_variant"][v], scale) for k in ks) + " |"
+            )
         lines.append("| mean | " + " | ".join(pm(every[k], scale) for k in ks) + " |")
-        lines.append("| extra episodes | " + " | ".join(
-            str(every[k]["extra_episodes"]) for k in ks) + " |")
-        lines.append("| paper (PAnDR, mean) | " + " | ".join(
-            fmt(float(x), scale) for x in np.mean(PAPER_EVERY_TABLE[domain], axis=0)) + " |")
+        lines.append(
+            "| extra episodes | " + " | ".join(str(every[k]["extra_episodes"]) for k in ks) + " |"
+        )
+        lines.append(
+            "| paper (PAnDR, mean) | "
+            + " | ".join(fmt(float(x), scale) for x in np.mean(PAPER_EVERY_TABLE[domain], axis=0))
+            + " |"
+        )
         lines.append("")
     return lines
 
 
-def domain_lines(domain: str, results: Mapping[str, Any] | None,
-                 plots: Mapping[str, str]) -> list[str]:
+def domain_lines(
+    domain: str, results: Mapping[str, Any] | None, plots: Mapping[str, str]
+) -> list[str]:
     lines = [f"## {domain}", ""]
     if results is None:
-        return [*lines, f"No results yet: `benchmarks/results/{domain}.json` does not exist "
-                "(run `python -m benchmarks.paper --domain " + domain + "`).", ""]
+        return [
+            *lines,
+            f"No results yet: `benchmarks/results/{domain}.json` does not exist "
+            "(run `python -m benchmarks.paper --domain " + domain + "`).",
+            "",
+        ]
     run, base = results["run"], results["baselines"]
     head = base["headroom"]
     scale = head["oracle"]
     if results.get("mode") == "smoke":
-        lines += ["**Smoke run** (smoke collection and training, 1 seed, 2 episodes): it "
-                  "proves the harness, its numbers are not results.", ""]
-    lines += [f"Dataset `{results['dataset']}`, collection preset "
-              f"`{results['protocol']['collect_preset']}`, training preset "
-              f"`{results['protocol']['train_preset']}`; {results['protocol']['episodes']} "
-              f"evaluation episodes per test variant, {results['protocol']['online_episodes']} "
-              "per online candidate; GA starts: "
-              f"{results['protocol'].get('init', 'random')}.{stage_words(results)}", "",
-              f"Command: `{run['command']}`. Wall time: {run['wall_s_total']:.0f} s over "
-              f"{run['invocations']} invocation(s) ({collection_words(run)}; training jobs "
-              f"ran on the server meanwhile: {fmt(training_total(results), 100.0)} s in all). "
-              f"Finished {run['finished']}; {run['cells_total']} cells.", "",
-              f"**Headroom**: oracle {fmt(head['oracle'], scale)} against the mean train "
-              f"collector {fmt(head['train_mean'], scale)}: gap {fmt(head['gap'], scale)} "
-              f"+- {fmt(head['gap_se'], scale)} (s.e., evaluation noise), "
-              f"{fmt(head['share_of_oracle_minus_random'], 1.0)} of oracle - random "
-              f"({fmt(head['random'], scale)}). "
-              + ("The oracle is below the mean train collector: its PPO run learned less "
-                 "than the average train collector did, so the oracle is no ceiling here, "
-                 "normalised scores above 1 say little and the captured share (a ratio to a "
-                 "negative gap) is not meaningful."
-                 if head["significant"] and head["gap"] < 0 else
-                 "The gap is more than 2 s.e. from zero (evaluation noise only, not PPO's)."
-                 if head["significant"] else
-                 "The gap is within 2 s.e. of zero: on these seeds a blind pick of a train "
-                 "collector is about as good as the oracle, so gains over the train "
-                 "collectors mean little here."),
-              "", "Zero-shot (selection by predicted value):", "",
-              *selection_table(results, "zero_shot"),
-              "Online (the paper's selection: best measured candidate):", "",
-              *selection_table(results, "online"), "Baselines:", "",
-              *baseline_table(results),
-              "Adapting against picking (per model; zero extra episodes unless stated; "
-              "differences in normalised units with 95% CIs):", "",
-              *ascent_table(results),
-              "V's ranking of the train collectors (Spearman's rho per test variant, mean "
-              "+- std over seeds) and the exploitation gap (predicted - measured, "
-              "normalised):", "",
-              *ranking_table(results), *statistics_lines(results),
-              *ga_lines(results, domain)]
+        lines += [
+            "**Smoke run** (smoke collection and training, 1 seed, 2 episodes): it "
+            "proves the harness, its numbers are not results.",
+            "",
+        ]
+    lines += [
+        f"Dataset `{results['dataset']}`, collection preset "
+        f"`{results['protocol']['collect_preset']}`, training preset "
+        f"`{results['protocol']['train_preset']}`; {results['protocol']['episodes']} "
+        f"evaluation episodes per test variant, {results['protocol']['online_episodes']} "
+        "per online candidate; GA starts: "
+        f"{results['protocol'].get('init', 'random')}.{stage_words(results)}",
+        "",
+        f"Command: `{run['command']}`. Wall time: {run['wall_s_total']:.0f} s over "
+        f"{run['invocations']} invocation(s) ({collection_words(run)}; training jobs "
+        f"ran on the server meanwhile: {fmt(training_total(results), 100.0)} s in all). "
+        f"Finished {run['finished']}; {run['cells_total']} cells.",
+        "",
+        f"**Headroom**: oracle {fmt(head['oracle'], scale)} against the mean train "
+        f"collector {fmt(head['train_mean'], scale)}: gap {fmt(head['gap'], scale)} "
+        f"+- {fmt(head['gap_se'], scale)} (s.e., evaluation noise), "
+        f"{fmt(head['share_of_oracle_minus_random'], 1.0)} of oracle - random "
+        f"({fmt(head['random'], scale)}). "
+        + (
+            "The oracle is below the mean train collector: its PPO run learned less "
+            "than the average train collector did, so the oracle is no ceiling here, "
+            "normalised scores above 1 say little and the captured share (a ratio to a "
+            "negative gap) is not meaningful."
+            if head["significant"] and head["gap"] < 0
+            else "The gap is more than 2 s.e. from zero (evaluation noise only, not PPO's)."
+            if head["significant"]
+            else "The gap is within 2 s.e. of zero: on these seeds a blind pick of a train "
+            "collector is about as good as the oracle, so gains over the train "
+            "collectors mean little here."
+        ),
+        "",
+        "Zero-shot (selection by predicted value):",
+        "",
+        *selection_table(results, "zero_shot"),
+        "Online (the paper's selection: best measured candidate):",
+        "",
+        *selection_table(results, "online"),
+        "Baselines:",
+        "",
+        *baseline_table(results),
+        "Adapting against picking (per model; zero extra episodes unless stated; "
+        "differences in normalised units with 95% CIs):",
+        "",
+        *ascent_table(results),
+        "V's ranking of the train collectors (Spearman's rho per test variant, mean "
+        "+- std over seeds) and the exploitation gap (predicted - measured, "
+        "normalised):",
+        "",
+        *ranking_table(results),
+        *statistics_lines(results),
+        *ga_lines(results, domain),
+    ]
     for title, path in plots.items():
         lines += [f"![{title}]({path})", ""]
     return lines
@@ -551,17 +679,25 @@ def domain_lines(domain: str, results: Mapping[str, Any] | None,
 
 def stage_words(results: Mapping[str, Any]) -> str:
     """The training steps per stage the models recorded (presets change between runs)."""
-    steps = {name: entry["train_steps"] for name, entry in results["algorithms"].items()
-             if entry.get("train_steps")}
+    steps = {
+        name: entry["train_steps"]
+        for name, entry in results["algorithms"].items()
+        if entry.get("train_steps")
+    }
     if not steps:
-        return (" This run predates the record of training settings in the JSON: its models'"
-                " configs on the benchmark's server hold them.")
+        return (
+            " This run predates the record of training settings in the JSON: its models'"
+            " configs on the benchmark's server hold them."
+        )
     distinct = {tuple(sorted(s.items())) for s in steps.values()}
     if len(distinct) != 1:
         return ""
     (pairs,) = distinct
-    words = ", ".join(f"{value} {name.removesuffix('_steps').replace('_', ' ')}"
-                      for name, value in pairs if value is not None)
+    words = ", ".join(
+        f"{value} {name.removesuffix('_steps').replace('_', ' ')}"
+        for name, value in pairs
+        if value is not None
+    )
     return f" Training steps per stage: {words}."
 
 
@@ -572,13 +708,18 @@ def collection_words(run: Mapping[str, Any]) -> str:
 
 
 def training_total(results: Mapping[str, Any]) -> float | None:
-    seconds = [t for entry in results["algorithms"].values()
-               for t in entry["train_s"].values() if t is not None]
+    seconds = [
+        t
+        for entry in results["algorithms"].values()
+        for t in entry["train_s"].values()
+        if t is not None
+    ]
     return float(sum(seconds)) if seconds else None
 
 
-def render(all_results: Mapping[str, Mapping[str, Any]],
-           plots: Mapping[str, Mapping[str, str]]) -> str:
+def render(
+    all_results: Mapping[str, Mapping[str, Any]], plots: Mapping[str, Mapping[str, str]]
+) -> str:
     lines = title_lines() + headline_lines(all_results) + header_lines() + anchor_lines(all_results)
     for domain in DOMAIN_ORDER:
         lines += domain_lines(domain, all_results.get(domain), plots.get(domain, {}))
@@ -595,8 +736,9 @@ def bars_plot(results: Mapping[str, Any], path: Path) -> None:
     groups = [*(f"v{v}" for v in variants), "mean"]
     algos = list(results["algorithms"])
     names = [*algos, *(label.split(" (")[0] for _, label in BASELINE_ROWS)]
-    fig, axes = plt.subplots(2, 1, figsize=(max(8, 1.1 * len(groups) * len(names) / 4), 7.5),
-                             sharey=True)
+    fig, axes = plt.subplots(
+        2, 1, figsize=(max(8, 1.1 * len(groups) * len(names) / 4), 7.5), sharey=True
+    )
     width = 0.8 / len(names)
     colours = plt.get_cmap("tab20")(np.linspace(0, 1, len(names)))
     for ax, selection in zip(axes, ("zero_shot", "online"), strict=True):
@@ -611,8 +753,16 @@ def bars_plot(results: Mapping[str, Any], path: Path) -> None:
                 heights.append(baseline_value(results, key))
                 errors = [0.0] * len(heights)
             x = np.arange(len(groups)) + (i - len(names) / 2 + 0.5) * width
-            ax.bar(x, heights, width, yerr=errors, label=name, color=colours[i],
-                   hatch="//" if name not in results["algorithms"] else None, capsize=1.5)
+            ax.bar(
+                x,
+                heights,
+                width,
+                yerr=errors,
+                label=name,
+                color=colours[i],
+                hatch="//" if name not in results["algorithms"] else None,
+                capsize=1.5,
+            )
         ax.set_xticks(np.arange(len(groups)), groups)
         ax.set_title(f"{results['domain']}: {selection.replace('_', '-')} selection")
         ax.set_ylabel("return")
@@ -675,9 +825,14 @@ def z_e_plot(results: Mapping[str, Any], path: Path) -> bool:
         for variant in sorted({p["variant"] for p in points}):
             mask = np.array([p["variant"] == variant for p in points])
             split = next(p["split"] for p in points if p["variant"] == variant)
-            ax.scatter(xy[mask, 0], xy[mask, 1], color=cmap(variant % 20), s=22,
-                       marker="o" if split == "train" else "X",
-                       label=f"v{variant}" + (" (test)" if split == "test" else ""))
+            ax.scatter(
+                xy[mask, 0],
+                xy[mask, 1],
+                color=cmap(variant % 20),
+                s=22,
+                marker="o" if split == "train" else "X",
+                label=f"v{variant}" + (" (test)" if split == "test" else ""),
+            )
         ax.set_title(f"{results['domain']}: z_e of {name} (model {data['model']}), PCA")
         ax.set_xlabel("PC 1")
         ax.set_ylabel("PC 2")
@@ -694,8 +849,12 @@ def intervals_plot(results: Mapping[str, Any], path: Path) -> bool:
     import matplotlib.pyplot as plt
 
     found = (results.get("statistics") or {}).get("algorithms") or {}
-    rows = [(f"{name}: {label}", per[sel]) for name, per in found.items()
-            for sel, label in SELECTION_LABELS.items() if sel in per]
+    rows = [
+        (f"{name}: {label}", per[sel])
+        for name, per in found.items()
+        for sel, label in SELECTION_LABELS.items()
+        if sel in per
+    ]
     if not rows:
         return False
     fig, axes = plt.subplots(1, 2, figsize=(10, 0.32 * len(rows) + 1.4), sharey=True)
@@ -705,8 +864,14 @@ def intervals_plot(results: Mapping[str, Any], path: Path) -> bool:
     for ax, metric in zip(axes, ("mean", "iqm"), strict=True):
         for i, (_, row) in enumerate(rows):
             cell = row[metric]
-            ax.plot([cell["low"], cell["high"]], [y[i], y[i]], color=colours[i], lw=5,
-                    alpha=0.6, solid_capstyle="butt")
+            ax.plot(
+                [cell["low"], cell["high"]],
+                [y[i], y[i]],
+                color=colours[i],
+                lw=5,
+                alpha=0.6,
+                solid_capstyle="butt",
+            )
             ax.plot([cell["point"]], [y[i]], "k|", ms=10)
         ax.axvline(0.0, color="r", lw=0.8, ls=":")
         ax.axvline(1.0, color="k", lw=0.8, ls=":")
@@ -735,7 +900,8 @@ def write_plots(results: Mapping[str, Any], plot_dir: Path, relative: str) -> di
         made["z_e, 2-D PCA, coloured by variant"] = f"{relative}/{domain}-z_e.png"
     if intervals_plot(results, plot_dir / f"{domain}-intervals.png"):
         made["interval estimates (mean, IQM) of the normalised scores"] = (
-            f"{relative}/{domain}-intervals.png")
+            f"{relative}/{domain}-intervals.png"
+        )
     return made
 
 

@@ -23,8 +23,9 @@ SELECTIONS = ("zero_shot", "online")
 MODEL_BASELINES = ("v_ranked", "decoded_0", "equal_budget")
 
 
-def per_seed(evaluated: Mapping[int, Mapping[int, Evaluated]],
-             getter: Callable[[Evaluated], Any]) -> PerSeed:
+def per_seed(
+    evaluated: Mapping[int, Mapping[int, Evaluated]], getter: Callable[[Evaluated], Any]
+) -> PerSeed:
     return {s: {v: getter(e) for v, e in by_v.items()} for s, by_v in evaluated.items()}
 
 
@@ -33,15 +34,17 @@ def method(evaluated: Mapping[int, Mapping[int, Evaluated]]) -> str:
     return methods.pop() if len(methods) == 1 else "mixed"
 
 
-def model_baselines(evaluated: Mapping[int, Mapping[int, Evaluated]],
-                    variants: Sequence[int]) -> dict[str, Any]:
+def model_baselines(
+    evaluated: Mapping[int, Mapping[int, Evaluated]], variants: Sequence[int]
+) -> dict[str, Any]:
     """The per-model baselines: returns aggregated like the selections, and the picks."""
     out: dict[str, Any] = {}
     for name in MODEL_BASELINES:
-        entry = scores.aggregate(per_seed(evaluated, lambda e, n=name: e.baselines[n]),
-                                 variants)
-        entry["policies"] = {str(s): {str(v): e.picks[name] for v, e in by_v.items()}
-                             for s, by_v in evaluated.items()}
+        entry = scores.aggregate(per_seed(evaluated, lambda e, n=name: e.baselines[n]), variants)
+        entry["policies"] = {
+            str(s): {str(v): e.picks[name] for v, e in by_v.items()}
+            for s, by_v in evaluated.items()
+        }
         out[name] = entry
     budgets = [e.budget for by_v in evaluated.values() for e in by_v.values()]
     out["equal_budget"]["extra_episodes"] = float(np.mean(budgets))
@@ -49,22 +52,30 @@ def model_baselines(evaluated: Mapping[int, Mapping[int, Evaluated]],
     return out
 
 
-def ranking(evaluated: Mapping[int, Mapping[int, Evaluated]],
-            variants: Sequence[int]) -> dict[str, Any]:
+def ranking(
+    evaluated: Mapping[int, Mapping[int, Evaluated]], variants: Sequence[int]
+) -> dict[str, Any]:
     """Spearman's rho between V's prediction and each train collector's return, per model
     and variant; the predicted values of the choices (gaps come in `add_scores`)."""
     predicted = {}
     first = next(iter(next(iter(evaluated.values())).values()))
     for key in first.predicted:
-        predicted[key] = {str(s): {str(v): e.predicted[key] for v, e in by_v.items()}
-                          for s, by_v in evaluated.items()}
-    return {"spearman": scores.mean_of_defined(per_seed(evaluated, lambda e: e.spearman),
-                                               variants),
-            "predicted": predicted}
+        predicted[key] = {
+            str(s): {str(v): e.predicted[key] for v, e in by_v.items()}
+            for s, by_v in evaluated.items()
+        }
+    return {
+        "spearman": scores.mean_of_defined(per_seed(evaluated, lambda e: e.spearman), variants),
+        "predicted": predicted,
+    }
 
 
-def algorithm_results(plan: Plan, evaluated: Mapping[int, Mapping[int, Evaluated]],
-                      runs: Mapping[int, ModelRun], variants: Sequence[int]) -> dict[str, Any]:
+def algorithm_results(
+    plan: Plan,
+    evaluated: Mapping[int, Mapping[int, Evaluated]],
+    runs: Mapping[int, ModelRun],
+    variants: Sequence[int],
+) -> dict[str, Any]:
     def by_seed(getter: Callable[[Evaluated], Any]) -> PerSeed:
         return per_seed(evaluated, getter)
 
@@ -87,10 +98,15 @@ def algorithm_results(plan: Plan, evaluated: Mapping[int, Mapping[int, Evaluated
     first = next(iter(next(iter(evaluated.values())).values()))
     if first.ga_online:
         result["ga_steps"] = {
-            "zero_shot": {n: scores.aggregate(by_seed(lambda e, n=n: e.ga_zero_shot[n]),
-                                              variants) for n in first.ga_zero_shot},
-            "online": {n: scores.aggregate(by_seed(lambda e, n=n: e.ga_online[n]), variants)
-                       for n in first.ga_online}}
+            "zero_shot": {
+                n: scores.aggregate(by_seed(lambda e, n=n: e.ga_zero_shot[n]), variants)
+                for n in first.ga_zero_shot
+            },
+            "online": {
+                n: scores.aggregate(by_seed(lambda e, n=n: e.ga_online[n]), variants)
+                for n in first.ga_online
+            },
+        }
         for n, row in result["ga_steps"]["online"].items():
             row["extra_episodes"] = (int(n) + 1) * plan.online_episodes
         every = {}
@@ -118,24 +134,36 @@ def train_seconds(job: Mapping[str, Any] | None) -> float | None:
     return (end - start).total_seconds()
 
 
-def baseline_results(raw: Mapping[str, Any], probes: Mapping[int, int],
-                     variants: Sequence[int]) -> dict[str, Any]:
+def baseline_results(
+    raw: Mapping[str, Any], probes: Mapping[int, int], variants: Sequence[int]
+) -> dict[str, Any]:
     oracle = scores.fixed_policy(raw["oracle"])
     oracle["policies"] = raw["oracle_policies"]
     random_ = scores.fixed_policy(raw["random"])
     train = scores.train_collectors(raw["train"], variants)
-    by_seed = {s: {v: float(np.mean(raw["train"][p][v])) for v in variants}
-               for s, p in probes.items()}
+    by_seed = {
+        s: {v: float(np.mean(raw["train"][p][v])) for v in variants} for s, p in probes.items()
+    }
     probe = scores.aggregate(by_seed, variants)
     probe["policies"] = {str(s): p for s, p in probes.items()}
     head = scores.headroom(raw["oracle"], raw["train"], variants)
     span = oracle["mean"] - random_["mean"]
-    head.update({"oracle": oracle["mean"], "train_mean": train["mean"],
-                 "random": random_["mean"],
-                 # the part of (oracle - random) that a blind pick of a collector loses
-                 "share_of_oracle_minus_random": head["gap"] / span if span else None})
-    return {"oracle": oracle, "train_collectors": train, "probe": probe, "random": random_,
-            "headroom": head}
+    head.update(
+        {
+            "oracle": oracle["mean"],
+            "train_mean": train["mean"],
+            "random": random_["mean"],
+            # the part of (oracle - random) that a blind pick of a collector loses
+            "share_of_oracle_minus_random": head["gap"] / span if span else None,
+        }
+    )
+    return {
+        "oracle": oracle,
+        "train_collectors": train,
+        "probe": probe,
+        "random": random_,
+        "headroom": head,
+    }
 
 
 def add_scores(results: dict[str, Any], reps: int = stats.REPS) -> None:
@@ -147,9 +175,12 @@ def add_scores(results: dict[str, Any], reps: int = stats.REPS) -> None:
         rows = {sel: entry[sel] for sel in SELECTIONS}
         rows.update(entry.get("baselines", {}))
         entry["scores"] = {
-            sel: {"normalised": scores.seed_scores(row["per_seed"], random_, oracle),
-                  "captured": scores.seed_scores(row["per_seed"], train, oracle)}
-            for sel, row in rows.items()}
+            sel: {
+                "normalised": scores.seed_scores(row["per_seed"], random_, oracle),
+                "captured": scores.seed_scores(row["per_seed"], train, oracle),
+            }
+            for sel, row in rows.items()
+        }
         if "ranking" in entry:
             entry["ranking"]["exploitation_gap"] = exploitation_gaps(entry, random_, oracle)
     results["statistics"] = statistics(results, reps)
@@ -157,9 +188,11 @@ def add_scores(results: dict[str, Any], reps: int = stats.REPS) -> None:
 
 def gap_sources(entry: Mapping[str, Any]) -> dict[str, tuple[str, Mapping[str, Any]]]:
     """Choice -> (its key in ranking.predicted, its return aggregate)."""
-    sources = {"zero_shot": ("zero_shot", entry["zero_shot"]),
-               "v_ranked": ("v_ranked", entry["baselines"]["v_ranked"]),
-               "decoded_0": ("v_ranked", entry["baselines"]["decoded_0"])}
+    sources = {
+        "zero_shot": ("zero_shot", entry["zero_shot"]),
+        "v_ranked": ("v_ranked", entry["baselines"]["v_ranked"]),
+        "decoded_0": ("v_ranked", entry["baselines"]["decoded_0"]),
+    }
     for n, row in entry.get("ga_steps", {}).get("zero_shot", {}).items():
         sources[f"ga:{n}"] = (f"ga:{n}", row)
     return sources
@@ -174,9 +207,13 @@ def exploitation_gaps(entry: Mapping[str, Any], low: float, high: float) -> dict
     out = {}
     for name, (key, row) in gap_sources(entry).items():
         realised = row["per_seed_variant"]
-        cells = {int(s): {int(v): scores.exploitation_gap(predicted[key][s][v],
-                                                          realised[s][v], low, high)
-                          for v in variants} for s in realised}
+        cells = {
+            int(s): {
+                int(v): scores.exploitation_gap(predicted[key][s][v], realised[s][v], low, high)
+                for v in variants
+            }
+            for s in realised
+        }
         out[name] = scores.mean_of_defined(cells, [int(v) for v in variants])
     return out
 
@@ -199,24 +236,33 @@ def statistics(results: Mapping[str, Any], reps: int) -> dict[str, Any]:
     low, high = base["random"]["mean"], base["oracle"]["mean"]
     variants = [str(v) for v in results["test_variants"]]
     matrices: dict[str, dict[str, np.ndarray]] = {}
-    out: dict[str, Any] = {"normalisation": {"low": low, "high": high}, "reps": reps,
-                           "confidence": stats.CONFIDENCE, "algorithms": {},
-                           "probability_of_improvement": {}}
+    out: dict[str, Any] = {
+        "normalisation": {"low": low, "high": high},
+        "reps": reps,
+        "confidence": stats.CONFIDENCE,
+        "algorithms": {},
+        "probability_of_improvement": {},
+    }
     for name, entry in results["algorithms"].items():
-        found = {sel: stats.score_matrix(row["per_seed_variant"], variants, low, high)
-                 for sel, row in score_rows(entry).items()}
+        found = {
+            sel: stats.score_matrix(row["per_seed_variant"], variants, low, high)
+            for sel, row in score_rows(entry).items()
+        }
         matrices[name] = {sel: m for sel, m in found.items() if m is not None}
         per = {sel: stats.aggregate_intervals(m, reps) for sel, m in matrices[name].items()}
         per["differences"] = {
             f"{a}-{b}": stats.paired_difference(matrices[name][a], matrices[name][b], reps)
-            for a, b in PAIRED if a in matrices[name] and b in matrices[name]}
+            for a, b in PAIRED
+            if a in matrices[name] and b in matrices[name]
+        }
         out["algorithms"][name] = per
     for ref in REFERENCES:
         for name in matrices:
             if ref not in matrices or name == ref:
                 continue
             out["probability_of_improvement"][f"{name}>{ref}"] = {
-                sel: stats.probability_of_improvement(matrices[name][sel], matrices[ref][sel],
-                                                      reps)
-                for sel in SELECTIONS if sel in matrices[name] and sel in matrices[ref]}
+                sel: stats.probability_of_improvement(matrices[name][sel], matrices[ref][sel], reps)
+                for sel in SELECTIONS
+                if sel in matrices[name] and sel in matrices[ref]
+            }
     return out

@@ -82,24 +82,26 @@ def normalised(value: float, low: float, high: float) -> float | None:
     return (value - low) / span
 
 
-def aggregate(per_seed: Mapping[int, Mapping[int, float]],
-              variants: Sequence[int]) -> dict[str, Any]:
+def aggregate(
+    per_seed: Mapping[int, Mapping[int, float]], variants: Sequence[int]
+) -> dict[str, Any]:
     """{seed: {variant: mean return}} -> mean/std over seeds of the mean over variants,
     and per variant mean/std over seeds."""
     seeds = sorted(per_seed)
     seed_means = {s: float(np.mean([per_seed[s][v] for v in variants])) for s in seeds}
     result: dict[str, Any] = mean_std([seed_means[s] for s in seeds])
-    result["per_variant"] = {str(v): mean_std([per_seed[s][v] for s in seeds])
-                             for v in variants}
+    result["per_variant"] = {str(v): mean_std([per_seed[s][v] for s in seeds]) for v in variants}
     result["per_seed"] = {str(s): seed_means[s] for s in seeds}
     # every (seed, variant) cell: what the interval estimates (benchmarks/paper/stats.py) use
-    result["per_seed_variant"] = {str(s): {str(v): float(per_seed[s][v]) for v in variants}
-                                  for s in seeds}
+    result["per_seed_variant"] = {
+        str(s): {str(v): float(per_seed[s][v]) for v in variants} for s in seeds
+    }
     return result
 
 
-def seed_scores(seed_means: Mapping[str, float], low: float,
-                high: float) -> dict[str, float] | None:
+def seed_scores(
+    seed_means: Mapping[str, float], low: float, high: float
+) -> dict[str, float] | None:
     """A normalised score per seed, then mean/std over seeds; None if undefined."""
     values = [normalised(m, low, high) for m in seed_means.values()]
     if not values or any(v is None for v in values):
@@ -111,13 +113,16 @@ def fixed_policy(returns: Mapping[int, Sequence[float]]) -> dict[str, Any]:
     """A fixed policy's returns per variant over the evaluation episodes: mean over
     variants; std is the per-variant std over episodes averaged over variants."""
     per_variant = {str(v): mean_std(r) for v, r in returns.items()}
-    return {"mean": float(np.mean([p["mean"] for p in per_variant.values()])),
-            "std": float(np.mean([p["std"] for p in per_variant.values()])),
-            "per_variant": per_variant}
+    return {
+        "mean": float(np.mean([p["mean"] for p in per_variant.values()])),
+        "std": float(np.mean([p["std"] for p in per_variant.values()])),
+        "per_variant": per_variant,
+    }
 
 
-def train_collectors(returns: Mapping[int, Mapping[int, Sequence[float]]],
-                     variants: Sequence[int]) -> dict[str, Any]:
+def train_collectors(
+    returns: Mapping[int, Mapping[int, Sequence[float]]], variants: Sequence[int]
+) -> dict[str, Any]:
     """returns[collector][variant] -> episodes. `mean`: the mean over collectors (picking
     one blindly); `best`: per variant the best collector there (a perfect choice among
     them), averaged over variants; `best_single`: the one collector best on average."""
@@ -126,20 +131,27 @@ def train_collectors(returns: Mapping[int, Mapping[int, Sequence[float]]],
     for v in variants:
         column = {c: means[c][v] for c in means}
         best = max(column, key=lambda c: (column[c], -c))
-        per_variant[str(v)] = {"mean": float(np.mean(list(column.values()))),
-                               "best": column[best], "best_policy": best}
+        per_variant[str(v)] = {
+            "mean": float(np.mean(list(column.values()))),
+            "best": column[best],
+            "best_policy": best,
+        }
     overall = {c: float(np.mean(list(means[c].values()))) for c in means}
     single = max(overall, key=lambda c: (overall[c], -c))
-    return {"mean": float(np.mean([p["mean"] for p in per_variant.values()])),
-            "best": float(np.mean([p["best"] for p in per_variant.values()])),
-            "best_single": {"policy": single, "mean": overall[single]},
-            "per_variant": per_variant,
-            "per_collector": {str(c): overall[c] for c in sorted(overall)}}
+    return {
+        "mean": float(np.mean([p["mean"] for p in per_variant.values()])),
+        "best": float(np.mean([p["best"] for p in per_variant.values()])),
+        "best_single": {"policy": single, "mean": overall[single]},
+        "per_variant": per_variant,
+        "per_collector": {str(c): overall[c] for c in sorted(overall)},
+    }
 
 
-def headroom(oracle: Mapping[int, Sequence[float]],
-             train: Mapping[int, Mapping[int, Sequence[float]]],
-             variants: Sequence[int]) -> dict[str, Any]:
+def headroom(
+    oracle: Mapping[int, Sequence[float]],
+    train: Mapping[int, Mapping[int, Sequence[float]]],
+    variants: Sequence[int],
+) -> dict[str, Any]:
     """The oracle against the mean train collector, paired by evaluation episode (every
     policy ran on the same reset seeds): gap = mean over variants and episodes of
     oracle - mean over collectors; gap_se = std over episodes of the per-episode gap
@@ -148,16 +160,22 @@ def headroom(oracle: Mapping[int, Sequence[float]],
     per_episode = []
     episodes = len(oracle[variants[0]])
     for e in range(episodes):
-        diffs = [oracle[v][e] - float(np.mean([train[c][v][e] for c in collectors]))
-                 for v in variants]
+        diffs = [
+            oracle[v][e] - float(np.mean([train[c][v][e] for c in collectors])) for v in variants
+        ]
         per_episode.append(float(np.mean(diffs)))
     gap = float(np.mean(per_episode))
     se = float(np.std(per_episode, ddof=1) / math.sqrt(episodes)) if episodes > 1 else math.nan
-    per_variant = {str(v): float(np.mean(oracle[v]) - np.mean([np.mean(train[c][v])
-                                                               for c in collectors]))
-                   for v in variants}
-    return {"gap": gap, "gap_se": se, "per_variant": per_variant,
-            "significant": bool(math.isfinite(se) and abs(gap) > 2 * se)}
+    per_variant = {
+        str(v): float(np.mean(oracle[v]) - np.mean([np.mean(train[c][v]) for c in collectors]))
+        for v in variants
+    }
+    return {
+        "gap": gap,
+        "gap_se": se,
+        "per_variant": per_variant,
+        "significant": bool(math.isfinite(se) and abs(gap) > 2 * se),
+    }
 
 
 def spearman(predicted: Sequence[float], realised: Sequence[float]) -> float | None:
@@ -194,8 +212,9 @@ def budget_counts(order: Sequence[int], budget: int) -> dict[int, int]:
     return {c: k for c, k in counts.items() if k > 0}
 
 
-def best_by_rollouts(selection: Mapping[int, Sequence[float]],
-                     counts: Mapping[int, int], order: Sequence[int]) -> int:
+def best_by_rollouts(
+    selection: Mapping[int, Sequence[float]], counts: Mapping[int, int], order: Sequence[int]
+) -> int:
     """The collector with the best mean over its first counts[c] selection returns
     (on ties the one V ranks higher)."""
     if not counts:
@@ -205,20 +224,21 @@ def best_by_rollouts(selection: Mapping[int, Sequence[float]],
     return max(means, key=lambda c: (means[c], -position[c]))
 
 
-def mean_of_defined(per_seed: Mapping[int, Mapping[int, float | None]],
-                    variants: Sequence[int]) -> dict[str, Any]:
+def mean_of_defined(
+    per_seed: Mapping[int, Mapping[int, float | None]], variants: Sequence[int]
+) -> dict[str, Any]:
     """Like `aggregate` for a diagnostic that may be undefined in some cells (None):
     mean/std over the defined (seed, variant) cells, per variant over seeds, and the cells."""
     cells = [per_seed[s][v] for s in per_seed for v in variants]
     defined = [float(c) for c in cells if c is not None]
-    result: dict[str, Any] = (mean_std(defined) if defined
-                              else {"mean": None, "std": None, "n": 0})
+    result: dict[str, Any] = mean_std(defined) if defined else {"mean": None, "std": None, "n": 0}
     result["undefined"] = len(cells) - len(defined)
     per_variant = {}
     for v in variants:
         column = [float(per_seed[s][v]) for s in per_seed if per_seed[s][v] is not None]
         per_variant[str(v)] = mean_std(column) if column else {"mean": None, "std": None, "n": 0}
     result["per_variant"] = per_variant
-    result["per_seed_variant"] = {str(s): {str(v): per_seed[s][v] for v in variants}
-                                  for s in sorted(per_seed)}
+    result["per_seed_variant"] = {
+        str(s): {str(v): per_seed[s][v] for v in variants} for s in sorted(per_seed)
+    }
     return result

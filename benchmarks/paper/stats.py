@@ -56,8 +56,9 @@ def _quiet() -> Iterator[None]:
         logger.setLevel(level)
 
 
-def score_matrix(cells: Mapping[str, Mapping[str, float]], variants: Sequence[str],
-                 low: float, high: float) -> np.ndarray | None:
+def score_matrix(
+    cells: Mapping[str, Mapping[str, float]], variants: Sequence[str], low: float, high: float
+) -> np.ndarray | None:
     """{seed: {variant: return}} -> (seeds, variants) normalised scores; None if undefined."""
     rows = []
     for seed in sorted(cells, key=int):
@@ -88,10 +89,15 @@ def aggregate_intervals(scores: np.ndarray, reps: int = REPS, seed: int = SEED) 
 
     with seeded(seed), _quiet():
         points, intervals = library.get_interval_estimates(
-            {"x": scores}, both, reps=reps, confidence_interval_size=CONFIDENCE)
+            {"x": scores}, both, reps=reps, confidence_interval_size=CONFIDENCE
+        )
     point, bounds = points["x"], intervals["x"]
-    return {"mean": _interval(point[0], bounds[:, 0]), "iqm": _interval(point[1], bounds[:, 1]),
-            "runs": int(scores.shape[0]), "tasks": int(scores.shape[1])}
+    return {
+        "mean": _interval(point[0], bounds[:, 0]),
+        "iqm": _interval(point[1], bounds[:, 1]),
+        "runs": int(scores.shape[0]),
+        "tasks": int(scores.shape[1]),
+    }
 
 
 def improvement(x: np.ndarray, y: np.ndarray) -> float:
@@ -103,20 +109,21 @@ def improvement(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.mean(greater + 0.5 * ties))
 
 
-def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int = REPS,
-                               seed: int = SEED) -> Interval:
+def probability_of_improvement(
+    x: np.ndarray, y: np.ndarray, reps: int = REPS, seed: int = SEED
+) -> Interval:
     """P(X > Y) averaged over tasks, each side resampled independently within tasks
     (rliable's StratifiedIndependentBootstrap)."""
     from rliable import library
 
     with seeded(seed), _quiet():
         points, intervals = library.get_interval_estimates(
-            {"x,y": (x, y)}, improvement, reps=reps, confidence_interval_size=CONFIDENCE)
+            {"x,y": (x, y)}, improvement, reps=reps, confidence_interval_size=CONFIDENCE
+        )
     return _interval(points["x,y"], intervals["x,y"])
 
 
-def paired_difference(x: np.ndarray, y: np.ndarray, reps: int = REPS,
-                      seed: int = SEED) -> Interval:
+def paired_difference(x: np.ndarray, y: np.ndarray, reps: int = REPS, seed: int = SEED) -> Interval:
     """The mean of x - y over paired (run, task) cells, with its stratified-bootstrap CI."""
     if x.shape != y.shape:
         raise ValueError(f"paired_difference: {x.shape} against {y.shape}")

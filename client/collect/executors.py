@@ -55,8 +55,9 @@ class Executor(ABC):
     name = "executor"
     capacity: int = 1
 
-    def run(self, fn: Callable[[Any], Any], jobs: Iterable[Any],
-            ordered: bool = False) -> Iterator[UnitOutcome]:
+    def run(
+        self, fn: Callable[[Any], Any], jobs: Iterable[Any], ordered: bool = False
+    ) -> Iterator[UnitOutcome]:
         """Yield one outcome per job, in order of completion, or with `ordered` in the
         jobs' order (an outcome waits for those before it; the units still run
         `capacity` at a time). Collection is ordered: what it stores, and so the ids the
@@ -73,8 +74,9 @@ class Executor(ABC):
                 yield done.pop(following)
                 following += 1
 
-    def _outcomes(self, fn: Callable[[Any], Any],
-                  jobs: list[Any]) -> Iterator[tuple[int, UnitOutcome]]:
+    def _outcomes(
+        self, fn: Callable[[Any], Any], jobs: list[Any]
+    ) -> Iterator[tuple[int, UnitOutcome]]:
         """(job index, outcome) per job, in order of completion, retrying failures once."""
         waiting = list(enumerate(jobs))
         waiting.reverse()
@@ -151,9 +153,12 @@ class LocalExecutor(Executor):
         self._owner: dict[Future, ProcessPoolExecutor] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.capacity,
-                                   mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(os.getpid(),))
+        return ProcessPoolExecutor(
+            max_workers=self.capacity,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(os.getpid(),),
+        )
 
     def _submit(self, fn: Callable[[Any], Any], job: Any) -> Future:
         try:
@@ -224,13 +229,17 @@ class RayExecutor(Executor):
             self._temp_dir = tempfile.TemporaryDirectory(prefix="pandr-ray-", dir="/tmp")
             # Ray nices its workers to 15 by default: on a machine busy with other work
             # they then got a tenth of a core each (training ran 15x slower than locally).
-            self._ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                           _temp_dir=self._temp_dir.name, runtime_env={"env_vars": env_vars},
-                           _system_config={"worker_niceness": 0})
+            self._ray.init(
+                num_cpus=workers,
+                include_dashboard=False,
+                log_to_driver=False,
+                _temp_dir=self._temp_dir.name,
+                runtime_env={"env_vars": env_vars},
+                _system_config={"worker_niceness": 0},
+            )
             self.capacity = workers
         else:
-            self._ray.init(address=address, log_to_driver=False,
-                           runtime_env={"env_vars": env_vars})
+            self._ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": env_vars})
             cluster_cpus = int(self._ray.cluster_resources().get("CPU", workers))
             self.capacity = max(workers, cluster_cpus)
         self._remote: dict[Callable[[Any], Any], Any] = {}

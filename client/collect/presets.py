@@ -68,8 +68,13 @@ class PPOSettings:
 
 
 # Fields added after collectors were first stored, with the behaviour they had before.
-_ADDED_FIELDS: dict[str, Any] = {"kernels": "torch", "normalize": False, "normalize_clip": 10.0,
-                                 "activation": "tanh", "ortho_init": True}
+_ADDED_FIELDS: dict[str, Any] = {
+    "kernels": "torch",
+    "normalize": False,
+    "normalize_clip": 10.0,
+    "activation": "tanh",
+    "ortho_init": True,
+}
 
 
 # MuJoCo domains: 32 envs x 128 steps per update, minibatches of 1024, 4 epochs: as many
@@ -89,26 +94,43 @@ PPO_SETTINGS: dict[str, PPOSettings] = {
     # rate against 32% with SB3's kernels, 64-64 and minibatches of 1024 at lr 2e-3, and as
     # good on the hardest variants at 2M steps (6, 8, 9, 10: 0.80 against 0.80).
     "spaceship-charge": PPOSettings(
-        n_envs=256, n_steps=32, batch_size=4096, n_epochs=2, learning_rate=4e-3,
-        gamma=0.999, vec_env="spaceship", shaped_reward=True, kernels="lean", hidden=(32, 32),
+        n_envs=256,
+        n_steps=32,
+        batch_size=4096,
+        n_epochs=2,
+        learning_rate=4e-3,
+        gamma=0.999,
+        vec_env="spaceship",
+        shaped_reward=True,
+        kernels="lean",
+        hidden=(32, 32),
     ),
     # MuJoCo: VecNormalize (observations and rewards, clip 10), as RL-Zoo's ppo.yml does for
     # all three robots (docs/collection.md: what it sets, and how these adapt it to 32 envs).
     # Swimmer: RL-Zoo's tuned Swimmer-v4 (gamma 0.9999, gae 0.98, lr 6e-4, 4 x 1024 = 4096
     # samples per update, the same as our 32 x 128).
-    "swimmer-fluid": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
-                                 learning_rate=6e-4, gamma=0.9999, gae_lambda=0.98,
-                                 normalize=True),
-    "halfcheetah-mass": PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4,
-                                    normalize=True),
+    "swimmer-fluid": PPOSettings(
+        n_envs=32,
+        n_steps=128,
+        batch_size=1024,
+        n_epochs=4,
+        learning_rate=6e-4,
+        gamma=0.9999,
+        gae_lambda=0.98,
+        normalize=True,
+    ),
+    "halfcheetah-mass": PPOSettings(
+        n_envs=32, n_steps=128, batch_size=1024, n_epochs=4, normalize=True
+    ),
     # Ant: RL-Zoo's Ant-v4 is SB3's defaults with normalisation: 2048 samples per update
     # (here 32 x 64), 10 epochs (minibatches of 256 here, 64 there). Log std -1 at start
     # (std 0.37, as RL-Zoo's AntBulletEnv): under std-1 noise the control cost (0.5 x |a|^2)
     # outweighs the healthy reward and the ant bounces past z = 1.0, which ends the
     # episode: measured here, uniform random actions end episodes after 91-256 steps with
     # -330..218, zero actions survive the 256 steps (215-298).
-    "ant-wind": PPOSettings(n_envs=32, n_steps=64, batch_size=256, n_epochs=10,
-                            log_std_init=-1.0, normalize=True),
+    "ant-wind": PPOSettings(
+        n_envs=32, n_steps=64, batch_size=256, n_epochs=10, log_std_init=-1.0, normalize=True
+    ),
 }
 
 
@@ -132,9 +154,14 @@ class Preset:
         return self.ppo_steps[domain]
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "ppo_steps": dict(self.ppo_steps),
-                "episodes_per_pair": self.episodes_per_pair, "eval_episodes": self.eval_episodes,
-                "snapshots": self.snapshots, "gate_fraction": self.gate_fraction}
+        return {
+            "name": self.name,
+            "ppo_steps": dict(self.ppo_steps),
+            "episodes_per_pair": self.episodes_per_pair,
+            "eval_episodes": self.eval_episodes,
+            "snapshots": self.snapshots,
+            "gate_fraction": self.gate_fraction,
+        }
 
 
 def _all_domains(steps: int) -> dict[str, int]:
@@ -142,8 +169,12 @@ def _all_domains(steps: int) -> dict[str, int]:
 
 
 # spaceship: with 1M steps 3 of 20 collectors stayed at 0.55-0.61 (2M: 0.79-0.85).
-BENCH_STEPS = {"spaceship-charge": 2_000_000, "swimmer-fluid": 1_000_000,
-               "halfcheetah-mass": 1_500_000, "ant-wind": 600_000}
+BENCH_STEPS = {
+    "spaceship-charge": 2_000_000,
+    "swimmer-fluid": 1_000_000,
+    "halfcheetah-mass": 1_500_000,
+    "ant-wind": 600_000,
+}
 
 PRESETS: dict[str, Preset] = {
     p.name: p
@@ -152,31 +183,51 @@ PRESETS: dict[str, Preset] = {
         # No quality gate on the two small presets: their collectors are barely trained
         # (the gate would only retrain noise), and the demo's time budget has no room for it.
         Preset(
-            "smoke", "seconds: for tests; collectors barely trained",
+            "smoke",
+            "seconds: for tests; collectors barely trained",
             ppo_steps={**_all_domains(4096), "spaceship-charge": 8192},
-            episodes_per_pair=2, eval_episodes=2, gate_fraction=0.0,
+            episodes_per_pair=2,
+            eval_episodes=2,
+            gate_fraction=0.0,
         ),
         Preset(
-            "quick", "a few minutes on 2 cores (swimmer-fluid): for the demo",
-            ppo_steps={"spaceship-charge": 200_000, "swimmer-fluid": 40_000,
-                       "halfcheetah-mass": 40_000, "ant-wind": 20_000},
-            episodes_per_pair=3, eval_episodes=3, gate_fraction=0.0,
+            "quick",
+            "a few minutes on 2 cores (swimmer-fluid): for the demo",
+            ppo_steps={
+                "spaceship-charge": 200_000,
+                "swimmer-fluid": 40_000,
+                "halfcheetah-mass": 40_000,
+                "ant-wind": 20_000,
+            },
+            episodes_per_pair=3,
+            eval_episodes=3,
+            gate_fraction=0.0,
         ),
         Preset(
-            "bench", "what benchmarks use: one domain within about an hour on 2 cores",
-            ppo_steps=BENCH_STEPS, episodes_per_pair=20, eval_episodes=5,
+            "bench",
+            "what benchmarks use: one domain within about an hour on 2 cores",
+            ppo_steps=BENCH_STEPS,
+            episodes_per_pair=20,
+            eval_episodes=5,
         ),
         # bench's collectors (the same PPO runs: snapshots only read the weights) plus 3 PPO
         # snapshots of each train collector at 1/4, 1/2 and 3/4 of its steps: 4 policies per
         # train variant, rolled out in every train variant with 5 episodes per pair instead
         # of 20, so a dataset holds as many episodes as bench's (15 x 60 x 5 = 4,500).
         Preset(
-            "bench-snapshots", "bench plus 3 PPO snapshots per train collector, same episodes",
-            ppo_steps=BENCH_STEPS, episodes_per_pair=5, eval_episodes=5, snapshots=3,
+            "bench-snapshots",
+            "bench plus 3 PPO snapshots per train collector, same episodes",
+            ppo_steps=BENCH_STEPS,
+            episodes_per_pair=5,
+            eval_episodes=5,
+            snapshots=3,
         ),
         Preset(
-            "paper", "the paper's scale (3e6 steps as in the reference), for a Ray cluster",
-            ppo_steps=_all_domains(3_000_000), episodes_per_pair=50, eval_episodes=10,
+            "paper",
+            "the paper's scale (3e6 steps as in the reference), for a Ray cluster",
+            ppo_steps=_all_domains(3_000_000),
+            episodes_per_pair=50,
+            eval_episodes=10,
         ),
     )
 }

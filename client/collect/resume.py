@@ -47,10 +47,15 @@ class TrainedCollectors:
         _write(stem.with_suffix(".actor"), result.weights)
         for snapshot in result.snapshots:
             _write(stem.with_suffix(f".s{snapshot.index}"), snapshot.weights)
-        meta = {"job": _job_json(job), "architecture": result.architecture,
-                "stats": result.stats,
-                "snapshots": [{"index": s.index, "architecture": s.architecture,
-                               "stats": s.stats} for s in result.snapshots]}
+        meta = {
+            "job": _job_json(job),
+            "architecture": result.architecture,
+            "stats": result.stats,
+            "snapshots": [
+                {"index": s.index, "architecture": s.architecture, "stats": s.stats}
+                for s in result.snapshots
+            ],
+        }
         _write(stem.with_suffix(".json"), json.dumps(meta).encode())  # last: marks it whole
 
     def load(self, job: CollectorJob) -> CollectorResult | None:
@@ -60,11 +65,23 @@ class TrainedCollectors:
             meta = json.loads(stem.with_suffix(".json").read_text())
             if meta["job"] != _job_json(job):
                 return None
-            snapshots = [Snapshot(s["index"], stem.with_suffix(f".s{s['index']}").read_bytes(),
-                                  s["architecture"], s["stats"]) for s in meta["snapshots"]]
-            return CollectorResult(job.domain, job.variant,
-                                   stem.with_suffix(".actor").read_bytes(),
-                                   meta["architecture"], meta["stats"], snapshots)
+            snapshots = [
+                Snapshot(
+                    s["index"],
+                    stem.with_suffix(f".s{s['index']}").read_bytes(),
+                    s["architecture"],
+                    s["stats"],
+                )
+                for s in meta["snapshots"]
+            ]
+            return CollectorResult(
+                job.domain,
+                job.variant,
+                stem.with_suffix(".actor").read_bytes(),
+                meta["architecture"],
+                meta["stats"],
+                snapshots,
+            )
         except (OSError, ValueError, KeyError, TypeError):
             return None
 

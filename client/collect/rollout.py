@@ -76,17 +76,25 @@ def collect_pair(job: PairJob) -> PairResult:
     """All of one pair's episodes, with the collector's deterministic actions."""
     start = time.perf_counter()
     actor = actor_from_safetensors(job.weights, job.architecture)
-    seeds = [episode_seed(job.seed, job.variant, job.policy_index, e, job.snapshot)
-             for e in range(job.episodes)]
+    seeds = [
+        episode_seed(job.seed, job.variant, job.policy_index, e, job.snapshot)
+        for e in range(job.episodes)
+    ]
     episodes = run_episodes(job.domain, job.variant, actor, seeds, policy_id=job.policy_id)
     steps = sum(len(e["rewards"]) for e in episodes)
-    return PairResult(job.variant, job.policy_index, job.policy_id, episodes, steps,
-                      time.perf_counter() - start)
+    return PairResult(
+        job.variant, job.policy_index, job.policy_id, episodes, steps, time.perf_counter() - start
+    )
 
 
 def run_episodes(
-    domain: str, variant: int, actor: Actor | None, seeds: Sequence[int], *,
-    policy_id: int = -1, batch: int = ROLLOUT_BATCH,
+    domain: str,
+    variant: int,
+    actor: Actor | None,
+    seeds: Sequence[int],
+    *,
+    policy_id: int = -1,
+    batch: int = ROLLOUT_BATCH,
 ) -> list[dict[str, Any]]:
     """One episode per reset seed, in seed order; `actor=None` acts uniformly at random.
 

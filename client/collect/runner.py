@@ -71,9 +71,16 @@ class CollectionPlan:
         return self.preset.snapshots if variant in self.spec.train_variants else 0
 
     def collector_job(self, variant: int, attempt: int = 0) -> CollectorJob:
-        return CollectorJob(self.domain, variant, self.seed, self.preset.steps_for(self.domain),
-                            self.preset.eval_episodes, self.preset.name,
-                            snapshots=self.snapshots_of(variant), attempt=attempt)
+        return CollectorJob(
+            self.domain,
+            variant,
+            self.seed,
+            self.preset.steps_for(self.domain),
+            self.preset.eval_episodes,
+            self.preset.name,
+            snapshots=self.snapshots_of(variant),
+            attempt=attempt,
+        )
 
 
 @dataclass
@@ -100,8 +107,13 @@ class GateDecision:
     kept_attempt: int  # 0: the first training, 1: the retraining
 
     def to_json(self) -> dict[str, Any]:
-        return {"failed": True, "threshold": self.threshold, "first_return": self.first_return,
-                "retrain_return": self.retrain_return, "kept_attempt": self.kept_attempt}
+        return {
+            "failed": True,
+            "threshold": self.threshold,
+            "first_return": self.first_return,
+            "retrain_return": self.retrain_return,
+            "kept_attempt": self.kept_attempt,
+        }
 
 
 @dataclass
@@ -137,13 +149,17 @@ class CollectReport:
         for variant, collector in sorted(self.collectors.items()):
             stats = collector.stats
             gate = stats.get("gate") or {}
-            rows.append({
-                "variant": variant, "split": spec.variant(variant).split,
-                "return_mean": stats.get("return_mean"),
-                "random_return_mean": stats.get("random_return_mean"),
-                "retrained": bool(gate.get("failed")), "kept_attempt": gate.get("kept_attempt", 0),
-                "snapshots": sum(1 for v, _ in self.snapshots if v == variant),
-            })
+            rows.append(
+                {
+                    "variant": variant,
+                    "split": spec.variant(variant).split,
+                    "return_mean": stats.get("return_mean"),
+                    "random_return_mean": stats.get("random_return_mean"),
+                    "retrained": bool(gate.get("failed")),
+                    "kept_attempt": gate.get("kept_attempt", 0),
+                    "snapshots": sum(1 for v, _ in self.snapshots if v == variant),
+                }
+            )
         return rows
 
 
@@ -152,9 +168,13 @@ class CollectProgress:
 
     def __init__(self, console: Console | None = None, enabled: bool = True) -> None:
         self._progress = Progress(
-            TextColumn("{task.description:<20}"), BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn(), TextColumn("{task.fields[note]}"),
-            console=console or Console(stderr=True), disable=not enabled,
+            TextColumn("{task.description:<20}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[note]}"),
+            console=console or Console(stderr=True),
+            disable=not enabled,
         )
         self._start = time.perf_counter()
         self._steps = 0
@@ -178,8 +198,9 @@ class CollectProgress:
     def unit_done(self, task: str, steps: int, note: str = "") -> None:
         self._progress.advance(self._collectors if task == "collector" else self._pairs)
         if note:
-            self._progress.update(self._collectors if task == "collector" else self._pairs,
-                                  note=note)
+            self._progress.update(
+                self._collectors if task == "collector" else self._pairs, note=note
+            )
         self._steps += steps
         rate = self._steps / max(time.perf_counter() - self._start, 1e-9)
         self._progress.update(self._env, completed=self._steps, note=f"{rate:,.0f} steps/s")
@@ -188,9 +209,11 @@ class CollectProgress:
 def collector_table(plan: CollectionPlan, report: CollectReport) -> Table:
     """What `client collect` prints after its stage table: every collector's return on its
     own variant against a random policy's, and which ones the quality gate retrained."""
-    table = Table(title=f"collectors on their own variant (quality gate: under "
-                        f"{plan.preset.gate_fraction:g} x the others' median improvement over "
-                        "random is retrained once)")
+    table = Table(
+        title=f"collectors on their own variant (quality gate: under "
+        f"{plan.preset.gate_fraction:g} x the others' median improvement over "
+        "random is retrained once)"
+    )
     for column in ("variant", "split", "return", "random", "gate", "snapshots"):
         table.add_column(column, justify="left" if column in ("split", "gate") else "right")
     decisions = {d.variant: d for d in report.gate}
@@ -200,11 +223,18 @@ def collector_table(plan: CollectionPlan, report: CollectReport) -> Table:
         if row["retrained"]:
             gate = f"retrained, kept attempt {row['kept_attempt']}"
         if decision is not None:
-            second = "failed" if decision.retrain_return is None else \
-                f"{decision.retrain_return:.4g}"
+            second = (
+                "failed" if decision.retrain_return is None else f"{decision.retrain_return:.4g}"
+            )
             gate += f" (first {decision.first_return:.4g}, retrain {second})"
-        table.add_row(str(row["variant"]), row["split"], _number(row["return_mean"]),
-                      _number(row["random_return_mean"]), gate, str(row["snapshots"]))
+        table.add_row(
+            str(row["variant"]),
+            row["split"],
+            _number(row["return_mean"]),
+            _number(row["random_return_mean"]),
+            gate,
+            str(row["snapshots"]),
+        )
     return table
 
 
@@ -212,13 +242,15 @@ def _number(value: float | None) -> str:
     return "-" if value is None else f"{value:.4g}"
 
 
-def collect(client: PandrClient, plan: CollectionPlan, executor: Executor,
-            progress: CollectProgress) -> CollectReport:
+def collect(
+    client: PandrClient, plan: CollectionPlan, executor: Executor, progress: CollectProgress
+) -> CollectReport:
     """Run both stages; Ctrl-C stops the units and returns the report marked interrupted."""
     report = CollectReport(plan.dataset)
     start = time.perf_counter()
-    client.get_or_create_dataset(plan.dataset, plan.domain,
-                                 f"{plan.domain}, preset {plan.preset.name}, seed {plan.seed}")
+    client.get_or_create_dataset(
+        plan.dataset, plan.domain, f"{plan.domain}, preset {plan.preset.name}, seed {plan.seed}"
+    )
     try:
         train_collectors(client, plan, executor, progress, report)
         collect_pairs(client, plan, executor, progress, report)
@@ -229,13 +261,19 @@ def collect(client: PandrClient, plan: CollectionPlan, executor: Executor,
     return report
 
 
-def existing_policies(client: PandrClient,
-                      plan: CollectionPlan) -> dict[tuple[int, int], Collector]:
+def existing_policies(
+    client: PandrClient, plan: CollectionPlan
+) -> dict[tuple[int, int], Collector]:
     """The plan's collectors (snapshot 0) and snapshots already on the server, by (variant,
     snapshot); the lowest id wins for a name."""
     by_name = {plan.collector_name(v): (v, 0) for v in plan.collector_variants}
-    by_name.update({plan.snapshot_name(v, k): (v, k) for v in plan.collector_variants
-                    for k in range(1, plan.snapshots_of(v) + 1)})
+    by_name.update(
+        {
+            plan.snapshot_name(v, k): (v, k)
+            for v in plan.collector_variants
+            for k in range(1, plan.snapshots_of(v) + 1)
+        }
+    )
     found: dict[tuple[int, int], Collector] = {}
     for policy in sorted(client.list_policies(plan.domain), key=lambda p: p["id"]):
         key = by_name.get(policy.get("name") or "")
@@ -249,8 +287,9 @@ def existing_policies(client: PandrClient,
                 f"{policy['id']}) was trained with another {mismatch}: pick another --dataset, "
                 f"or the preset and seed it was collected with"
             )
-        found[key] = Collector(key[0], int(policy["id"]), policy["architecture"], stats,
-                               snapshot=key[1])
+        found[key] = Collector(
+            key[0], int(policy["id"]), policy["architecture"], stats, snapshot=key[1]
+        )
     return found
 
 
@@ -262,16 +301,25 @@ def existing_collectors(client: PandrClient, plan: CollectionPlan) -> dict[int, 
 def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]) -> str | None:
     """What differs between a stored collector's training and the plan's, if anything."""
     job = plan.collector_job(variant)
-    expected = {"preset": job.preset, "seed": job.seed, "requested_steps": job.ppo_steps,
-                "ppo": ppo_settings(plan.domain).to_json()}
+    expected = {
+        "preset": job.preset,
+        "seed": job.seed,
+        "requested_steps": job.ppo_steps,
+        "ppo": ppo_settings(plan.domain).to_json(),
+    }
     for key, value in expected.items():
         if stats.get(key) != value:
             return f"{key} ({stats.get(key)!r}, not {value!r})"
     return None
 
 
-def train_collectors(client: PandrClient, plan: CollectionPlan, executor: Executor,
-                     progress: CollectProgress, report: CollectReport) -> None:
+def train_collectors(
+    client: PandrClient,
+    plan: CollectionPlan,
+    executor: Executor,
+    progress: CollectProgress,
+    report: CollectReport,
+) -> None:
     """Train what is missing, gate it, then upload it (snapshots before their collector,
     whose presence marks the whole unit as stored)."""
     stored = existing_policies(client, plan)
@@ -288,9 +336,13 @@ def train_collectors(client: PandrClient, plan: CollectionPlan, executor: Execut
     trained.clear()
 
 
-def _run_collector_jobs(executor: Executor, jobs: list[CollectorJob], progress: CollectProgress,
-                        report: CollectReport, trained: TrainedCollectors | None = None
-                        ) -> dict[int, CollectorResult]:
+def _run_collector_jobs(
+    executor: Executor,
+    jobs: list[CollectorJob],
+    progress: CollectProgress,
+    report: CollectReport,
+    trained: TrainedCollectors | None = None,
+) -> dict[int, CollectorResult]:
     """Train the jobs (those a stopped run finished before come from `trained`), each
     kept on disk there as soon as it finishes."""
     results: dict[int, CollectorResult] = {}
@@ -303,8 +355,11 @@ def _run_collector_jobs(executor: Executor, jobs: list[CollectorJob], progress: 
         results[kept.variant] = kept
         report.collectors_resumed.append(kept.variant)
         report.collector_steps += kept.steps
-        progress.unit_done("collector", kept.steps,
-                           f"v{kept.variant}: return {kept.stats['return_mean']:.3g} (resumed)")
+        progress.unit_done(
+            "collector",
+            kept.steps,
+            f"v{kept.variant}: return {kept.stats['return_mean']:.3g} (resumed)",
+        )
     for outcome in executor.run(train_collector, todo, ordered=True):
         _note_retry(outcome, report)
         if not outcome.ok:
@@ -315,36 +370,53 @@ def _run_collector_jobs(executor: Executor, jobs: list[CollectorJob], progress: 
             trained.save(outcome.job, result)
         results[result.variant] = result
         report.collector_steps += result.steps
-        progress.unit_done("collector", result.steps,
-                           f"v{result.variant}: return {result.stats['return_mean']:.3g}")
+        progress.unit_done(
+            "collector",
+            result.steps,
+            f"v{result.variant}: return {result.stats['return_mean']:.3g}",
+        )
     return results
 
 
-def apply_gate(plan: CollectionPlan, executor: Executor, progress: CollectProgress,
-               report: CollectReport, results: dict[int, CollectorResult],
-               trained: TrainedCollectors | None = None) -> dict[int, CollectorResult]:
+def apply_gate(
+    plan: CollectionPlan,
+    executor: Executor,
+    progress: CollectProgress,
+    report: CollectReport,
+    results: dict[int, CollectorResult],
+    trained: TrainedCollectors | None = None,
+) -> dict[int, CollectorResult]:
     """Retrain once (next derived seed) each new collector the quality gate fails; keep the
     better of the two by improvement over random. Stored collectors count in the yardstick
     but are not judged again (they were gated by the run that stored them)."""
     fraction = plan.preset.gate_fraction
-    improvements = {v: c.stats["return_mean"] - c.stats["random_return_mean"]
-                    for v, c in report.collectors.items()}
+    improvements = {
+        v: c.stats["return_mean"] - c.stats["random_return_mean"]
+        for v, c in report.collectors.items()
+    }
     improvements.update({v: r.improvement for v, r in results.items()})
-    failing = [v for v in failing_collectors(improvements, fraction) if v in results] \
-        if fraction > 0 else []
+    failing = (
+        [v for v in failing_collectors(improvements, fraction) if v in results]
+        if fraction > 0
+        else []
+    )
     if not failing:
         return results
-    retrained = _run_collector_jobs(executor, [plan.collector_job(v, attempt=1) for v in failing],
-                                    progress, report, trained)
+    retrained = _run_collector_jobs(
+        executor, [plan.collector_job(v, attempt=1) for v in failing], progress, report, trained
+    )
     for variant in failing:
         first, second = results[variant], retrained.get(variant)
         keep_second = second is not None and second.improvement > first.improvement
         kept = second if keep_second and second is not None else first
         decision = GateDecision(
-            variant, float(gate_threshold(improvements, variant, fraction) or 0.0),
+            variant,
+            float(gate_threshold(improvements, variant, fraction) or 0.0),
             float(first.stats["return_mean"]),
             None if second is None else float(second.stats["return_mean"]),
-            float(first.stats["random_return_mean"]), 1 if keep_second else 0)
+            float(first.stats["random_return_mean"]),
+            1 if keep_second else 0,
+        )
         kept.stats["gate"] = decision.to_json()
         for snapshot in kept.snapshots:
             snapshot.stats["gate"] = decision.to_json()
@@ -353,29 +425,48 @@ def apply_gate(plan: CollectionPlan, executor: Executor, progress: CollectProgre
     return results
 
 
-def _upload(client: PandrClient, plan: CollectionPlan, report: CollectReport,
-            result: CollectorResult, stored: dict[tuple[int, int], Collector]) -> None:
+def _upload(
+    client: PandrClient,
+    plan: CollectionPlan,
+    report: CollectReport,
+    result: CollectorResult,
+    stored: dict[tuple[int, int], Collector],
+) -> None:
     for snapshot in result.snapshots:
         key = (result.variant, snapshot.index)
         if key not in stored:  # a run stopped between a collector's uploads left it there
-            report.snapshots[key] = _post(client, plan, result.variant, snapshot,
-                                          plan.snapshot_name(*key))
-    report.collectors[result.variant] = _post(client, plan, result.variant, result,
-                                              plan.collector_name(result.variant))
+            report.snapshots[key] = _post(
+                client, plan, result.variant, snapshot, plan.snapshot_name(*key)
+            )
+    report.collectors[result.variant] = _post(
+        client, plan, result.variant, result, plan.collector_name(result.variant)
+    )
     report.collectors_trained.append(result.variant)
 
 
-def _post(client: PandrClient, plan: CollectionPlan, variant: int,
-          unit: CollectorResult | Snapshot, name: str) -> Collector:
-    policy_id = client.create_policy(plan.domain, variant, unit.architecture, unit.weights,
-                                     unit.stats, name=name)
+def _post(
+    client: PandrClient,
+    plan: CollectionPlan,
+    variant: int,
+    unit: CollectorResult | Snapshot,
+    name: str,
+) -> Collector:
+    policy_id = client.create_policy(
+        plan.domain, variant, unit.architecture, unit.weights, unit.stats, name=name
+    )
     index = unit.index if isinstance(unit, Snapshot) else 0
-    return Collector(variant, policy_id, unit.architecture, unit.stats, unit.weights,
-                     snapshot=index)
+    return Collector(
+        variant, policy_id, unit.architecture, unit.stats, unit.weights, snapshot=index
+    )
 
 
-def collect_pairs(client: PandrClient, plan: CollectionPlan, executor: Executor,
-                  progress: CollectProgress, report: CollectReport) -> None:
+def collect_pairs(
+    client: PandrClient,
+    plan: CollectionPlan,
+    executor: Executor,
+    progress: CollectProgress,
+    report: CollectReport,
+) -> None:
     train = plan.spec.train_variants
     counts = _pair_counts(client, plan.dataset)
     wanted = plan.preset.episodes_per_pair
@@ -413,24 +504,39 @@ def _rolled_out_policies(plan: CollectionPlan, report: CollectReport) -> list[Co
         if index not in report.collectors:
             continue
         policies.append(report.collectors[index])
-        policies += [report.snapshots[(index, k)] for k in range(1, plan.snapshots_of(index) + 1)
-                     if (index, k) in report.snapshots]
+        policies += [
+            report.snapshots[(index, k)]
+            for k in range(1, plan.snapshots_of(index) + 1)
+            if (index, k) in report.snapshots
+        ]
     return policies
 
 
-def _pair_job(client: PandrClient, plan: CollectionPlan, variant: int,
-              collector: Collector) -> PairJob:
+def _pair_job(
+    client: PandrClient, plan: CollectionPlan, variant: int, collector: Collector
+) -> PairJob:
     if collector.weights is None:
         collector.weights = client.get_policy_weights(collector.policy_id)
-    return PairJob(plan.domain, variant, collector.variant, collector.policy_id,
-                   collector.weights, collector.architecture, plan.seed,
-                   plan.preset.episodes_per_pair, snapshot=collector.snapshot)
+    return PairJob(
+        plan.domain,
+        variant,
+        collector.variant,
+        collector.policy_id,
+        collector.weights,
+        collector.architecture,
+        plan.seed,
+        plan.preset.episodes_per_pair,
+        snapshot=collector.snapshot,
+    )
 
 
 def _pair_counts(client: PandrClient, dataset: str) -> dict[tuple[int, int], int]:
     summary = client.dataset_summary(dataset)
-    return {(p["variant"], p["policy"]): int(p["episodes"]) for p in summary["pairs"]
-            if p["variant"] is not None and p["policy"] is not None}
+    return {
+        (p["variant"], p["policy"]): int(p["episodes"])
+        for p in summary["pairs"]
+        if p["variant"] is not None and p["policy"] is not None
+    }
 
 
 def _note_retry(outcome: UnitOutcome, report: CollectReport) -> None:

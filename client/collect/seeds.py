@@ -22,8 +22,9 @@ def derive_seed(seed: int, stream: int, *parts: int) -> int:
     return int(np.random.SeedSequence(entropy).generate_state(1)[0] >> 1)
 
 
-def episode_seed(seed: int, variant: int, policy_index: int, episode: int,
-                 snapshot: int = 0) -> int:
+def episode_seed(
+    seed: int, variant: int, policy_index: int, episode: int, snapshot: int = 0
+) -> int:
     """The reset seed of one stored episode of the pair (variant, collector `policy_index`),
     or of its `snapshot`-th PPO snapshot (a stream of its own; collectors keep theirs)."""
     parts = (variant, policy_index, episode) + ((snapshot,) if snapshot else ())

@@ -154,8 +154,9 @@ def distribution_validation(enabled: bool) -> Iterator[None]:
 
 def make_training_env(domain: str, variant: int, settings: PPOSettings, seed: int) -> VecEnv:
     if settings.vec_env == "spaceship":
-        env: VecEnv = SpaceshipVecEnv(settings.n_envs, variant, shaped=settings.shaped_reward,
-                                      seed=seed)
+        env: VecEnv = SpaceshipVecEnv(
+            settings.n_envs, variant, shaped=settings.shaped_reward, seed=seed
+        )
     else:
         env = LeanDummyVecEnv([lambda: make_env(domain, variant) for _ in range(settings.n_envs)])
         env.seed(seed)
@@ -172,11 +173,21 @@ def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
     # SB3's default optimizer is Adam with eps 1e-5; "lean" keeps it and fuses its kernels.
     optimizer_kwargs = {"eps": 1e-5, "fused": True} if lean else None
     model = PPO(
-        "MlpPolicy", env, learning_rate=learning_rate, n_steps=settings.n_steps,
-        batch_size=settings.batch_size, n_epochs=settings.n_epochs, gamma=settings.gamma,
-        gae_lambda=settings.gae_lambda, clip_range=settings.clip_range,
-        ent_coef=settings.ent_coef, vf_coef=settings.vf_coef,
-        max_grad_norm=settings.max_grad_norm, seed=seed, device="cpu", verbose=0,
+        "MlpPolicy",
+        env,
+        learning_rate=learning_rate,
+        n_steps=settings.n_steps,
+        batch_size=settings.batch_size,
+        n_epochs=settings.n_epochs,
+        gamma=settings.gamma,
+        gae_lambda=settings.gae_lambda,
+        clip_range=settings.clip_range,
+        ent_coef=settings.ent_coef,
+        vf_coef=settings.vf_coef,
+        max_grad_norm=settings.max_grad_norm,
+        seed=seed,
+        device="cpu",
+        verbose=0,
         policy_kwargs={
             "net_arch": {"pi": list(settings.hidden), "vf": list(settings.hidden)},
             "activation_fn": _activation_module(settings),
@@ -196,8 +207,14 @@ def _activation_module(settings: PPOSettings) -> type[torch.nn.Module]:
     return SigmoidTanh if settings.kernels == "lean" else torch.nn.Tanh
 
 
-def learn(model: PPO, settings: PPOSettings, steps: int, *, first: bool = True,
-          callback: BaseCallback | None = None) -> None:
+def learn(
+    model: PPO,
+    settings: PPOSettings,
+    steps: int,
+    *,
+    first: bool = True,
+    callback: BaseCallback | None = None,
+) -> None:
     """`model.learn` under the settings' kernels (`first=False` continues the count)."""
     with distribution_validation(settings.kernels != "lean"):
         model.learn(total_timesteps=steps, reset_num_timesteps=first, callback=callback)
@@ -210,8 +227,11 @@ def actor_from_sb3(policy: Any, action_space: Any, normalizer: VecNormalize | No
     statistics and acts on raw observations (shared.policy).
     """
     linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
-    activations = {type(m).__name__ for m in policy.mlp_extractor.policy_net
-                   if not isinstance(m, torch.nn.Linear)}
+    activations = {
+        type(m).__name__
+        for m in policy.mlp_extractor.policy_net
+        if not isinstance(m, torch.nn.Linear)
+    }
     if activations in TANH_MODULES:
         activation = "tanh"
     elif activations == {"ReLU"}:
@@ -231,9 +251,13 @@ def actor_from_sb3(policy: Any, action_space: Any, normalizer: VecNormalize | No
         norm = {"obs_clip": float(normalizer.clip_obs), "obs_epsilon": float(normalizer.epsilon)}
     low, high = box_bounds(action_space)
     config = ActorConfig(
-        obs_dim=int(linears[0].in_features), act_dim=int(policy.action_net.out_features),
-        action_low=low, action_high=high, hidden=tuple(int(m.out_features) for m in linears),
-        activation=activation, **norm,
+        obs_dim=int(linears[0].in_features),
+        act_dim=int(policy.action_net.out_features),
+        action_low=low,
+        action_high=high,
+        hidden=tuple(int(m.out_features) for m in linears),
+        activation=activation,
+        **norm,
     )
     return Actor(config, tensors)
 
@@ -288,8 +312,9 @@ def train_collector(job: CollectorJob) -> CollectorResult:
     seed = job.ppo_seed
     env = make_training_env(job.domain, job.variant, settings, seed)
     model = build_ppo(env, settings, seed)
-    callback = SnapshotCallback(snapshot_thresholds(job.ppo_steps, job.snapshots), env,
-                                env.action_space)
+    callback = SnapshotCallback(
+        snapshot_thresholds(job.ppo_steps, job.snapshots), env, env.action_space
+    )
     start = time.perf_counter()
     learn(model, settings, job.ppo_steps, callback=callback)
     wall = time.perf_counter() - start
@@ -312,13 +337,16 @@ def train_collector(job: CollectorJob) -> CollectorResult:
     if job.attempt:
         stats["attempt"] = job.attempt
         stats["ppo_seed"] = seed
-    snapshots = [_snapshot(job, k, steps, snap, stats)
-                 for k, (steps, snap) in enumerate(callback.taken, start=1)]
+    snapshots = [
+        _snapshot(job, k, steps, snap, stats)
+        for k, (steps, snap) in enumerate(callback.taken, start=1)
+    ]
     return CollectorResult(job.domain, job.variant, weights, config.to_json(), stats, snapshots)
 
 
-def _snapshot(job: CollectorJob, index: int, steps: int, actor: Actor,
-              collector_stats: dict[str, Any]) -> Snapshot:
+def _snapshot(
+    job: CollectorJob, index: int, steps: int, actor: Actor, collector_stats: dict[str, Any]
+) -> Snapshot:
     weights, config = actor_to_safetensors(actor)
     keep = ("preset", "seed", "variant", "requested_steps", "ppo", "attempt", "ppo_seed")
     stats = {

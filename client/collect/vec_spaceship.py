@@ -27,8 +27,13 @@ class SpaceshipVecEnv(VecEnv):
     """`num_envs` ships of one parameter setting, reset automatically when they end."""
 
     def __init__(
-        self, num_envs: int, variant: int | None = None, *, shaped: bool = False,
-        seed: int | None = None, **params: float,
+        self,
+        num_envs: int,
+        variant: int | None = None,
+        *,
+        shaped: bool = False,
+        seed: int | None = None,
+        **params: float,
     ) -> None:
         resolved = variant_params("spaceship-charge", variant, **params)
         self.params = resolved
@@ -82,8 +87,9 @@ class SpaceshipVecEnv(VecEnv):
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         setattr(self, attr_name, value)
 
-    def env_method(self, method_name: str, *args: Any, indices: VecEnvIndices = None,
-                   **kwargs: Any) -> list[Any]:
+    def env_method(
+        self, method_name: str, *args: Any, indices: VecEnvIndices = None, **kwargs: Any
+    ) -> list[Any]:
         raise AttributeError(f"{method_name}: SpaceshipVecEnv has no per-env methods")
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:

@@ -51,16 +51,24 @@ def _import_runner() -> ModuleType:
 @cli_errors("collect")
 def collect(
     domain: Domain = typer.Option(..., "--domain", help="The domain."),  # type: ignore[valid-type]
-    preset: CollectPreset = typer.Option("quick", "--preset",  # type: ignore[valid-type]
-                                         help="Scale of the collection."),
-    dataset: str | None = typer.Option(None, "--dataset",
-                                       help="Dataset name (default: <domain>-<preset>)."),
+    preset: CollectPreset = typer.Option(
+        "quick",
+        "--preset",  # type: ignore[valid-type]
+        help="Scale of the collection.",
+    ),
+    dataset: str | None = typer.Option(
+        None, "--dataset", help="Dataset name (default: <domain>-<preset>)."
+    ),
     server: str = server_option(),
     token: str | None = token_option(),
-    executor: ExecutorKind = typer.Option("local", "--executor",  # type: ignore[valid-type]
-                                          help="local (process pool) or ray ([ray] extra)."),
-    ray_address: str | None = typer.Option(None, "--ray-address",
-                                           help="An existing Ray cluster (default: local Ray)."),
+    executor: ExecutorKind = typer.Option(
+        "local",
+        "--executor",  # type: ignore[valid-type]
+        help="local (process pool) or ray ([ray] extra).",
+    ),
+    ray_address: str | None = typer.Option(
+        None, "--ray-address", help="An existing Ray cluster (default: local Ray)."
+    ),
     workers: int = typer.Option(2, "--workers", min=1, help="Units run in parallel."),
     seed: int = typer.Option(0, "--seed", min=0, help="Fixes every collector and episode."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
@@ -77,8 +85,12 @@ def collect(
     if executor.value == "ray" and importlib.util.find_spec("ray") is None:
         raise MissingExtra("ray", "client collect --executor ray", "ray")
     try:
-        plan = runner.CollectionPlan(domain.value, get_preset(preset.value),
-                                     dataset or f"{domain.value}-{preset.value}", seed)
+        plan = runner.CollectionPlan(
+            domain.value,
+            get_preset(preset.value),
+            dataset or f"{domain.value}-{preset.value}",
+            seed,
+        )
         pool = make_executor(executor.value, workers, ray_address)
     except (ValueError, RuntimeError) as error:
         raise UsageError(str(error)) from error
@@ -99,17 +111,25 @@ def collect(
 
 
 def report_json(plan: CollectionPlan, report: CollectReport) -> dict:
-    return {"domain": plan.domain, "dataset": plan.dataset, "preset": plan.preset.name,
-            "seed": plan.seed, "ok": report.ok, "interrupted": report.interrupted,
-            "collectors_trained": len(report.collectors_trained),
-            "collectors_skipped": len(report.collectors_skipped),
-            "collectors_resumed": sorted(report.collectors_resumed),
-            "collector_steps": report.collector_steps,
-            "pairs_collected": len(report.pairs_collected),
-            "pairs_skipped": len(report.pairs_skipped), "rollout_steps": report.rollout_steps,
-            "pairs_partial": [list(p) for p in report.pairs_partial],
-            "retried": list(report.retried), "failures": list(report.failures),
-            "wall_s": report.wall_s}
+    return {
+        "domain": plan.domain,
+        "dataset": plan.dataset,
+        "preset": plan.preset.name,
+        "seed": plan.seed,
+        "ok": report.ok,
+        "interrupted": report.interrupted,
+        "collectors_trained": len(report.collectors_trained),
+        "collectors_skipped": len(report.collectors_skipped),
+        "collectors_resumed": sorted(report.collectors_resumed),
+        "collector_steps": report.collector_steps,
+        "pairs_collected": len(report.pairs_collected),
+        "pairs_skipped": len(report.pairs_skipped),
+        "rollout_steps": report.rollout_steps,
+        "pairs_partial": [list(p) for p in report.pairs_partial],
+        "retried": list(report.retried),
+        "failures": list(report.failures),
+        "wall_s": report.wall_s,
+    }
 
 
 def print_report(console: Console, plan: CollectionPlan, report: CollectReport) -> None:
@@ -117,24 +137,36 @@ def print_report(console: Console, plan: CollectionPlan, report: CollectReport) 
 
     from client.collect.runner import collector_table
 
-    table = Table(title=f"collect {plan.domain} -> dataset {plan.dataset!r} "
-                        f"(preset {plan.preset.name}, seed {plan.seed})")
+    table = Table(
+        title=f"collect {plan.domain} -> dataset {plan.dataset!r} "
+        f"(preset {plan.preset.name}, seed {plan.seed})"
+    )
     table.add_column("stage")
     table.add_column("done", justify="right")
     table.add_column("skipped (already stored)", justify="right")
     table.add_column("env steps", justify="right")
-    table.add_row("collectors", str(len(report.collectors_trained)),
-                  str(len(report.collectors_skipped)), f"{report.collector_steps:,}")
-    table.add_row("pairs", str(len(report.pairs_collected)), str(len(report.pairs_skipped)),
-                  f"{report.rollout_steps:,}")
+    table.add_row(
+        "collectors",
+        str(len(report.collectors_trained)),
+        str(len(report.collectors_skipped)),
+        f"{report.collector_steps:,}",
+    )
+    table.add_row(
+        "pairs",
+        str(len(report.pairs_collected)),
+        str(len(report.pairs_skipped)),
+        f"{report.rollout_steps:,}",
+    )
     console.print(table)
     console.print(collector_table(plan, report))
     console.print(f"wall time {report.wall_s:.1f} s")
     for line in report.retried:
         console.print(f"[yellow]retried: {line}[/yellow]")
     for variant, index, count in report.pairs_partial:
-        console.print(f"[red]pair (variant {variant}, collector v{index}) holds {count} "
-                      f"episodes, not {plan.preset.episodes_per_pair}: left as it is[/red]")
+        console.print(
+            f"[red]pair (variant {variant}, collector v{index}) holds {count} "
+            f"episodes, not {plan.preset.episodes_per_pair}: left as it is[/red]"
+        )
     for line in report.failures:
         console.print(f"[red]failed: {line}[/red]")
     if report.interrupted:

@@ -24,9 +24,14 @@ def domains(
     for column in ("domain", "obs", "act", "episode", "train ids", "test ids"):
         summary.add_column(column)
     for d in catalogue:
-        summary.add_row(d["name"], str(d["observation_dim"]), str(d["action_dim"]),
-                        str(d["episode_length"]), _ids(d["train_variants"]),
-                        _ids(d["test_variants"]))
+        summary.add_row(
+            d["name"],
+            str(d["observation_dim"]),
+            str(d["action_dim"]),
+            str(d["episode_length"]),
+            _ids(d["train_variants"]),
+            _ids(d["test_variants"]),
+        )
     console.print(summary)
     for d in catalogue:
         grid = Table(title=f"{d['name']} variants")

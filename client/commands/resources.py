@@ -40,8 +40,11 @@ def print_table(title: str, columns: Sequence[Column], rows: Sequence[dict[str, 
 
 def print_fields(title: str, resource: dict[str, Any]) -> None:
     """One resource as a two-column table (field, value)."""
-    print_table(title, (("field", lambda r: r["field"]), ("value", lambda r: r["value"])),
-                [{"field": key, "value": value} for key, value in resource.items()])
+    print_table(
+        title,
+        (("field", lambda r: r["field"]), ("value", lambda r: r["value"])),
+        [{"field": key, "value": value} for key, value in resource.items()],
+    )
 
 
 def _cell(value: Any) -> str:
@@ -62,8 +65,9 @@ def _when(row: dict[str, Any], key: str = "created") -> str:
 
 @cli_errors("datasets")
 def datasets(
-    name: str | None = typer.Argument(None, help="A dataset: its summary per (variant, "
-                                      "collector) pair."),
+    name: str | None = typer.Argument(
+        None, help="A dataset: its summary per (variant, collector) pair."
+    ),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option(),
@@ -77,16 +81,26 @@ def datasets(
     if as_json:
         echo_json(result)
     elif name is None:
-        print_table("datasets", (("name", lambda r: r["name"]), ("domain", lambda r: r["domain"]),
-                                 ("episodes", lambda r: r["episodes"]),
-                                 ("transitions", lambda r: r["transitions"]),
-                                 ("created", _when)), result)
+        print_table(
+            "datasets",
+            (
+                ("name", lambda r: r["name"]),
+                ("domain", lambda r: r["domain"]),
+                ("episodes", lambda r: r["episodes"]),
+                ("transitions", lambda r: r["transitions"]),
+                ("created", _when),
+            ),
+            result,
+        )
     else:
         pairs = result.pop("summary")["pairs"]
         print_fields(f"dataset {name}", result)
         if pairs:
-            print_table(f"{name}: episodes per (variant, policy)",
-                        [(key, lambda r, key=key: r.get(key)) for key in pairs[0]], pairs)
+            print_table(
+                f"{name}: episodes per (variant, policy)",
+                [(key, lambda r, key=key: r.get(key)) for key in pairs[0]],
+                pairs,
+            )
 
 
 @cli_errors("models")
@@ -108,21 +122,33 @@ def models(
     if as_json:
         echo_json(result)
     elif model_id is None:
-        print_table("models", (("id", lambda r: r["id"]), ("domain", lambda r: r["domain"]),
-                               ("dataset", lambda r: r["dataset"]),
-                               ("algorithm", lambda r: r["algorithm"]),
-                               ("seed", lambda r: r["seed"]), ("job", lambda r: r["job"]),
-                               ("created", _when)), result)
+        print_table(
+            "models",
+            (
+                ("id", lambda r: r["id"]),
+                ("domain", lambda r: r["domain"]),
+                ("dataset", lambda r: r["dataset"]),
+                ("algorithm", lambda r: r["algorithm"]),
+                ("seed", lambda r: r["seed"]),
+                ("job", lambda r: r["job"]),
+                ("created", _when),
+            ),
+            result,
+        )
     else:
         print_fields(f"model {model_id}", {k: v for k, v in result.items() if k != "config"})
 
 
 JOB_COLUMNS: tuple[Column, ...] = (
-    ("id", lambda r: r["id"]), ("state", lambda r: r["state"]),
-    ("dataset", lambda r: r["dataset"]), ("algorithm", lambda r: r["algorithm"]),
-    ("seed", lambda r: r["seed"]), ("preset", lambda r: r["preset"]),
+    ("id", lambda r: r["id"]),
+    ("state", lambda r: r["state"]),
+    ("dataset", lambda r: r["dataset"]),
+    ("algorithm", lambda r: r["algorithm"]),
+    ("seed", lambda r: r["seed"]),
+    ("preset", lambda r: r["preset"]),
     ("progress", lambda r: f"{100 * float((r.get('progress') or {}).get('fraction', 0)):.0f}%"),
-    ("model", lambda r: r["model"]), ("created", _when),
+    ("model", lambda r: r["model"]),
+    ("created", _when),
 )
 
 
@@ -132,10 +158,15 @@ def jobs(
     follow: bool = typer.Option(False, "--follow", help="Follow the job until it ends."),
     cancel: bool = typer.Option(False, "--cancel", help="Cancel the job."),
     state: JobState | None = typer.Option(None, help="Only jobs in this state."),  # type: ignore[valid-type]
-    plot: Path | None = typer.Option(None, "--plot", metavar="FILE", dir_okay=False,
-                                     help="Write a PNG of the job's losses per stage "
-                                     "(after --follow, the final ones; needs the [plots] "
-                                     "extra)."),
+    plot: Path | None = typer.Option(
+        None,
+        "--plot",
+        metavar="FILE",
+        dir_okay=False,
+        help="Write a PNG of the job's losses per stage "
+        "(after --follow, the final ones; needs the [plots] "
+        "extra).",
+    ),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option(),
@@ -159,8 +190,7 @@ def jobs(
         elif follow:
             from client.commands.train import follow_or_leave
 
-            result = follow_or_leave(api, job_id, server, quiet=as_json,
-                                     cancel_on_interrupt=False)
+            result = follow_or_leave(api, job_id, server, quiet=as_json, cancel_on_interrupt=False)
         else:
             result = api.get_job(job_id)
     if plot is not None:
@@ -176,8 +206,10 @@ def jobs(
     elif job_id is None:
         print_table("jobs", JOB_COLUMNS, result)
     else:
-        print_fields(f"job {job_id}", {k: v for k, v in result.items()
-                                       if k not in ("config", "losses", "history")})
+        print_fields(
+            f"job {job_id}",
+            {k: v for k, v in result.items() if k not in ("config", "losses", "history")},
+        )
     if follow and result["state"] != "succeeded":
         raise Failed(f"job {job_id} {result['state']}: {result.get('error') or ''}".rstrip())
 
@@ -195,9 +227,16 @@ def adaptations(
     if as_json:
         echo_json(result)
         return
-    print_table("adaptations", (
-        ("id", lambda r: r["id"]), ("model", lambda r: r["model"]),
-        ("predicted value", lambda r: r["predicted_value"]),
-        ("candidates", lambda r: len(r.get("candidates") or [])),
-        ("selection", lambda r: r["selection"]), ("return mean", lambda r: r["return_mean"]),
-        ("created", _when)), result)
+    print_table(
+        "adaptations",
+        (
+            ("id", lambda r: r["id"]),
+            ("model", lambda r: r["model"]),
+            ("predicted value", lambda r: r["predicted_value"]),
+            ("candidates", lambda r: len(r.get("candidates") or [])),
+            ("selection", lambda r: r["selection"]),
+            ("return mean", lambda r: r["return_mean"]),
+            ("created", _when),
+        ),
+        result,
+    )

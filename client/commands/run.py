@@ -19,11 +19,30 @@ Domain = choices("Domain", list(DOMAINS))
 Selection = choices("Selection", SELECTIONS)
 Init = choices("Init", ADAPT_INITS)
 Act = choices("Act", ACTS)
-REPORT_KEYS = ("domain", "variant", "params", "model", "probe_return", "adapted_return",
-               "selection", "extra_episodes", "adaptation", "predicted_value", "probe_policy",
-               "probe_returns", "adapted_returns", "nearest", "chosen_step", "acted_with",
-               "acting_policy", "ranked_policy", "predicted_std", "gain_confident", "baselines",
-               "switch_shares")
+REPORT_KEYS = (
+    "domain",
+    "variant",
+    "params",
+    "model",
+    "probe_return",
+    "adapted_return",
+    "selection",
+    "extra_episodes",
+    "adaptation",
+    "predicted_value",
+    "probe_policy",
+    "probe_returns",
+    "adapted_returns",
+    "nearest",
+    "chosen_step",
+    "acted_with",
+    "acting_policy",
+    "ranked_policy",
+    "predicted_std",
+    "gain_confident",
+    "baselines",
+    "switch_shares",
+)
 
 
 def _parse_params(pairs: list[str]) -> dict[str, float]:
@@ -43,27 +62,43 @@ def _parse_params(pairs: list[str]) -> dict[str, float]:
 def run_command(
     domain: Domain = typer.Option(..., help="The domain."),  # type: ignore[valid-type]
     variant: int | None = typer.Option(None, help="A variant id of the domain's grid."),
-    param: list[str] = typer.Option([], "--param", help="NAME=VALUE physical parameter "
-                                    "(repeatable), for a variant off the grid."),
+    param: list[str] = typer.Option(
+        [],
+        "--param",
+        help="NAME=VALUE physical parameter (repeatable), for a variant off the grid.",
+    ),
     model: int | None = typer.Option(None, help="Model id (default: newest for the domain)."),
-    select: Selection = typer.Option("predicted", help="predicted (zero-shot: best by V) "  # type: ignore[valid-type]
-                                     "or online (roll out the recorded candidates, keep "
-                                     "the best)."),
+    select: Selection = typer.Option(
+        "predicted",
+        help="predicted (zero-shot: best by V) "  # type: ignore[valid-type]
+        "or online (roll out the recorded candidates, keep "
+        "the best).",
+    ),
     episodes: int = typer.Option(5, min=1, help="Evaluation episodes."),
-    steps: int | None = typer.Option(None, min=0, help="Gradient-ascent steps (default: the "
-                                     "model's)."),
+    steps: int | None = typer.Option(
+        None, min=0, help="Gradient-ascent steps (default: the model's)."
+    ),
     starts: int = typer.Option(16, min=1, help="Gradient-ascent starting points."),
     record_every: int = typer.Option(10, min=1, help="Record a candidate every N GA steps."),
-    init: Init = typer.Option("policies", help="GA starting points: policies (the "  # type: ignore[valid-type]
-                              "training collectors' z_pi) or random."),
+    init: Init = typer.Option(
+        "policies",
+        help="GA starting points: policies (the "  # type: ignore[valid-type]
+        "training collectors' z_pi) or random.",
+    ),
     seed: int = typer.Option(0, min=0, help="Seed of the probe, the starts and the episodes."),
-    baselines: bool = typer.Option(False, help="Also roll out every training collector: the "
-                                   "blind and the perfect pick among them."),
-    act: Act | None = typer.Option(None, help="decoded (the adapted z_pi through the "  # type: ignore[valid-type]
-                                   "decoder) or switching (at every state the best by V of "
-                                   "the V-ranked collectors); default: the model's tuned rule."),
-    pool: int | None = typer.Option(None, min=1, help="Collectors switched among (default: "
-                                    "the model's)."),
+    baselines: bool = typer.Option(
+        False,
+        help="Also roll out every training collector: the blind and the perfect pick among them.",
+    ),
+    act: Act | None = typer.Option(
+        None,
+        help="decoded (the adapted z_pi through the "  # type: ignore[valid-type]
+        "decoder) or switching (at every state the best by V of "
+        "the V-ranked collectors); default: the model's tuned rule.",
+    ),
+    pool: int | None = typer.Option(
+        None, min=1, help="Collectors switched among (default: the model's)."
+    ),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option("the report"),
@@ -83,10 +118,18 @@ def run_command(
         variant_params(domain_name, variant, **params)
     except ValueError as error:
         raise UsageError(f"--variant/--param: {error}") from None
-    options = RunOptions(episodes=episodes, select=select.value, ga_steps=steps, starts=starts,
-                         record_every=record_every, init=init.value, seed=seed,
-                         baselines=baselines, act=None if act is None else act.value,
-                         pool=pool)
+    options = RunOptions(
+        episodes=episodes,
+        select=select.value,
+        ga_steps=steps,
+        starts=starts,
+        record_every=record_every,
+        init=init.value,
+        seed=seed,
+        baselines=baselines,
+        act=None if act is None else act.value,
+        pool=pool,
+    )
     with connect(server, token) as api:
         try:
             report = run(api, domain_name, variant, params, model, options)
@@ -103,12 +146,26 @@ def _print_table(report: RunReport, domain: str, variant: int | None) -> None:
     from rich.table import Table
 
     table = Table(title=f"{domain} variant {variant if variant is not None else report.params}")
-    for column in ("model", "probe collector", "probe return", "adapted return", "selection",
-                   "acted with", "extra episodes"):
+    for column in (
+        "model",
+        "probe collector",
+        "probe return",
+        "adapted return",
+        "selection",
+        "acted with",
+        "extra episodes",
+    ):
         table.add_column(column)
-    acted = report.acted_with if report.acting_policy is None else \
-        f"collector {report.acting_policy}"
-    table.add_row(str(report.model), str(report.probe_policy), f"{report.probe_return:.3f}",
-                  f"{report.adapted_return:.3f}", report.selection, acted,
-                  str(report.extra_episodes))
+    acted = (
+        report.acted_with if report.acting_policy is None else f"collector {report.acting_policy}"
+    )
+    table.add_row(
+        str(report.model),
+        str(report.probe_policy),
+        f"{report.probe_return:.3f}",
+        f"{report.adapted_return:.3f}",
+        report.selection,
+        acted,
+        str(report.extra_episodes),
+    )
     Console().print(table)

@@ -20,8 +20,9 @@ def tune(
     seed: int = typer.Option(0, min=0, help="Training seed of the validation and final models."),
     preset: Preset = typer.Option("bench", help="Training preset."),  # type: ignore[valid-type]
     episodes: int = typer.Option(3, min=1, help="Evaluation episodes per setting and probe."),
-    probes: int = typer.Option(3, min=1, help="Probes per held-out variant (each its own "
-                               "probe collector and z_e)."),
+    probes: int = typer.Option(
+        3, min=1, help="Probes per held-out variant (each its own probe collector and z_e)."
+    ),
     final: bool = typer.Option(True, help="Train the final model with the chosen settings."),
     server: str = server_option(),
     token: str | None = token_option(),
@@ -48,26 +49,55 @@ def tune(
     with connect(server, token) as api:
         info = api.get_dataset(dataset)
         if info["domain"] != domain.value:
-            raise Rejected(f"--domain: dataset {dataset!r} belongs to {info['domain']!r}, "
-                           f"not {domain.value!r}")
+            raise Rejected(
+                f"--domain: dataset {dataset!r} belongs to {info['domain']!r}, not {domain.value!r}"
+            )
         collectors = held_out_collectors(api, domain.value, dataset, held)
-        console.print(f"validation variants (train, held out of training with their "
-                      f"collectors {collectors}): {held}")
-        model = _trained(api, follow_job, as_json, dataset=dataset, algorithm=algo.value,
-                         seed=seed, preset=preset.value,
-                         config={"exclude_variants": held, "exclude_policies": collectors})
-        rows, spent = score_settings(api, model, held, GRID, episodes, seed,
-                                     on_variant=lambda v: console.print(f"scored variant {v}"),
-                                     probes=probes)
-        result = TuningResult(domain=domain.value, validation_variants=held,
-                              validation_model=model["id"], chosen=choose(rows, GRID),
-                              scores=rows, episodes=spent)
+        console.print(
+            f"validation variants (train, held out of training with their "
+            f"collectors {collectors}): {held}"
+        )
+        model = _trained(
+            api,
+            follow_job,
+            as_json,
+            dataset=dataset,
+            algorithm=algo.value,
+            seed=seed,
+            preset=preset.value,
+            config={"exclude_variants": held, "exclude_policies": collectors},
+        )
+        rows, spent = score_settings(
+            api,
+            model,
+            held,
+            GRID,
+            episodes,
+            seed,
+            on_variant=lambda v: console.print(f"scored variant {v}"),
+            probes=probes,
+        )
+        result = TuningResult(
+            domain=domain.value,
+            validation_variants=held,
+            validation_model=model["id"],
+            chosen=choose(rows, GRID),
+            scores=rows,
+            episodes=spent,
+        )
         output = result.to_json()
         if final:
             overrides = {**result.chosen.overrides(), "tuned_on": held}
-            output["final_model"] = _trained(api, follow_job, as_json, dataset=dataset,
-                                             algorithm=algo.value, seed=seed,
-                                             preset=preset.value, config=overrides)["id"]
+            output["final_model"] = _trained(
+                api,
+                follow_job,
+                as_json,
+                dataset=dataset,
+                algorithm=algo.value,
+                seed=seed,
+                preset=preset.value,
+                config=overrides,
+            )["id"]
     if as_json:
         echo_json(output)
         return
@@ -78,8 +108,9 @@ def _trained(api, follow_job, quiet: bool, **job: Any) -> dict[str, Any]:
     submitted = api.submit_job(**job)
     finished = follow_job(api, submitted["id"], quiet=quiet)
     if finished["state"] != "succeeded":
-        raise Failed(f"job {finished['id']} {finished['state']}: "
-                     f"{finished.get('error') or ''}".rstrip())
+        raise Failed(
+            f"job {finished['id']} {finished['state']}: {finished.get('error') or ''}".rstrip()
+        )
     return api.get_model(finished["model"])
 
 
@@ -87,15 +118,25 @@ def _print(rows: list[dict[str, Any]], result: Any, final_model: int | None) -> 
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"{result.domain}: best settings on train variants "
-                  f"{result.validation_variants}")
+    table = Table(
+        title=f"{result.domain}: best settings on train variants {result.validation_variants}"
+    )
     for column in ("act", "pool", "kappa", "radius", "steps", "lr", "mean return"):
         table.add_column(column)
     for row in sorted(rows, key=lambda r: -r["mean_return"])[:8]:
         pool = str(row["pool"]) if row["act"] == "switching" else ""
-        table.add_row(row["act"], pool, str(row["kappa"]), str(row["radius"]),
-                      str(row["steps"]), str(row["lr"]), f"{row['mean_return']:.3f}")
+        table.add_row(
+            row["act"],
+            pool,
+            str(row["kappa"]),
+            str(row["radius"]),
+            str(row["steps"]),
+            str(row["lr"]),
+            f"{row['mean_return']:.3f}",
+        )
     console = Console()
     console.print(table)
-    console.print(f"chosen: {result.chosen} ({result.episodes} evaluation episodes)"
-                  + (f"; final model {final_model}" if final_model is not None else ""))
+    console.print(
+        f"chosen: {result.chosen} ({result.episodes} evaluation episodes)"
+        + (f"; final model {final_model}" if final_model is not None else "")
+    )

@@ -61,15 +61,23 @@ def upgrade() -> None:
         sa.Column("observations", sa.LargeBinary(), nullable=False),
         sa.Column("actions", sa.LargeBinary(), nullable=False),
         sa.Column("rewards", sa.LargeBinary(), nullable=False),
-        sa.ForeignKeyConstraint(["dataset_id"], ["datasets.id"],
-                                name=op.f("fk_episodes_dataset_id_datasets"), ondelete="CASCADE"),
-        sa.ForeignKeyConstraint(["policy_id"], ["policies.id"],
-                                name=op.f("fk_episodes_policy_id_policies")),
+        sa.ForeignKeyConstraint(
+            ["dataset_id"],
+            ["datasets.id"],
+            name=op.f("fk_episodes_dataset_id_datasets"),
+            ondelete="CASCADE",
+        ),
+        sa.ForeignKeyConstraint(
+            ["policy_id"], ["policies.id"], name=op.f("fk_episodes_policy_id_policies")
+        ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_episodes")),
     )
     # length and episode_return ride along so that counts and summaries read the index only
-    op.create_index("ix_episodes_dataset_variant_policy", "episodes",
-                    ["dataset_id", "variant", "policy_id", "length", "episode_return"])
+    op.create_index(
+        "ix_episodes_dataset_variant_policy",
+        "episodes",
+        ["dataset_id", "variant", "policy_id", "length", "episode_return"],
+    )
 
 
 def downgrade() -> None:

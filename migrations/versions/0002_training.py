@@ -37,8 +37,12 @@ def upgrade() -> None:
         sa.Column("created", sa.DateTime(), nullable=False),
         sa.Column("started", sa.DateTime(), nullable=True),
         sa.Column("finished", sa.DateTime(), nullable=True),
-        sa.ForeignKeyConstraint(["dataset_id"], ["datasets.id"],
-                                name=op.f("fk_jobs_dataset_id_datasets"), ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["dataset_id"],
+            ["datasets.id"],
+            name=op.f("fk_jobs_dataset_id_datasets"),
+            ondelete="CASCADE",
+        ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_jobs")),
     )
     op.create_index(op.f("ix_jobs_state"), "jobs", ["state"])
@@ -55,10 +59,15 @@ def upgrade() -> None:
         sa.Column("weights_file", sa.String(length=255), nullable=False),
         sa.Column("weights_sha256", sa.String(length=64), nullable=False),
         sa.Column("created", sa.DateTime(), nullable=False),
-        sa.ForeignKeyConstraint(["job_id"], ["jobs.id"], name=op.f("fk_models_job_id_jobs"),
-                                ondelete="SET NULL"),
-        sa.ForeignKeyConstraint(["dataset_id"], ["datasets.id"],
-                                name=op.f("fk_models_dataset_id_datasets"), ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["job_id"], ["jobs.id"], name=op.f("fk_models_job_id_jobs"), ondelete="SET NULL"
+        ),
+        sa.ForeignKeyConstraint(
+            ["dataset_id"],
+            ["datasets.id"],
+            name=op.f("fk_models_dataset_id_datasets"),
+            ondelete="CASCADE",
+        ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_models")),
     )
     op.create_index(op.f("ix_models_domain"), "models", ["domain"])
@@ -75,8 +84,12 @@ def upgrade() -> None:
         sa.Column("selection", sa.String(length=32), nullable=True),
         sa.Column("created", sa.DateTime(), nullable=False),
         sa.Column("outcome_recorded", sa.DateTime(), nullable=True),
-        sa.ForeignKeyConstraint(["model_id"], ["models.id"],
-                                name=op.f("fk_adaptations_model_id_models"), ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["model_id"],
+            ["models.id"],
+            name=op.f("fk_adaptations_model_id_models"),
+            ondelete="CASCADE",
+        ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_adaptations")),
     )
     op.create_index(op.f("ix_adaptations_model_id"), "adaptations", ["model_id"])

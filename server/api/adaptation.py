@@ -46,8 +46,12 @@ def adaptation_service(request: Request) -> inference.AdaptationService:
     return request.app.state.adaptation_service
 
 
-async def _serve(service: Callable[[Any], inference.Served], body: InferContextIn | AdaptIn,
-                 inline: bool, observe: Callable[[float], None] | None = None) -> Response:
+async def _serve(
+    service: Callable[[Any], inference.Served],
+    body: InferContextIn | AdaptIn,
+    inline: bool,
+    observe: Callable[[float], None] | None = None,
+) -> Response:
     """`service(body)` on the loop (`inline`) or in one worker thread; its bytes are the
     answer (already the response model's JSON, so FastAPI does not validate it again),
     its timings go in a Server-Timing header, and the computation's seconds to `observe`
@@ -56,8 +60,9 @@ async def _serve(service: Callable[[Any], inference.Served], body: InferContextI
     served = service(body) if inline else await anyio.to_thread.run_sync(service, body)
     if observe is not None:
         observe(served.compute_s)
-    return Response(served.content, media_type=JSON,
-                    headers={"Server-Timing": served.server_timing()})
+    return Response(
+        served.content, media_type=JSON, headers={"Server-Timing": served.server_timing()}
+    )
 
 
 def adapt_work(body: AdaptIn) -> int:
@@ -70,10 +75,17 @@ def adapt_work(body: AdaptIn) -> int:
 
 def _json_post(path: str, response_model: type[BaseModel]) -> Callable[[Endpoint], Endpoint]:
     """@router.post, served through JSONBodyRoute's shorter request path."""
+
     def register(endpoint: Endpoint) -> Endpoint:
-        router.add_api_route(path, endpoint, methods=["POST"], response_model=response_model,
-                             route_class_override=JSONBodyRoute)
+        router.add_api_route(
+            path,
+            endpoint,
+            methods=["POST"],
+            response_model=response_model,
+            route_class_override=JSONBodyRoute,
+        )
         return endpoint
+
     return register
 
 
@@ -87,35 +99,52 @@ async def infer_context(body: InferContextIn, request: Request) -> Response:
 async def adapt(body: AdaptIn, request: Request) -> Response:
     state = request.app.state
     limit = state.settings.inline_adapt_work
-    return await _serve(adaptation_service(request).adapt_json, body,
-                        inline=limit > 0 and adapt_work(body) <= limit,
-                        observe=state.metrics.adapt_compute_seconds.observe)
+    return await _serve(
+        adaptation_service(request).adapt_json,
+        body,
+        inline=limit > 0 and adapt_work(body) <= limit,
+        observe=state.metrics.adapt_compute_seconds.observe,
+    )
 
 
-@router.get("/models/{model_id}/decoder", response_class=Response,
-            responses={200: {"content": {DECODER_MEDIA_TYPE: {}}}})
-def get_decoder(model_id: int, service: inference.AdaptationService = Depends(
-        adaptation_service)) -> Response:
+@router.get(
+    "/models/{model_id}/decoder",
+    response_class=Response,
+    responses={200: {"content": {DECODER_MEDIA_TYPE: {}}}},
+)
+def get_decoder(
+    model_id: int, service: inference.AdaptationService = Depends(adaptation_service)
+) -> Response:
     return Response(service.decoder_file(model_id), media_type=DECODER_MEDIA_TYPE)
 
 
-@router.get("/models/{model_id}/value", response_class=Response,
-            responses={200: {"content": {VALUE_MEDIA_TYPE: {}}},
-                       409: {"description": "the model's value is quadratic (pdvf): no "
-                             "value file"}})
-def get_value(model_id: int, service: inference.AdaptationService = Depends(
-        adaptation_service)) -> Response:
+@router.get(
+    "/models/{model_id}/value",
+    response_class=Response,
+    responses={
+        200: {"content": {VALUE_MEDIA_TYPE: {}}},
+        409: {"description": "the model's value is quadratic (pdvf): no value file"},
+    },
+)
+def get_value(
+    model_id: int, service: inference.AdaptationService = Depends(adaptation_service)
+) -> Response:
     return Response(service.value_file(model_id), media_type=VALUE_MEDIA_TYPE)
 
 
-@router.post("/adaptations/{adaptation_id}/outcome", response_model=AdaptationOut,
-             status_code=status.HTTP_201_CREATED)
-def record_outcome(adaptation_id: int, body: OutcomeIn,
-                   session: Session = Depends(get_session)) -> AdaptationOut:
+@router.post(
+    "/adaptations/{adaptation_id}/outcome",
+    response_model=AdaptationOut,
+    status_code=status.HTTP_201_CREATED,
+)
+def record_outcome(
+    adaptation_id: int, body: OutcomeIn, session: Session = Depends(get_session)
+) -> AdaptationOut:
     return inference.record_outcome(session, adaptation_id, body)
 
 
 @router.get("/adaptations", response_model=list[AdaptationOut])
-def list_adaptations(model: int | None = Query(default=None),
-                     session: Session = Depends(get_session)) -> list[AdaptationOut]:
+def list_adaptations(
+    model: int | None = Query(default=None), session: Session = Depends(get_session)
+) -> list[AdaptationOut]:
     return inference.list_adaptations(session, model)

@@ -27,13 +27,18 @@ async def raw_body(request: Request) -> bytes:
     return await request.body()
 
 
-def idempotency_key(key: str | None = Header(
-    default=None, alias=idempotency.HEADER, min_length=1,
-    max_length=idempotency.MAX_KEY_LENGTH, pattern=idempotency.KEY_PATTERN,
-    description="A new random key per request (a uuid4), kept when the request is resent: "
-                "a resend with the key and the same body gets the first answer back and "
-                "stores nothing again; with another body it is refused (422).",
-)) -> str | None:
+def idempotency_key(
+    key: str | None = Header(
+        default=None,
+        alias=idempotency.HEADER,
+        min_length=1,
+        max_length=idempotency.MAX_KEY_LENGTH,
+        pattern=idempotency.KEY_PATTERN,
+        description="A new random key per request (a uuid4), kept when the request is resent: "
+        "a resend with the key and the same body gets the first answer back and "
+        "stores nothing again; with another body it is refused (422).",
+    ),
+) -> str | None:
     """Dependency: the request's Idempotency-Key, None without one."""
     return key
 
@@ -44,5 +49,4 @@ def stored_answer_response(request: Request, answer: idempotency.Answer, route: 
     if answer.replayed:
         headers[REPLAYED_HEADER] = "true"
         request.app.state.metrics.idempotent_replays.labels(route).inc()
-    return Response(answer.content, status_code=answer.status, media_type=JSON,
-                    headers=headers)
+    return Response(answer.content, status_code=answer.status, media_type=JSON, headers=headers)

@@ -13,8 +13,12 @@ from shared.schemas import DatasetIn, DatasetOut, DatasetSummary
 router = APIRouter(tags=["datasets"])
 
 
-@router.post("/datasets", status_code=201, dependencies=[Depends(require_json)],
-             responses={409: {"description": "the name exists"}})
+@router.post(
+    "/datasets",
+    status_code=201,
+    dependencies=[Depends(require_json)],
+    responses={409: {"description": "the name exists"}},
+)
 def create_dataset(request: DatasetIn, session: Session = Depends(get_session)) -> DatasetOut:
     return queries.create_dataset(session, request)
 

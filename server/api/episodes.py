@@ -24,19 +24,34 @@ from shared.codec import CONTENT_TYPE, EpisodeBatch, decode_batch, encode_episod
 from shared.schemas import EpisodeBatchIn, EpisodeIds, EpisodeOut, EpisodePage
 
 router = APIRouter(tags=["episodes"])
-_BODY_DOC = {"requestBody": {"required": True, "content": {
-    JSON: {"schema": EpisodeBatchIn.model_json_schema()},
-    CONTENT_TYPE: {"schema": {"type": "string", "format": "binary"}},
-}}}
+_BODY_DOC = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            JSON: {"schema": EpisodeBatchIn.model_json_schema()},
+            CONTENT_TYPE: {"schema": {"type": "string", "format": "binary"}},
+        },
+    }
+}
 
 
-@router.post("/datasets/{name}/episodes", status_code=201, openapi_extra=_BODY_DOC,
-             response_model=EpisodeIds,
-             responses={413: {"description": "body over the limit"},
-                        415: {"description": "neither JSON nor the binary format"}})
-def post_episodes(name: str, request: Request, body: bytes = Depends(raw_body),
-                  key: str | None = Depends(idempotency_key),
-                  session: Session = Depends(get_session)) -> Response:
+@router.post(
+    "/datasets/{name}/episodes",
+    status_code=201,
+    openapi_extra=_BODY_DOC,
+    response_model=EpisodeIds,
+    responses={
+        413: {"description": "body over the limit"},
+        415: {"description": "neither JSON nor the binary format"},
+    },
+)
+def post_episodes(
+    name: str,
+    request: Request,
+    body: bytes = Depends(raw_body),
+    key: str | None = Depends(idempotency_key),
+    session: Session = Depends(get_session),
+) -> Response:
     claim = idempotency.Claim.of(key, idempotency.EPISODES_ROUTE, name, body)
     answer = idempotency.find_answer(session, claim) if claim is not None else None
     if answer is None:  # a resend is answered before its body is even parsed
@@ -65,29 +80,53 @@ def parse_episodes(content_type: str, body: bytes) -> EpisodeBatch | list[dict[s
             raise Invalid(describe_validation_errors(error.errors())) from None
         return [dict(episode) for episode in parsed.episodes]
     raise HTTPException(
-        415, f"content-type: expected {JSON} or {CONTENT_TYPE}, got {content_type or 'none'!r}")
+        415, f"content-type: expected {JSON} or {CONTENT_TYPE}, got {content_type or 'none'!r}"
+    )
 
 
 @router.get("/datasets/{name}/episodes")
-def list_episodes(name: str, variant: int | None = None, policy: int | None = None,
-                  limit: int | None = None, offset: int | None = None,
-                  session: Session = Depends(get_session)) -> EpisodePage:
+def list_episodes(
+    name: str,
+    variant: int | None = None,
+    policy: int | None = None,
+    limit: int | None = None,
+    offset: int | None = None,
+    session: Session = Depends(get_session),
+) -> EpisodePage:
     return queries.list_episodes(session, name, variant, policy, limit, offset)
 
 
-@router.get("/episodes/{episode_id}", response_model=EpisodeOut,
-            responses={200: {"content": {CONTENT_TYPE: {}},
-                             "description": f"JSON, or {CONTENT_TYPE} when Accept asks"}})
-def get_episode(episode_id: int, request: Request,
-                session: Session = Depends(get_session)) -> Response:
+@router.get(
+    "/episodes/{episode_id}",
+    response_model=EpisodeOut,
+    responses={
+        200: {
+            "content": {CONTENT_TYPE: {}},
+            "description": f"JSON, or {CONTENT_TYPE} when Accept asks",
+        }
+    },
+)
+def get_episode(
+    episode_id: int, request: Request, session: Session = Depends(get_session)
+) -> Response:
     stored = queries.get_episode(session, episode_id)
     if CONTENT_TYPE in request.headers.get("accept", ""):
         return Response(encode_episodes([stored.episode_dict()]), media_type=CONTENT_TYPE)
     meta = stored.meta
-    return JSONResponse({
-        "id": meta.id, "dataset": meta.dataset, "variant": meta.variant, "params": meta.params,
-        "policy": meta.policy, "seed": meta.seed, "length": meta.length,
-        "return": meta.return_, "observations": stored.observations.tolist(),
-        "actions": stored.actions.tolist(), "rewards": stored.rewards.tolist(),
-        "terminated": meta.terminated, "truncated": meta.truncated,
-    })
+    return JSONResponse(
+        {
+            "id": meta.id,
+            "dataset": meta.dataset,
+            "variant": meta.variant,
+            "params": meta.params,
+            "policy": meta.policy,
+            "seed": meta.seed,
+            "length": meta.length,
+            "return": meta.return_,
+            "observations": stored.observations.tolist(),
+            "actions": stored.actions.tolist(),
+            "rewards": stored.rewards.tolist(),
+            "terminated": meta.terminated,
+            "truncated": meta.truncated,
+        }
+    )

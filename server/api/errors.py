@@ -17,8 +17,12 @@ from shared.codec import CodecError
 
 _LOCATION_KINDS = {"body", "query", "path", "header", "cookie"}
 MAX_LISTED_ERRORS = 5
-ERROR_SCHEMA = {"type": "object", "title": "Error", "required": ["detail"],
-                "properties": {"detail": {"type": "string"}}}
+ERROR_SCHEMA = {
+    "type": "object",
+    "title": "Error",
+    "required": ["detail"],
+    "properties": {"detail": {"type": "string"}},
+}
 """The body of every error answer, as the OpenAPI schema documents it."""
 
 
@@ -56,8 +60,11 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(OperationalError)
     async def _database_error(_request: Request, error: OperationalError) -> JSONResponse:
         # e.g. "database is locked" after the busy timeout, or a full disk: retryable
-        return JSONResponse(status_code=503, headers={"Retry-After": "1"},
-                            content={"detail": f"database: {error.orig}"})
+        return JSONResponse(
+            status_code=503,
+            headers={"Retry-After": "1"},
+            content={"detail": f"database: {error.orig}"},
+        )
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, error: StarletteHTTPException) -> Response:
@@ -65,18 +72,24 @@ def install_error_handlers(app: FastAPI) -> None:
         # with anything but a JSONDecodeError; name the problem, as for malformed JSON.
         cause = error.__cause__
         if error.status_code == 400 and isinstance(cause, RecursionError | UnicodeDecodeError):
-            problem = ("nested too deeply to parse" if isinstance(cause, RecursionError)
-                       else "not valid UTF-8")
+            problem = (
+                "nested too deeply to parse"
+                if isinstance(cause, RecursionError)
+                else "not valid UTF-8"
+            )
             return JSONResponse(status_code=422, content={"detail": f"body: {problem}"})
         return await http_exception_handler(request, error)
 
     @app.exception_handler(OverflowError)
     async def _integer_out_of_range(_request: Request, _error: OverflowError) -> JSONResponse:
         # SQLite stores 64-bit integers: a larger id, seed or offset cannot match anything
-        return JSONResponse(status_code=422, content={
-            "detail": "integer: a number in the request is outside -2**63 .. 2**63-1"})
+        return JSONResponse(
+            status_code=422,
+            content={"detail": "integer: a number in the request is outside -2**63 .. 2**63-1"},
+        )
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_request: Request, error: RequestValidationError) -> JSONResponse:
-        return JSONResponse(status_code=422,
-                            content={"detail": describe_validation_errors(error.errors())})
+        return JSONResponse(
+            status_code=422, content={"detail": describe_validation_errors(error.errors())}
+        )

@@ -25,7 +25,11 @@ def ready(request: Request) -> Ready:
     except Exception as error:  # any failure to reach the database means not ready
         return JSONResponse(status_code=503, content={"detail": f"database: {error}"})
     if not status.at_head:
-        return JSONResponse(status_code=503, content={
-            "detail": f"schema: at revision {status.current!r}, head is {status.head!r}; "
-                      "run `server migrate`"})
+        return JSONResponse(
+            status_code=503,
+            content={
+                "detail": f"schema: at revision {status.current!r}, head is {status.head!r}; "
+                "run `server migrate`"
+            },
+        )
     return Ready(status="ready", schema_revision=status.current, head_revision=status.head)

@@ -14,9 +14,13 @@ router = APIRouter(tags=["jobs"])
 
 
 @router.post("/jobs", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut)
-def submit_job(body: JobIn, request: Request, raw: bytes = Depends(raw_body),
-               key: str | None = Depends(idempotency_key),
-               session: Session = Depends(get_session)) -> Response:
+def submit_job(
+    body: JobIn,
+    request: Request,
+    raw: bytes = Depends(raw_body),
+    key: str | None = Depends(idempotency_key),
+    session: Session = Depends(get_session),
+) -> Response:
     # `raw` is the body FastAPI parsed into `body` (read once, kept by the request)
     claim = idempotency.Claim.of(key, idempotency.JOBS_ROUTE, None, raw)
     answer = training_queries.submit_job(session, body, claim)
@@ -26,8 +30,9 @@ def submit_job(body: JobIn, request: Request, raw: bytes = Depends(raw_body),
 
 
 @router.get("/jobs", response_model=list[JobOut])
-def list_jobs(state: JobState | None = Query(default=None),
-              session: Session = Depends(get_session)) -> list[JobOut]:
+def list_jobs(
+    state: JobState | None = Query(default=None), session: Session = Depends(get_session)
+) -> list[JobOut]:
     return training_queries.list_jobs(session, state)
 
 

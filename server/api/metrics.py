@@ -12,12 +12,20 @@ from fastapi.responses import Response
 router = APIRouter(tags=["metrics"])
 
 
-@router.get("/metrics", response_class=Response,
-            responses={200: {"description": "Prometheus text format (OpenMetrics when the "
-                             "Accept header asks for it)",
-                             "content": {"text/plain": {"schema": {"type": "string"}},
-                                         "application/openmetrics-text": {
-                                             "schema": {"type": "string"}}}}})
+@router.get(
+    "/metrics",
+    response_class=Response,
+    responses={
+        200: {
+            "description": "Prometheus text format (OpenMetrics when the "
+            "Accept header asks for it)",
+            "content": {
+                "text/plain": {"schema": {"type": "string"}},
+                "application/openmetrics-text": {"schema": {"type": "string"}},
+            },
+        }
+    },
+)
 def metrics(request: Request) -> Response:
     content, content_type = request.app.state.metrics.exposition(request.headers.get("accept"))
     return Response(content, media_type=content_type)

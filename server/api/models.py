@@ -16,9 +16,12 @@ SAFETENSORS = "application/vnd.pandr.model+safetensors"
 
 
 @router.get("/models", response_model=list[ModelOut])
-def list_models(domain: str | None = Query(default=None), dataset: str | None = Query(default=None),
-                algorithm: str | None = Query(default=None),
-                session: Session = Depends(get_session)) -> list[ModelOut]:
+def list_models(
+    domain: str | None = Query(default=None),
+    dataset: str | None = Query(default=None),
+    algorithm: str | None = Query(default=None),
+    session: Session = Depends(get_session),
+) -> list[ModelOut]:
     return training_queries.list_models(session, domain, dataset, algorithm)
 
 
@@ -27,11 +30,16 @@ def get_model(model_id: int, session: Session = Depends(get_session)) -> ModelOu
     return training_queries.get_model(session, model_id)
 
 
-@router.get("/models/{model_id}/weights", response_class=Response,
-            responses={200: {"content": {SAFETENSORS: {}}}})
-def get_model_weights(model_id: int, request: Request,
-                      session: Session = Depends(get_session)) -> Response:
+@router.get(
+    "/models/{model_id}/weights",
+    response_class=Response,
+    responses={200: {"content": {SAFETENSORS: {}}}},
+)
+def get_model_weights(
+    model_id: int, request: Request, session: Session = Depends(get_session)
+) -> Response:
     path, digest = training_queries.model_weights_path(
-        session, model_id, request.app.state.settings.checkpoints_dir)
+        session, model_id, request.app.state.settings.checkpoints_dir
+    )
     data = read_verified(path.parent, path.name, digest)
     return Response(data, media_type=SAFETENSORS, headers={"ETag": f'"{digest}"'})

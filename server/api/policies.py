@@ -20,8 +20,9 @@ def create_policy(request: PolicyIn, session: Session = Depends(get_session)) ->
 
 
 @router.get("/policies")
-def list_policies(domain: str | None = None,
-                  session: Session = Depends(get_session)) -> list[PolicyOut]:
+def list_policies(
+    domain: str | None = None, session: Session = Depends(get_session)
+) -> list[PolicyOut]:
     return queries.list_policies(session, domain)
 
 
@@ -30,7 +31,10 @@ def get_policy(policy_id: int, session: Session = Depends(get_session)) -> Polic
     return queries.get_policy(session, policy_id)
 
 
-@router.get("/policies/{policy_id}/weights", response_class=Response,
-            responses={200: {"content": {SAFETENSORS: {}}, "description": "safetensors bytes"}})
+@router.get(
+    "/policies/{policy_id}/weights",
+    response_class=Response,
+    responses={200: {"content": {SAFETENSORS: {}}, "description": "safetensors bytes"}},
+)
 def get_policy_weights(policy_id: int, session: Session = Depends(get_session)) -> Response:
     return Response(queries.get_policy_weights(session, policy_id), media_type=SAFETENSORS)

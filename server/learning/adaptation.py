@@ -142,8 +142,9 @@ class TrustRegion:
     radius: float
 
     @classmethod
-    def around(cls, starts: torch.Tensor, policy_embeddings: torch.Tensor,
-               radius: float) -> TrustRegion:
+    def around(
+        cls, starts: torch.Tensor, policy_embeddings: torch.Tensor, radius: float
+    ) -> TrustRegion:
         spread = policy_embeddings.std(dim=0) if policy_embeddings.shape[0] > 1 else None
         scale = torch.ones(starts.shape[1]) if spread is None else spread.clamp_min(1e-3)
         return cls(centers=starts.detach().clone(), scale=scale, radius=radius)

@@ -58,7 +58,11 @@ _TABLE = (
     AlgorithmSpec("pandr-no-min-mi", "contrastive", "neural", False, True, "without MIN MI"),
     AlgorithmSpec("pandr-no-max-mi", "contrastive", "neural", True, False, "without MAX MI"),
     AlgorithmSpec(
-        "pandr-c", "contrastive", "neural", True, True,
+        "pandr-c",
+        "contrastive",
+        "neural",
+        True,
+        True,
         "PAnDR, conservative: ranked value ensemble, LCB ascent in a trust region",
         conservative=True,
     ),

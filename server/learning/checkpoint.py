@@ -111,8 +111,10 @@ def value_to_safetensors(model: TrainedModel) -> tuple[bytes, dict[str, Any]]:
     dimensions, the hidden widths, the head count and the return normaliser's range (the
     heads predict normalised returns). A quadratic value (PDVF) has no such export."""
     if isinstance(model.value, QuadraticValue):
-        raise ValueError("value: the value is quadratic (PDVF's z_pi^T A(s, z_e) z_pi) and "
-                         "has no numpy export; only neural values (pandr, pandr-c) can switch")
+        raise ValueError(
+            "value: the value is quadratic (PDVF's z_pi^T A(s, z_e) z_pi) and "
+            "has no numpy export; only neural values (pandr, pandr-c) can switch"
+        )
     heads = value_heads(model.value)
     tensors = {
         f"heads.{e}.{key}": tensor.detach().contiguous().clone()

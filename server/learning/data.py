@@ -136,9 +136,9 @@ class OfflineData:
         ok = (self.variant_index >= 0) & (self.policy_index >= 0) & (self.lengths > 0)
         return np.flatnonzero(ok)
 
-
-    def without(self, variant_ids: Sequence[int] = (),
-                policy_ids: Sequence[int] = ()) -> OfflineData:
+    def without(
+        self, variant_ids: Sequence[int] = (), policy_ids: Sequence[int] = ()
+    ) -> OfflineData:
         """The same data without the episodes of the given variant ids and of the given
         policy ids (leave-variants-out validation); `self` when none is present."""
         drop = np.isin(self.variant, np.asarray(list(variant_ids), dtype=np.int64))
@@ -147,16 +147,18 @@ class OfflineData:
             return self
         keep_episode = ~drop
         obs_episode = np.repeat(np.arange(self.num_episodes), self.lengths + 1)
-        return OfflineData.from_arrays({
-            "observations": self.observations[keep_episode[obs_episode]],
-            "actions": self.actions[keep_episode[self.step_episode()]],
-            "rewards": self.rewards[keep_episode[self.step_episode()]],
-            "lengths": self.lengths[keep_episode],
-            "variant": self.variant[keep_episode],
-            "policy": self.policy[keep_episode],
-            "episode_id": self.episode_id[keep_episode],
-            "terminated": self.terminated[keep_episode],
-        })
+        return OfflineData.from_arrays(
+            {
+                "observations": self.observations[keep_episode[obs_episode]],
+                "actions": self.actions[keep_episode[self.step_episode()]],
+                "rewards": self.rewards[keep_episode[self.step_episode()]],
+                "lengths": self.lengths[keep_episode],
+                "variant": self.variant[keep_episode],
+                "policy": self.policy[keep_episode],
+                "episode_id": self.episode_id[keep_episode],
+                "terminated": self.terminated[keep_episode],
+            }
+        )
 
 
 def _check_shapes(obs, act, rew, lengths, per_episode) -> None:

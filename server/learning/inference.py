@@ -179,8 +179,11 @@ def _score(model: TrainedModel, objective: Objective, z: torch.Tensor) -> list[d
     scale = model.normaliser.high - model.normaliser.low
     values = model.normaliser.denormalise(mean)
     return [
-        {"z_pi": z[i].tolist(), "predicted_value": float(values[i]),
-         "predicted_std": float(std[i] * scale)}
+        {
+            "z_pi": z[i].tolist(),
+            "predicted_value": float(values[i]),
+            "predicted_std": float(std[i] * scale),
+        }
         for i in range(z.shape[0])
     ]
 
@@ -190,8 +193,12 @@ def _policy_scores(model: TrainedModel, objective: Objective) -> list[dict[str, 
     carries the embedding itself (z_pi), for clients that switch among the collectors."""
     scored = _score(model, objective, model.policy_centroids)
     return [
-        {"policy": int(policy), "z_pi": row["z_pi"], "predicted_value": row["predicted_value"],
-         "predicted_std": row["predicted_std"]}
+        {
+            "policy": int(policy),
+            "z_pi": row["z_pi"],
+            "predicted_value": row["predicted_value"],
+            "predicted_std": row["predicted_std"],
+        }
         for policy, row in zip(model.policy_ids, scored, strict=True)
     ]
 

@@ -113,8 +113,12 @@ def within_variant_spearman(
         counts = torch.bincount(inverse, minlength=labels.numel()).double()
 
         def means(x: torch.Tensor, rows=rows, inverse=inverse, counts=counts) -> torch.Tensor:
-            return torch.zeros(counts.numel(), dtype=torch.float64).index_add_(
-                0, inverse, x[rows].double()) / counts
+            return (
+                torch.zeros(counts.numel(), dtype=torch.float64).index_add_(
+                    0, inverse, x[rows].double()
+                )
+                / counts
+            )
 
         score = spearman(means(predicted), means(realised))
         if score == score:

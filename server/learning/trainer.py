@@ -376,8 +376,9 @@ class ValueTrainer:
             return torch.randint(0, rows, (self.batch,), generator=generator)
         if self.samples is None:
             self.samples = self._bootstrap_rows(generator)
-        picks = torch.randint(0, self.samples.shape[1], (len(self.value.heads), self.batch),
-                              generator=generator)
+        picks = torch.randint(
+            0, self.samples.shape[1], (len(self.value.heads), self.batch), generator=generator
+        )
         return self.samples.gather(1, picks)
 
     def _bootstrap_rows(self, generator: torch.Generator) -> torch.Tensor:
@@ -409,8 +410,9 @@ class ValueTrainer:
         for head, r in zip(self.value.heads, rows, strict=True):
             predictions = head(b.states[r], b.z_e[r], b.z_pi[r])
             mse.append((predictions - self.targets[r]).pow(2).mean())
-            rank.append(value_ranking_loss(predictions, self.targets[r], b.variants[r],
-                                           b.policies[r]))
+            rank.append(
+                value_ranking_loss(predictions, self.targets[r], b.variants[r], b.policies[r])
+            )
         mse_sum, rank_sum = torch.stack(mse).sum(), torch.stack(rank).sum()
         heads = len(mse)
         losses = {"value": mse_sum.item() / heads, "rank": rank_sum.item() / heads}
@@ -762,8 +764,13 @@ def evaluate(
     segments = table.gather(*sampler.segment_rows(episodes)) if episodes.size else None
     if segments is None:
         nan = float("nan")
-        return {"env_id_accuracy": nan, "policy_id_accuracy": nan, "club_mi": nan,
-                "value_r2": nan, "value_spearman": nan}
+        return {
+            "env_id_accuracy": nan,
+            "policy_id_accuracy": nan,
+            "club_mi": nan,
+            "value_r2": nan,
+            "value_spearman": nan,
+        }
     z_e = embed_segments(model.env_encoder, segments, "context")
     z_pi = embed_segments(model.policy_encoder, segments, "behaviour")
     variants = torch.from_numpy(data.variant_index[episodes])

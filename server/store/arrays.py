@@ -23,13 +23,22 @@ def load_dataset_arrays(session: Session, dataset_name: str) -> dict[str, np.nda
     dataset = find_dataset(session, dataset_name)
     spec = get_domain(dataset.domain)
     episodes, steps = session.execute(
-        select(func.count(Episode.id), func.coalesce(func.sum(Episode.length), 0))
-        .where(Episode.dataset_id == dataset.id)
+        select(func.count(Episode.id), func.coalesce(func.sum(Episode.length), 0)).where(
+            Episode.dataset_id == dataset.id
+        )
     ).one()
     arrays = _empty_arrays(episodes, steps, spec.observation_dim, spec.action_dim)
     rows = session.execute(
-        select(Episode.id, Episode.length, Episode.variant, Episode.policy_id,
-               Episode.terminated, Episode.observations, Episode.actions, Episode.rewards)
+        select(
+            Episode.id,
+            Episode.length,
+            Episode.variant,
+            Episode.policy_id,
+            Episode.terminated,
+            Episode.observations,
+            Episode.actions,
+            Episode.rewards,
+        )
         .where(Episode.dataset_id == dataset.id)
         .order_by(Episode.id)
         .execution_options(yield_per=STREAM_ROWS)
@@ -45,7 +54,8 @@ def load_dataset_arrays(session: Session, dataset_name: str) -> dict[str, np.nda
         arrays["policy"][i] = -1 if row.policy_id is None else row.policy_id
         arrays["terminated"][i] = row.terminated
         arrays["observations"][step + i : step + i + length + 1] = _floats(
-            row.observations, length + 1, spec.observation_dim)
+            row.observations, length + 1, spec.observation_dim
+        )
         arrays["actions"][step : step + length] = _floats(row.actions, length, spec.action_dim)
         arrays["rewards"][step : step + length] = _floats(row.rewards, length, None)
         step += length
@@ -69,6 +79,7 @@ def _floats(blob: bytes, rows: int, width: int | None) -> np.ndarray:
     values = np.frombuffer(blob, "<f8")
     shape = (rows,) if width is None else (rows, width)
     if values.size != int(np.prod(shape)):
-        raise RuntimeError(f"load_dataset_arrays: a stored blob has {values.size} values, "
-                           f"expected {shape}")
+        raise RuntimeError(
+            f"load_dataset_arrays: a stored blob has {values.size} values, expected {shape}"
+        )
     return values.reshape(shape)

@@ -27,23 +27,33 @@ class DirectStatement:
     """`statement` compiled for `dialect`, binding each parameter through the type of the
     column it fills (`bind_types`) and decoding each result column by its type."""
 
-    def __init__(self, statement: Executable, dialect: Dialect,
-                 bind_types: Mapping[str, Column], results: Sequence[Column] = (),
-                 column_keys: Sequence[str] | None = None) -> None:
+    def __init__(
+        self,
+        statement: Executable,
+        dialect: Dialect,
+        bind_types: Mapping[str, Column],
+        results: Sequence[Column] = (),
+        column_keys: Sequence[str] | None = None,
+    ) -> None:
         compiled = statement.compile(dialect=dialect, column_keys=column_keys)
         self.sql = compiled.string
         self.dialect = dialect
         self.names = list(compiled.positiontup or []) if compiled.positional else None
         # dialect_impl: the dialect's own variant of each type (psycopg's JSON, say, binds
         # through the engine's serializer, where the generic type would bind nothing)
-        self._binders = {name: column.type.dialect_impl(dialect).bind_processor(dialect)
-                         for name, column in bind_types.items()}
-        self._decoders = [column.type.dialect_impl(dialect).result_processor(dialect, None)
-                          for column in results]
+        self._binders = {
+            name: column.type.dialect_impl(dialect).bind_processor(dialect)
+            for name, column in bind_types.items()
+        }
+        self._decoders = [
+            column.type.dialect_impl(dialect).result_processor(dialect, None) for column in results
+        ]
 
     def _parameters(self, values: Mapping[str, Any]) -> Sequence[Any] | dict[str, Any]:
-        bound = {name: (binder(values[name]) if binder else values[name])
-                 for name, binder in self._binders.items()}
+        bound = {
+            name: (binder(values[name]) if binder else values[name])
+            for name, binder in self._binders.items()
+        }
         return [bound[name] for name in self.names] if self.names is not None else bound
 
     def rows(self, connection: DBAPIConnection, values: Mapping[str, Any]) -> list[tuple]:
@@ -56,9 +66,13 @@ class DirectStatement:
                 fetched = cursor.fetchall() if cursor.description else []
         finally:
             cursor.close()
-        return [tuple(decode(value) if decode else value
-                      for decode, value in zip(self._decoders, row, strict=True))
-                for row in fetched]
+        return [
+            tuple(
+                decode(value) if decode else value
+                for decode, value in zip(self._decoders, row, strict=True)
+            )
+            for row in fetched
+        ]
 
 
 @contextmanager

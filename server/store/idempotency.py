@@ -91,11 +91,15 @@ def find_answer(session: Session, claim: Claim) -> Answer | None:
         return None
     if row.route != claim.route or row.target != claim.target:
         first = row.route if row.target is None else f"{row.route} of dataset {row.target!r}"
-        raise Invalid(f"{HEADER}: this key was first used for another request ({first}); "
-                      "send a new key with each new request")
+        raise Invalid(
+            f"{HEADER}: this key was first used for another request ({first}); "
+            "send a new key with each new request"
+        )
     if row.request_sha256 != claim.request_sha256:
-        raise Invalid(f"{HEADER}: this key was first used with another request body; "
-                      "send a new key with each new request")
+        raise Invalid(
+            f"{HEADER}: this key was first used with another request body; "
+            "send a new key with each new request"
+        )
     return Answer(row.status, row.answer.encode(), replayed=True)
 
 
@@ -125,16 +129,22 @@ def record(session: Session, claim: Claim, answer: Answer) -> None:
     """Insert the key's row in the session's open write transaction. On Postgres, while
     another transaction holds an uncommitted row with the key, this waits for it to end;
     a key committed by then raises IntegrityError (the unique constraint)."""
-    session.execute(insert(idempotency_keys_table).values(
-        key=claim.key, route=claim.route, target=claim.target,
-        request_sha256=claim.request_sha256, status=answer.status,
-        answer=answer.content.decode(), created=utc_now()))
+    session.execute(
+        insert(idempotency_keys_table).values(
+            key=claim.key,
+            route=claim.route,
+            target=claim.target,
+            request_sha256=claim.request_sha256,
+            status=answer.status,
+            answer=answer.content.decode(),
+            created=utc_now(),
+        )
+    )
 
 
 def _winners_answer(session: Session, claim: Claim) -> Answer:
     winner = find_answer(session, claim)
     session.rollback()
     if winner is None:  # the row went away again (not done by pandr itself): try again
-        raise Conflict(f"{HEADER}: another request with this key was being answered; "
-                       "retry it")
+        raise Conflict(f"{HEADER}: another request with this key was being answered; retry it")
     return winner

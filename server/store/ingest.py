@@ -25,8 +25,9 @@ from shared.domains import DomainSpec
 from shared.schemas import EpisodeIds
 
 
-def insert_episodes(session: Session, dataset_name: str,
-                    episodes: EpisodeBatch | Sequence[Mapping[str, Any]]) -> list[int]:
+def insert_episodes(
+    session: Session, dataset_name: str, episodes: EpisodeBatch | Sequence[Mapping[str, Any]]
+) -> list[int]:
     """Store a batch (decoded binary, or EPISODE dicts) in a dataset; returns the new ids."""
     rows = checked_rows(session, dataset_name, episodes)
     begin_write(session)
@@ -35,9 +36,12 @@ def insert_episodes(session: Session, dataset_name: str,
     return ids
 
 
-def store_batch(session: Session, dataset_name: str,
-                episodes: EpisodeBatch | Sequence[Mapping[str, Any]],
-                claim: Claim | None = None) -> Answer:
+def store_batch(
+    session: Session,
+    dataset_name: str,
+    episodes: EpisodeBatch | Sequence[Mapping[str, Any]],
+    claim: Claim | None = None,
+) -> Answer:
     """`POST /datasets/{name}/episodes`: insert_episodes, answered as 201 `{"ids": [...]}`;
     with a claim (an Idempotency-Key), its key and answer go in the batch's transaction,
     and a key answered already returns that answer with nothing stored
@@ -50,8 +54,9 @@ def store_batch(session: Session, dataset_name: str,
     return write_once(session, claim, write)
 
 
-def checked_rows(session: Session, dataset_name: str,
-                 episodes: EpisodeBatch | Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def checked_rows(
+    session: Session, dataset_name: str, episodes: EpisodeBatch | Sequence[Mapping[str, Any]]
+) -> list[dict[str, Any]]:
     """The batch checked against its dataset, as insert parameters; the read transaction
     is ended, so that the write can start afresh (BEGIN IMMEDIATE on SQLite)."""
     dataset = find_dataset(session, dataset_name)
@@ -83,13 +88,13 @@ def _insert_numbered(session: Session, rows: list[dict[str, Any]]) -> list[int]:
 def _insert_returning(session: Session, rows: list[dict[str, Any]]) -> list[int]:
     """Postgres: writers run side by side, so the ids come from the table's sequence, in
     the batch's order (SQLAlchemy's batched INSERT ... RETURNING)."""
-    statement = insert(episodes_table).returning(episodes_table.c.id,
-                                                 sort_by_parameter_order=True)
+    statement = insert(episodes_table).returning(episodes_table.c.id, sort_by_parameter_order=True)
     return list(session.scalars(statement, rows))
 
 
-def _as_batch(episodes: EpisodeBatch | Sequence[Mapping[str, Any]],
-              spec: DomainSpec) -> EpisodeBatch:
+def _as_batch(
+    episodes: EpisodeBatch | Sequence[Mapping[str, Any]], spec: DomainSpec
+) -> EpisodeBatch:
     if isinstance(episodes, EpisodeBatch):
         return episodes
     try:
@@ -100,12 +105,13 @@ def _as_batch(episodes: EpisodeBatch | Sequence[Mapping[str, Any]],
 
 def check_against_domain(batch: EpisodeBatch, spec: DomainSpec) -> None:
     """Array widths, variant ids and parameter names/bounds of the dataset's domain."""
-    for name, expected in (("observations", spec.observation_dim),
-                           ("actions", spec.action_dim)):
+    for name, expected in (("observations", spec.observation_dim), ("actions", spec.action_dim)):
         width = getattr(batch, name).shape[1]
         if width != expected:
-            raise Invalid(f"{name}: width {width}, expected {expected} "
-                          f"({name[:-1]} dimension of domain {spec.name})")
+            raise Invalid(
+                f"{name}: width {width}, expected {expected} "
+                f"({name[:-1]} dimension of domain {spec.name})"
+            )
     for i, meta in enumerate(batch.meta):
         check_variant(spec, meta["variant"], f"episodes[{i}].variant")
         _check_params(spec, meta["params"], f"episodes[{i}].params")
@@ -115,8 +121,10 @@ def _check_params(spec: DomainSpec, params: Mapping[str, float], field: str) -> 
     for name, value in params.items():
         bounds = spec.param_bounds.get(name)
         if bounds is None:
-            raise Invalid(f"{field}.{name}: unknown parameter for domain {spec.name} "
-                          f"(known: {', '.join(spec.param_bounds)})")
+            raise Invalid(
+                f"{field}.{name}: unknown parameter for domain {spec.name} "
+                f"(known: {', '.join(spec.param_bounds)})"
+            )
         low, high = bounds
         if not low <= value <= high:
             raise Invalid(f"{field}.{name}: {value} lies outside [{low}, {high}]")
@@ -126,9 +134,9 @@ def _check_policies(session: Session, batch: EpisodeBatch, spec: DomainSpec) -> 
     wanted = {meta["policy"] for meta in batch.meta if meta["policy"] is not None}
     if not wanted:
         return
-    domains = dict(session.execute(
-        select(Policy.id, Policy.domain).where(Policy.id.in_(wanted))
-    ).all())
+    domains = dict(
+        session.execute(select(Policy.id, Policy.domain).where(Policy.id.in_(wanted))).all()
+    )
     for i, meta in enumerate(batch.meta):
         policy = meta["policy"]
         if policy is None:
@@ -136,8 +144,10 @@ def _check_policies(session: Session, batch: EpisodeBatch, spec: DomainSpec) -> 
         if policy not in domains:
             raise Invalid(f"episodes[{i}].policy: unknown policy {policy}")
         if domains[policy] != spec.name:
-            raise Invalid(f"episodes[{i}].policy: policy {policy} belongs to domain "
-                          f"{domains[policy]}, the dataset to {spec.name}")
+            raise Invalid(
+                f"episodes[{i}].policy: policy {policy} belongs to domain "
+                f"{domains[policy]}, the dataset to {spec.name}"
+            )
 
 
 def episode_rows(batch: EpisodeBatch, dataset_id: int) -> list[dict[str, Any]]:
@@ -148,16 +158,23 @@ def episode_rows(batch: EpisodeBatch, dataset_id: int) -> list[dict[str, Any]]:
     for i, (meta, (obs_rows, step_rows)) in enumerate(
         zip(batch.meta, batch.episode_slices(), strict=True)
     ):
-        rows.append({
-            "dataset_id": dataset_id, "variant": meta["variant"], "params": meta["params"],
-            "policy_id": meta["policy"], "seed": meta["seed"],
-            "length": int(batch.lengths[i]), "episode_return": float(returns[i]),
-            "terminated": meta["terminated"], "truncated": meta["truncated"],
-            "created": created,
-            "observations": _blob(batch.observations[obs_rows]),
-            "actions": _blob(batch.actions[step_rows]),
-            "rewards": _blob(batch.rewards[step_rows]),
-        })
+        rows.append(
+            {
+                "dataset_id": dataset_id,
+                "variant": meta["variant"],
+                "params": meta["params"],
+                "policy_id": meta["policy"],
+                "seed": meta["seed"],
+                "length": int(batch.lengths[i]),
+                "episode_return": float(returns[i]),
+                "terminated": meta["terminated"],
+                "truncated": meta["truncated"],
+                "created": created,
+                "observations": _blob(batch.observations[obs_rows]),
+                "actions": _blob(batch.actions[step_rows]),
+                "rewards": _blob(batch.rewards[step_rows]),
+            }
+        )
     return rows
 
 

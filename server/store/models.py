@@ -91,8 +91,16 @@ class Policy(Base):
 class Episode(Base):
     __tablename__ = "episodes"
     # Covers counts and summaries (length, return) without touching the blob-heavy rows.
-    __table_args__ = (Index("ix_episodes_dataset_variant_policy", "dataset_id", "variant",
-                            "policy_id", "length", "episode_return"),)
+    __table_args__ = (
+        Index(
+            "ix_episodes_dataset_variant_policy",
+            "dataset_id",
+            "variant",
+            "policy_id",
+            "length",
+            "episode_return",
+        ),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"))

@@ -69,8 +69,9 @@ def create_dataset(session: Session, request: DatasetIn) -> DatasetOut:
     domain_spec(request.domain)
     check_text(request.description, "description")
     begin_write(session)
-    dataset = Dataset(name=request.name, domain=request.domain,
-                      description=request.description, created=utc_now())
+    dataset = Dataset(
+        name=request.name, domain=request.domain, description=request.description, created=utc_now()
+    )
     session.add(dataset)
     try:
         session.commit()
@@ -90,16 +91,20 @@ def find_dataset(session: Session, name: str) -> Dataset:
 def get_dataset(session: Session, name: str) -> DatasetOut:
     dataset = find_dataset(session, name)
     episodes, transitions = session.execute(
-        select(func.count(Episode.id), func.coalesce(func.sum(Episode.length), 0))
-        .where(Episode.dataset_id == dataset.id)
+        select(func.count(Episode.id), func.coalesce(func.sum(Episode.length), 0)).where(
+            Episode.dataset_id == dataset.id
+        )
     ).one()
     return _dataset_out(dataset, episodes, transitions)
 
 
 def list_datasets(session: Session) -> list[DatasetOut]:
     counts = (
-        select(Episode.dataset_id, func.count(Episode.id).label("episodes"),
-               func.sum(Episode.length).label("transitions"))
+        select(
+            Episode.dataset_id,
+            func.count(Episode.id).label("episodes"),
+            func.sum(Episode.length).label("transitions"),
+        )
         .group_by(Episode.dataset_id)
         .subquery()
     )
@@ -108,33 +113,51 @@ def list_datasets(session: Session) -> list[DatasetOut]:
         .outerjoin(counts, counts.c.dataset_id == Dataset.id)
         .order_by(Dataset.id)
     )
-    return [_dataset_out(dataset, episodes or 0, transitions or 0)
-            for dataset, episodes, transitions in rows]
+    return [
+        _dataset_out(dataset, episodes or 0, transitions or 0)
+        for dataset, episodes, transitions in rows
+    ]
 
 
 def _dataset_out(dataset: Dataset, episodes: int, transitions: int) -> DatasetOut:
-    return DatasetOut(id=dataset.id, name=dataset.name, domain=dataset.domain,
-                      description=dataset.description, created=dataset.created,
-                      episodes=episodes, transitions=transitions)
+    return DatasetOut(
+        id=dataset.id,
+        name=dataset.name,
+        domain=dataset.domain,
+        description=dataset.description,
+        created=dataset.created,
+        episodes=episodes,
+        transitions=transitions,
+    )
 
 
 def dataset_summary(session: Session, name: str) -> DatasetSummary:
     """Counts, and per (variant, policy) pair the return's mean and population std."""
     dataset = find_dataset(session, name)
     rows = session.execute(
-        select(Episode.variant, Episode.policy_id, Episode.length, Episode.episode_return)
-        .where(Episode.dataset_id == dataset.id)
+        select(Episode.variant, Episode.policy_id, Episode.length, Episode.episode_return).where(
+            Episode.dataset_id == dataset.id
+        )
     ).all()
     groups: dict[tuple[int | None, int | None], list[float]] = {}
     for variant, policy, _length, episode_return in rows:
         groups.setdefault((variant, policy), []).append(episode_return)
     pairs = [
-        PairSummary(variant=variant, policy=policy, episodes=len(returns),
-                    return_mean=float(np.mean(returns)), return_std=float(np.std(returns)))
+        PairSummary(
+            variant=variant,
+            policy=policy,
+            episodes=len(returns),
+            return_mean=float(np.mean(returns)),
+            return_std=float(np.std(returns)),
+        )
         for (variant, policy), returns in sorted(groups.items(), key=_pair_order)
     ]
-    return DatasetSummary(dataset=dataset.name, episodes=len(rows),
-                          transitions=sum(row.length for row in rows), pairs=pairs)
+    return DatasetSummary(
+        dataset=dataset.name,
+        episodes=len(rows),
+        transitions=sum(row.length for row in rows),
+        pairs=pairs,
+    )
 
 
 def _pair_order(item: tuple[tuple[int | None, int | None], Any]) -> tuple[int, int, int, int]:
@@ -154,16 +177,27 @@ class StoredEpisode:
 
     def episode_dict(self) -> dict[str, Any]:
         """EPISODE fields, arrays included, as shared.codec expects them."""
-        return {"variant": self.meta.variant, "params": self.meta.params,
-                "policy": self.meta.policy, "seed": self.meta.seed,
-                "observations": self.observations, "actions": self.actions,
-                "rewards": self.rewards, "terminated": self.meta.terminated,
-                "truncated": self.meta.truncated}
+        return {
+            "variant": self.meta.variant,
+            "params": self.meta.params,
+            "policy": self.meta.policy,
+            "seed": self.meta.seed,
+            "observations": self.observations,
+            "actions": self.actions,
+            "rewards": self.rewards,
+            "terminated": self.meta.terminated,
+            "truncated": self.meta.truncated,
+        }
 
 
-def list_episodes(session: Session, name: str, variant: int | None = None,
-                  policy: int | None = None, limit: int | None = None,
-                  offset: int | None = None) -> EpisodePage:
+def list_episodes(
+    session: Session,
+    name: str,
+    variant: int | None = None,
+    policy: int | None = None,
+    limit: int | None = None,
+    offset: int | None = None,
+) -> EpisodePage:
     dataset = find_dataset(session, name)
     limit = DEFAULT_PAGE if limit is None else limit
     offset = offset or 0
@@ -180,14 +214,24 @@ def list_episodes(session: Session, name: str, variant: int | None = None,
     episodes = session.scalars(
         select(Episode).where(*where).order_by(Episode.id).limit(limit).offset(offset)
     )
-    return EpisodePage(total=total, limit=limit, offset=offset,
-                       episodes=[_episode_meta(e, dataset.name) for e in episodes])
+    return EpisodePage(
+        total=total,
+        limit=limit,
+        offset=offset,
+        episodes=[_episode_meta(e, dataset.name) for e in episodes],
+    )
 
 
 def get_episode(session: Session, episode_id: int) -> StoredEpisode:
     row = session.execute(
-        select(Episode, Dataset.name, Dataset.domain,
-               Episode.observations, Episode.actions, Episode.rewards)
+        select(
+            Episode,
+            Dataset.name,
+            Dataset.domain,
+            Episode.observations,
+            Episode.actions,
+            Episode.rewards,
+        )
         .join(Dataset, Dataset.id == Episode.dataset_id)
         .where(Episode.id == episode_id)
     ).one_or_none()
@@ -204,11 +248,19 @@ def get_episode(session: Session, episode_id: int) -> StoredEpisode:
 
 
 def _episode_meta(episode: Episode, dataset_name: str) -> EpisodeMeta:
-    return EpisodeMeta(id=episode.id, dataset=dataset_name, variant=episode.variant,
-                       params=episode.params, policy=episode.policy_id, seed=episode.seed,
-                       length=episode.length, return_=episode.episode_return,
-                       terminated=episode.terminated, truncated=episode.truncated,
-                       created=episode.created)
+    return EpisodeMeta(
+        id=episode.id,
+        dataset=dataset_name,
+        variant=episode.variant,
+        params=episode.params,
+        policy=episode.policy_id,
+        seed=episode.seed,
+        length=episode.length,
+        return_=episode.episode_return,
+        terminated=episode.terminated,
+        truncated=episode.truncated,
+        created=episode.created,
+    )
 
 
 # Policies
@@ -220,10 +272,17 @@ def create_policy(session: Session, request: PolicyIn) -> int:
     check_text(request.name, "name")
     weights = _decode_weights(request.weights)
     begin_write(session)
-    policy = Policy(domain=request.domain, variant=request.variant, name=request.name,
-                    architecture=request.architecture, stats=request.stats,
-                    weights=weights, weights_bytes=len(weights),
-                    weights_sha256=hashlib.sha256(weights).hexdigest(), created=utc_now())
+    policy = Policy(
+        domain=request.domain,
+        variant=request.variant,
+        name=request.name,
+        architecture=request.architecture,
+        stats=request.stats,
+        weights=weights,
+        weights_bytes=len(weights),
+        weights_sha256=hashlib.sha256(weights).hexdigest(),
+        created=utc_now(),
+    )
     session.add(policy)
     session.commit()
     return policy.id
@@ -270,7 +329,14 @@ def get_policy_weights(session: Session, policy_id: int) -> bytes:
 
 
 def _policy_out(policy: Policy) -> PolicyOut:
-    return PolicyOut(id=policy.id, domain=policy.domain, variant=policy.variant,
-                     name=policy.name, architecture=policy.architecture, stats=policy.stats,
-                     weights_bytes=policy.weights_bytes, weights_sha256=policy.weights_sha256,
-                     created=policy.created)
+    return PolicyOut(
+        id=policy.id,
+        domain=policy.domain,
+        variant=policy.variant,
+        name=policy.name,
+        architecture=policy.architecture,
+        stats=policy.stats,
+        weights_bytes=policy.weights_bytes,
+        weights_sha256=policy.weights_sha256,
+        created=policy.created,
+    )

@@ -15,8 +15,15 @@ from server.store.direct import DirectStatement, write_transaction
 from server.store.training import Adaptation, Model
 
 _MODELS, _ADAPTATIONS = Model.__table__, Adaptation.__table__
-ADAPTATION_COLUMNS = ("model_id", "request", "z_e", "z_pi", "predicted_value", "candidates",
-                      "created")  # returns, selection, outcome_recorded: SQL NULL until then
+ADAPTATION_COLUMNS = (
+    "model_id",
+    "request",
+    "z_e",
+    "z_pi",
+    "predicted_value",
+    "candidates",
+    "created",
+)  # returns, selection, outcome_recorded: SQL NULL until then
 
 
 @dataclass(frozen=True)
@@ -45,19 +52,32 @@ class ServingQueries:
 
     def __init__(self, engine: Engine) -> None:
         self.dialect = engine.dialect
-        ref_columns = [_MODELS.c.id, _MODELS.c.domain, _MODELS.c.weights_file,
-                       _MODELS.c.weights_sha256]
+        ref_columns = [
+            _MODELS.c.id,
+            _MODELS.c.domain,
+            _MODELS.c.weights_file,
+            _MODELS.c.weights_sha256,
+        ]
         by_id = {"id": _MODELS.c.id}
         self._model_ref = DirectStatement(
-            select(*ref_columns).where(_MODELS.c.id == bindparam("id")), self.dialect,
-            by_id, ref_columns)
+            select(*ref_columns).where(_MODELS.c.id == bindparam("id")),
+            self.dialect,
+            by_id,
+            ref_columns,
+        )
         self._model_config = DirectStatement(
-            select(_MODELS.c.config).where(_MODELS.c.id == bindparam("id")), self.dialect,
-            by_id, [_MODELS.c.config])
+            select(_MODELS.c.config).where(_MODELS.c.id == bindparam("id")),
+            self.dialect,
+            by_id,
+            [_MODELS.c.config],
+        )
         self._insert_adaptation = DirectStatement(
-            _ADAPTATIONS.insert().returning(_ADAPTATIONS.c.id), self.dialect,
-            {name: _ADAPTATIONS.c[name] for name in ADAPTATION_COLUMNS}, [_ADAPTATIONS.c.id],
-            column_keys=ADAPTATION_COLUMNS)
+            _ADAPTATIONS.insert().returning(_ADAPTATIONS.c.id),
+            self.dialect,
+            {name: _ADAPTATIONS.c[name] for name in ADAPTATION_COLUMNS},
+            [_ADAPTATIONS.c.id],
+            column_keys=ADAPTATION_COLUMNS,
+        )
 
     def model_ref(self, connection: DBAPIConnection, model_id: int) -> ModelRef | None:
         rows = self._model_ref.rows(connection, {"id": model_id})

@@ -42,9 +42,18 @@ def submit_job(session: Session, request: JobIn, claim: Claim | None = None) -> 
     session.commit()  # end the read transaction: a writer must start with BEGIN IMMEDIATE
 
     def write() -> Answer:
-        job = Job(dataset_id=dataset.id, algorithm=request.algorithm, seed=request.seed,
-                  preset=request.preset, config=request.config, state="queued", progress={},
-                  losses={}, cancel_requested=False, created=utc_now())
+        job = Job(
+            dataset_id=dataset.id,
+            algorithm=request.algorithm,
+            seed=request.seed,
+            preset=request.preset,
+            config=request.config,
+            state="queued",
+            progress={},
+            losses={},
+            cancel_requested=False,
+            created=utc_now(),
+        )
         session.add(job)
         session.flush()
         return Answer(202, job_out(job, dataset.name).model_dump_json().encode())
@@ -92,12 +101,23 @@ def job_out(job: Job, dataset_name: str, history: bool = True) -> JobOut:
     field, and only for one job (the list would carry up to 600 points per job)."""
     progress = dict(job.progress or {})
     curves = progress.pop("history", None) or {}
-    return JobOut(id=job.id, state=job.state, dataset=dataset_name, algorithm=job.algorithm,
-                  seed=job.seed, preset=job.preset, config=job.config,
-                  progress=progress, losses=job.losses or {}, model=job.model_id,
-                  history=curves if history else None,
-                  error=job.error, created=job.created, started=job.started,
-                  finished=job.finished)
+    return JobOut(
+        id=job.id,
+        state=job.state,
+        dataset=dataset_name,
+        algorithm=job.algorithm,
+        seed=job.seed,
+        preset=job.preset,
+        config=job.config,
+        progress=progress,
+        losses=job.losses or {},
+        model=job.model_id,
+        history=curves if history else None,
+        error=job.error,
+        created=job.created,
+        started=job.started,
+        finished=job.finished,
+    )
 
 
 def find_model(session: Session, model_id: int) -> Model:
@@ -112,12 +132,17 @@ def get_model(session: Session, model_id: int) -> ModelOut:
     return model_out(model, session.get(Dataset, model.dataset_id).name)
 
 
-def list_models(session: Session, domain: str | None = None, dataset: str | None = None,
-                algorithm: str | None = None) -> list[ModelOut]:
+def list_models(
+    session: Session,
+    domain: str | None = None,
+    dataset: str | None = None,
+    algorithm: str | None = None,
+) -> list[ModelOut]:
     if has_nul(domain, dataset, algorithm):
         return []  # matches nothing stored (and Postgres text cannot hold it)
-    query = (select(Model, Dataset.name).join(Dataset, Dataset.id == Model.dataset_id)
-             .order_by(Model.id))
+    query = (
+        select(Model, Dataset.name).join(Dataset, Dataset.id == Model.dataset_id).order_by(Model.id)
+    )
     if domain is not None:
         query = query.where(Model.domain == domain)
     if dataset is not None:
@@ -133,7 +158,15 @@ def model_weights_path(session: Session, model_id: int, checkpoints_dir: Path) -
 
 
 def model_out(model: Model, dataset_name: str) -> ModelOut:
-    return ModelOut(id=model.id, domain=model.domain, dataset=dataset_name,
-                    algorithm=model.algorithm, seed=model.seed, job=model.job_id,
-                    config=model.config, metrics=model.metrics,
-                    weights_sha256=model.weights_sha256, created=model.created)
+    return ModelOut(
+        id=model.id,
+        domain=model.domain,
+        dataset=dataset_name,
+        algorithm=model.algorithm,
+        seed=model.seed,
+        job=model.job_id,
+        config=model.config,
+        metrics=model.metrics,
+        weights_sha256=model.weights_sha256,
+        created=model.created,
+    )

@@ -54,9 +54,7 @@ def register_domains() -> None:
         )
 
 
-def variant_params(
-    domain: str, variant: int | None = None, **params: float
-) -> dict[str, float]:
+def variant_params(domain: str, variant: int | None = None, **params: float) -> dict[str, float]:
     """The full, validated parameter dict: defaults, then the variant's, then `params`.
 
     Raises ValueError naming the domain, variant or parameter that is wrong.
@@ -115,4 +113,3 @@ def _check_consistent(domain: str, params: dict[str, float]) -> None:
         raise ValueError(
             f"charge_angle_high_deg: must be >= charge_angle_low_deg ({high:g} < {low:g})"
         )
-

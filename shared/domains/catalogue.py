@@ -79,9 +79,7 @@ def _split(i: int) -> str:
 
 
 def _angle_grid(param: str) -> tuple[Variant, ...]:
-    return tuple(
-        Variant(i, _split(i), {param: round(i * STEP_DEG, 6)}) for i in range(GRID_SIZE)
-    )
+    return tuple(Variant(i, _split(i), {param: round(i * STEP_DEG, 6)}) for i in range(GRID_SIZE))
 
 
 def _charge_grid() -> tuple[Variant, ...]:
@@ -189,9 +187,7 @@ def get_domain(name: str) -> DomainSpec:
     try:
         return DOMAINS[name]
     except KeyError:
-        raise ValueError(
-            f"domain: unknown domain {name!r} (known: {', '.join(DOMAINS)})"
-        ) from None
+        raise ValueError(f"domain: unknown domain {name!r} (known: {', '.join(DOMAINS)})") from None
 
 
 def catalogue_json() -> list[dict[str, Any]]:

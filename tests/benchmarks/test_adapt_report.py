@@ -21,6 +21,5 @@ def test_report_rows_and_summary(live_server, smoke_models) -> None:
             assert row["acted_with"] == "collector" and row["adapted"] == row["ranked"]
     table = adapt_report.summary(rows)
     zero = next(t for t in table if t["ga_steps"] == 0)
-    assert np.isclose(zero["adapted"], np.mean([r["adapted"] for r in rows
-                                                 if r["ga_steps"] == 0]))
+    assert np.isclose(zero["adapted"], np.mean([r["adapted"] for r in rows if r["ga_steps"] == 0]))
     assert zero["collector_share"] == 1.0

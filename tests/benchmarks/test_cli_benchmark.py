@@ -21,16 +21,33 @@ def test_percentile_interpolates_between_ranks() -> None:
 
 def test_cli_benchmark_reports_every_case(tmp_path: Path) -> None:
     output = tmp_path / "cli.json"
-    done = subprocess.run([sys.executable, "benchmarks/cli.py", "--runs", "1", "--output",
-                           str(output)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, "benchmarks/cli.py", "--runs", "1", "--output", str(output)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert done.returncode == 0, done.stderr
     assert "client domains --json: median" in done.stdout
     report = json.loads(output.read_text())
-    assert {"measured", "command", "machine", "load_average_before", "load_average_after",
-            "rows", "verdict"} <= set(report)
+    assert {
+        "measured",
+        "command",
+        "machine",
+        "load_average_before",
+        "load_average_after",
+        "rows",
+        "verdict",
+    } <= set(report)
     groups = {(row["command"], row["group"]) for row in report["rows"]}
-    assert {("domains --json", "now"), ("domains --json", "gymnasium first"),
-            ("--help", "now"), ("--help", "gymnasium first"), ("", "floor")} <= groups
+    assert {
+        ("domains --json", "now"),
+        ("domains --json", "gymnasium first"),
+        ("--help", "now"),
+        ("--help", "gymnasium first"),
+        ("", "floor"),
+    } <= groups
     for row in report["rows"]:
         assert row["runs"] == 1 and row["wall_s"]["median"] > 0
         assert row["peak_rss_mb"]["median"] > 5

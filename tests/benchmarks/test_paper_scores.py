@@ -45,8 +45,9 @@ def test_steps_for_every() -> None:
 
 
 def test_selections_from_candidates() -> None:
-    candidates = [{"step": s, "predicted_value": v}
-                  for s, v in enumerate([0.1, 0.5, 0.3, 0.5, 0.9])]
+    candidates = [
+        {"step": s, "predicted_value": v} for s, v in enumerate([0.1, 0.5, 0.3, 0.5, 0.9])
+    ]
     assert scores.best_predicted(candidates, 3) == 1  # earliest of the tied best
     assert scores.best_predicted(candidates, 4) == 4
     assert scores.best_predicted(candidates, 0) == 0
@@ -87,11 +88,24 @@ def test_headroom_is_paired_by_episode() -> None:
 
 def _decoder(seed: int = 0) -> Decoder:
     rng = np.random.default_rng(seed)
-    config = DecoderConfig(obs_dim=2, act_dim=2, z_dim=8, hidden=(16, 16),
-                           action_low=(-3.0, -3.0), action_high=(3.0, 3.0))
-    shapes = {"obs_mean": (2,), "obs_std": (2,), "net.0.weight": (16, 10), "net.0.bias": (16,),
-              "net.2.weight": (16, 16), "net.2.bias": (16,), "net.4.weight": (2, 16),
-              "net.4.bias": (2,)}
+    config = DecoderConfig(
+        obs_dim=2,
+        act_dim=2,
+        z_dim=8,
+        hidden=(16, 16),
+        action_low=(-3.0, -3.0),
+        action_high=(3.0, 3.0),
+    )
+    shapes = {
+        "obs_mean": (2,),
+        "obs_std": (2,),
+        "net.0.weight": (16, 10),
+        "net.0.bias": (16,),
+        "net.2.weight": (16, 16),
+        "net.2.bias": (16,),
+        "net.4.weight": (2, 16),
+        "net.4.bias": (2,),
+    }
     tensors = {k: rng.normal(size=s).astype(np.float32) for k, s in shapes.items()}
     tensors["obs_std"] = np.abs(tensors["obs_std"]) + 0.5
     return Decoder(config, tensors)
@@ -104,7 +118,7 @@ def test_decoded_set_acts_as_each_decoded_policy() -> None:
     rows = np.arange(12) % 5
     batched = DecodedSet(decoder, z).act(observations, rows)
     for i in range(12):
-        alone = decoder.policy(z[rows[i]]).act(observations[i:i + 1])[0]
+        alone = decoder.policy(z[rows[i]]).act(observations[i : i + 1])[0]
         np.testing.assert_allclose(batched[i], alone, rtol=1e-10, atol=1e-12)
 
 
@@ -153,8 +167,12 @@ def test_cell_store_drops_a_torn_last_line(tmp_path: Path) -> None:
 
 def _paper_tables(kind: str) -> dict[str, list[list[float]]]:
     text = PAPER_TEX.read_text()
-    names = {"Ant": "ant-wind", "Spaceship": "spaceship-charge", "Swimmer": "swimmer-fluid",
-             "HalfCheetah": "halfcheetah-mass"}
+    names = {
+        "Ant": "ant-wind",
+        "Spaceship": "spaceship-charge",
+        "Swimmer": "swimmer-fluid",
+        "HalfCheetah": "halfcheetah-mass",
+    }
     tables = {}
     for block in text.split("\\begin{table}")[1:]:
         caption = re.search(r"\\caption\{([^}]*)\}", block)
@@ -162,8 +180,9 @@ def _paper_tables(kind: str) -> dict[str, list[list[float]]]:
             continue
         domain = names[caption.group(1).split(" on ")[-1].strip()]
         rows = re.findall(r"textbf\{(\d)\}(.*?)\\\\", block)
-        tables[domain] = [[float(x) for x in re.findall(r"\$\s*(-?[\d.]+)\s*\\pm", row)]
-                          for _, row in rows]
+        tables[domain] = [
+            [float(x) for x in re.findall(r"\$\s*(-?[\d.]+)\s*\\pm", row)] for _, row in rows
+        ]
     return tables
 
 

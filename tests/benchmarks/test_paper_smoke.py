@@ -29,13 +29,28 @@ ALGORITHMS = {"pandr", "pdvf", "pandr-no-mi", "pandr-c"}
 
 
 def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[str]:
-    command = [sys.executable, "-m", "benchmarks.paper", "--domain", DOMAIN, "--smoke",
-               "--server", url, "--dataset", dataset, "--state-dir", str(root / "state"),
-               "--bootstrap-reps", "200",
-               "--results-dir", str(root / "results"), "--doc", str(root / "docs" / "results.md")]
+    command = [
+        sys.executable,
+        "-m",
+        "benchmarks.paper",
+        "--domain",
+        DOMAIN,
+        "--smoke",
+        "--server",
+        url,
+        "--dataset",
+        dataset,
+        "--state-dir",
+        str(root / "state"),
+        "--bootstrap-reps",
+        "200",
+        "--results-dir",
+        str(root / "results"),
+        "--doc",
+        str(root / "docs" / "results.md"),
+    ]
     env = {**os.environ, "PANDR_CACHE_DIR": str(root / "cache")}
-    return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=900)
+    return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
 
 
 def _finite_stats(entry: dict[str, Any]) -> None:
@@ -82,7 +97,8 @@ def test_results_have_the_documented_structure(smoke_run) -> None:
     assert [every[k]["extra_episodes"] for k in every] == [201, 101, 41, 21, 11, 0]
     assert "ga_steps" not in results["algorithms"]["pdvf"]
     assert {p["variant"] for p in results["z_e"]["pandr"]["points"]} == {
-        v.id for v in SPEC.variants}
+        v.id for v in SPEC.variants
+    }
     assert results["run"]["cells_computed"] > 0
 
 
@@ -94,11 +110,13 @@ def test_scores_follow_from_the_reported_means(smoke_run) -> None:
     for entry in results["algorithms"].values():
         for selection in ("zero_shot", "online"):
             mean = entry[selection]["mean"]
-            assert mean == pytest.approx(np.mean(
-                [entry[selection]["per_variant"][v]["mean"] for v in VARIANTS]))
+            assert mean == pytest.approx(
+                np.mean([entry[selection]["per_variant"][v]["mean"] for v in VARIANTS])
+            )
             scores = entry["scores"][selection]
             assert scores["normalised"]["mean"] == pytest.approx(
-                (mean - random_) / (oracle - random_))
+                (mean - random_) / (oracle - random_)
+            )
             assert scores["captured"]["mean"] == pytest.approx((mean - train) / (oracle - train))
 
 
@@ -127,11 +145,13 @@ def test_the_oracle_baseline_matches_a_plain_rollout(live_server, smoke_run) -> 
     client = live_server.client()
     dataset = smoke_run["first"]["dataset"]
     variant = SPEC.test_variants[0]
-    (policy,) = [p for p in client.list_policies(DOMAIN)
-                 if p["name"] == f"{dataset}/collector-v{variant}"]
+    (policy,) = [
+        p for p in client.list_policies(DOMAIN) if p["name"] == f"{dataset}/collector-v{variant}"
+    ]
     actor = actor_from_safetensors(client.get_policy_weights(policy["id"]), policy["architecture"])
-    returns = rollout.evaluate(lambda: make_env(DOMAIN, variant), actor,
-                               Seeds.evaluation(variant, 2))
+    returns = rollout.evaluate(
+        lambda: make_env(DOMAIN, variant), actor, Seeds.evaluation(variant, 2)
+    )
     reported = smoke_run["first"]["baselines"]["oracle"]["per_variant"][str(variant)]["mean"]
     assert reported == pytest.approx(np.mean(returns), rel=1e-12)
 
@@ -149,12 +169,23 @@ def test_zero_shot_after_100_steps_is_what_adapt_answers(live_server, smoke_run)
     cells = _cells(smoke_run)
     variant = SPEC.test_variants[1]
     model = smoke_run["first"]["algorithms"]["pandr"]["models"]["0"]
-    (key,) = [k for k in cells if k.startswith("adapt|pandr/s0/")
-              and k.endswith(f"|v{variant}|steps200|init-policies")]
+    (key,) = [
+        k
+        for k in cells
+        if k.startswith("adapt|pandr/s0/") and k.endswith(f"|v{variant}|steps200|init-policies")
+    ]
     cell = cells[key]
     starts = rollout.initial_states(lambda: make_env(DOMAIN, variant), Seeds.starts(variant))
-    answer = live_server.client().adapt(model, starts, z_e=cell["z_e"], domain=DOMAIN,
-                                        steps=100, record_every=100, init="policies", seed=0)
+    answer = live_server.client().adapt(
+        model,
+        starts,
+        z_e=cell["z_e"],
+        domain=DOMAIN,
+        steps=100,
+        record_every=100,
+        init="policies",
+        seed=0,
+    )
     chosen = cell["candidates"][scores.best_predicted(cell["candidates"], 100)]
     assert answer["z_pi"] == chosen["z_pi"]
     assert answer["step"] == chosen["step"]
@@ -167,19 +198,21 @@ def _train_returns(live_server, smoke_run) -> dict[int, dict[str, float]]:
     out = {}
     for policy in live_server.client().list_policies(DOMAIN):
         name = policy["name"] or ""
-        if name.startswith(f"{dataset}/collector-v") and \
-                int(name.rsplit("v", 1)[1]) in SPEC.train_variants:
+        if (
+            name.startswith(f"{dataset}/collector-v")
+            and int(name.rsplit("v", 1)[1]) in SPEC.train_variants
+        ):
             sha = policy["weights_sha256"][:16]
-            out[policy["id"]] = {v: float(np.mean(cells[f"ret|policy:{sha}|v{v}|eval2"]))
-                                 for v in VARIANTS}
+            out[policy["id"]] = {
+                v: float(np.mean(cells[f"ret|policy:{sha}|v{v}|eval2"])) for v in VARIANTS
+            }
     return out
 
 
 def test_model_baselines_pick_train_collectors(live_server, smoke_run) -> None:
     results = smoke_run["first"]
     train = _train_returns(live_server, smoke_run)
-    assert set(train) == {int(c) for c in results["baselines"]["train_collectors"]
-                          ["per_collector"]}
+    assert set(train) == {int(c) for c in results["baselines"]["train_collectors"]["per_collector"]}
     cells = _cells(smoke_run)
     for name, entry in results["algorithms"].items():
         own = entry["baselines"]
@@ -189,8 +222,11 @@ def test_model_baselines_pick_train_collectors(live_server, smoke_run) -> None:
         assert own["v_ranked"]["extra_episodes"] == 0
         model = entry["models"]["0"]
         for v in VARIANTS:
-            (rank_key,) = [k for k in cells if k.startswith(f"rank|{name}/s0/m{model}-")
-                           and k.endswith(f"|v{v}")]
+            (rank_key,) = [
+                k
+                for k in cells
+                if k.startswith(f"rank|{name}/s0/m{model}-") and k.endswith(f"|v{v}")
+            ]
             rank = cells[rank_key]
             predicted = dict(zip(rank["policies"], rank["predicted"], strict=True))
             top = max(predicted, key=lambda p: (predicted[p], -p))
@@ -202,10 +238,11 @@ def test_model_baselines_pick_train_collectors(live_server, smoke_run) -> None:
                 assert rank["server_predicted"] == pytest.approx(predicted[top], rel=1e-5)
             budget_pick = own["equal_budget"]["policies"]["0"][v]
             assert own["equal_budget"]["per_variant"][v]["mean"] == pytest.approx(
-                train[budget_pick][v])
+                train[budget_pick][v]
+            )
             if entry["online"]["extra_episodes"] < len(train):  # only V's top ones tried
                 order = sorted(predicted, key=lambda p: (-predicted[p], p))
-                assert budget_pick in order[:int(entry["online"]["extra_episodes"])]
+                assert budget_pick in order[: int(entry["online"]["extra_episodes"])]
             best = results["baselines"]["train_collectors"]["per_variant"][v]["best"]
             assert own["v_ranked"]["per_variant"][v]["mean"] <= best + 1e-9
 
@@ -223,8 +260,9 @@ def test_ranking_diagnostics(smoke_run) -> None:
         gaps = entry["ranking"]["exploitation_gap"]
         predicted = entry["ranking"]["predicted"]
         for v in VARIANTS:
-            expected = (predicted["zero_shot"]["0"][v]
-                        - entry["zero_shot"]["per_seed_variant"]["0"][v]) / span
+            expected = (
+                predicted["zero_shot"]["0"][v] - entry["zero_shot"]["per_seed_variant"]["0"][v]
+            ) / span
             assert gaps["zero_shot"]["per_seed_variant"]["0"][v] == pytest.approx(expected)
         steps = {f"ga:{n}" for n in (10, 20, 50, 100, 200)}
         assert steps <= set(gaps) if "ga_steps" in entry else not steps & set(gaps)
@@ -240,8 +278,11 @@ def test_interval_estimates(smoke_run) -> None:
             for metric in ("mean", "iqm"):
                 cell = row[metric]
                 assert cell["low"] - 1e-12 <= cell["point"] <= cell["high"] + 1e-12
-        assert set(per["differences"]) == {"zero_shot-v_ranked", "zero_shot-decoded_0",
-                                           "online-equal_budget"}
+        assert set(per["differences"]) == {
+            "zero_shot-v_ranked",
+            "zero_shot-decoded_0",
+            "online-equal_budget",
+        }
     pandr = found["algorithms"]["pandr"]
     normalised = smoke_run["first"]["algorithms"]["pandr"]["scores"]["zero_shot"]["normalised"]
     assert pandr["zero_shot"]["mean"]["point"] == pytest.approx(normalised["mean"])
@@ -258,8 +299,14 @@ def test_conservative_models_are_tuned_on_train_variants_and_fall_back(smoke_run
     held = tuning["validation_variants"]
     assert held and set(held) <= set(SPEC.train_variants)
     assert not set(held) & set(SPEC.test_variants)
-    assert set(tuning["overrides"]) == {"adapt_kappa", "adapt_radius", "adapt_steps",
-                                        "adapt_lr", "adapt_act", "adapt_pool"}
+    assert set(tuning["overrides"]) == {
+        "adapt_kappa",
+        "adapt_radius",
+        "adapt_steps",
+        "adapt_lr",
+        "adapt_act",
+        "adapt_pool",
+    }
     chosen = choose(tuning["scores"], GRID)
     assert chosen.overrides() == tuning["overrides"]
     entry = results["algorithms"]["pandr-c"]

@@ -103,7 +103,8 @@ def test_improvement_is_rliables_statistic() -> None:
         y = np.round(rng.normal(size=(runs_y, 5)), 1)  # rounded: ties occur
         y[0, 0] = x[0, 0]
         assert stats.improvement(x, y) == pytest.approx(
-            metrics.probability_of_improvement(x, y), abs=1e-12)
+            metrics.probability_of_improvement(x, y), abs=1e-12
+        )
 
 
 def test_paired_difference_is_the_mean_of_differences() -> None:
@@ -130,31 +131,54 @@ def _cells(value: float) -> dict:
 
 def _entry(base: float) -> dict:
     """An algorithm entry with the fields a new run writes (2 seeds x 2 variants)."""
+
     def agg(value: float) -> dict:
-        got = scores.aggregate({int(s): {int(v): x for v, x in row.items()}
-                                for s, row in _cells(value).items()}, [15, 16])
+        got = scores.aggregate(
+            {int(s): {int(v): x for v, x in row.items()} for s, row in _cells(value).items()},
+            [15, 16],
+        )
         return got
-    entry = {"seeds": [0, 1], "zero_shot": agg(base), "online": agg(base + 1),
-             "baselines": {"v_ranked": agg(base - 2), "decoded_0": agg(base - 3),
-                           "equal_budget": agg(base)},
-             "ranking": {"spearman": scores.mean_of_defined({0: {15: 0.5, 16: 1.0},
-                                                             1: {15: None, 16: 0.0}}, [15, 16]),
-                         "predicted": {k: _cells(base + 4) for k in ("zero_shot", "v_ranked")}}}
+
+    entry = {
+        "seeds": [0, 1],
+        "zero_shot": agg(base),
+        "online": agg(base + 1),
+        "baselines": {
+            "v_ranked": agg(base - 2),
+            "decoded_0": agg(base - 3),
+            "equal_budget": agg(base),
+        },
+        "ranking": {
+            "spearman": scores.mean_of_defined(
+                {0: {15: 0.5, 16: 1.0}, 1: {15: None, 16: 0.0}}, [15, 16]
+            ),
+            "predicted": {k: _cells(base + 4) for k in ("zero_shot", "v_ranked")},
+        },
+    }
     entry["online"]["extra_episodes"] = 101.0
     entry["baselines"]["equal_budget"]["extra_episodes"] = 101.0
     return entry
 
 
 def _fixed(value: float) -> dict:
-    return {"mean": value, "std": 0.0, "per_variant": {"15": {"mean": value, "std": 0.0},
-                                                       "16": {"mean": value, "std": 0.0}}}
+    return {
+        "mean": value,
+        "std": 0.0,
+        "per_variant": {"15": {"mean": value, "std": 0.0}, "16": {"mean": value, "std": 0.0}},
+    }
 
 
 def test_add_scores_writes_gaps_and_intervals_for_every_algorithm() -> None:
-    data = {"domain": "spaceship-charge", "test_variants": [15, 16],
-            "algorithms": {"pandr": _entry(10.0), "pdvf": _entry(5.0), "pandr-c": _entry(8.0)},
-            "baselines": {"oracle": _fixed(20.0), "random": _fixed(0.0),
-                          "train_collectors": {"mean": 10.0}}}
+    data = {
+        "domain": "spaceship-charge",
+        "test_variants": [15, 16],
+        "algorithms": {"pandr": _entry(10.0), "pdvf": _entry(5.0), "pandr-c": _entry(8.0)},
+        "baselines": {
+            "oracle": _fixed(20.0),
+            "random": _fixed(0.0),
+            "train_collectors": {"mean": 10.0},
+        },
+    }
     results.add_scores(data, reps=200)
     gap = data["algorithms"]["pandr"]["ranking"]["exploitation_gap"]
     assert gap["zero_shot"]["mean"] == pytest.approx(4.0 / 20.0)  # predicted 4 above, /20
@@ -164,12 +188,22 @@ def test_add_scores_writes_gaps_and_intervals_for_every_algorithm() -> None:
     diff = found["algorithms"]["pandr"]["differences"]["zero_shot-v_ranked"]
     assert diff["point"] == pytest.approx(2.0 / 20.0)
     assert set(found["probability_of_improvement"]) == {
-        "pandr>pdvf", "pandr-c>pdvf", "pdvf>pandr", "pandr-c>pandr"}
+        "pandr>pdvf",
+        "pandr-c>pdvf",
+        "pdvf>pandr",
+        "pandr-c>pandr",
+    }
     assert found["probability_of_improvement"]["pandr>pdvf"]["zero_shot"]["point"] == 1.0
     data.update({k: v for k, v in _report_fields().items() if k != "baselines"})
     data["baselines"].update(_report_fields()["baselines"])
-    text = "\n".join([*report.statistics_lines(data), *report.ascent_table(data),
-                      *report.ranking_table(data), *report.headline_lines({data["domain"]: data})])
+    text = "\n".join(
+        [
+            *report.statistics_lines(data),
+            *report.ascent_table(data),
+            *report.ranking_table(data),
+            *report.headline_lines({data["domain"]: data}),
+        ]
+    )
     for name in ("pandr-c", "pdvf"):
         assert f"| {name} | zero-shot | 2 x 2 |" in text
         assert text.count(f"| {name} | ") == 2 + 5  # ascent, ranking, 5 interval rows
@@ -178,19 +212,44 @@ def test_add_scores_writes_gaps_and_intervals_for_every_algorithm() -> None:
 
 
 def _report_fields() -> dict:
-    base = {"oracle": {**_fixed(20.0), "policies": {}},
-            "random": _fixed(0.0), "probe": _fixed(9.0),
-            "train_collectors": {"mean": 10.0, "best": 15.0,
-                                 "per_variant": {"15": {"mean": 10.0, "best": 15.0},
-                                                 "16": {"mean": 10.0, "best": 15.0}}},
-            "headroom": {"gap": 10.0, "gap_se": 1.0, "significant": True, "oracle": 20.0,
-                         "train_mean": 10.0, "random": 0.0,
-                         "share_of_oracle_minus_random": 0.5}}
-    return {"mode": "full", "dataset": "d", "baselines": base,
-            "protocol": {"collect_preset": "bench", "train_preset": "bench", "episodes": 5,
-                         "online_episodes": 1},
-            "run": {"command": "c", "wall_s_total": 1.0, "invocations": 1,
-                    "collect_wall_s": None, "finished": "now", "cells_total": 1}}
+    base = {
+        "oracle": {**_fixed(20.0), "policies": {}},
+        "random": _fixed(0.0),
+        "probe": _fixed(9.0),
+        "train_collectors": {
+            "mean": 10.0,
+            "best": 15.0,
+            "per_variant": {"15": {"mean": 10.0, "best": 15.0}, "16": {"mean": 10.0, "best": 15.0}},
+        },
+        "headroom": {
+            "gap": 10.0,
+            "gap_se": 1.0,
+            "significant": True,
+            "oracle": 20.0,
+            "train_mean": 10.0,
+            "random": 0.0,
+            "share_of_oracle_minus_random": 0.5,
+        },
+    }
+    return {
+        "mode": "full",
+        "dataset": "d",
+        "baselines": base,
+        "protocol": {
+            "collect_preset": "bench",
+            "train_preset": "bench",
+            "episodes": 5,
+            "online_episodes": 1,
+        },
+        "run": {
+            "command": "c",
+            "wall_s_total": 1.0,
+            "invocations": 1,
+            "collect_wall_s": None,
+            "finished": "now",
+            "cells_total": 1,
+        },
+    }
 
 
 def test_weak_oracle_flags() -> None:
@@ -200,12 +259,14 @@ def test_weak_oracle_flags() -> None:
     assert report.weak_oracle(data) == "weak: below the perfect pick"
     data["baselines"]["oracle"]["mean"] = 8.0
     data["baselines"]["oracle"]["per_variant"]["16"]["mean"] = 8.0
-    assert report.weak_oracle(data) == ("weak: below the mean train collector; below the "
-                                        "mean train collector on v16")
+    assert report.weak_oracle(data) == (
+        "weak: below the mean train collector; below the mean train collector on v16"
+    )
 
 
-@pytest.mark.skipif(not (RESULTS_DIR / "spaceship-charge.json").is_file(),
-                    reason="no committed results")
+@pytest.mark.skipif(
+    not (RESULTS_DIR / "spaceship-charge.json").is_file(), reason="no committed results"
+)
 def test_the_report_renders_an_older_json_and_a_new_algorithm(tmp_path: Path) -> None:
     old = json.loads((RESULTS_DIR / "spaceship-charge.json").read_text())
     assert "statistics" not in old and "baselines" not in old["algorithms"]["pandr"]

@@ -94,8 +94,7 @@ def test_retry_after_is_waited_for(flaky: Flaky) -> None:
     assert second - first >= 0.95
 
 
-EPISODE = {"observations": np.zeros((2, 1)), "actions": np.zeros((1, 1)),
-           "rewards": np.zeros(1)}
+EPISODE = {"observations": np.zeros((2, 1)), "actions": np.zeros((1, 1)), "rewards": np.zeros(1)}
 
 
 def keys_of(flaky: Flaky, path: str) -> list[str | None]:
@@ -103,8 +102,9 @@ def keys_of(flaky: Flaky, path: str) -> list[str | None]:
 
 
 @pytest.mark.parametrize("binary", [True, False])
-def test_uploads_and_job_submissions_are_retried_with_one_key_each(flaky: Flaky,
-                                                                    binary: bool) -> None:
+def test_uploads_and_job_submissions_are_retried_with_one_key_each(
+    flaky: Flaky, binary: bool
+) -> None:
     """Each request gets a fresh uuid4 key, and its retry the same one."""
     with PandrClient(flaky.url) as api:
         assert api.post_episodes("d", [EPISODE], binary=binary) == [1]
@@ -113,8 +113,15 @@ def test_uploads_and_job_submissions_are_retried_with_one_key_each(flaky: Flaky,
     for path in ("/datasets/d/episodes", "/datasets/e/episodes", "/jobs"):
         first, retry = keys_of(flaky, path)
         assert first == retry and uuid.UUID(first).version == 4, path
-    assert len({keys_of(flaky, path)[0] for path in
-                ("/datasets/d/episodes", "/datasets/e/episodes", "/jobs")}) == 3
+    assert (
+        len(
+            {
+                keys_of(flaky, path)[0]
+                for path in ("/datasets/d/episodes", "/datasets/e/episodes", "/jobs")
+            }
+        )
+        == 3
+    )
 
 
 @pytest.mark.parametrize("flaky", [(1,)], indirect=True)

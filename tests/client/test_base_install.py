@@ -30,22 +30,36 @@ def base_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
         return Path(os.environ["PANDR_BASE_VENV"])
     venv = tmp_path_factory.mktemp("base") / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
-    subprocess.run([str(venv / "bin" / "pip"), "install", "--quiet", str(REPO_ROOT)],
-                   check=True, timeout=1800)
+    subprocess.run(
+        [str(venv / "bin" / "pip"), "install", "--quiet", str(REPO_ROOT)], check=True, timeout=1800
+    )
     return venv
 
 
 def base_client(venv: Path, *args: str) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PANDR_TOKEN")}
-    return subprocess.run([str(venv / "bin" / "client"), *args], capture_output=True,
-                          text=True, timeout=600, env=env, cwd=venv)
+    return subprocess.run(
+        [str(venv / "bin" / "client"), *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+        cwd=venv,
+    )
 
 
 def test_the_base_install_has_no_heavy_package(base_venv: Path) -> None:
-    code = ("import importlib.util, json; print(json.dumps("
-            f"[m for m in {HEAVY!r} if importlib.util.find_spec(m) is not None]))")
-    done = subprocess.run([str(base_venv / "bin" / "python"), "-c", code], capture_output=True,
-                          text=True, timeout=120, cwd=base_venv)
+    code = (
+        "import importlib.util, json; print(json.dumps("
+        f"[m for m in {HEAVY!r} if importlib.util.find_spec(m) is not None]))"
+    )
+    done = subprocess.run(
+        [str(base_venv / "bin" / "python"), "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=base_venv,
+    )
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout) == []
 
@@ -55,9 +69,23 @@ def test_domains_and_run_from_the_base_install(base_venv, live_server, smoke_mod
     assert domains.returncode == 0, domains.stderr
     assert DOMAIN in {d["name"] for d in json.loads(domains.stdout)}
     model = smoke_models["pandr"]["model"]
-    done = base_client(base_venv, "run", "--domain", DOMAIN, "--variant", "16", "--model",
-                       str(model), "--episodes", "2", "--steps", "5", "--server",
-                       live_server.url, "--json")
+    done = base_client(
+        base_venv,
+        "run",
+        "--domain",
+        DOMAIN,
+        "--variant",
+        "16",
+        "--model",
+        str(model),
+        "--episodes",
+        "2",
+        "--steps",
+        "5",
+        "--server",
+        live_server.url,
+        "--json",
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["model"] == model and report["variant"] == 16
@@ -66,14 +94,22 @@ def test_domains_and_run_from_the_base_install(base_venv, live_server, smoke_mod
 def test_collect_from_the_base_install_names_the_extra(base_venv, live_server) -> None:
     done = base_client(base_venv, "collect", "--domain", DOMAIN, "--server", live_server.url)
     assert done.returncode == 6, done.stderr
-    assert done.stderr.strip() == ("client collect: client collect needs the [collect] extra "
-                                   "(torch is not installed): pip install 'pandr[collect]'")
+    assert done.stderr.strip() == (
+        "client collect: client collect needs the [collect] extra "
+        "(torch is not installed): pip install 'pandr[collect]'"
+    )
 
 
 def test_the_server_command_without_its_extra_names_it(base_venv: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    done = subprocess.run([str(base_venv / "bin" / "server"), "serve"], capture_output=True,
-                          text=True, timeout=120, env=env, cwd=base_venv)
+    done = subprocess.run(
+        [str(base_venv / "bin" / "server"), "serve"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=base_venv,
+    )
     assert done.returncode == 6, done.stderr
     assert done.stderr.strip().startswith("server: needs the [server] extra (")
     assert done.stderr.strip().endswith("is not installed): pip install 'pandr[server]'")

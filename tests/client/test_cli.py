@@ -51,12 +51,19 @@ def test_version() -> None:
     assert result.stdout.startswith("pandr ")
 
 
-@pytest.mark.parametrize(("command", "option", "values"), [
-    ("train", "algo", ALGORITHMS), ("train", "preset", TRAIN_PRESETS),
-    ("train", "domain", tuple(DOMAINS)), ("run", "select", SELECTIONS),
-    ("run", "init", ADAPT_INITS), ("collect", "preset", tuple(COLLECT_PRESETS)),
-    ("collect", "executor", EXECUTORS), ("models", "algo", ALGORITHMS),
-])
+@pytest.mark.parametrize(
+    ("command", "option", "values"),
+    [
+        ("train", "algo", ALGORITHMS),
+        ("train", "preset", TRAIN_PRESETS),
+        ("train", "domain", tuple(DOMAINS)),
+        ("run", "select", SELECTIONS),
+        ("run", "init", ADAPT_INITS),
+        ("collect", "preset", tuple(COLLECT_PRESETS)),
+        ("collect", "executor", EXECUTORS),
+        ("models", "algo", ALGORITHMS),
+    ],
+)
 def test_enums_are_choices_shown_in_help(command: str, option: str, values: tuple) -> None:
     text = invoke(command, "--help", env={"COLUMNS": "400"}).stdout  # unwrapped
     (line,) = [line for line in text.splitlines() if f"--{option} " in line]
@@ -65,47 +72,74 @@ def test_enums_are_choices_shown_in_help(command: str, option: str, values: tupl
         assert_one_line(invoke(command, f"--{option}", value + "x", *DOWN), 2, f"--{option}")
 
 
-@pytest.mark.parametrize(("args", "option"), [
-    (["train", "--domain", "spaceship-charge", "--dataset", "d", "--algo", "bogus"], "--algo"),
-    (["train", "--domain", "spaceship-charge", "--dataset", "d", "--preset", "big"], "--preset"),
-    (["train", "--domain", "nope", "--dataset", "d"], "--domain"),
-    (["run", "--domain", "nope"], "--domain"),
-    (["run", "--domain", "ant-wind", "--select", "best"], "--select"),
-    (["run", "--domain", "ant-wind", "--init", "zero"], "--init"),
-    (["collect", "--domain", "nope"], "--domain"),
-    (["collect", "--domain", "ant-wind", "--preset", "huge"], "--preset"),
-    (["collect", "--domain", "ant-wind", "--executor", "dask"], "--executor"),
-    (["models", "--algo", "bogus"], "--algo"),
-    (["jobs", "--state", "sleeping"], "--state"),
-])
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["train", "--domain", "spaceship-charge", "--dataset", "d", "--algo", "bogus"], "--algo"),
+        (
+            ["train", "--domain", "spaceship-charge", "--dataset", "d", "--preset", "big"],
+            "--preset",
+        ),
+        (["train", "--domain", "nope", "--dataset", "d"], "--domain"),
+        (["run", "--domain", "nope"], "--domain"),
+        (["run", "--domain", "ant-wind", "--select", "best"], "--select"),
+        (["run", "--domain", "ant-wind", "--init", "zero"], "--init"),
+        (["collect", "--domain", "nope"], "--domain"),
+        (["collect", "--domain", "ant-wind", "--preset", "huge"], "--preset"),
+        (["collect", "--domain", "ant-wind", "--executor", "dask"], "--executor"),
+        (["models", "--algo", "bogus"], "--algo"),
+        (["jobs", "--state", "sleeping"], "--state"),
+    ],
+)
 def test_unknown_names_are_refused_before_any_request(args: list[str], option: str) -> None:
     assert_one_line(invoke(*args, *DOWN), 2, option, "is not one of")
 
 
-@pytest.mark.parametrize(("args", "needle"), [
-    (["train", "--domain", "ant-wind", "--dataset", "d", "--config", "notjson"],
-     "--config: not valid JSON"),
-    (["train", "--domain", "ant-wind", "--dataset", "d", "--config", "[1]"],
-     "--config: expected a JSON object"),
-    (["run", "--domain", "ant-wind", "--param", "wind"], "--param: 'wind': expected NAME=VALUE"),
-    (["run", "--domain", "ant-wind", "--param", "wind_angle_deg=x"], "is not a number"),
-    (["run", "--domain", "ant-wind", "--param", "bogus=1"], "bogus: unknown parameter"),
-    (["run", "--domain", "ant-wind", "--variant", "99"], "variant"),
-    (["run", "--domain", "ant-wind", "--variant", "1", "--param", "wind_angle_deg=3"],
-     "not both"),
-    (["jobs", "--follow"], "need a job id"),
-    (["jobs", "7", "--follow", "--cancel"], "not both"),
-])
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (
+            ["train", "--domain", "ant-wind", "--dataset", "d", "--config", "notjson"],
+            "--config: not valid JSON",
+        ),
+        (
+            ["train", "--domain", "ant-wind", "--dataset", "d", "--config", "[1]"],
+            "--config: expected a JSON object",
+        ),
+        (
+            ["run", "--domain", "ant-wind", "--param", "wind"],
+            "--param: 'wind': expected NAME=VALUE",
+        ),
+        (["run", "--domain", "ant-wind", "--param", "wind_angle_deg=x"], "is not a number"),
+        (["run", "--domain", "ant-wind", "--param", "bogus=1"], "bogus: unknown parameter"),
+        (["run", "--domain", "ant-wind", "--variant", "99"], "variant"),
+        (
+            ["run", "--domain", "ant-wind", "--variant", "1", "--param", "wind_angle_deg=3"],
+            "not both",
+        ),
+        (["jobs", "--follow"], "need a job id"),
+        (["jobs", "7", "--follow", "--cancel"], "not both"),
+    ],
+)
 def test_bad_input_is_one_line_and_nothing_is_sent(args: list[str], needle: str) -> None:
     assert_one_line(invoke(*args, *DOWN), 2, needle)
 
 
-@pytest.mark.parametrize("args", [
-    ["train", "--domain", "ant-wind", "--dataset", "d"],
-    ["run", "--domain", "ant-wind", "--variant", "1"],
-    ["datasets"], ["datasets", "d"], ["models"], ["models", "3"], ["jobs"], ["jobs", "3"],
-    ["jobs", "3", "--cancel"], ["adaptations", "--model", "3"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["train", "--domain", "ant-wind", "--dataset", "d"],
+        ["run", "--domain", "ant-wind", "--variant", "1"],
+        ["datasets"],
+        ["datasets", "d"],
+        ["models"],
+        ["models", "3"],
+        ["jobs"],
+        ["jobs", "3"],
+        ["jobs", "3", "--cancel"],
+        ["adaptations", "--model", "3"],
+    ],
+)
 def test_server_down_is_exit_3_naming_the_url(args: list[str]) -> None:
     assert_one_line(invoke(*args, *DOWN), 3, "cannot reach the server at http://127.0.0.1:9")
 
@@ -124,29 +158,33 @@ def test_debug_shows_the_traceback() -> None:
 
 def test_a_missing_extra_names_it_in_one_line() -> None:
     # torch absent, as in the base install: importing it raises ModuleNotFoundError.
-    code = ("import sys; sys.modules['torch'] = None; sys.argv = ['client', 'collect', "
-            "'--domain', 'spaceship-charge', '--server', 'http://127.0.0.1:9']; "
-            "from client.cli import app; app()")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
+    code = (
+        "import sys; sys.modules['torch'] = None; sys.argv = ['client', 'collect', "
+        "'--domain', 'spaceship-charge', '--server', 'http://127.0.0.1:9']; "
+        "from client.cli import app; app()"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 6, done.stderr
     assert done.stderr.strip().splitlines() == [
         "client collect: client collect needs the [collect] extra (torch is not installed): "
-        "pip install 'pandr[collect]'"]
+        "pip install 'pandr[collect]'"
+    ]
 
 
 def test_plot_without_matplotlib_names_the_extra_in_one_line(tmp_path) -> None:
     # matplotlib absent (the [plots] extra): refused before any request, nothing written.
     png = tmp_path / "curves.png"
-    code = ("import sys; sys.modules['matplotlib'] = None; sys.argv = ['client', 'jobs', "
-            f"'1', '--plot', {str(png)!r}, '--server', 'http://127.0.0.1:9']; "
-            "from client.cli import app; app()")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
+    code = (
+        "import sys; sys.modules['matplotlib'] = None; sys.argv = ['client', 'jobs', "
+        f"'1', '--plot', {str(png)!r}, '--server', 'http://127.0.0.1:9']; "
+        "from client.cli import app; app()"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 6, done.stderr
     assert done.stderr.strip().splitlines() == [
         "client jobs: client jobs --plot needs the [plots] extra (matplotlib is not "
-        "installed): pip install 'pandr[plots]'"]
+        "installed): pip install 'pandr[plots]'"
+    ]
     assert not png.exists()
 
 

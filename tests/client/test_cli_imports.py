@@ -24,39 +24,64 @@ print(json.dumps({"codes": codes, "heavy": [name for name in heavy if name in sy
 """
 
 
-def probe(commands: list[list[str]], extra: tuple[str, ...] = (),
-          heavy: tuple[str, ...] = HEAVY) -> dict:
+def probe(
+    commands: list[list[str]], extra: tuple[str, ...] = (), heavy: tuple[str, ...] = HEAVY
+) -> dict:
     argument = json.dumps([commands, list(extra), list(heavy)])
-    done = subprocess.run([sys.executable, "-c", PROBE, argument], capture_output=True,
-                          text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE, argument], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def test_help_and_domains_import_nothing_heavy() -> None:
-    answer = probe([["--help"], ["domains"], ["domains", "--json"], ["run", "--help"],
-                    ["train", "--help"], ["collect", "--help"], ["jobs", "--help"]])
+    answer = probe(
+        [
+            ["--help"],
+            ["domains"],
+            ["domains", "--json"],
+            ["run", "--help"],
+            ["train", "--help"],
+            ["collect", "--help"],
+            ["jobs", "--help"],
+        ]
+    )
     assert set(answer["codes"].values()) == {0}, answer
     assert answer["heavy"] == []
 
 
 def test_listing_domains_builds_no_env() -> None:
     # The catalogue is plain data: Gymnasium and MuJoCo load on the first make_env.
-    answer = probe([["--help"], ["domains"], ["domains", "--json"]],
-                   heavy=("gymnasium", "mujoco"))
+    answer = probe([["--help"], ["domains"], ["domains", "--json"]], heavy=("gymnasium", "mujoco"))
     assert set(answer["codes"].values()) == {0}, answer
     assert answer["heavy"] == []
 
 
-@pytest.mark.parametrize("command", [
-    ["run", "--domain", "spaceship-charge", "--variant", "3"],
-    ["datasets"], ["models"], ["jobs"], ["adaptations"],
-])
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["run", "--domain", "spaceship-charge", "--variant", "3"],
+        ["datasets"],
+        ["models"],
+        ["jobs"],
+        ["adaptations"],
+    ],
+)
 def test_server_commands_import_nothing_heavy(command: list[str]) -> None:
     # Port 9 (discard) refuses the connection: the command runs up to its first request.
-    answer = probe([[*command, "--server", "http://127.0.0.1:9"]],
-                   extra=("client.adaptation", "client.sdk", "client.api", "shared.decoder",
-                          "shared.value", "shared.policy", "shared.codec",
-                          "shared.training_schemas"))
+    answer = probe(
+        [[*command, "--server", "http://127.0.0.1:9"]],
+        extra=(
+            "client.adaptation",
+            "client.sdk",
+            "client.api",
+            "shared.decoder",
+            "shared.value",
+            "shared.policy",
+            "shared.codec",
+            "shared.training_schemas",
+        ),
+    )
     assert list(answer["codes"].values()) == [3], answer
     assert answer["heavy"] == []

@@ -10,14 +10,26 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def job(history: dict) -> dict:
-    return {"id": 5, "state": "succeeded", "algorithm": "pandr", "dataset": "ds",
-            "preset": "smoke", "seed": 0, "history": history}
+    return {
+        "id": 5,
+        "state": "succeeded",
+        "algorithm": "pandr",
+        "dataset": "ds",
+        "preset": "smoke",
+        "seed": 0,
+        "history": history,
+    }
 
 
 def test_one_panel_per_stage_in_training_order(tmp_path) -> None:
     curve = [{"step": s, "losses": {"a": 1.0 / s, "b": float(s)}} for s in range(5, 55, 5)]
-    history = {"value": curve, "joint_pretraining": curve[:2], "representation": curve,
-               "extra": curve[:1], "empty": []}
+    history = {
+        "value": curve,
+        "joint_pretraining": curve[:2],
+        "representation": curve,
+        "extra": curve[:1],
+        "empty": [],
+    }
     assert stages(history) == ["joint_pretraining", "representation", "value", "extra"]
     path = tmp_path / "out" / "curves.png"
     assert plot_job_history(job(history), path) == stages(history)

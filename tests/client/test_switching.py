@@ -11,8 +11,9 @@ from shared.value import ValueConfig, ValueFunction
 
 def distance_value() -> ValueFunction:
     """One head, V(s, z_e, z) = -|s - z| (z_e ignored): h = relu([s - z, z - s]), V = -sum."""
-    config = ValueConfig(obs_dim=1, env_dim=1, policy_dim=1, hidden=(2,), heads=1,
-                         return_low=0.0, return_high=1.0)
+    config = ValueConfig(
+        obs_dim=1, env_dim=1, policy_dim=1, hidden=(2,), heads=1, return_low=0.0, return_high=1.0
+    )
     tensors = {
         "heads.0.obs_mean": np.zeros(1, np.float32),
         "heads.0.obs_std": np.ones(1, np.float32),
@@ -34,8 +35,10 @@ class Constant:
 
 
 def members() -> list[Member]:
-    return [Member(10, np.array([1.0]), Constant(1.0)),
-            Member(20, np.array([-1.0]), Constant(-1.0))]
+    return [
+        Member(10, np.array([1.0]), Constant(1.0)),
+        Member(20, np.array([-1.0]), Constant(-1.0)),
+    ]
 
 
 def test_each_state_acts_with_the_member_v_rates_best_there() -> None:
@@ -58,7 +61,8 @@ def test_no_members_is_an_error() -> None:
 
 
 def test_pool_takes_the_highest_predicted_first() -> None:
-    rows = [{"policy": p, "predicted_value": v} for p, v in ((1, 0.2), (2, 0.9), (3, 0.5),
-                                                              (4, 0.9))]
+    rows = [
+        {"policy": p, "predicted_value": v} for p, v in ((1, 0.2), (2, 0.9), (3, 0.5), (4, 0.9))
+    ]
     assert [r["policy"] for r in pool(rows, 3)] == [2, 4, 3]
     assert [r["policy"] for r in pool(rows, 10)] == [2, 4, 3, 1]

@@ -25,10 +25,16 @@ def _compose_command() -> list[str] | None:
 def test_compose_config_accepts_the_file() -> None:
     command = _compose_command()
     if command is None:
-        pytest.skip("neither `docker compose` nor `docker-compose` is installed "
-                    "(.ci/run installs it)")
-    done = subprocess.run([*command, "config"], cwd=ROOT, capture_output=True, text=True,
-                          env={"PATH": "/usr/bin:/bin", "PANDR_TOKEN": "t"})
+        pytest.skip(
+            "neither `docker compose` nor `docker-compose` is installed (.ci/run installs it)"
+        )
+    done = subprocess.run(
+        [*command, "config"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={"PATH": "/usr/bin:/bin", "PANDR_TOKEN": "t"},
+    )
     assert done.returncode == 0, done.stderr
     config = yaml.safe_load(done.stdout)
     services = config["services"]

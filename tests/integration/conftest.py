@@ -13,8 +13,9 @@ FINAL_STATES = {"succeeded", "failed", "cancelled", "interrupted"}
 
 
 def run_client(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "client.cli", *args], capture_output=True,
-                          text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "client.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def wait_for_job(client, job_id: int, timeout_s: float = 240) -> dict:

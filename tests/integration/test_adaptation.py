@@ -18,26 +18,48 @@ from shared.value import ValueFunction
 from tests.integration.conftest import DOMAIN, run_client
 
 SPEC = get_domain(DOMAIN)
-RUN_FIELDS = {"domain", "variant", "params", "model", "probe_return", "adapted_return",
-              "selection", "extra_episodes"}
+RUN_FIELDS = {
+    "domain",
+    "variant",
+    "params",
+    "model",
+    "probe_return",
+    "adapted_return",
+    "selection",
+    "extra_episodes",
+}
 
 
 def _context(steps: int = 50, obs_dim: int = SPEC.observation_dim) -> dict:
     rng = np.random.default_rng(0)
-    return {"observations": rng.uniform(0, 5, (steps, obs_dim)).tolist(),
-            "actions": rng.uniform(-3, 3, (steps, SPEC.action_dim)).tolist(),
-            "rewards": [0.0] * steps,
-            "next_observations": rng.uniform(0, 5, (steps, obs_dim)).tolist()}
+    return {
+        "observations": rng.uniform(0, 5, (steps, obs_dim)).tolist(),
+        "actions": rng.uniform(-3, 3, (steps, SPEC.action_dim)).tolist(),
+        "rewards": [0.0] * steps,
+        "next_observations": rng.uniform(0, 5, (steps, obs_dim)).tolist(),
+    }
 
 
 @pytest.mark.parametrize("select", ["predicted", "online"])
-def test_client_run_adapts_acts_and_records_the_outcome(live_server, smoke_models,
-                                                        select) -> None:
+def test_client_run_adapts_acts_and_records_the_outcome(live_server, smoke_models, select) -> None:
     model = smoke_models["pandr"]["model"]
     variant = SPEC.test_variants[0]
-    done = run_client("run", "--domain", DOMAIN, "--variant", str(variant), "--model",
-                      str(model), "--episodes", "3", "--select", select, "--server",
-                      live_server.url, "--json")
+    done = run_client(
+        "run",
+        "--domain",
+        DOMAIN,
+        "--variant",
+        str(variant),
+        "--model",
+        str(model),
+        "--episodes",
+        "3",
+        "--select",
+        select,
+        "--server",
+        live_server.url,
+        "--json",
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert RUN_FIELDS <= set(report)
@@ -53,9 +75,20 @@ def test_client_run_adapts_acts_and_records_the_outcome(live_server, smoke_model
 
 
 def test_client_run_accepts_an_off_grid_variant(live_server, smoke_models) -> None:
-    done = run_client("run", "--domain", DOMAIN, "--param", "charge_angle_low_deg=7",
-                      "--param", "charge_angle_high_deg=9", "--episodes", "2",
-                      "--server", live_server.url, "--json")
+    done = run_client(
+        "run",
+        "--domain",
+        DOMAIN,
+        "--param",
+        "charge_angle_low_deg=7",
+        "--param",
+        "charge_angle_high_deg=9",
+        "--episodes",
+        "2",
+        "--server",
+        live_server.url,
+        "--json",
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["variant"] is None
@@ -69,23 +102,25 @@ def test_adapt_answers_for_both_value_kinds(live_server, smoke_models) -> None:
         inferred = client.infer_context(model, _context())
         assert len(inferred["z_e"]) == 8 and inferred["nearest"]
         assert {n["variant"] for n in inferred["nearest"]} <= set(SPEC.train_variants)
-        answer = client.adapt(model, [[2.5, 0.2]], z_e=inferred["z_e"], steps=20, starts=4,
-                              record_every=5)
+        answer = client.adapt(
+            model, [[2.5, 0.2]], z_e=inferred["z_e"], steps=20, starts=4, record_every=5
+        )
         assert answer["method"] == method
-        assert answer["predicted_value"] == max(c["predicted_value"]
-                                                for c in answer["candidates"])
+        assert answer["predicted_value"] == max(c["predicted_value"] for c in answer["candidates"])
         if method == "gradient_ascent":
             assert [c["step"] for c in answer["candidates"]] == [0, 5, 10, 15, 20]
         decoder_bytes = client.get_decoder(model)
         assert load_safetensors(decoder_bytes)
-        actions = Decoder.from_bytes(decoder_bytes).policy(answer["z_pi"]).act(
-            np.array([[2.5, 0.2], [1.0, 1.0]]))
+        actions = (
+            Decoder.from_bytes(decoder_bytes)
+            .policy(answer["z_pi"])
+            .act(np.array([[2.5, 0.2], [1.0, 1.0]]))
+        )
         assert actions.shape == (2, SPEC.action_dim)
         assert np.all(np.abs(actions) <= 3.0 + 1e-9)
 
 
-def test_the_value_file_scores_the_collectors_as_adapt_does(live_server,
-                                                          smoke_models) -> None:
+def test_the_value_file_scores_the_collectors_as_adapt_does(live_server, smoke_models) -> None:
     client = live_server.client()
     state = [[2.5, 0.2]]
     for algorithm in ("pandr", "pandr-c"):
@@ -95,8 +130,9 @@ def test_the_value_file_scores_the_collectors_as_adapt_does(live_server,
         assert response.headers["content-type"] == "application/vnd.pandr.value+safetensors"
         value = ValueFunction.from_bytes(client.get_value(model))
         assert (value.config.heads > 1) == (algorithm == "pandr-c")
-        trained = model_from_safetensors(client.get_model_weights(model),
-                                         client.get_model(model)["config"])
+        trained = model_from_safetensors(
+            client.get_model_weights(model), client.get_model(model)["config"]
+        )
         answer = client.adapt(model, state, z_e=[0.0] * 8, steps=0)
         z_pi = [row["z_pi"] for row in answer["policies"]]
         assert z_pi == trained.policy_centroids.tolist()
@@ -106,9 +142,11 @@ def test_the_value_file_scores_the_collectors_as_adapt_does(live_server,
         scale = value.config.return_high - value.config.return_low
         for k, row in enumerate(answer["policies"]):
             assert row["predicted_value"] == pytest.approx(
-                value.config.return_low + scale * heads[:, k].mean(), rel=1e-4, abs=1e-4)
-            assert row["predicted_std"] == pytest.approx(scale * heads[:, k].std(),
-                                                         rel=1e-4, abs=1e-4)
+                value.config.return_low + scale * heads[:, k].mean(), rel=1e-4, abs=1e-4
+            )
+            assert row["predicted_std"] == pytest.approx(
+                scale * heads[:, k].std(), rel=1e-4, abs=1e-4
+            )
 
 
 def test_the_value_file_is_refused_without_a_neural_value(live_server, smoke_models) -> None:
@@ -122,9 +160,18 @@ def test_the_value_file_is_refused_without_a_neural_value(live_server, smoke_mod
 def test_answers_say_where_their_time_went(live_server, smoke_models) -> None:
     model = smoke_models["pandr"]["model"]
     with httpx.Client(base_url=live_server.url, timeout=60) as http:
-        answers = [http.post("/infer-context", json={"model": model, "context": _context()}),
-                   http.post("/adapt", json={"model": model, "z_e": [0.0] * 8,
-                                             "initial_states": [[2.5, 0.2]], "steps": 200})]
+        answers = [
+            http.post("/infer-context", json={"model": model, "context": _context()}),
+            http.post(
+                "/adapt",
+                json={
+                    "model": model,
+                    "z_e": [0.0] * 8,
+                    "initial_states": [[2.5, 0.2]],
+                    "steps": 200,
+                },
+            ),
+        ]
     timings = []
     for answer in answers:
         assert answer.status_code == 200, answer.text
@@ -155,11 +202,13 @@ def test_bad_adaptation_requests_name_the_field(live_server, smoke_models) -> No
 
     def post(path: str, body: dict):
         def call():
-            response = http.post(path, content=json.dumps(body), headers={
-                "Content-Type": "application/json"})
+            response = http.post(
+                path, content=json.dumps(body), headers={"Content-Type": "application/json"}
+            )
             if response.status_code >= 400:
                 raise ApiError(response.status_code, response.text)
             return response
+
         return call
 
     _refused(lambda: client.infer_context(model, _context(obs_dim=3)), 422, "observations")
@@ -167,13 +216,12 @@ def test_bad_adaptation_requests_name_the_field(live_server, smoke_models) -> No
     _refused(post("/infer-context", {"model": model, "context": nan}), 422, "observations")
     _refused(lambda: client.infer_context(10_000, _context()), 404, "model")
     _refused(lambda: client.infer_context(model, _context(), domain="ant-wind"), 422, "model")
-    _refused(lambda: client.adapt(model, [[2.5, 0.2]], z_e=[0.0] * 8, steps=10_000), 422,
-             "steps")
-    _refused(lambda: client.adapt(model, [[2.5, 0.2]], z_e=[0.0] * 8, starts=100_000), 422,
-             "starts")
+    _refused(lambda: client.adapt(model, [[2.5, 0.2]], z_e=[0.0] * 8, steps=10_000), 422, "steps")
+    _refused(
+        lambda: client.adapt(model, [[2.5, 0.2]], z_e=[0.0] * 8, starts=100_000), 422, "starts"
+    )
     _refused(lambda: client.adapt(model, [[2.5, 0.2]], z_e=[0.0] * 3), 422, "z_e")
     _refused(lambda: client.adapt(model, [[2.5, 0.2]]), 422, "z_e")
-    _refused(lambda: client.adapt(model, [[2.5, 0.2, 1.0]], z_e=[0.0] * 8), 422,
-             "initial_states")
+    _refused(lambda: client.adapt(model, [[2.5, 0.2, 1.0]], z_e=[0.0] * 8), 422, "initial_states")
     _refused(lambda: client.record_outcome(10_000, [1.0]), 404, "adaptation")
     assert len(client.list_adaptations(model=model)) == before

@@ -49,8 +49,12 @@ def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServe
 
 def write_operations(url: str) -> list[tuple[str, str]]:
     schema = httpx.get(f"{url}/openapi.json").json()
-    return [(method.upper(), path) for path, operations in schema["paths"].items()
-            for method in operations if method not in READ_METHODS]
+    return [
+        (method.upper(), path)
+        for path, operations in schema["paths"].items()
+        for method in operations
+        if method not in READ_METHODS
+    ]
 
 
 def concrete(path: str) -> str:
@@ -61,25 +65,43 @@ def state(url: str) -> dict[str, int]:
     """Every count an unauthorised write could change."""
     headers = {"Authorization": f"Bearer {TOKEN}"}
     datasets = httpx.get(f"{url}/datasets", headers=headers).json()
-    return {"datasets": len(datasets), "episodes": sum(d["episodes"] for d in datasets),
-            "policies": len(httpx.get(f"{url}/policies", headers=headers).json()),
-            "jobs": len(httpx.get(f"{url}/jobs", headers=headers).json()),
-            "adaptations": len(httpx.get(f"{url}/adaptations", headers=headers).json())}
+    return {
+        "datasets": len(datasets),
+        "episodes": sum(d["episodes"] for d in datasets),
+        "policies": len(httpx.get(f"{url}/policies", headers=headers).json()),
+        "jobs": len(httpx.get(f"{url}/jobs", headers=headers).json()),
+        "adaptations": len(httpx.get(f"{url}/adaptations", headers=headers).json()),
+    }
 
 
 def episode(rng: np.random.Generator, steps: int = 10) -> dict:
-    return {"variant": 0, "params": {}, "policy": None, "seed": int(rng.integers(1 << 30)),
-            "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-            "actions": rng.standard_normal((steps, SPEC.action_dim)),
-            "rewards": rng.standard_normal(steps), "terminated": True, "truncated": False}
+    return {
+        "variant": 0,
+        "params": {},
+        "policy": None,
+        "seed": int(rng.integers(1 << 30)),
+        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
+        "actions": rng.standard_normal((steps, SPEC.action_dim)),
+        "rewards": rng.standard_normal(steps),
+        "terminated": True,
+        "truncated": False,
+    }
 
 
 def test_every_write_operation_refuses_a_missing_or_wrong_token(token_server) -> None:
     url = token_server.url
     operations = write_operations(url)
     covered = {path for _, path in operations}
-    assert {"/datasets", "/datasets/{name}/episodes", "/policies", "/jobs", "/jobs/{job_id}",
-            "/adapt", "/infer-context", "/adaptations/{adaptation_id}/outcome"} <= covered
+    assert {
+        "/datasets",
+        "/datasets/{name}/episodes",
+        "/policies",
+        "/jobs",
+        "/jobs/{job_id}",
+        "/adapt",
+        "/infer-context",
+        "/adaptations/{adaptation_id}/outcome",
+    } <= covered
     schema = httpx.get(f"{url}/openapi.json").json()
     before = state(url)
     http = httpx.Client(base_url=url)
@@ -103,8 +125,11 @@ def test_the_right_token_writes_and_reads_stay_open(token_server, unique_name) -
         ids = client.post_episodes(name, [episode(rng) for _ in range(3)])
         weights = safetensors.numpy.save({"w": np.ones(2, np.float32)})
         client.create_policy(DOMAIN, 0, {"hidden": [4]}, weights, name=f"{name}/p")
-    lowercase = httpx.post(f"{url}/datasets", json={"name": f"{name}-b", "domain": DOMAIN},
-                           headers={"Authorization": f"bearer {TOKEN}"})
+    lowercase = httpx.post(
+        f"{url}/datasets",
+        json={"name": f"{name}-b", "domain": DOMAIN},
+        headers={"Authorization": f"bearer {TOKEN}"},
+    )
     assert lowercase.status_code == 201, lowercase.text
     with PandrClient(url, token="") as anonymous:  # "" means no header at all
         assert anonymous.dataset_summary(name)["episodes"] == 3
@@ -115,8 +140,9 @@ def test_the_right_token_writes_and_reads_stay_open(token_server, unique_name) -
         assert refused.value.status == 401
 
 
-def test_the_client_reads_the_token_from_the_environment(token_server, unique_name,
-                                                         monkeypatch) -> None:
+def test_the_client_reads_the_token_from_the_environment(
+    token_server, unique_name, monkeypatch
+) -> None:
     monkeypatch.setenv("PANDR_TOKEN", TOKEN)
     with PandrClient(token_server.url) as client:
         assert client.create_dataset(unique_name("env"), DOMAIN)["episodes"] == 0
@@ -132,9 +158,12 @@ def test_a_large_unauthorised_upload_gets_its_401(token_server, unique_name) -> 
     body = encode_episodes([episode(rng, steps=50) for _ in range(2000)])
     assert len(body) > 4_000_000
     before = state(url)
-    response = httpx.post(f"{url}/datasets/{name}/episodes", content=body, timeout=60,
-                          headers={"Content-Type": CONTENT_TYPE,
-                                   "Authorization": f"Bearer {WRONG}"})
+    response = httpx.post(
+        f"{url}/datasets/{name}/episodes",
+        content=body,
+        timeout=60,
+        headers={"Content-Type": CONTENT_TYPE, "Authorization": f"Bearer {WRONG}"},
+    )
     assert response.status_code == 401, response.text
     assert state(url) == before
 
@@ -142,8 +171,16 @@ def test_a_large_unauthorised_upload_gets_its_401(token_server, unique_name) -> 
 def test_reads_can_require_the_token_too(server_factory: ServerFactory) -> None:
     server = server_factory(env={"PANDR_TOKEN": TOKEN, "PANDR_READ_REQUIRES_TOKEN": "true"})
     url = server.url
-    for path in ("/datasets", "/policies", "/jobs", "/models", "/adaptations", "/domains",
-                 "/datasets/x/summary", "/episodes/1"):
+    for path in (
+        "/datasets",
+        "/policies",
+        "/jobs",
+        "/models",
+        "/adaptations",
+        "/domains",
+        "/datasets/x/summary",
+        "/episodes/1",
+    ):
         response = httpx.get(url + path)
         assert response.status_code == 401, path
         wrong = httpx.get(url + path, headers={"Authorization": f"Bearer {WRONG}"})
@@ -158,8 +195,9 @@ def test_reads_can_require_the_token_too(server_factory: ServerFactory) -> None:
 
 
 def test_without_a_token_nothing_is_checked(live_server, unique_name) -> None:
-    response = httpx.post(f"{live_server.url}/datasets",
-                          json={"name": unique_name("open"), "domain": DOMAIN})
+    response = httpx.post(
+        f"{live_server.url}/datasets", json={"name": unique_name("open"), "domain": DOMAIN}
+    )
     assert response.status_code == 201, response.text
     schema = httpx.get(f"{live_server.url}/openapi.json").json()
     assert "securitySchemes" not in schema.get("components", {})
@@ -167,22 +205,34 @@ def test_without_a_token_nothing_is_checked(live_server, unique_name) -> None:
 
 def test_the_token_never_reaches_a_log_or_an_answer(token_server, unique_name) -> None:
     url = token_server.url
-    answers = [httpx.post(f"{url}/datasets", json={"name": unique_name("log"), "domain": DOMAIN},
-                          headers={"Authorization": f"Bearer {token}"}).text
-               for token in (TOKEN, WRONG)]
+    answers = [
+        httpx.post(
+            f"{url}/datasets",
+            json={"name": unique_name("log"), "domain": DOMAIN},
+            headers={"Authorization": f"Bearer {token}"},
+        ).text
+        for token in (TOKEN, WRONG)
+    ]
     log = token_server.log()
     assert "POST /datasets" in log  # the access log is on, and it is this server's
-    logs = [log, *(p.read_text(errors="replace")
-                   for p in token_server.data_dir.rglob("*.log"))]
+    logs = [log, *(p.read_text(errors="replace") for p in token_server.data_dir.rglob("*.log"))]
     for text in logs + answers:
         assert TOKEN not in text and WRONG not in text
     assert TOKEN not in repr(Settings(token=TOKEN))
 
 
-@pytest.mark.parametrize(("authorization", "expected"), [
-    (f"Bearer {TOKEN}", True), (f"BEARER  {TOKEN}", True), (f"Bearer {WRONG}", False),
-    (None, False), ("", False), (f"Token {TOKEN}", False), (f"Bearer {TOKEN} extra", False),
-])
+@pytest.mark.parametrize(
+    ("authorization", "expected"),
+    [
+        (f"Bearer {TOKEN}", True),
+        (f"BEARER  {TOKEN}", True),
+        (f"Bearer {WRONG}", False),
+        (None, False),
+        ("", False),
+        (f"Token {TOKEN}", False),
+        (f"Bearer {TOKEN} extra", False),
+    ],
+)
 def test_token_matches(authorization: str | None, expected: bool) -> None:
     assert token_matches(TOKEN, authorization) is expected
 

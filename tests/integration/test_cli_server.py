@@ -26,8 +26,9 @@ def one_line(done: subprocess.CompletedProcess[str], code: int, *needles: str) -
 
 
 def test_an_unknown_dataset_is_exit_4_naming_it(live_server) -> None:
-    done = run_client("train", "--domain", DOMAIN, "--dataset", "no-such-dataset",
-                      "--server", live_server.url)
+    done = run_client(
+        "train", "--domain", DOMAIN, "--dataset", "no-such-dataset", "--server", live_server.url
+    )
     one_line(done, 4, "404", "GET /datasets/no-such-dataset", "dataset")
     one_line(run_client("datasets", "no-such-dataset", "--server", live_server.url), 4, "404")
     one_line(run_client("models", "999999", "--server", live_server.url), 4, "404", "model")
@@ -36,11 +37,23 @@ def test_an_unknown_dataset_is_exit_4_naming_it(live_server) -> None:
 
 def test_a_field_the_server_refuses_is_exit_4_naming_it(live_server, smoke_dataset) -> None:
     before = len(live_server.client().list_jobs())
-    done = run_client("train", "--domain", DOMAIN, "--dataset", smoke_dataset, "--preset",
-                      "smoke", "--config", '{"learning_speed": 3}', "--server", live_server.url)
+    done = run_client(
+        "train",
+        "--domain",
+        DOMAIN,
+        "--dataset",
+        smoke_dataset,
+        "--preset",
+        "smoke",
+        "--config",
+        '{"learning_speed": 3}',
+        "--server",
+        live_server.url,
+    )
     one_line(done, 4, "422", "POST /jobs", "learning_speed")
-    done = run_client("train", "--domain", "ant-wind", "--dataset", smoke_dataset,
-                      "--server", live_server.url)
+    done = run_client(
+        "train", "--domain", "ant-wind", "--dataset", smoke_dataset, "--server", live_server.url
+    )
     one_line(done, 4, "--domain", f"belongs to {DOMAIN!r}")
     assert len(live_server.client().list_jobs()) == before
 
@@ -49,19 +62,29 @@ def test_a_stopped_server_is_exit_3_naming_its_url(server_factory) -> None:
     server = server_factory()
     assert run_client("datasets", "--server", server.url).returncode == 0
     server.stop()
-    for command in (["datasets"], ["run", "--domain", DOMAIN, "--variant", "3"],
-                    ["train", "--domain", DOMAIN, "--dataset", "d"]):
-        one_line(run_client(*command, "--server", server.url), 3,
-                 f"cannot reach the server at {server.url}")
+    for command in (
+        ["datasets"],
+        ["run", "--domain", DOMAIN, "--variant", "3"],
+        ["train", "--domain", DOMAIN, "--dataset", "d"],
+    ):
+        one_line(
+            run_client(*command, "--server", server.url),
+            3,
+            f"cannot reach the server at {server.url}",
+        )
 
 
 def test_the_token_comes_from_the_option_or_the_environment(server_factory) -> None:
     server = server_factory(env={"PANDR_TOKEN": "s3cret", "PANDR_READ_REQUIRES_TOKEN": "1"})
     one_line(run_client("datasets", "--server", server.url), 4, "401")
     assert run_client("datasets", "--server", server.url, "--token", "s3cret").returncode == 0
-    done = subprocess.run([sys.executable, "-m", "client.cli", "datasets", "--json"],
-                          capture_output=True, text=True, timeout=120,
-                          env={**_env(), "PANDR_SERVER": server.url, "PANDR_TOKEN": "s3cret"})
+    done = subprocess.run(
+        [sys.executable, "-m", "client.cli", "datasets", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**_env(), "PANDR_SERVER": server.url, "PANDR_TOKEN": "s3cret"},
+    )
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout) == []
 
@@ -69,9 +92,18 @@ def test_the_token_comes_from_the_option_or_the_environment(server_factory) -> N
 def test_resource_commands_as_tables_and_json(live_server, smoke_dataset, smoke_models) -> None:
     url = ["--server", live_server.url]
     job = smoke_models["pandr"]
-    as_json = {name: json.loads(run_client(*name.split(), *url, "--json").stdout) for name in
-               ("datasets", f"datasets {smoke_dataset}", "models", f"models {job['model']}",
-                "jobs", f"jobs {job['id']}", f"adaptations --model {job['model']}")}
+    as_json = {
+        name: json.loads(run_client(*name.split(), *url, "--json").stdout)
+        for name in (
+            "datasets",
+            f"datasets {smoke_dataset}",
+            "models",
+            f"models {job['model']}",
+            "jobs",
+            f"jobs {job['id']}",
+            f"adaptations --model {job['model']}",
+        )
+    }
     assert smoke_dataset in {d["name"] for d in as_json["datasets"]}
     assert as_json[f"datasets {smoke_dataset}"]["summary"]["pairs"]
     assert job["model"] in {m["id"] for m in as_json["models"]}
@@ -79,8 +111,15 @@ def test_resource_commands_as_tables_and_json(live_server, smoke_dataset, smoke_
     assert job["id"] in {j["id"] for j in as_json["jobs"]}
     assert as_json[f"jobs {job['id']}"]["state"] == "succeeded"
     assert all(a["model"] == job["model"] for a in as_json[f"adaptations --model {job['model']}"])
-    for command in ("datasets", f"datasets {smoke_dataset}", "models", f"models {job['model']}",
-                    "jobs --state succeeded", f"jobs {job['id']}", "adaptations"):
+    for command in (
+        "datasets",
+        f"datasets {smoke_dataset}",
+        "models",
+        f"models {job['model']}",
+        "jobs --state succeeded",
+        f"jobs {job['id']}",
+        "adaptations",
+    ):
         done = run_client(*command.split(), *url)
         assert done.returncode == 0, done.stderr
         assert "┃" in done.stdout, done.stdout  # a rich table
@@ -89,17 +128,36 @@ def test_resource_commands_as_tables_and_json(live_server, smoke_dataset, smoke_
 
 
 @pytest.mark.parametrize("cancel", [False, True])
-def test_ctrl_c_during_train_leaves_the_job_or_cancels_it(live_server, smoke_dataset,
-                                                         cancel: bool) -> None:
+def test_ctrl_c_during_train_leaves_the_job_or_cancels_it(
+    live_server, smoke_dataset, cancel: bool
+) -> None:
     client = live_server.client()
     before = {j["id"] for j in client.list_jobs()}
-    command = [sys.executable, "-m", "client.cli", "train", "--domain", DOMAIN, "--dataset",
-               smoke_dataset, "--preset", "smoke", "--config", LONG_CONFIG,
-               "--server", live_server.url]
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "train",
+        "--domain",
+        DOMAIN,
+        "--dataset",
+        smoke_dataset,
+        "--preset",
+        "smoke",
+        "--config",
+        LONG_CONFIG,
+        "--server",
+        live_server.url,
+    ]
     if cancel:
         command.append("--cancel-on-interrupt")
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True, preexec_fn=_default_sigint)
+    process = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
+    )
     job_id = _wait_new_job(client, before)
     time.sleep(1.0)  # following it
     process.send_signal(signal.SIGINT)
@@ -108,8 +166,10 @@ def test_ctrl_c_during_train_leaves_the_job_or_cancels_it(live_server, smoke_dat
     last = stderr.strip().splitlines()[-1]
     try:
         if cancel:
-            assert last in (f"interrupted: job {job_id} cancelled",
-                            f"interrupted: job {job_id} asked to stop (its worker obeys)")
+            assert last in (
+                f"interrupted: job {job_id} cancelled",
+                f"interrupted: job {job_id} asked to stop (its worker obeys)",
+            )
             assert wait_for_job(client, job_id)["state"] == "cancelled"
         else:
             assert f"`client jobs {job_id} --follow --server {live_server.url}`" in last

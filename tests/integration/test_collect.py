@@ -25,10 +25,25 @@ SMOKE = get_preset("smoke")
 SLOW_DOMAIN = "halfcheetah-mass"
 
 
-def run_collect(url: str, dataset: str, *extra: str, timeout: float = 600,
-                domain: str = DOMAIN) -> str:
-    command = [sys.executable, "-m", "client.cli", "collect", "--domain", domain,
-               "--preset", "smoke", "--dataset", dataset, "--server", url, "--quiet", *extra]
+def run_collect(
+    url: str, dataset: str, *extra: str, timeout: float = 600, domain: str = DOMAIN
+) -> str:
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "collect",
+        "--domain",
+        domain,
+        "--preset",
+        "smoke",
+        "--dataset",
+        dataset,
+        "--server",
+        url,
+        "--quiet",
+        *extra,
+    ]
     done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, done.stdout + done.stderr
     return done.stdout + done.stderr
@@ -37,16 +52,22 @@ def run_collect(url: str, dataset: str, *extra: str, timeout: float = 600,
 def collectors(client: PandrClient, dataset: str, domain: str = DOMAIN) -> dict[int, dict]:
     """Collector variant -> policy, for the dataset's collectors."""
     prefix = f"{dataset}/collector-v"
-    return {int(p["name"][len(prefix):]): p for p in client.list_policies(domain)
-            if (p["name"] or "").startswith(prefix)}
+    return {
+        int(p["name"][len(prefix) :]): p
+        for p in client.list_policies(domain)
+        if (p["name"] or "").startswith(prefix)
+    }
 
 
-def pair_returns(client: PandrClient, dataset: str,
-                 domain: str = DOMAIN) -> dict[tuple[int, int], tuple[int, float]]:
+def pair_returns(
+    client: PandrClient, dataset: str, domain: str = DOMAIN
+) -> dict[tuple[int, int], tuple[int, float]]:
     """(variant, collector variant) -> (episodes, mean return)."""
     variant_of = {p["id"]: v for v, p in collectors(client, dataset, domain).items()}
-    return {(pair["variant"], variant_of[pair["policy"]]): (pair["episodes"], pair["return_mean"])
-            for pair in client.dataset_summary(dataset)["pairs"]}
+    return {
+        (pair["variant"], variant_of[pair["policy"]]): (pair["episodes"], pair["return_mean"])
+        for pair in client.dataset_summary(dataset)["pairs"]
+    }
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +114,21 @@ def test_a_second_run_adds_nothing(live_server, local_run) -> None:
 
 
 def test_a_rerun_with_another_preset_is_refused(live_server, local_run) -> None:
-    command = [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
-               "quick", "--dataset", local_run["dataset"], "--server", live_server.url, "--quiet"]
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "collect",
+        "--domain",
+        DOMAIN,
+        "--preset",
+        "quick",
+        "--dataset",
+        local_run["dataset"],
+        "--server",
+        live_server.url,
+        "--quiet",
+    ]
     done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1
     message = " ".join((done.stdout + done.stderr).split())  # rich wraps long lines
@@ -111,10 +145,12 @@ def test_ray_executor_gives_the_same_returns(live_server, local_run) -> None:
     for key, (count, mean) in local.items():
         assert ray[key][0] == count
         assert ray[key][1] == pytest.approx(mean, rel=1e-9, abs=1e-15), key
-    local_stats = {v: p["stats"]["return_mean"]
-                   for v, p in collectors(client, local_run["dataset"]).items()}
-    ray_stats = {v: p["stats"]["return_mean"]
-                 for v, p in collectors(client, "collect-ray-smoke").items()}
+    local_stats = {
+        v: p["stats"]["return_mean"] for v, p in collectors(client, local_run["dataset"]).items()
+    }
+    ray_stats = {
+        v: p["stats"]["return_mean"] for v, p in collectors(client, "collect-ray-smoke").items()
+    }
     assert ray_stats == local_stats
 
 
@@ -122,12 +158,30 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     client = live_server.client()
     dataset = "collect-interrupted"
     spec = get_domain(SLOW_DOMAIN)
-    command = [sys.executable, "-m", "client.cli", "collect", "--domain", SLOW_DOMAIN, "--preset",
-               "smoke", "--dataset", dataset, "--server", live_server.url, "--quiet"]
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "collect",
+        "--domain",
+        SLOW_DOMAIN,
+        "--preset",
+        "smoke",
+        "--dataset",
+        dataset,
+        "--server",
+        live_server.url,
+        "--quiet",
+    ]
     # A shell starting a job in the background (`cmd &`) hands it SIGINT ignored, and Python
     # then installs no Ctrl-C handler: give the child the terminal's default, as a user has.
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True, preexec_fn=_default_sigint)
+    process = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=_default_sigint,
+    )
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.poll() is None:
         if _episodes(client, dataset) > 0:  # stage 2 has begun

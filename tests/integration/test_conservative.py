@@ -31,8 +31,14 @@ def test_the_grid_offers_no_adaptation_then_picking_then_switching_then_ascent()
     assert switching == list(GRID[2 : 2 + len(switching)])
     assert {s.pool for s in switching} >= {2, 3} and all(s.steps == 0 for s in switching)
     assert len(set(GRID)) == len(GRID)
-    assert set(GRID[-1].overrides()) == {"adapt_kappa", "adapt_radius", "adapt_steps",
-                                         "adapt_lr", "adapt_act", "adapt_pool"}
+    assert set(GRID[-1].overrides()) == {
+        "adapt_kappa",
+        "adapt_radius",
+        "adapt_steps",
+        "adapt_lr",
+        "adapt_act",
+        "adapt_pool",
+    }
 
 
 def rows(*returns: list[float]) -> list[dict]:
@@ -64,11 +70,22 @@ def test_validation_variants_are_train_variants_only() -> None:
         assert len(held) < len(spec.train_variants)
 
 
-def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server,
-                                                                smoke_dataset) -> None:
-    done = run_client("tune", "--domain", DOMAIN, "--dataset", smoke_dataset, "--preset",
-                      "smoke", "--episodes", "1", "--server", live_server.url, "--json",
-                      timeout=600)
+def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smoke_dataset) -> None:
+    done = run_client(
+        "tune",
+        "--domain",
+        DOMAIN,
+        "--dataset",
+        smoke_dataset,
+        "--preset",
+        "smoke",
+        "--episodes",
+        "1",
+        "--server",
+        live_server.url,
+        "--json",
+        timeout=600,
+    )
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
     held = result["validation_variants"]
@@ -78,9 +95,11 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server,
     train_config = validation["config"]["train_config"]
     assert train_config["exclude_variants"] == held
     assert not set(validation["config"]["variant_ids"]) & set(held)
-    trained_there = {p["id"] for p in api.list_policies(DOMAIN)
-                     if p["name"].startswith(f"{smoke_dataset}/collector-v")
-                     and p["variant"] in held}
+    trained_there = {
+        p["id"]
+        for p in api.list_policies(DOMAIN)
+        if p["name"].startswith(f"{smoke_dataset}/collector-v") and p["variant"] in held
+    }
     assert set(train_config["exclude_policies"]) == trained_there
     assert not set(validation["config"]["policy_ids"]) & trained_there
     assert len(result["scores"]) == len(GRID)
@@ -90,15 +109,27 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server,
     final = api.get_model(result["final_model"])
     config = final["config"]["train_config"]
     assert config["tuned_on"] == held and config["exclude_variants"] == []
-    assert (config["adapt_kappa"], config["adapt_radius"], config["adapt_steps"],
-            config["adapt_lr"], config["adapt_act"], config["adapt_pool"]) == (
-        chosen["kappa"], chosen["radius"], chosen["steps"], chosen["lr"], chosen["act"],
-        chosen["pool"])
+    assert (
+        config["adapt_kappa"],
+        config["adapt_radius"],
+        config["adapt_steps"],
+        config["adapt_lr"],
+        config["adapt_act"],
+        config["adapt_pool"],
+    ) == (
+        chosen["kappa"],
+        chosen["radius"],
+        chosen["steps"],
+        chosen["lr"],
+        chosen["act"],
+        chosen["pool"],
+    )
     assert set(final["config"]["variant_ids"]) == set(SPEC.train_variants)
 
 
 def test_fallback_acts_with_the_ranked_collector_unless_the_gain_is_confident(
-        live_server, smoke_models) -> None:
+    live_server, smoke_models
+) -> None:
     api = live_server.client()
     model = api.get_model(smoke_models["pandr-c"]["model"])
     variant = SPEC.test_variants[0]
@@ -117,8 +148,7 @@ def test_fallback_acts_with_the_ranked_collector_unless_the_gain_is_confident(
     assert choice.acted_with == "collector"
     assert choice.acting_policy == cautious["ranked"]["policy"]
     assert cautious["ranked"]["policy"] in {p["policy"] for p in cautious["policies"]}
-    bold = api.adapt(model["id"], states, z_e=[0.0] * 8, kappa=0.0, radius=5.0, lr=1.0,
-                     steps=50)
+    bold = api.adapt(model["id"], states, z_e=[0.0] * 8, kappa=0.0, radius=5.0, lr=1.0, steps=50)
     if bold["gain_confident"]:
         assert choose_policy(api, make, decoder, bold, options).acted_with == "decoded"
     online = choose_policy(api, make, decoder, cautious, RunOptions(select="online"))
@@ -127,9 +157,21 @@ def test_fallback_acts_with_the_ranked_collector_unless_the_gain_is_confident(
 
 def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
     model = smoke_models["pandr-c"]["model"]
-    done = run_client("run", "--domain", DOMAIN, "--variant", str(SPEC.test_variants[1]),
-                      "--model", str(model), "--episodes", "2", "--baselines",
-                      "--server", live_server.url, "--json")
+    done = run_client(
+        "run",
+        "--domain",
+        DOMAIN,
+        "--variant",
+        str(SPEC.test_variants[1]),
+        "--model",
+        str(model),
+        "--episodes",
+        "2",
+        "--baselines",
+        "--server",
+        live_server.url,
+        "--json",
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["acted_with"] in {"decoded", "collector"}
@@ -146,9 +188,24 @@ def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
 def test_client_run_switches_among_the_top_collectors(live_server, smoke_models) -> None:
     api = live_server.client()
     model = smoke_models["pandr-c"]["model"]
-    done = run_client("run", "--domain", DOMAIN, "--variant", str(SPEC.test_variants[0]),
-                      "--model", str(model), "--episodes", "2", "--act", "switching",
-                      "--pool", "3", "--server", live_server.url, "--json")
+    done = run_client(
+        "run",
+        "--domain",
+        DOMAIN,
+        "--variant",
+        str(SPEC.test_variants[0]),
+        "--model",
+        str(model),
+        "--episodes",
+        "2",
+        "--act",
+        "switching",
+        "--pool",
+        "3",
+        "--server",
+        live_server.url,
+        "--json",
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["acted_with"] == "switching" and report["extra_episodes"] == 0
@@ -160,12 +217,26 @@ def test_client_run_switches_among_the_top_collectors(live_server, smoke_models)
     assert {int(k) for k in shares} <= trained
 
 
-def test_client_run_without_adaptation_acts_with_the_probe_collector(live_server,
-                                                                     smoke_models) -> None:
+def test_client_run_without_adaptation_acts_with_the_probe_collector(
+    live_server, smoke_models
+) -> None:
     model = smoke_models["pandr-c"]["model"]
-    done = run_client("run", "--domain", DOMAIN, "--variant", str(SPEC.test_variants[2]),
-                      "--model", str(model), "--episodes", "2", "--act", "probe",
-                      "--server", live_server.url, "--json")
+    done = run_client(
+        "run",
+        "--domain",
+        DOMAIN,
+        "--variant",
+        str(SPEC.test_variants[2]),
+        "--model",
+        str(model),
+        "--episodes",
+        "2",
+        "--act",
+        "probe",
+        "--server",
+        live_server.url,
+        "--json",
+    )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["acted_with"] == "probe" and report["acting_policy"] == report["probe_policy"]

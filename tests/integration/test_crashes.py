@@ -108,8 +108,21 @@ def episode_count(client: PandrClient, dataset: str) -> int:
 
 
 def collect_command(server: LiveServer) -> list[str]:
-    return [sys.executable, "-m", "client.cli", "collect", "--domain", DOMAIN, "--preset",
-            "smoke", "--dataset", COLLECTED, "--server", server.url, "--quiet"]
+    return [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "collect",
+        "--domain",
+        DOMAIN,
+        "--preset",
+        "smoke",
+        "--dataset",
+        COLLECTED,
+        "--server",
+        server.url,
+        "--quiet",
+    ]
 
 
 def process_state(pid: int) -> str:
@@ -125,8 +138,11 @@ def kill_a_pool_worker(collector: subprocess.Popen) -> int:
     workers: list[int] = []
 
     def find(running_only: bool) -> bool:
-        workers[:] = [pid for pid in children(collector.pid, "multiprocessing.spawn")
-                      if not running_only or process_state(pid) == "R"]
+        workers[:] = [
+            pid
+            for pid in children(collector.pid, "multiprocessing.spawn")
+            if not running_only or process_state(pid) == "R"
+        ]
         return bool(workers) or collector.poll() is not None
 
     assert wait_until(lambda: find(False), 120), "the collector started no worker"
@@ -144,18 +160,27 @@ def collected(server: LiveServer) -> dict:
     trains a collector and one while it rolls out a pair, then a rerun."""
     client = client_of(server)
     env = {**os.environ, "PANDR_TOKEN": TOKEN}
-    first = subprocess.Popen(collect_command(server), env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True)
+    first = subprocess.Popen(
+        collect_command(server),
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     killed = [kill_a_pool_worker(first)]
     if wait_until(lambda: episode_count(client, COLLECTED) > 0 or first.poll() is not None, 180):
         if first.poll() is None:
             killed.append(kill_a_pool_worker(first))
     first_output, _ = first.communicate(timeout=300)
     assert all(wait_until(lambda pid=pid: is_gone(pid), 10) for pid in killed)
-    rerun = subprocess.run(collect_command(server), env=env, capture_output=True, text=True,
-                           timeout=300)
-    return {"first": (first.returncode, first_output), "killed": killed,
-            "rerun": (rerun.returncode, rerun.stdout + rerun.stderr)}
+    rerun = subprocess.run(
+        collect_command(server), env=env, capture_output=True, text=True, timeout=300
+    )
+    return {
+        "first": (first.returncode, first_output),
+        "killed": killed,
+        "rerun": (rerun.returncode, rerun.stdout + rerun.stderr),
+    }
 
 
 def test_a_killed_collector_worker_and_a_rerun_complete_the_dataset(server, collected) -> None:
@@ -166,8 +191,10 @@ def test_a_killed_collector_worker_and_a_rerun_complete_the_dataset(server, coll
     assert "Traceback" not in output, output
     assert collected["rerun"][0] == 0, collected["rerun"][1]
     client = client_of(server)
-    pairs = {(p["variant"], p["policy"]): p["episodes"]
-             for p in client.dataset_summary(COLLECTED)["pairs"]}
+    pairs = {
+        (p["variant"], p["policy"]): p["episodes"]
+        for p in client.dataset_summary(COLLECTED)["pairs"]
+    }
     train = SPEC.train_variants
     assert len(pairs) == len(train) ** 2
     assert set(pairs.values()) == {SMOKE.episodes_per_pair}
@@ -182,8 +209,10 @@ def test_a_killed_collector_worker_and_a_rerun_complete_the_dataset(server, coll
 
 def worker_of(server: LiveServer, job_id: int) -> int:
     pids: list[int] = []
-    assert wait_until(lambda: bool(pids.extend(
-        children(server.process.pid, f"server.worker {job_id} ")) or pids), 30)
+    assert wait_until(
+        lambda: bool(pids.extend(children(server.process.pid, f"server.worker {job_id} ")) or pids),
+        30,
+    )
     return pids[0]
 
 
@@ -198,8 +227,11 @@ def start_long_job(server: LiveServer) -> dict:
 
 def job_files(server: LiveServer, job_id: int) -> list[str]:
     """Checkpoint files (final or temporary) of the job, `model-<job>-*` by name."""
-    return sorted(p.name for p in (server.data_dir / "checkpoints").iterdir()
-                  if p.name.lstrip(".").startswith(f"model-{job_id}-"))
+    return sorted(
+        p.name
+        for p in (server.data_dir / "checkpoints").iterdir()
+        if p.name.lstrip(".").startswith(f"model-{job_id}-")
+    )
 
 
 def test_kill_9_of_the_server_during_training(server, collected) -> None:
@@ -238,25 +270,38 @@ def big_batch() -> bytes:
     spec = get_domain(UPLOAD_DOMAIN)
     rng = np.random.default_rng(7)
     steps = spec.episode_length
-    return encode_episodes([
-        {"variant": 0, "params": {}, "policy": None, "seed": i,
-         "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
-         "actions": rng.standard_normal((steps, spec.action_dim)),
-         "rewards": rng.standard_normal(steps), "terminated": False, "truncated": True}
-        for i in range(UPLOAD_EPISODES)])
+    return encode_episodes(
+        [
+            {
+                "variant": 0,
+                "params": {},
+                "policy": None,
+                "seed": i,
+                "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
+                "actions": rng.standard_normal((steps, spec.action_dim)),
+                "rewards": rng.standard_normal(steps),
+                "terminated": False,
+                "truncated": True,
+            }
+            for i in range(UPLOAD_EPISODES)
+        ]
+    )
 
 
-def post_batch(server: LiveServer, dataset: str, body: bytes,
-               key: str | None = None) -> httpx.Response:
+def post_batch(
+    server: LiveServer, dataset: str, body: bytes, key: str | None = None
+) -> httpx.Response:
     headers = {"Content-Type": CONTENT_TYPE, "Authorization": f"Bearer {TOKEN}"}
     if key is not None:
         headers["Idempotency-Key"] = key
-    return httpx.post(f"{server.url}/datasets/{dataset}/episodes", content=body, timeout=120,
-                      headers=headers)
+    return httpx.post(
+        f"{server.url}/datasets/{dataset}/episodes", content=body, timeout=120, headers=headers
+    )
 
 
-def upload_and_kill(server: LiveServer, dataset: str, body: bytes,
-                    delay_s: float, key: str) -> list[int | str]:
+def upload_and_kill(
+    server: LiveServer, dataset: str, body: bytes, delay_s: float, key: str
+) -> list[int | str]:
     """Post `body` in a thread, SIGKILL the server `delay_s` later; the client's answer."""
     answers: list[int | str] = []
 

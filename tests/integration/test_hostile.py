@@ -55,23 +55,36 @@ def http(server: LiveServer) -> Iterator[httpx.Client]:
 
 
 def episode(rng: np.random.Generator, steps: int = 5) -> dict:
-    return {"variant": 0, "params": {}, "policy": None, "seed": int(rng.integers(1 << 30)),
-            "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-            "actions": rng.standard_normal((steps, SPEC.action_dim)),
-            "rewards": rng.standard_normal(steps), "terminated": True, "truncated": False}
+    return {
+        "variant": 0,
+        "params": {},
+        "policy": None,
+        "seed": int(rng.integers(1 << 30)),
+        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
+        "actions": rng.standard_normal((steps, SPEC.action_dim)),
+        "rewards": rng.standard_normal(steps),
+        "terminated": True,
+        "truncated": False,
+    }
 
 
 def episode_json(steps: int = 2) -> dict:
-    return {"observations": [[0.0] * SPEC.observation_dim] * (steps + 1),
-            "actions": [[0.0] * SPEC.action_dim] * steps, "rewards": [0.0] * steps}
+    return {
+        "observations": [[0.0] * SPEC.observation_dim] * (steps + 1),
+        "actions": [[0.0] * SPEC.action_dim] * steps,
+        "rewards": [0.0] * steps,
+    }
 
 
 def snapshot(http: httpx.Client) -> dict:
     """Every count a refused write could change."""
     datasets = http.get("/datasets").json()
-    return {"datasets": sorted((d["name"], d["episodes"], d["transitions"]) for d in datasets),
-            "policies": len(http.get("/policies").json()), "jobs": len(http.get("/jobs").json()),
-            "adaptations": len(http.get("/adaptations").json())}
+    return {
+        "datasets": sorted((d["name"], d["episodes"], d["transitions"]) for d in datasets),
+        "policies": len(http.get("/policies").json()),
+        "jobs": len(http.get("/jobs").json()),
+        "adaptations": len(http.get("/adaptations").json()),
+    }
 
 
 # A valid-looking body for each write operation (all fail later for want of a model or
@@ -82,9 +95,15 @@ WRITES = {
     "/policies": {"domain": DOMAIN, "architecture": {}, "weights": "AAAA"},
     "/jobs": {"dataset": DATASET, "algorithm": "pandr", "preset": "smoke"},
     "/adapt": {"model": 1, "z_e": [0.0], "initial_states": [[0.0, 0.0]]},
-    "/infer-context": {"model": 1, "context": {"observations": [[0.0, 0.0]],
-                                               "actions": [[0.0, 0.0]], "rewards": [0.0],
-                                               "next_observations": [[0.0, 0.0]]}},
+    "/infer-context": {
+        "model": 1,
+        "context": {
+            "observations": [[0.0, 0.0]],
+            "actions": [[0.0, 0.0]],
+            "rewards": [0.0],
+            "next_observations": [[0.0, 0.0]],
+        },
+    },
     "/adaptations/1/outcome": {"returns": [1.0]},
 }
 
@@ -99,8 +118,9 @@ def test_a_body_over_the_limit_gets_413(http: httpx.Client, path: str) -> None:
     streamed = http.post(path, content=chunks, headers={"content-type": JSON})
     for response in (declared, streamed):
         assert response.status_code == 413, (path, response.text)
-        assert response.json()["detail"].startswith(f"body: the request body exceeds the limit "
-                                                    f"of {LIMIT} bytes")
+        assert response.json()["detail"].startswith(
+            f"body: the request body exceeds the limit of {LIMIT} bytes"
+        )
     assert snapshot(http) == before
 
 
@@ -108,8 +128,7 @@ def test_a_body_over_the_limit_gets_413(http: httpx.Client, path: str) -> None:
 @pytest.mark.parametrize("shape", ["list", "object"])
 def test_deeply_nested_json_gets_422(http: httpx.Client, path: str, shape: str) -> None:
     depth = 100_000
-    nested = ("[" * depth + "]" * depth if shape == "list"
-              else '{"a":' * depth + "1" + "}" * depth)
+    nested = "[" * depth + "]" * depth if shape == "list" else '{"a":' * depth + "1" + "}" * depth
     before = snapshot(http)
     response = http.post(path, content=nested, headers={"content-type": JSON})
     assert response.status_code == 422, response.text
@@ -124,10 +143,10 @@ def nested(depth: int) -> dict:
     return value
 
 
-@pytest.mark.parametrize(("path", "field"), [("/policies", "architecture"),
-                                             ("/policies", "stats"), ("/jobs", "config")])
-def test_free_form_json_fields_cap_their_nesting(http: httpx.Client, path: str,
-                                                 field: str) -> None:
+@pytest.mark.parametrize(
+    ("path", "field"), [("/policies", "architecture"), ("/policies", "stats"), ("/jobs", "config")]
+)
+def test_free_form_json_fields_cap_their_nesting(http: httpx.Client, path: str, field: str) -> None:
     """A deep object that parses could be stored, and then break every list that shows it."""
     before = snapshot(http)
     body = {**WRITES[path], field: nested(MAX_JSON_DEPTH + 1)}
@@ -139,36 +158,59 @@ def test_free_form_json_fields_cap_their_nesting(http: httpx.Client, path: str,
 
 
 def test_nesting_within_the_cap_is_stored_and_served(http: httpx.Client) -> None:
-    body = {"domain": DOMAIN, "architecture": nested(MAX_JSON_DEPTH), "name": "deep-ok",
-            "weights": base64.b64encode(WEIGHTS).decode()}
+    body = {
+        "domain": DOMAIN,
+        "architecture": nested(MAX_JSON_DEPTH),
+        "name": "deep-ok",
+        "weights": base64.b64encode(WEIGHTS).decode(),
+    }
     created = http.post("/policies", json=body)
     assert created.status_code == 201, created.text
     assert http.get(f"/policies/{created.json()['id']}").json()["architecture"] == nested(
-        MAX_JSON_DEPTH)
+        MAX_JSON_DEPTH
+    )
     assert http.get("/policies").status_code == 200
 
 
 NON_FINITE = ["NaN", "Infinity", "-Infinity", "1e999"]
 # (path, JSON body with one number replaced by @, the field the answer names)
 NON_FINITE_CASES = {
-    "policy-stats": ("/policies", '{"domain": "spaceship-charge", "architecture": {}, '
-                     '"stats": {"r": @}, "weights": "AAAA"}', "stats"),
-    "policy-architecture": ("/policies", '{"domain": "spaceship-charge", "architecture": '
-                            '{"w": [1, @]}, "weights": "AAAA"}', "architecture"),
-    "job-config": ("/jobs", '{"dataset": "hostile", "algorithm": "pandr", "preset": "smoke", '
-                   '"config": {"adapt_lr": @}}', "config"),
+    "policy-stats": (
+        "/policies",
+        '{"domain": "spaceship-charge", "architecture": {}, "stats": {"r": @}, "weights": "AAAA"}',
+        "stats",
+    ),
+    "policy-architecture": (
+        "/policies",
+        '{"domain": "spaceship-charge", "architecture": {"w": [1, @]}, "weights": "AAAA"}',
+        "architecture",
+    ),
+    "job-config": (
+        "/jobs",
+        '{"dataset": "hostile", "algorithm": "pandr", "preset": "smoke", '
+        '"config": {"adapt_lr": @}}',
+        "config",
+    ),
     "adapt-z_e": ("/adapt", '{"model": 1, "z_e": [0, @], "initial_states": [[0, 0]]}', "z_e"),
-    "adapt-initial-states": ("/adapt", '{"model": 1, "z_e": [0], "initial_states": [[0, @]]}',
-                             "initial_states[0][1]"),
-    "adapt-lr": ("/adapt", '{"model": 1, "z_e": [0], "initial_states": [[0, 0]], "lr": @}',
-                 "lr"),
-    "infer-context-rewards": ("/infer-context", '{"model": 1, "context": {"observations": '
-                              '[[0, 0]], "actions": [[0, 0]], "rewards": [@], '
-                              '"next_observations": [[0, 0]]}}', "context.rewards[0]"),
+    "adapt-initial-states": (
+        "/adapt",
+        '{"model": 1, "z_e": [0], "initial_states": [[0, @]]}',
+        "initial_states[0][1]",
+    ),
+    "adapt-lr": ("/adapt", '{"model": 1, "z_e": [0], "initial_states": [[0, 0]], "lr": @}', "lr"),
+    "infer-context-rewards": (
+        "/infer-context",
+        '{"model": 1, "context": {"observations": '
+        '[[0, 0]], "actions": [[0, 0]], "rewards": [@], '
+        '"next_observations": [[0, 0]]}}',
+        "context.rewards[0]",
+    ),
     "outcome-returns": ("/adaptations/1/outcome", '{"returns": [1, @]}', "returns[1]"),
-    "episode-rewards": (f"/datasets/{DATASET}/episodes", '{"episodes": [{"observations": '
-                        '[[0, 0], [0, 0]], "actions": [[0, 0]], "rewards": [@]}]}',
-                        "episodes[0].rewards"),
+    "episode-rewards": (
+        f"/datasets/{DATASET}/episodes",
+        '{"episodes": [{"observations": [[0, 0], [0, 0]], "actions": [[0, 0]], "rewards": [@]}]}',
+        "episodes[0].rewards",
+    ),
 }
 
 
@@ -177,18 +219,19 @@ NON_FINITE_CASES = {
 def test_nan_and_infinity_get_422(http: httpx.Client, case: str, token: str) -> None:
     path, template, field = NON_FINITE_CASES[case]
     before = snapshot(http)
-    response = http.post(path, content=template.replace("@", token),
-                         headers={"content-type": JSON})
+    response = http.post(path, content=template.replace("@", token), headers={"content-type": JSON})
     assert response.status_code == 422, response.text
     assert response.json()["detail"].startswith(f"{field}"), response.text
     assert snapshot(http) == before
 
 
 @pytest.mark.parametrize("path", sorted(WRITES))
-@pytest.mark.parametrize("body", [b"", b'{"model": 1,', b"{'model': 1}", b'{"model": 1}}',
-                                  b"\xff\xfe{}"])
-def test_malformed_or_empty_json_gets_422_naming_the_body(http: httpx.Client, path: str,
-                                                          body: bytes) -> None:
+@pytest.mark.parametrize(
+    "body", [b"", b'{"model": 1,', b"{'model': 1}", b'{"model": 1}}', b"\xff\xfe{}"]
+)
+def test_malformed_or_empty_json_gets_422_naming_the_body(
+    http: httpx.Client, path: str, body: bytes
+) -> None:
     before = snapshot(http)
     response = http.post(path, content=body, headers={"content-type": JSON})
     assert response.status_code == 422, response.text
@@ -216,8 +259,11 @@ def test_wrong_shapes_inside_a_body_get_422(http: httpx.Client) -> None:
         ("/adaptations/1/outcome", {"returns": []}, "returns"),
         ("/jobs", {**WRITES["/jobs"], "config": [1, 2]}, "config"),
         ("/policies", {**WRITES["/policies"], "architecture": [1]}, "architecture"),
-        (f"/datasets/{DATASET}/episodes", {"episodes": [{**episode_json(), "rewards": [[0.0]]}]},
-         "episodes[0].rewards[0]"),
+        (
+            f"/datasets/{DATASET}/episodes",
+            {"episodes": [{**episode_json(), "rewards": [[0.0]]}]},
+            "episodes[0].rewards[0]",
+        ),
     ]
     before = snapshot(http)
     for path, body, field in cases:
@@ -230,17 +276,31 @@ def test_wrong_shapes_inside_a_body_get_422(http: httpx.Client) -> None:
 # The JSON-only store routes and the two adaptation POSTs (JSONBodyRoute) check the declared
 # type (415); the job and outcome routes let FastAPI parse JSON bodies only, so anything
 # else is not an object to them (422).
-CONTENT_TYPE_STATUS = {"/datasets": 415, f"/datasets/{DATASET}/episodes": 415, "/policies": 415,
-                       "/jobs": 422, "/adapt": 415, "/infer-context": 415,
-                       "/adaptations/1/outcome": 422}
+CONTENT_TYPE_STATUS = {
+    "/datasets": 415,
+    f"/datasets/{DATASET}/episodes": 415,
+    "/policies": 415,
+    "/jobs": 422,
+    "/adapt": 415,
+    "/infer-context": 415,
+    "/adaptations/1/outcome": 422,
+}
 
 
 @pytest.mark.parametrize("path", sorted(WRITES))
-@pytest.mark.parametrize("content_type", ["text/plain", "application/x-www-form-urlencoded",
-                                          "multipart/form-data; boundary=x", "application/xml",
-                                          None])
-def test_wrong_content_types_are_refused(http: httpx.Client, path: str,
-                                         content_type: str | None) -> None:
+@pytest.mark.parametrize(
+    "content_type",
+    [
+        "text/plain",
+        "application/x-www-form-urlencoded",
+        "multipart/form-data; boundary=x",
+        "application/xml",
+        None,
+    ],
+)
+def test_wrong_content_types_are_refused(
+    http: httpx.Client, path: str, content_type: str | None
+) -> None:
     before = snapshot(http)
     headers = {"content-type": content_type} if content_type else {}
     response = http.post(path, content=json.dumps(WRITES[path]), headers=headers)
@@ -253,8 +313,9 @@ def test_binary_and_json_swapped_are_refused(http: httpx.Client) -> None:
     binary = encode_episodes([episode(np.random.default_rng(1))])
     before = snapshot(http)
     as_json = http.post(path, content=binary, headers={"content-type": JSON})
-    as_binary = http.post(path, content=json.dumps(WRITES[path]),
-                          headers={"content-type": CONTENT_TYPE})
+    as_binary = http.post(
+        path, content=json.dumps(WRITES[path]), headers={"content-type": CONTENT_TYPE}
+    )
     for response in (as_json, as_binary):
         assert response.status_code == 422, response.text
         assert response.json()["detail"].startswith("body: "), response.text
@@ -283,8 +344,12 @@ def lying_binaries(batch: bytes) -> dict[str, bytes]:
         "offsets-beyond-buffer": changed("rewards", data_offsets=[0, len(data) + 800]),
         "shape-disagrees-with-offsets": changed("observations", shape=[3, SPEC.observation_dim]),
         "wrong-dtype": changed("rewards", dtype="F32"),
-        "negative-lengths": raw_safetensors(header, data[:start] + struct.pack(
-            f"<{(end - start) // 8}q", *([-5] * ((end - start) // 8))) + data[end:]),
+        "negative-lengths": raw_safetensors(
+            header,
+            data[:start]
+            + struct.pack(f"<{(end - start) // 8}q", *([-5] * ((end - start) // 8)))
+            + data[end:],
+        ),
         "header-not-an-object": raw_safetensors([], b""),  # type: ignore[arg-type]
         "metadata-not-a-string": raw_safetensors({**header, "__metadata__": {"pandr": 3}}, data),
     }
@@ -295,9 +360,22 @@ def test_truncated_binary_is_refused_at_every_cut(http: httpx.Client) -> None:
     rng = np.random.default_rng(2)
     batch = encode_episodes([episode(rng) for _ in range(3)])
     (header_size,) = struct.unpack("<Q", batch[:8])
-    cuts = sorted({0, 1, 7, 8, 9, 8 + header_size // 2, 8 + header_size - 1, 8 + header_size,
-                   8 + header_size + 1, (8 + header_size + len(batch)) // 2, len(batch) - 8,
-                   len(batch) - 1})
+    cuts = sorted(
+        {
+            0,
+            1,
+            7,
+            8,
+            9,
+            8 + header_size // 2,
+            8 + header_size - 1,
+            8 + header_size,
+            8 + header_size + 1,
+            (8 + header_size + len(batch)) // 2,
+            len(batch) - 8,
+            len(batch) - 1,
+        }
+    )
     before = snapshot(http)
     for cut in cuts:
         response = http.post(path, content=batch[:cut], headers={"content-type": CONTENT_TYPE})
@@ -311,9 +389,20 @@ def test_truncated_binary_is_refused_at_every_cut(http: httpx.Client) -> None:
     assert whole.status_code == 201, whole.text
 
 
-HOSTILE_NAMES = ["a/b", "../../etc/passwd", "..", "a\\b", "x'; DROP TABLE datasets; --",
-                 "x\" OR \"1\"=\"1", "a\x00b", "%2e%2e%2f", "name with spaces", "-leading-dash",
-                 "é", "a" * 129]
+HOSTILE_NAMES = [
+    "a/b",
+    "../../etc/passwd",
+    "..",
+    "a\\b",
+    "x'; DROP TABLE datasets; --",
+    'x" OR "1"="1',
+    "a\x00b",
+    "%2e%2e%2f",
+    "name with spaces",
+    "-leading-dash",
+    "é",
+    "a" * 129,
+]
 
 
 def test_dataset_names_with_separators_or_sql_are_refused(http: httpx.Client) -> None:
@@ -335,8 +424,12 @@ def test_hostile_names_in_paths_and_queries_find_nothing(http: httpx.Client) -> 
         for query in ({"dataset": name}, {"domain": name}, {"algorithm": name}):
             assert http.get("/models", params=query).json() == [], (name, query)
         assert http.get("/policies", params={"domain": name}).status_code == 422
-    for query in ("variant=1%20OR%201%3D1", "policy=1;DROP%20TABLE%20episodes", "limit=1e3",
-                  "offset=-1"):
+    for query in (
+        "variant=1%20OR%201%3D1",
+        "policy=1;DROP%20TABLE%20episodes",
+        "limit=1e3",
+        "offset=-1",
+    ):
         response = http.get(f"/datasets/{DATASET}/episodes?{query}")
         assert response.status_code == 422, (query, response.text)
     assert http.get(f"/datasets/{DATASET}/summary").json()["episodes"] >= 1
@@ -344,16 +437,23 @@ def test_hostile_names_in_paths_and_queries_find_nothing(http: httpx.Client) -> 
 
 def test_sql_fragments_in_free_text_are_stored_as_text(http: httpx.Client) -> None:
     name = "p'); DROP TABLE policies; --"
-    architecture = {"k'; DELETE FROM datasets; --": "v\" OR 1=1", "../../x": ["/etc/passwd"]}
-    created = http.post("/policies", json={"domain": DOMAIN, "name": name,
-                                           "architecture": architecture,
-                                           "weights": base64.b64encode(WEIGHTS).decode()})
+    architecture = {"k'; DELETE FROM datasets; --": 'v" OR 1=1', "../../x": ["/etc/passwd"]}
+    created = http.post(
+        "/policies",
+        json={
+            "domain": DOMAIN,
+            "name": name,
+            "architecture": architecture,
+            "weights": base64.b64encode(WEIGHTS).decode(),
+        },
+    )
     assert created.status_code == 201, created.text
     stored = http.get(f"/policies/{created.json()['id']}").json()
     assert (stored["name"], stored["architecture"]) == (name, architecture)
     description = "'; DROP TABLE episodes; --"
-    dataset = http.post("/datasets", json={"name": "sql-text", "domain": DOMAIN,
-                                           "description": description})
+    dataset = http.post(
+        "/datasets", json={"name": "sql-text", "domain": DOMAIN, "description": description}
+    )
     assert dataset.json()["description"] == description
     assert http.get(f"/datasets/{DATASET}/summary").json()["episodes"] >= 1
 
@@ -361,18 +461,27 @@ def test_sql_fragments_in_free_text_are_stored_as_text(http: httpx.Client) -> No
 def test_nul_in_free_text_is_refused_on_every_backend(http: httpx.Client) -> None:
     """Postgres text cannot hold U+0000 (SQLite's can): refused alike, naming the field."""
     before = snapshot(http)
-    dataset = http.post("/datasets", json={"name": "nul-text", "domain": DOMAIN,
-                                           "description": "a\x00b"})
+    dataset = http.post(
+        "/datasets", json={"name": "nul-text", "domain": DOMAIN, "description": "a\x00b"}
+    )
     assert dataset.status_code == 422 and dataset.json()["detail"].startswith("description: ")
-    policy = http.post("/policies", json={"domain": DOMAIN, "name": "p\x00", "architecture": {},
-                                          "weights": base64.b64encode(WEIGHTS).decode()})
+    policy = http.post(
+        "/policies",
+        json={
+            "domain": DOMAIN,
+            "name": "p\x00",
+            "architecture": {},
+            "weights": base64.b64encode(WEIGHTS).decode(),
+        },
+    )
     assert policy.status_code == 422 and policy.json()["detail"].startswith("name: ")
     assert http.get("/models", params={"dataset": "a\x00b"}).json() == []
     assert snapshot(http) == before
 
 
-def test_the_server_took_it_all_without_a_traceback(server: LiveServer, backend: Backend,
-                                                    http: httpx.Client) -> None:
+def test_the_server_took_it_all_without_a_traceback(
+    server: LiveServer, backend: Backend, http: httpx.Client
+) -> None:
     """Run last in this module: after every case above, nothing crashed or broke."""
     assert http.get("/health").json() == {"status": "ok"}
     assert "Traceback" not in server.log()

@@ -12,8 +12,7 @@ SECONDS = 10
 def test_ten_seconds_of_load_lose_nothing(live_server, smoke_dataset, smoke_models) -> None:
     model = smoke_models["pandr"]["model"]
     log_before = len(live_server.log())
-    report = run_load(live_server.url, None, smoke_dataset, model, SECONDS, writers=8,
-                      adapters=20)
+    report = run_load(live_server.url, None, smoke_dataset, model, SECONDS, writers=8, adapters=20)
     print(report)  # the figures, for the log of the run
     assert report["writes"]["errors"] == 0, report["writes"]["first_errors"]
     assert report["adapt"]["errors"] == 0, report["adapt"]["first_errors"]

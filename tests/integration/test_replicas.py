@@ -71,25 +71,34 @@ def tiny_dataset(server: LiveServer) -> None:
     rng = np.random.default_rng(0)
     with server.client() as client:
         client.create_dataset(DATASET, DOMAIN)
-        policies = [client.create_policy(DOMAIN, v, {"hidden": [4]}, WEIGHTS, name=f"p{v}")
-                    for v in SPEC.train_variants[:2]]
+        policies = [
+            client.create_policy(DOMAIN, v, {"hidden": [4]}, WEIGHTS, name=f"p{v}")
+            for v in SPEC.train_variants[:2]
+        ]
         episodes = []
         for variant in SPEC.train_variants[:2]:
             for policy in policies:
                 for seed in range(EPISODES_PER_PAIR):
                     steps = 40
-                    episodes.append({
-                        "variant": variant, "params": dict(SPEC.variant(variant).params),
-                        "policy": policy, "seed": seed,
-                        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-                        "actions": rng.uniform(-1, 1, (steps, SPEC.action_dim)),
-                        "rewards": rng.standard_normal(steps),
-                        "terminated": False, "truncated": True})
+                    episodes.append(
+                        {
+                            "variant": variant,
+                            "params": dict(SPEC.variant(variant).params),
+                            "policy": policy,
+                            "seed": seed,
+                            "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
+                            "actions": rng.uniform(-1, 1, (steps, SPEC.action_dim)),
+                            "rewards": rng.standard_normal(steps),
+                            "terminated": False,
+                            "truncated": True,
+                        }
+                    )
         client.post_episodes(DATASET, episodes)
 
 
-def run_jobs_watching_workers(servers: list[LiveServer], timeout_s: float = 300
-                              ) -> tuple[list[dict], dict[int, set[int]]]:
+def run_jobs_watching_workers(
+    servers: list[LiveServer], timeout_s: float = 300
+) -> tuple[list[dict], dict[int, set[int]]]:
     """Submit JOBS jobs alternately to the servers, wait for all; which server's worker
     processes ran which job (seen in /proc while they run)."""
     ids = []
@@ -116,8 +125,10 @@ def test_two_replicas_share_one_store(replicas: list[LiveServer]) -> None:
     started = time.perf_counter()
     tiny_dataset(first)
     jobs, ran_in = run_jobs_watching_workers(replicas)
-    print(f"{JOBS} jobs on two replicas in {time.perf_counter() - started:.1f} s; "
-          f"ran in server: {ran_in}")
+    print(
+        f"{JOBS} jobs on two replicas in {time.perf_counter() - started:.1f} s; "
+        f"ran in server: {ran_in}"
+    )
     assert [job["state"] for job in jobs] == ["succeeded"] * JOBS, jobs
     # Exactly once: each job in one server's worker, one model row, one checkpoint.
     assert all(len(servers) == 1 for servers in ran_in.values()), ran_in
@@ -139,19 +150,32 @@ def test_two_replicas_share_one_store(replicas: list[LiveServer]) -> None:
 def assert_adapt_answers_alike(replicas: list[LiveServer], model_ids: list[int]) -> None:
     rng = np.random.default_rng(1)
     for model in model_ids:
-        body = {"model": model, "z_e": rng.standard_normal(8).tolist(),
-                "initial_states": [[2.5, 0.2], [1.0, -0.5]], "steps": 20, "starts": 4,
-                "record_every": 5, "seed": 3}
+        body = {
+            "model": model,
+            "z_e": rng.standard_normal(8).tolist(),
+            "initial_states": [[2.5, 0.2], [1.0, -0.5]],
+            "steps": 20,
+            "starts": 4,
+            "record_every": 5,
+            "seed": 3,
+        }
         answers = [httpx.post(f"{server.url}/adapt", json=body, timeout=60) for server in replicas]
         assert [a.status_code for a in answers] == [200, 200], [a.text for a in answers]
         first, second = (answer.json() for answer in answers)
         assert first.pop("adaptation") != second.pop("adaptation")
         assert first == second
-        context = {"observations": [[0.1, 0.2]] * 5, "actions": [[0.0, 0.5]] * 5,
-                   "rewards": [0.5] * 5, "next_observations": [[0.2, 0.1]] * 5}
-        inferred = [httpx.post(f"{server.url}/infer-context", timeout=60,
-                               json={"model": model, "context": context}).json()
-                    for server in replicas]
+        context = {
+            "observations": [[0.1, 0.2]] * 5,
+            "actions": [[0.0, 0.5]] * 5,
+            "rewards": [0.5] * 5,
+            "next_observations": [[0.2, 0.1]] * 5,
+        }
+        inferred = [
+            httpx.post(
+                f"{server.url}/infer-context", timeout=60, json={"model": model, "context": context}
+            ).json()
+            for server in replicas
+        ]
         assert inferred[0] == inferred[1]
     listed = [httpx.get(f"{server.url}/adaptations").json() for server in replicas]
     assert listed[0] == listed[1] and len(listed[0]) == 2 * len(model_ids)

@@ -31,22 +31,31 @@ from tests.integration.conftest import SMOKE_DATASET
 TOKEN = f"fuzz-{secrets.token_hex(16)}"
 MAX_EXAMPLES = 20
 # Path parameters naming rows the copied data holds (the smoke dataset's first rows).
-EXISTING_ROWS = {"name": SMOKE_DATASET, "episode_id": 1, "policy_id": 1, "job_id": 1,
-                 "model_id": 1, "adaptation_id": 1}
+EXISTING_ROWS = {
+    "name": SMOKE_DATASET,
+    "episode_id": 1,
+    "policy_id": 1,
+    "job_id": 1,
+    "model_id": 1,
+    "adaptation_id": 1,
+}
 
 
 def copy_data_dir(source: Path, target: Path) -> None:
     """A consistent copy of a live server's data: SQLite's online backup and the files."""
     target.mkdir(parents=True)
-    with sqlite3.connect(source / "pandr.sqlite3") as src, \
-            sqlite3.connect(target / "pandr.sqlite3") as dst:
+    with (
+        sqlite3.connect(source / "pandr.sqlite3") as src,
+        sqlite3.connect(target / "pandr.sqlite3") as dst,
+    ):
         src.backup(dst)
     shutil.copytree(source / "checkpoints", target / "checkpoints")
 
 
 @pytest.fixture(scope="module")
-def fuzz_server(live_server, smoke_models,
-                tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def fuzz_server(
+    live_server, smoke_models, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     root = tmp_path_factory.mktemp("fuzz")
     factory = ServerFactory(root)
     server = factory(env={"PANDR_TOKEN": TOKEN, "PANDR_RUN_JOBS": "false"}, start=False)
@@ -69,30 +78,45 @@ schemathesis.serializer.alias(CONTENT_TYPE, "application/octet-stream")
 
 # From the routers themselves, so that pytest names one test per operation; the cases
 # come from the live server's schema.
-OPERATIONS = sorted({(method, route.path) for router in ROUTERS for route in router.routes
-                     for method in route.methods})
+OPERATIONS = sorted(
+    {
+        (method, route.path)
+        for router in ROUTERS
+        for route in router.routes
+        for method in route.methods
+    }
+)
 
 
 @pytest.mark.parametrize(("method", "path"), OPERATIONS, ids=[f"{m} {p}" for m, p in OPERATIONS])
-def test_no_server_error_and_answers_match_the_schema(api_schema, method: str,
-                                                      path: str) -> None:
+def test_no_server_error_and_answers_match_the_schema(api_schema, method: str, path: str) -> None:
     operation = api_schema[path][method]
     # Valid and invalid inputs mixed: some operations (no parameters, or only a string in
     # the path) have no invalid input at all, and the valid half still runs for them. A
     # third share puts rows that exist in the path, so that answers with bodies are checked.
-    cases = (operation.as_strategy(generation_mode=GenerationMode.POSITIVE)
-             | operation.as_strategy(generation_mode=GenerationMode.NEGATIVE))
+    cases = operation.as_strategy(generation_mode=GenerationMode.POSITIVE) | operation.as_strategy(
+        generation_mode=GenerationMode.NEGATIVE
+    )
     existing = {name: value for name, value in EXISTING_ROWS.items() if f"{{{name}}}" in path}
     if existing:
-        cases |= operation.as_strategy(generation_mode=GenerationMode.POSITIVE,
-                                       path_parameters=existing)
+        cases |= operation.as_strategy(
+            generation_mode=GenerationMode.POSITIVE, path_parameters=existing
+        )
 
     @given(case=cases)
-    @settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
-              suppress_health_check=list(HealthCheck))
+    @settings(
+        max_examples=MAX_EXAMPLES,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+    )
     def check(case) -> None:
-        case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60,
-                               checks=[not_a_server_error, response_schema_conformance])
+        case.call_and_validate(
+            headers={"Authorization": f"Bearer {TOKEN}"},
+            timeout=60,
+            checks=[not_a_server_error, response_schema_conformance],
+        )
 
     check()
 

@@ -20,18 +20,25 @@ def python_blocks(text: str) -> list[str]:
 
 def test_the_doc_names_only_what_client_sdk_exports() -> None:
     text = SDK_DOC.read_text()
-    imported = {name.strip() for line in re.findall(r"from client\.sdk import (.+)", text)
-                for name in line.split(",")}
-    table = {name for row in re.findall(r"^\| (`.+?) \|", text, re.MULTILINE)
-             for name in re.findall(r"`(\w+)`", row)}
+    imported = {
+        name.strip()
+        for line in re.findall(r"from client\.sdk import (.+)", text)
+        for name in line.split(",")
+    }
+    table = {
+        name
+        for row in re.findall(r"^\| (`.+?) \|", text, re.MULTILINE)
+        for name in re.findall(r"`(\w+)`", row)
+    }
     assert imported and table
     assert imported | table <= set(client.sdk.__all__)
     for name in client.sdk.__all__:
         assert getattr(client.sdk, name) is not None
 
 
-def test_the_sdk_doc_runs_against_a_live_server(live_server, smoke_models, tmp_path,
-                                                monkeypatch) -> None:
+def test_the_sdk_doc_runs_against_a_live_server(
+    live_server, smoke_models, tmp_path, monkeypatch
+) -> None:
     monkeypatch.setenv("PANDR_SERVER", live_server.url)
     monkeypatch.setenv("PANDR_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.chdir(tmp_path)

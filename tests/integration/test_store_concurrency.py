@@ -16,10 +16,17 @@ EPISODES_PER_WRITER = 50
 
 def episode(rng: np.random.Generator, writer: int, index: int) -> dict:
     steps = int(rng.integers(5, SPEC.episode_length + 1))
-    return {"variant": writer, "params": {}, "policy": None, "seed": index,
-            "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-            "actions": rng.standard_normal((steps, SPEC.action_dim)),
-            "rewards": rng.standard_normal(steps), "terminated": True, "truncated": False}
+    return {
+        "variant": writer,
+        "params": {},
+        "policy": None,
+        "seed": index,
+        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
+        "actions": rng.standard_normal((steps, SPEC.action_dim)),
+        "rewards": rng.standard_normal(steps),
+        "terminated": True,
+        "truncated": False,
+    }
 
 
 def test_eight_concurrent_writers_all_land(backend_factory, unique_name) -> None:

@@ -28,29 +28,45 @@ def awkward_floats(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarr
     return values
 
 
-def make_episode(rng: np.random.Generator, steps: int, variant: int | None = 3,
-                 policy: int | None = None, seed: int | None = 11) -> dict:
+def make_episode(
+    rng: np.random.Generator,
+    steps: int,
+    variant: int | None = 3,
+    policy: int | None = None,
+    seed: int | None = 11,
+) -> dict:
     params = dict(SPEC.variant(variant).params) if variant is not None else {}
-    return {"variant": variant, "params": params, "policy": policy, "seed": seed,
-            "observations": awkward_floats(rng, (steps + 1, SPEC.observation_dim)),
-            "actions": awkward_floats(rng, (steps, SPEC.action_dim)),
-            "rewards": rng.standard_normal(steps) * 3.0,
-            "terminated": False, "truncated": True}
+    return {
+        "variant": variant,
+        "params": params,
+        "policy": policy,
+        "seed": seed,
+        "observations": awkward_floats(rng, (steps + 1, SPEC.observation_dim)),
+        "actions": awkward_floats(rng, (steps, SPEC.action_dim)),
+        "rewards": rng.standard_normal(steps) * 3.0,
+        "terminated": False,
+        "truncated": True,
+    }
 
 
 def assert_same_episode(got: dict, sent: dict) -> None:
     for key in ("observations", "actions", "rewards"):
         assert got[key].dtype == np.float64, key
         assert got[key].shape == np.shape(sent[key]), key
-        assert np.array_equal(got[key].view(np.uint64),
-                              np.asarray(sent[key], np.float64).view(np.uint64)), key
+        assert np.array_equal(
+            got[key].view(np.uint64), np.asarray(sent[key], np.float64).view(np.uint64)
+        ), key
     for key in ("variant", "params", "policy", "seed", "terminated", "truncated"):
         assert got[key] == sent[key], key
 
 
 def weights_file() -> bytes:
-    return safetensors.numpy.save({"layer.weight": np.arange(6, dtype=np.float32).reshape(2, 3),
-                                   "layer.bias": np.zeros(2, np.float32)})
+    return safetensors.numpy.save(
+        {
+            "layer.weight": np.arange(6, dtype=np.float32).reshape(2, 3),
+            "layer.bias": np.zeros(2, np.float32),
+        }
+    )
 
 
 @pytest.mark.parametrize("post_binary", [True, False], ids=["post-binary", "post-json"])
@@ -59,8 +75,10 @@ def test_episodes_round_trip_bit_exact(store_server, unique_name, post_binary: b
     name = unique_name()
     with store_server.client() as client:
         client.create_dataset(name, DOMAIN, "round trip")
-        sent = [make_episode(rng, steps, variant=v, seed=s)
-                for steps, v, s in ((1, 0, None), (7, 3, 2**62), (20, None, -5))]
+        sent = [
+            make_episode(rng, steps, variant=v, seed=s)
+            for steps, v, s in ((1, 0, None), (7, 3, 2**62), (20, None, -5))
+        ]
         ids = client.post_episodes(name, sent, binary=post_binary)
         assert len(ids) == 3 and ids == sorted(ids)
         for episode_id, episode in zip(ids, sent, strict=True):
@@ -75,10 +93,12 @@ def test_metadata_listing_and_summary(store_server, unique_name) -> None:
         created = client.create_dataset(name, DOMAIN, "a description")
         assert created["name"] == name and created["domain"] == DOMAIN
         assert created["episodes"] == 0 and created["description"] == "a description"
-        policy = client.create_policy(DOMAIN, 3, {"hidden": [64, 64]}, weights_file(),
-                                      {"return_mean": 12.5}, name="ppo-v3")
-        sent = ([make_episode(rng, 5, variant=3, policy=policy) for _ in range(3)]
-                + [make_episode(rng, 4, variant=5, policy=None) for _ in range(2)])
+        policy = client.create_policy(
+            DOMAIN, 3, {"hidden": [64, 64]}, weights_file(), {"return_mean": 12.5}, name="ppo-v3"
+        )
+        sent = [make_episode(rng, 5, variant=3, policy=policy) for _ in range(3)] + [
+            make_episode(rng, 4, variant=5, policy=None) for _ in range(2)
+        ]
         ids = client.post_episodes(name, sent)
 
         dataset = client.get_dataset(name)
@@ -107,8 +127,14 @@ def test_metadata_listing_and_summary(store_server, unique_name) -> None:
 def test_policies_round_trip(store_server) -> None:
     weights = weights_file()
     with store_server.client() as client:
-        policy_id = client.create_policy("ant-wind", 4, {"kind": "mlp", "hidden": [64, 64]},
-                                         weights, {"steps": 1000, "return": 3.5}, name="p4")
+        policy_id = client.create_policy(
+            "ant-wind",
+            4,
+            {"kind": "mlp", "hidden": [64, 64]},
+            weights,
+            {"steps": 1000, "return": 3.5},
+            name="p4",
+        )
         policy = client.get_policy(policy_id)
         assert policy["domain"] == "ant-wind" and policy["variant"] == 4
         assert policy["architecture"] == {"kind": "mlp", "hidden": [64, 64]}
@@ -131,8 +157,13 @@ def test_health_ready_and_domains(store_server) -> None:
         assert ready["status"] == "ready" and ready["schema_revision"] == ready["head_revision"]
         served = client.domains()
     assert served == json.loads(json.dumps(catalogue_json()))
-    printed = subprocess.run([sys.executable, "-m", "client.cli", "domains", "--json"],
-                             capture_output=True, text=True, timeout=60, check=True)
+    printed = subprocess.run(
+        [sys.executable, "-m", "client.cli", "domains", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     assert served == json.loads(printed.stdout)
 
 
@@ -145,8 +176,9 @@ def test_binary_episode_is_served_only_when_asked(store_server, unique_name) -> 
     plain = httpx.get(f"{store_server.url}/episodes/{episode_id}")
     assert plain.headers["content-type"].startswith("application/json")
     assert plain.json()["length"] == 2
-    binary = httpx.get(f"{store_server.url}/episodes/{episode_id}",
-                       headers={"Accept": CONTENT_TYPE})
+    binary = httpx.get(
+        f"{store_server.url}/episodes/{episode_id}", headers={"Accept": CONTENT_TYPE}
+    )
     assert binary.headers["content-type"] == CONTENT_TYPE
     assert binary.content[8:].lstrip().startswith(b"{")
 

@@ -17,8 +17,7 @@ LONG_CONFIG = {"representation_steps": 200_000}
 
 
 @pytest.mark.parametrize("algorithm", ["pandr", "pdvf"])
-def test_smoke_training_yields_a_downloadable_model(live_server, smoke_models,
-                                                    algorithm) -> None:
+def test_smoke_training_yields_a_downloadable_model(live_server, smoke_models, algorithm) -> None:
     client = live_server.client()
     job = smoke_models[algorithm]
     assert job["state"] == "succeeded", job
@@ -38,8 +37,20 @@ def test_smoke_training_yields_a_downloadable_model(live_server, smoke_models,
 
 
 def test_client_train_prints_the_model_resource(live_server, smoke_dataset) -> None:
-    done = run_client("train", "--domain", DOMAIN, "--dataset", smoke_dataset, "--algo",
-                      "pandr-no-mi", "--preset", "smoke", "--server", live_server.url, "--json")
+    done = run_client(
+        "train",
+        "--domain",
+        DOMAIN,
+        "--dataset",
+        smoke_dataset,
+        "--algo",
+        "pandr-no-mi",
+        "--preset",
+        "smoke",
+        "--server",
+        live_server.url,
+        "--json",
+    )
     assert done.returncode == 0, done.stderr
     model = json.loads(done.stdout)
     assert model["algorithm"] == "pandr-no-mi"
@@ -49,13 +60,20 @@ def test_client_train_prints_the_model_resource(live_server, smoke_dataset) -> N
 def test_bad_job_requests_are_refused(live_server, smoke_dataset) -> None:
     client = live_server.client()
     before = len(client.list_jobs())
-    cases = [({"algorithm": "pandr++"}, 422, "algorithm"),
-             ({"dataset": "no-such-dataset"}, 404, "dataset"),
-             ({"preset": "huge"}, 422, "preset"),
-             ({"config": {"learning_speed": 3}}, 422, "config")]
+    cases = [
+        ({"algorithm": "pandr++"}, 422, "algorithm"),
+        ({"dataset": "no-such-dataset"}, 404, "dataset"),
+        ({"preset": "huge"}, 422, "preset"),
+        ({"config": {"learning_speed": 3}}, 422, "config"),
+    ]
     for change, status, field in cases:
-        body = {"dataset": smoke_dataset, "algorithm": "pandr", "seed": 0, "preset": "smoke",
-                **change}
+        body = {
+            "dataset": smoke_dataset,
+            "algorithm": "pandr",
+            "seed": 0,
+            "preset": "smoke",
+            **change,
+        }
         with pytest.raises(ApiError) as error:
             client.submit_job(**body)
         assert error.value.status == status, (change, error.value)
@@ -85,8 +103,18 @@ def _submit_and_wait_running(client, dataset: str) -> int:
 
 def test_restart_marks_an_unfinished_job_interrupted(server_factory) -> None:
     server = server_factory()
-    done = run_client("collect", "--domain", DOMAIN, "--preset", "smoke", "--dataset", "kill",
-                      "--server", server.url, "--quiet")
+    done = run_client(
+        "collect",
+        "--domain",
+        DOMAIN,
+        "--preset",
+        "smoke",
+        "--dataset",
+        "kill",
+        "--server",
+        server.url,
+        "--quiet",
+    )
     assert done.returncode == 0, done.stderr
     for stop in (server.kill, server.stop):  # kill -9 (no shutdown handler), then SIGTERM
         job_id = _submit_and_wait_running(server.client(), "kill")

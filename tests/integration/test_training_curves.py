@@ -28,12 +28,12 @@ def test_a_finished_job_keeps_its_loss_history(live_server, smoke_models) -> Non
 def test_client_jobs_plot_writes_a_png(live_server, smoke_models, tmp_path) -> None:
     job_id = smoke_models["pandr-c"]["id"]
     png = tmp_path / "plots" / "curves.png"
-    done = run_client("jobs", str(job_id), "--plot", str(png), "--json",
-                      "--server", live_server.url)
+    done = run_client(
+        "jobs", str(job_id), "--plot", str(png), "--json", "--server", live_server.url
+    )
     assert done.returncode == 0, done.stderr
     assert f"wrote {png}" in done.stderr
     data = png.read_bytes()
     assert data[:8] == PNG_SIGNATURE
     assert b"Matplotlib" in data[:4096], "matplotlib's Software tag in the PNG's text chunk"
     assert '"history"' in done.stdout
-

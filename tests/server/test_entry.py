@@ -10,23 +10,30 @@ import pytest
 from server.entry import EXIT_MISSING_EXTRA
 
 # A fresh interpreter where `import <package>` fails as if it were not installed.
-WITHOUT = "import sys; sys.modules[{package!r}] = None; sys.argv = ['server', 'serve']; " \
-          "from server.entry import main; main()"
+WITHOUT = (
+    "import sys; sys.modules[{package!r}] = None; sys.argv = ['server', 'serve']; "
+    "from server.entry import main; main()"
+)
 
 
 @pytest.mark.parametrize("package", ["uvicorn", "fastapi", "torch"])
 def test_a_missing_server_package_names_the_extra(package: str) -> None:
-    done = subprocess.run([sys.executable, "-c", WITHOUT.format(package=package)],
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", WITHOUT.format(package=package)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == EXIT_MISSING_EXTRA
-    assert done.stderr.strip() == (f"server: needs the [server] extra ({package} is not "
-                                   "installed): pip install 'pandr[server]'")
+    assert done.stderr.strip() == (
+        f"server: needs the [server] extra ({package} is not "
+        "installed): pip install 'pandr[server]'"
+    )
     assert "Traceback" not in done.stderr
 
 
 def test_with_the_extra_the_cli_runs() -> None:
     code = "import sys; sys.argv = ['server', '--help']; from server.entry import main; main()"
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "serve" in done.stdout

@@ -47,17 +47,38 @@ def test_stages_are_thinned_independently() -> None:
 
 def test_the_list_leaves_the_history_out_and_progress_keeps_its_shape() -> None:
     curves = {"value": [{"step": 5, "losses": {"value_loss": 0.5}}]}
-    job = Job(id=3, state="running", algorithm="pandr", seed=0, preset="smoke", config={},
-              progress={"stage": "value", "step": 5, "total": 30, "fraction": 0.9,
-                        "history": curves},
-              losses={"value": {"value_loss": 0.5}}, created=utc_now())
+    job = Job(
+        id=3,
+        state="running",
+        algorithm="pandr",
+        seed=0,
+        preset="smoke",
+        config={},
+        progress={"stage": "value", "step": 5, "total": 30, "fraction": 0.9, "history": curves},
+        losses={"value": {"value_loss": 0.5}},
+        created=utc_now(),
+    )
     one = job_out(job, "ds")
     assert one.progress == {"stage": "value", "step": 5, "total": 30, "fraction": 0.9}
     assert one.model_dump()["history"] == curves
     assert job_out(job, "ds", history=False).history is None
-    assert job_out(Job(id=4, state="queued", algorithm="pandr", seed=0, preset="smoke",
-                       config={}, progress={}, losses={}, created=utc_now()),
-                   "ds").history == {}
+    assert (
+        job_out(
+            Job(
+                id=4,
+                state="queued",
+                algorithm="pandr",
+                seed=0,
+                preset="smoke",
+                config={},
+                progress={},
+                losses={},
+                created=utc_now(),
+            ),
+            "ds",
+        ).history
+        == {}
+    )
     JobOut.model_validate_json(one.model_dump_json())
 
 
@@ -73,8 +94,17 @@ def test_the_worker_writes_the_bounded_history_into_the_job(database_url: str) -
             dataset = Dataset(name="curves", domain="spaceship-charge")
             session.add(dataset)
             session.flush()
-            job = Job(dataset_id=dataset.id, algorithm="pandr", seed=0, preset="smoke",
-                      config={}, state="running", progress={}, losses={}, created=utc_now())
+            job = Job(
+                dataset_id=dataset.id,
+                algorithm="pandr",
+                seed=0,
+                preset="smoke",
+                config={},
+                state="running",
+                progress={},
+                losses={},
+                created=utc_now(),
+            )
             session.add(job)
             session.commit()
             job_id = job.id
@@ -84,9 +114,15 @@ def test_the_worker_writes_the_bounded_history_into_the_job(database_url: str) -
         for stage, total in totals.items():
             for step in range(1, total + 1):
                 done += 1
-                context.progress({"stage": stage, "step": step, "total": total,
-                                  "fraction": done / sum(totals.values()),
-                                  "losses": {"loss": 1.0 / step}})
+                context.progress(
+                    {
+                        "stage": stage,
+                        "step": step,
+                        "total": total,
+                        "fraction": done / sum(totals.values()),
+                        "losses": {"loss": 1.0 / step},
+                    }
+                )
         with sessions() as session:
             answer = get_job(session, job_id)
             listed = list_jobs(session)

@@ -59,7 +59,8 @@ def test_models_match_the_migrations(tmp_path: Path) -> None:
         engine.dispose()
     assert differences == [], (
         "the ORM models and migrations/ disagree: add a migration "
-        "(`.venv/bin/alembic revision --autogenerate -m ...` from the repo root, then review it)")
+        "(`.venv/bin/alembic revision --autogenerate -m ...` from the repo root, then review it)"
+    )
 
 
 def test_database_is_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
@@ -100,9 +101,14 @@ def test_server_commands_refuse_a_newer_schema(tmp_path: Path, command: list[str
     data_dir.mkdir()
     upgrade(f"sqlite:///{data_dir / DATABASE_FILENAME}")
     stamp_future_revision(data_dir / DATABASE_FILENAME)
-    result = subprocess.run([sys.executable, "-m", "server.cli", *command], cwd=REPO_ROOT,
-                            env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "server.cli", *command],
+        cwd=REPO_ROOT,
+        env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode != 0
     assert "refusing to start" in result.stderr
     assert "ffff_from_the_future" in result.stderr and "newer pandr" in result.stderr
@@ -110,19 +116,32 @@ def test_server_commands_refuse_a_newer_schema(tmp_path: Path, command: list[str
 
 def test_migrate_command_creates_the_schema(tmp_path: Path) -> None:
     data_dir = tmp_path / "fresh"
-    result = subprocess.run([sys.executable, "-m", "server.cli", "migrate"], cwd=REPO_ROOT,
-                            env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "server.cli", "migrate"],
+        cwd=REPO_ROOT,
+        env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr
     assert STORE_TABLES <= tables(f"sqlite:///{data_dir / DATABASE_FILENAME}")
 
 
 def test_database_url_overrides_the_data_dir(tmp_path: Path) -> None:
     data_dir, elsewhere = tmp_path / "data", tmp_path / "elsewhere.sqlite3"
-    result = subprocess.run([sys.executable, "-m", "server.cli", "migrate"], cwd=REPO_ROOT,
-                            env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir),
-                                 "PANDR_DATABASE_URL": f"sqlite:///{elsewhere}"},
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, "-m", "server.cli", "migrate"],
+        cwd=REPO_ROOT,
+        env={
+            "PATH": "/usr/bin:/bin",
+            "PANDR_DATA_DIR": str(data_dir),
+            "PANDR_DATABASE_URL": f"sqlite:///{elsewhere}",
+        },
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 0, result.stderr
     assert STORE_TABLES <= tables(f"sqlite:///{elsewhere}")
     assert not (data_dir / DATABASE_FILENAME).exists()

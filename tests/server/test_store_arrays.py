@@ -36,13 +36,24 @@ def sessions(database_url: str) -> Iterator[sessionmaker[Session]]:
         engine.dispose()
 
 
-def episode(rng: np.random.Generator, steps: int, variant: int | None = None,
-            policy: int | None = None, terminated: bool = False) -> dict:
-    return {"variant": variant, "params": {}, "policy": policy, "seed": None,
-            "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-            "actions": rng.standard_normal((steps, SPEC.action_dim)),
-            "rewards": rng.standard_normal(steps), "terminated": terminated,
-            "truncated": not terminated}
+def episode(
+    rng: np.random.Generator,
+    steps: int,
+    variant: int | None = None,
+    policy: int | None = None,
+    terminated: bool = False,
+) -> dict:
+    return {
+        "variant": variant,
+        "params": {},
+        "policy": policy,
+        "seed": None,
+        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
+        "actions": rng.standard_normal((steps, SPEC.action_dim)),
+        "rewards": rng.standard_normal(steps),
+        "terminated": terminated,
+        "truncated": not terminated,
+    }
 
 
 def add_dataset(sessions: sessionmaker[Session], name: str, domain: str = DOMAIN) -> None:
@@ -52,8 +63,9 @@ def add_dataset(sessions: sessionmaker[Session], name: str, domain: str = DOMAIN
 
 def add_policy(sessions: sessionmaker[Session], domain: str = DOMAIN) -> int:
     weights = safetensors.numpy.save({"w": np.ones(3, np.float32)})
-    request = PolicyIn(domain=domain, variant=0, architecture={},
-                       weights=base64.b64encode(weights).decode())
+    request = PolicyIn(
+        domain=domain, variant=0, architecture={}, weights=base64.b64encode(weights).decode()
+    )
     with sessions() as session:
         return create_policy(session, request)
 
@@ -63,8 +75,11 @@ def test_arrays_follow_the_documented_layout(sessions) -> None:
     add_dataset(sessions, "cheetah")
     add_dataset(sessions, "other")
     policy = add_policy(sessions)
-    sent = [episode(rng, 3, variant=2, policy=policy, terminated=True),
-            episode(rng, 1), episode(rng, 5, variant=7)]
+    sent = [
+        episode(rng, 3, variant=2, policy=policy, terminated=True),
+        episode(rng, 1),
+        episode(rng, 5, variant=7),
+    ]
     with sessions() as session:
         insert_episodes(session, "other", [episode(rng, 4)])  # must not leak into "cheetah"
     with sessions() as session:
@@ -86,8 +101,9 @@ def test_arrays_follow_the_documented_layout(sessions) -> None:
     for i, ep in enumerate(sent):
         steps = slice(offsets[i], offsets[i + 1])
         observations = slice(offsets[i] + i, offsets[i + 1] + i + 1)
-        np.testing.assert_array_equal(arrays["observations"][observations],
-                                      ep["observations"].astype(np.float32))
+        np.testing.assert_array_equal(
+            arrays["observations"][observations], ep["observations"].astype(np.float32)
+        )
         np.testing.assert_array_equal(arrays["actions"][steps], ep["actions"].astype(np.float32))
         np.testing.assert_array_equal(arrays["rewards"][steps], ep["rewards"].astype(np.float32))
 

@@ -25,8 +25,15 @@ from server.store.training import Job
 from tests.server.test_migrations import tables
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-STORE_TABLES = {"datasets", "policies", "episodes", "jobs", "models", "adaptations",
-                "idempotency_keys"}
+STORE_TABLES = {
+    "datasets",
+    "policies",
+    "episodes",
+    "jobs",
+    "models",
+    "adaptations",
+    "idempotency_keys",
+}
 JOBS = 60
 CLAIMERS = 6
 
@@ -53,15 +60,26 @@ def test_models_match_the_migrations(database_url: str) -> None:
     assert differences == [], "the ORM models and migrations/ disagree: add a migration"
 
 
-def test_servers_migrating_at_once_all_find_the_head(database_url: str,
-                                                     tmp_path: Path) -> None:
+def test_servers_migrating_at_once_all_find_the_head(database_url: str, tmp_path: Path) -> None:
     """`server migrate` x3 started together (Alembic's context is per process, as servers
     are): all exit 0 and report the head; the schema is whole."""
-    env = {"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(tmp_path / "data"),
-           "PANDR_DATABASE_URL": database_url, "PYTHONPATH": str(REPO_ROOT)}
-    processes = [subprocess.Popen([sys.executable, "-m", "server.cli", "migrate"], cwd=REPO_ROOT,
-                                  env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True) for _ in range(3)]
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "PANDR_DATA_DIR": str(tmp_path / "data"),
+        "PANDR_DATABASE_URL": database_url,
+        "PYTHONPATH": str(REPO_ROOT),
+    }
+    processes = [
+        subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "migrate"],
+            cwd=REPO_ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for _ in range(3)
+    ]
     outputs = [(process.wait(120), process.stdout.read()) for process in processes]
     for code, output in outputs:
         assert code == 0, output
@@ -83,9 +101,20 @@ def queue_jobs(url: str, count: int) -> list[int]:
             dataset = Dataset(name="claims", domain="spaceship-charge")
             session.add(dataset)
             session.flush()
-            jobs = [Job(dataset_id=dataset.id, algorithm="pandr", seed=i, preset="smoke",
-                        config={}, state="queued", progress={}, losses={}, created=utc_now())
-                    for i in range(count)]
+            jobs = [
+                Job(
+                    dataset_id=dataset.id,
+                    algorithm="pandr",
+                    seed=i,
+                    preset="smoke",
+                    config={},
+                    state="queued",
+                    progress={},
+                    losses={},
+                    created=utc_now(),
+                )
+                for i in range(count)
+            ]
             session.add_all(jobs)
             session.commit()
             return [job.id for job in jobs]
@@ -134,8 +163,10 @@ def test_a_running_job_nobody_holds_is_interrupted(backend, database_url: str) -
     """Postgres: a held job stays running; once its holder's connection is gone (the server
     died), the orphan check interrupts it, and leaves queued jobs alone."""
     if backend.cluster is None:
-        pytest.skip("Postgres only: on SQLite one server owns the store and interrupts "
-                    "every unfinished job at start-up")
+        pytest.skip(
+            "Postgres only: on SQLite one server owns the store and interrupts "
+            "every unfinished job at start-up"
+        )
     upgrade(database_url)
     held, dropped, waiting = queue_jobs(database_url, 3)
     engine = make_engine(database_url)

@@ -55,8 +55,10 @@ def claim_for(episodes: list[dict], key: str, dataset: str = "d") -> Claim:
 def counts(sessions: sessionmaker[Session]) -> tuple[int, int]:
     """(episodes, idempotency keys) in the store."""
     with sessions() as session:
-        return (session.scalar(select(func.count(Episode.id))),
-                session.scalar(select(func.count(IdempotencyKey.id))))
+        return (
+            session.scalar(select(func.count(Episode.id))),
+            session.scalar(select(func.count(IdempotencyKey.id))),
+        )
 
 
 def test_a_resend_gets_the_first_answer_and_stores_nothing(sessions) -> None:
@@ -82,15 +84,18 @@ def test_the_key_with_another_body_route_or_dataset_is_refused(sessions) -> None
         ingest.store_batch(session, "d", sent, claim_for(sent, key))
         create_dataset(session, DatasetIn(name="e", domain=DOMAIN))
     other = batch(2)
-    with sessions() as session, pytest.raises(Invalid, match="^Idempotency-Key: .*another "
-                                                            "request body"):
+    with (
+        sessions() as session,
+        pytest.raises(Invalid, match="^Idempotency-Key: .*another request body"),
+    ):
         ingest.store_batch(session, "d", other, claim_for(other, key))
     with sessions() as session, pytest.raises(Invalid, match="^Idempotency-Key: .*dataset 'd'"):
         ingest.store_batch(session, "e", sent, claim_for(sent, key, dataset="e"))
     jobs_claim = Claim(key, idempotency.JOBS_ROUTE, None, "0" * 64)
     with sessions() as session, pytest.raises(Invalid, match="^Idempotency-Key: "):
-        training_queries.submit_job(session, JobIn(dataset="d", algorithm="pandr",
-                                                   preset="smoke"), jobs_claim)
+        training_queries.submit_job(
+            session, JobIn(dataset="d", algorithm="pandr", preset="smoke"), jobs_claim
+        )
     assert counts(sessions) == (3, 1)
     with sessions() as session:
         assert session.scalar(select(func.count(Job.id))) == 0
@@ -127,8 +132,9 @@ def test_a_job_resend_gets_the_job_as_first_answered(sessions) -> None:
     with sessions() as session:
         ingest.store_batch(session, "d", batch(5))
     request = JobIn(dataset="d", algorithm="pandr", preset="smoke")
-    claim = Claim.of(str(uuid.uuid4()), idempotency.JOBS_ROUTE, None,
-                     request.model_dump_json().encode())
+    claim = Claim.of(
+        str(uuid.uuid4()), idempotency.JOBS_ROUTE, None, request.model_dump_json().encode()
+    )
     with sessions() as session:
         first = training_queries.submit_job(session, request, claim)
     job = json.loads(first.content)
@@ -170,7 +176,9 @@ def test_racing_resends_store_one_batch(database_url: str, sessions) -> None:
 
 
 def test_the_loser_of_a_race_past_the_key_check_returns_the_winners_answer(
-    backend, sessions, monkeypatch,
+    backend,
+    sessions,
+    monkeypatch,
 ) -> None:
     """The winner holds its batch and key uncommitted while the loser runs: on SQLite the
     loser waits for the write lock and then finds the key; on Postgres it passes the
@@ -180,8 +188,11 @@ def test_the_loser_of_a_race_past_the_key_check_returns_the_winners_answer(
     claim = claim_for(sent, str(uuid.uuid4()))
     after_conflict = []
     winners_answer = idempotency._winners_answer
-    monkeypatch.setattr(idempotency, "_winners_answer",
-                        lambda *args: after_conflict.append(1) or winners_answer(*args))
+    monkeypatch.setattr(
+        idempotency,
+        "_winners_answer",
+        lambda *args: after_conflict.append(1) or winners_answer(*args),
+    )
     winner = sessions()
     rows = ingest.checked_rows(winner, "d", sent)
     begin_write(winner)

@@ -16,12 +16,20 @@ ONE_POSTGRES_CASE = "tests/server/test_store_backends.py::test_upgrade_downgrade
 
 
 def run_without_postgres(**extra: str) -> subprocess.CompletedProcess[str]:
-    env = {key: value for key, value in os.environ.items()
-           if key not in ("CI", "PANDR_REQUIRE_POSTGRES")}
+    env = {
+        key: value
+        for key, value in os.environ.items()
+        if key not in ("CI", "PANDR_REQUIRE_POSTGRES")
+    }
     env.update(PANDR_PG_BIN="/nonexistent/postgres/bin", PYTHONPATH=str(REPO_ROOT), **extra)
-    return subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider",
-                           ONE_POSTGRES_CASE], cwd=REPO_ROOT, env=env, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", ONE_POSTGRES_CASE],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.mark.parametrize("required", [None, "PANDR_REQUIRE_POSTGRES"])
@@ -36,11 +44,19 @@ def test_missing_postgres_skips_locally_and_fails_where_required(required: str |
         assert "1 error" in output and "Postgres is required here" in output
 
 
-@pytest.mark.parametrize(("env", "required"), [
-    ({}, False), ({"PANDR_REQUIRE_POSTGRES": "0"}, False), ({"PANDR_REQUIRE_POSTGRES": "1"}, True),
-    ({"CI": "true"}, True), ({"CI": "1", "PANDR_REQUIRE_POSTGRES": "0"}, True)])
-def test_ci_requires_postgres(monkeypatch: pytest.MonkeyPatch, env: dict[str, str],
-                              required: bool) -> None:
+@pytest.mark.parametrize(
+    ("env", "required"),
+    [
+        ({}, False),
+        ({"PANDR_REQUIRE_POSTGRES": "0"}, False),
+        ({"PANDR_REQUIRE_POSTGRES": "1"}, True),
+        ({"CI": "true"}, True),
+        ({"CI": "1", "PANDR_REQUIRE_POSTGRES": "0"}, True),
+    ],
+)
+def test_ci_requires_postgres(
+    monkeypatch: pytest.MonkeyPatch, env: dict[str, str], required: bool
+) -> None:
     for key in ("CI", "PANDR_REQUIRE_POSTGRES"):
         monkeypatch.delenv(key, raising=False)
     for key, value in env.items():

@@ -39,19 +39,31 @@ def model_id(engine: Engine) -> int:
         dataset = Dataset(name="d", domain="spaceship-charge")
         session.add(dataset)
         session.flush()
-        model = Model(dataset_id=dataset.id, domain="spaceship-charge", algorithm="pandr",
-                      seed=3, config=CONFIG, metrics={}, weights_file="m.safetensors",
-                      weights_sha256="ab" * 32)
+        model = Model(
+            dataset_id=dataset.id,
+            domain="spaceship-charge",
+            algorithm="pandr",
+            seed=3,
+            config=CONFIG,
+            metrics={},
+            weights_file="m.safetensors",
+            weights_sha256="ab" * 32,
+        )
         session.add(model)
         session.commit()
         return model.id
 
 
 def new_adaptation(model_id: int, created: datetime) -> NewAdaptation:
-    return NewAdaptation(model_id=model_id, request={"model": model_id, "steps": 100},
-                         z_e=[0.25, -1.5], z_pi=[1.0, 2.0, 3.0], predicted_value=0.75,
-                         candidates=[{"step": 0, "z_pi": [0.0, 0.0, 1.0],
-                                      "predicted_value": 0.5}], created=created)
+    return NewAdaptation(
+        model_id=model_id,
+        request={"model": model_id, "steps": 100},
+        z_e=[0.25, -1.5],
+        z_pi=[1.0, 2.0, 3.0],
+        predicted_value=0.75,
+        candidates=[{"step": 0, "z_pi": [0.0, 0.0, 1.0], "predicted_value": 0.5}],
+        created=created,
+    )
 
 
 def count_adaptations(engine: Engine) -> int:
@@ -63,13 +75,13 @@ def test_model_ref_and_config_read_the_row(engine: Engine, model_id: int) -> Non
     queries = ServingQueries(engine)
     with pooled_connection(engine) as connection:
         assert queries.model_ref(connection, model_id) == ModelRef(
-            model_id, "spaceship-charge", "m.safetensors", "ab" * 32)
+            model_id, "spaceship-charge", "m.safetensors", "ab" * 32
+        )
         assert queries.model_config(connection, model_id) == CONFIG
         assert queries.model_ref(connection, model_id + 1) is None
 
 
-def test_an_inserted_adaptation_reads_back_through_the_orm(engine: Engine,
-                                                           model_id: int) -> None:
+def test_an_inserted_adaptation_reads_back_through_the_orm(engine: Engine, model_id: int) -> None:
     created = datetime(2026, 12, 12, 18, 30, 5, 123456, tzinfo=timezone(timedelta(hours=2)))
     row = new_adaptation(model_id, created)
     with pooled_connection(engine) as connection:
@@ -79,14 +91,17 @@ def test_an_inserted_adaptation_reads_back_through_the_orm(engine: Engine,
     with Session(engine) as session:
         stored = session.get(Adaptation, first)
         assert (stored.model_id, stored.request, stored.z_e, stored.z_pi) == (
-            model_id, row.request, row.z_e, row.z_pi)
+            model_id,
+            row.request,
+            row.z_e,
+            row.z_pi,
+        )
         assert (stored.predicted_value, stored.candidates) == (0.75, row.candidates)
         assert stored.created == created and stored.created.tzinfo == UTC
         assert (stored.returns, stored.selection, stored.outcome_recorded) == (None, None, None)
 
 
-def test_a_driver_error_is_sqlalchemys_and_writes_nothing(engine: Engine,
-                                                          model_id: int) -> None:
+def test_a_driver_error_is_sqlalchemys_and_writes_nothing(engine: Engine, model_id: int) -> None:
     queries = ServingQueries(engine)
     with pooled_connection(engine) as connection:
         with pytest.raises(sqlalchemy.exc.IntegrityError, match="(?i)foreign key"):
@@ -103,8 +118,7 @@ def in_transaction(connection) -> bool:
     return driver.info.transaction_status != psycopg.pq.TransactionStatus.IDLE
 
 
-def test_a_write_transaction_takes_the_write_lock_up_front(engine: Engine,
-                                                           model_id: int) -> None:
+def test_a_write_transaction_takes_the_write_lock_up_front(engine: Engine, model_id: int) -> None:
     if engine.dialect.name != "sqlite":
         pytest.skip("SQLite only: Postgres writers lock rows, not the database")
     with pooled_connection(engine) as holder, pooled_connection(engine) as other:

@@ -29,9 +29,16 @@ from shared.policy import (
 def sb3_model() -> PPO:
     torch.manual_seed(0)
     env = make_env("swimmer-fluid", 3)
-    model = PPO("MlpPolicy", env, seed=3, device="cpu",
-                policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]},
-                               "activation_fn": torch.nn.Tanh})
+    model = PPO(
+        "MlpPolicy",
+        env,
+        seed=3,
+        device="cpu",
+        policy_kwargs={
+            "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+            "activation_fn": torch.nn.Tanh,
+        },
+    )
     # Push the weights away from the tiny initial output layer, so clipping matters.
     with torch.no_grad():
         model.policy.action_net.weight.mul_(300.0)
@@ -84,8 +91,9 @@ def test_weights_that_do_not_fit_the_config_are_refused() -> None:
 @pytest.fixture(scope="module")
 def normalised_model() -> tuple[PPO, VecNormalize]:
     """PPO on VecNormalize(halfcheetah) after one short update: statistics far from 0/1."""
-    settings = dataclasses.replace(PPO_SETTINGS["halfcheetah-mass"], n_envs=4, n_steps=256,
-                                   batch_size=256, n_epochs=1)
+    settings = dataclasses.replace(
+        PPO_SETTINGS["halfcheetah-mass"], n_envs=4, n_steps=256, batch_size=256, n_epochs=1
+    )
     assert settings.normalize
     env = make_training_env("halfcheetah-mass", 1, settings, seed=0)
     model = build_ppo(env, settings, seed=0)
@@ -117,15 +125,24 @@ def test_normalised_actor_acts_on_raw_observations_as_normalise_then_act(
     for candidate in (actor, rebuilt):
         np.testing.assert_allclose(candidate.act(raw), expected, atol=1e-5)
     # Without the statistics the same weights would act otherwise: they do matter here.
-    plain = Actor(dataclasses.replace(config, obs_clip=None, obs_epsilon=None),
-                  {k: v for k, v in actor.tensors.items() if not k.startswith("obs_norm.")})
+    plain = Actor(
+        dataclasses.replace(config, obs_clip=None, obs_epsilon=None),
+        {k: v for k, v in actor.tensors.items() if not k.startswith("obs_norm.")},
+    )
     assert np.abs(plain.act(raw) - expected).max() > 0.5
     assert 0 < np.mean(np.abs(expected) == 1.0) < 1
 
 
 def test_an_old_format_actor_loads_acts_and_keeps_its_json(sb3_model: PPO) -> None:
-    old_json = {"kind": "gaussian-mlp-actor", "obs_dim": 8, "act_dim": 2, "hidden": [64, 64],
-                "activation": "tanh", "action_low": [-1.0, -1.0], "action_high": [1.0, 1.0]}
+    old_json = {
+        "kind": "gaussian-mlp-actor",
+        "obs_dim": 8,
+        "act_dim": 2,
+        "hidden": [64, 64],
+        "activation": "tanh",
+        "action_low": [-1.0, -1.0],
+        "action_high": [1.0, 1.0],
+    }
     actor = actor_from_sb3(sb3_model.policy, sb3_model.action_space)
     data = save_safetensors(dict(actor.tensors), metadata={"kind": "gaussian-mlp-actor"})
     old = actor_from_safetensors(data, old_json)

@@ -50,8 +50,7 @@ def test_a_failing_unit_is_retried_once_then_reported_and_others_carry_on(
     assert failed.error == "ValueError: negative input -2" == failed.errors[0]
 
 
-def test_a_unit_failing_once_succeeds_on_its_retry(executor: LocalExecutor,
-                                                   tmp_path: Path) -> None:
+def test_a_unit_failing_once_succeeds_on_its_retry(executor: LocalExecutor, tmp_path: Path) -> None:
     (outcome,) = executor.run(collect_units.fail_once, [str(tmp_path / "marker")])
     assert outcome.ok and outcome.result == "second attempt" and outcome.attempts == 2
     assert "first attempt fails" in outcome.errors[0]

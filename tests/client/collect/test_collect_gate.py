@@ -28,8 +28,13 @@ from shared.domains import get_domain
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
 # Two PPO updates of spaceship's 256 x 32 rollouts per collector.
-TINY = Preset("tiny-gate", "tests", ppo_steps=dict.fromkeys(get_preset("smoke").ppo_steps, 16384),
-              episodes_per_pair=1, eval_episodes=2)
+TINY = Preset(
+    "tiny-gate",
+    "tests",
+    ppo_steps=dict.fromkeys(get_preset("smoke").ppo_steps, 16384),
+    episodes_per_pair=1,
+    eval_episodes=2,
+)
 
 
 def test_the_rule_is_half_the_others_median_improvement() -> None:
@@ -50,8 +55,12 @@ def _result(variant: int, own: float, random: float) -> CollectorResult:
 
 def test_a_forced_failure_is_retrained_once_with_the_next_seed_and_the_better_kept() -> None:
     plan = CollectionPlan(DOMAIN, TINY, "gate-unit", seed=4)
-    results = {0: _result(0, 0.9, 0.0), 1: _result(1, 0.8, 0.0), 2: _result(2, 0.85, 0.0),
-               3: _result(3, -5.0, 0.0)}  # far below: fails whatever PPO gives
+    results = {
+        0: _result(0, 0.9, 0.0),
+        1: _result(1, 0.8, 0.0),
+        2: _result(2, 0.85, 0.0),
+        3: _result(3, -5.0, 0.0),
+    }  # far below: fails whatever PPO gives
     report = CollectReport(plan.dataset)
     with LocalExecutor(workers=1) as pool, CollectProgress(enabled=False) as progress:
         kept = apply_gate(plan, pool, progress, report, dict(results))
@@ -83,8 +92,11 @@ def test_snapshots_and_gate_in_a_whole_collection(live_server) -> None:
         report = collect(client, plan, pool, progress)
     assert report.ok, report.failures
     train = SPEC.train_variants
-    policies = {p["name"]: p for p in client.list_policies(DOMAIN)
-                if p["name"].startswith("gate-snapshots/")}
+    policies = {
+        p["name"]: p
+        for p in client.list_policies(DOMAIN)
+        if p["name"].startswith("gate-snapshots/")
+    }
     assert len(policies) == len(SPEC.variants) + len(train)
     for variant in train:
         snapshot = policies[f"gate-snapshots/collector-v{variant}-s1"]
@@ -95,17 +107,23 @@ def test_snapshots_and_gate_in_a_whole_collection(live_server) -> None:
         assert policies[f"gate-snapshots/collector-v{variant}"]["stats"]["role"] == "collector"
     for variant in SPEC.test_variants:  # oracles keep no snapshots
         assert f"gate-snapshots/collector-v{variant}-s1" not in policies
-    pairs = {(p["variant"], p["policy"]): p["episodes"]
-             for p in client.dataset_summary(plan.dataset)["pairs"]}
-    rolled = {policies[f"gate-snapshots/collector-v{c}{s}"]["id"]
-              for c in train for s in ("", "-s1")}
+    pairs = {
+        (p["variant"], p["policy"]): p["episodes"]
+        for p in client.dataset_summary(plan.dataset)["pairs"]
+    }
+    rolled = {
+        policies[f"gate-snapshots/collector-v{c}{s}"]["id"] for c in train for s in ("", "-s1")
+    }
     assert set(pairs) == {(v, pid) for v in train for pid in rolled}
     assert set(pairs.values()) == {1}
     # The gate judged the first attempts; which it failed follows from the rule.
     retrained = {d.variant: d for d in report.gate}
-    first = {v: (retrained[v].first_return - retrained[v].random_return) if v in retrained
-             else c.stats["return_mean"] - c.stats["random_return_mean"]
-             for v, c in report.collectors.items()}
+    first = {
+        v: (retrained[v].first_return - retrained[v].random_return)
+        if v in retrained
+        else c.stats["return_mean"] - c.stats["random_return_mean"]
+        for v, c in report.collectors.items()
+    }
     assert sorted(retrained) == failing_collectors(first, preset.gate_fraction) != []
     for variant, decision in retrained.items():
         stats = policies[f"gate-snapshots/collector-v{variant}"]["stats"]

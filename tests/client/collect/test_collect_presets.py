@@ -41,10 +41,24 @@ def test_mujoco_collectors_normalise_and_spaceship_keeps_its_settings() -> None:
         assert ppo_settings(domain).normalize and ppo_settings(domain).to_json()["normalize"]
     # The JSON spaceship collectors were stored with: the resume check compares it as is.
     assert ppo_settings("spaceship-charge").to_json() == {
-        "n_envs": 256, "n_steps": 32, "batch_size": 4096, "n_epochs": 2, "learning_rate": 0.004,
-        "linear_decay": True, "gamma": 0.999, "gae_lambda": 0.95, "clip_range": 0.2,
-        "ent_coef": 0.0, "vf_coef": 0.5, "max_grad_norm": 0.5, "log_std_init": 0.0,
-        "hidden": [32, 32], "vec_env": "spaceship", "shaped_reward": True, "kernels": "lean"}
+        "n_envs": 256,
+        "n_steps": 32,
+        "batch_size": 4096,
+        "n_epochs": 2,
+        "learning_rate": 0.004,
+        "linear_decay": True,
+        "gamma": 0.999,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "vf_coef": 0.5,
+        "max_grad_norm": 0.5,
+        "log_std_init": 0.0,
+        "hidden": [32, 32],
+        "vec_env": "spaceship",
+        "shaped_reward": True,
+        "kernels": "lean",
+    }
 
 
 def test_bench_snapshots_keeps_bench_collectors_and_its_episode_budget() -> None:

@@ -11,10 +11,19 @@ from client.collect.resume import TrainedCollectors
 from client.collect.runner import CollectProgress, CollectReport, _run_collector_jobs
 from client.collect.training import CollectorJob, train_collector
 
-TINY_SHIP = dataclasses.replace(PPO_SETTINGS["spaceship-charge"], n_envs=16, n_steps=32,
-                                batch_size=256)
-JOB = CollectorJob("spaceship-charge", 3, seed=1, ppo_steps=1000, eval_episodes=2,
-                   preset="smoke", settings=TINY_SHIP, snapshots=1)
+TINY_SHIP = dataclasses.replace(
+    PPO_SETTINGS["spaceship-charge"], n_envs=16, n_steps=32, batch_size=256
+)
+JOB = CollectorJob(
+    "spaceship-charge",
+    3,
+    seed=1,
+    ppo_steps=1000,
+    eval_episodes=2,
+    preset="smoke",
+    settings=TINY_SHIP,
+    snapshots=1,
+)
 
 
 def test_a_stored_training_loads_back_for_exactly_its_job(tmp_path) -> None:
@@ -23,10 +32,14 @@ def test_a_stored_training_loads_back_for_exactly_its_job(tmp_path) -> None:
     trained.save(JOB, result)
     back = trained.load(JOB)
     assert back is not None
-    assert (back.weights, back.architecture, back.stats) == (result.weights,
-                                                             result.architecture, result.stats)
-    assert [(s.index, s.weights, s.stats) for s in back.snapshots] == \
-        [(s.index, s.weights, s.stats) for s in result.snapshots]
+    assert (back.weights, back.architecture, back.stats) == (
+        result.weights,
+        result.architecture,
+        result.stats,
+    )
+    assert [(s.index, s.weights, s.stats) for s in back.snapshots] == [
+        (s.index, s.weights, s.stats) for s in result.snapshots
+    ]
     # another seed, step budget or attempt is another job: not resumed from this one
     assert trained.load(dataclasses.replace(JOB, seed=2)) is None
     assert trained.load(dataclasses.replace(JOB, ppo_steps=2000)) is None

@@ -13,8 +13,10 @@ from shared.policy import Actor, ActorConfig, actor_to_safetensors
 def _actor(obs_dim: int, act_dim: int, bound: float, seed: int = 0) -> Actor:
     config = ActorConfig(obs_dim, act_dim, (-bound,) * act_dim, (bound,) * act_dim)
     rng = np.random.default_rng(seed)
-    tensors = {name: rng.normal(scale=0.8, size=shape).astype(np.float32)
-               for name, shape in config.layer_shapes().items()}
+    tensors = {
+        name: rng.normal(scale=0.8, size=shape).astype(np.float32)
+        for name, shape in config.layer_shapes().items()
+    }
     tensors["mean.bias"][:] = 0.0
     tensors["mean.bias"][-1] = 2.0  # thrust upwards: spaceship episodes last a while
     return Actor(config, tensors)
@@ -53,8 +55,9 @@ def test_an_episode_does_not_depend_on_its_batch(ship_actor: Actor) -> None:
             np.testing.assert_array_equal(a[key], b[key])
     np.testing.assert_array_equal(alone[0]["actions"], batched[5]["actions"])
     # Different seeds draw different charges: the episodes are not all the same.
-    assert len({len(e["rewards"]) for e in batched} | {float(e["rewards"][-1])
-                                                       for e in batched}) > 2
+    assert (
+        len({len(e["rewards"]) for e in batched} | {float(e["rewards"][-1]) for e in batched}) > 2
+    )
 
 
 def test_random_policy_is_reproducible_and_mujoco_episodes_are_truncated() -> None:
@@ -69,19 +72,33 @@ def test_random_policy_is_reproducible_and_mujoco_episodes_are_truncated() -> No
 
 def test_collect_pair_rebuilds_the_actor_from_safetensors(ship_actor: Actor) -> None:
     weights, config = actor_to_safetensors(ship_actor)
-    job = PairJob("spaceship-charge", 6, 2, policy_id=42, weights=weights,
-                  architecture=config.to_json(), seed=9, episodes=3)
+    job = PairJob(
+        "spaceship-charge",
+        6,
+        2,
+        policy_id=42,
+        weights=weights,
+        architecture=config.to_json(),
+        seed=9,
+        episodes=3,
+    )
     result = collect_pair(job)
-    expected = run_episodes("spaceship-charge", 6, ship_actor,
-                            [episode_seed(9, 6, 2, e) for e in range(3)])
+    expected = run_episodes(
+        "spaceship-charge", 6, ship_actor, [episode_seed(9, 6, 2, e) for e in range(3)]
+    )
     assert (result.variant, result.policy_index, result.policy_id) == (6, 2, 42)
     assert result.steps == sum(len(e["rewards"]) for e in expected)
     assert result.returns == pytest.approx([float(e["rewards"].sum()) for e in expected])
 
 
 def test_seeds_differ_by_every_coordinate() -> None:
-    seeds = {episode_seed(0, v, p, e, k) for v in range(4) for p in range(4) for e in range(4)
-             for k in range(3)}
+    seeds = {
+        episode_seed(0, v, p, e, k)
+        for v in range(4)
+        for p in range(4)
+        for e in range(4)
+        for k in range(3)
+    }
     assert len(seeds) == 192  # snapshots (k > 0) draw their own
     # A collector's episodes keep the seeds they had before snapshots existed.
     assert episode_seed(0, 1, 2, 3) == episode_seed(0, 1, 2, 3, 0) == derive_seed(0, 2, 1, 2, 3)

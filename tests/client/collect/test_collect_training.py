@@ -22,13 +22,21 @@ from client.collect.training import (
 from shared.domains import make_env
 from shared.policy import actor_from_safetensors
 
-TINY_SHIP = dataclasses.replace(PPO_SETTINGS["spaceship-charge"], n_envs=16, n_steps=32,
-                                batch_size=256)
+TINY_SHIP = dataclasses.replace(
+    PPO_SETTINGS["spaceship-charge"], n_envs=16, n_steps=32, batch_size=256
+)
 
 
 def test_collector_unit_returns_a_loadable_actor_and_its_stats() -> None:
-    job = CollectorJob("spaceship-charge", 3, seed=1, ppo_steps=1000, eval_episodes=3,
-                       preset="smoke", settings=TINY_SHIP)
+    job = CollectorJob(
+        "spaceship-charge",
+        3,
+        seed=1,
+        ppo_steps=1000,
+        eval_episodes=3,
+        preset="smoke",
+        settings=TINY_SHIP,
+    )
     result = train_collector(job)
     actor = actor_from_safetensors(result.weights, result.architecture)
     assert actor.act(np.zeros((5, 2))).shape == (5, 2)
@@ -60,8 +68,9 @@ def test_lean_vec_env_steps_like_dummy_vec_env() -> None:
             np.testing.assert_array_equal(x, y)
         for info_a, info_b in zip(a[3], b[3], strict=True):
             if "terminal_observation" in info_b:
-                np.testing.assert_array_equal(info_a["terminal_observation"],
-                                              info_b["terminal_observation"])
+                np.testing.assert_array_equal(
+                    info_a["terminal_observation"], info_b["terminal_observation"]
+                )
                 assert info_a["TimeLimit.truncated"] == info_b["TimeLimit.truncated"] is True
     assert b[2].sum() == 0  # episodes ran on after the reset
 
@@ -84,8 +93,11 @@ def test_lean_kernels_train_the_same_actor_family() -> None:
     assert "kernels" not in dataclasses.replace(settings, kernels="torch").to_json()
     env = make_training_env("spaceship-charge", 3, settings, seed=0)
     model = build_ppo(env, settings, seed=0)
-    assert {type(m).__name__ for m in model.policy.mlp_extractor.policy_net
-            if not isinstance(m, torch.nn.Linear)} == {"SigmoidTanh"}
+    assert {
+        type(m).__name__
+        for m in model.policy.mlp_extractor.policy_net
+        if not isinstance(m, torch.nn.Linear)
+    } == {"SigmoidTanh"}
     assert model.policy.optimizer.defaults["fused"] is True
     validating = torch.distributions.Distribution._validate_args
     learn(model, settings, 512)
@@ -100,10 +112,19 @@ def test_normalised_collector_with_snapshots_acts_on_raw_observations() -> None:
     """VecNormalize settings: the stored actor carries the statistics and acts on raw
     observations; snapshots are taken after the update that crosses their threshold, carry
     their own role, and reading them leaves the training as it was."""
-    settings = dataclasses.replace(PPO_SETTINGS["halfcheetah-mass"], n_envs=4, n_steps=64,
-                                   batch_size=128, n_epochs=1)
-    job = CollectorJob("halfcheetah-mass", 2, seed=3, ppo_steps=1024, eval_episodes=1,
-                       preset="smoke", settings=settings, snapshots=3)
+    settings = dataclasses.replace(
+        PPO_SETTINGS["halfcheetah-mass"], n_envs=4, n_steps=64, batch_size=128, n_epochs=1
+    )
+    job = CollectorJob(
+        "halfcheetah-mass",
+        2,
+        seed=3,
+        ppo_steps=1024,
+        eval_episodes=1,
+        preset="smoke",
+        settings=settings,
+        snapshots=3,
+    )
     result = train_collector(job)
     assert result.architecture["obs_clip"] == 10.0 and "obs_epsilon" in result.architecture
     actor = actor_from_safetensors(result.weights, result.architecture)

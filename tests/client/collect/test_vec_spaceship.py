@@ -25,8 +25,9 @@ def _compare_episode(variant: int, seed: int, rng: np.random.Generator) -> tuple
         assert not truncated
         assert bool(vec_done[0]) == terminated, (variant, seed, step)
         if terminated:
-            np.testing.assert_allclose(vec_info[0]["terminal_observation"], observation,
-                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(
+                vec_info[0]["terminal_observation"], observation, rtol=0, atol=1e-12
+            )
             assert math.isclose(vec_reward[0], reward, rel_tol=1e-6, abs_tol=1e-12)
             return step, info["end_reason"]
         np.testing.assert_allclose(vec_observation[0], observation, rtol=0, atol=1e-12)

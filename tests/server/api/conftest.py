@@ -48,15 +48,24 @@ def api(app_factory: AppFactory) -> TestClient:
 
 
 def make_episode(rng: np.random.Generator, steps: int = 5, seed: int | None = None) -> dict:
-    return {"variant": 0, "params": {}, "policy": None, "seed": seed,
-            "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-            "actions": rng.standard_normal((steps, SPEC.action_dim)),
-            "rewards": rng.standard_normal(steps), "terminated": False, "truncated": True}
+    return {
+        "variant": 0,
+        "params": {},
+        "policy": None,
+        "seed": seed,
+        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
+        "actions": rng.standard_normal((steps, SPEC.action_dim)),
+        "rewards": rng.standard_normal(steps),
+        "terminated": False,
+        "truncated": True,
+    }
 
 
 def episode_json(episode: dict) -> dict:
-    return {key: value.tolist() if isinstance(value, np.ndarray) else value
-            for key, value in episode.items()}
+    return {
+        key: value.tolist() if isinstance(value, np.ndarray) else value
+        for key, value in episode.items()
+    }
 
 
 def make_dataset(api: TestClient, name: str = "d") -> str:

@@ -24,8 +24,7 @@ def binary_batch(seed: int, count: int = 3) -> bytes:
     return encode_episodes([make_episode(rng) for _ in range(count)])
 
 
-def post_batch(api: TestClient, body: bytes, key: str | None, dataset: str = "d"
-               ) -> httpx.Response:
+def post_batch(api: TestClient, body: bytes, key: str | None, dataset: str = "d") -> httpx.Response:
     headers = {"Content-Type": CONTENT_TYPE, **({HEADER: key} if key is not None else {})}
     return api.post(f"/datasets/{dataset}/episodes", content=body, headers=headers)
 
@@ -47,16 +46,19 @@ def test_a_resend_after_a_lost_answer_gets_the_first_answer(api: TestClient) -> 
     assert stored(api) == 3
     samples = scrape(api)
     assert value(samples, "pandr_episodes_ingested_total", format="binary") == 3
-    assert value(samples, "pandr_idempotent_replays_total",
-                 route="POST /datasets/{name}/episodes") == 1
+    assert (
+        value(samples, "pandr_idempotent_replays_total", route="POST /datasets/{name}/episodes")
+        == 1
+    )
 
 
 def test_json_uploads_take_the_key_too(api: TestClient) -> None:
     make_dataset(api)
     rng = np.random.default_rng(1)
     body = {"episodes": [episode_json(make_episode(rng)) for _ in range(2)]}
-    answers = [api.post("/datasets/d/episodes", json=body, headers={HEADER: "json-key"})
-               for _ in range(2)]
+    answers = [
+        api.post("/datasets/d/episodes", json=body, headers={HEADER: "json-key"}) for _ in range(2)
+    ]
     assert [a.status_code for a in answers] == [201, 201]
     assert answers[0].json() == answers[1].json() and len(answers[0].json()["ids"]) == 2
     assert stored(api) == 2
@@ -72,8 +74,11 @@ def test_the_key_with_another_body_is_422_and_stores_nothing(api: TestClient) ->
         refused = post_batch(api, body, key, dataset)
         assert refused.status_code == 422, refused.text
         assert refused.json()["detail"].startswith(f"{HEADER}: this key was first used")
-    job = api.post("/jobs", json={"dataset": "d", "algorithm": "pandr", "preset": "smoke"},
-                   headers={HEADER: key})
+    job = api.post(
+        "/jobs",
+        json={"dataset": "d", "algorithm": "pandr", "preset": "smoke"},
+        headers={HEADER: key},
+    )
     assert job.status_code == 422 and job.json()["detail"].startswith(f"{HEADER}: ")
     assert (stored(api), stored(api, "e")) == (3, 0)
     assert api.get("/jobs").json() == []
@@ -145,13 +150,11 @@ class LosesFirstAnswer(httpx.BaseTransport):
             self.keys.append(request.headers.get(HEADER))
             if len(self.keys) == 1:
                 raise httpx.ReadError("connection reset by peer", request=request)
-        return httpx.Response(answer.status_code, headers=answer.headers,
-                              content=answer.content)
+        return httpx.Response(answer.status_code, headers=answer.headers, content=answer.content)
 
 
 @pytest.mark.parametrize("binary", [True, False])
-def test_the_client_resends_an_upload_whose_answer_was_lost(api: TestClient,
-                                                            binary: bool) -> None:
+def test_the_client_resends_an_upload_whose_answer_was_lost(api: TestClient, binary: bool) -> None:
     make_dataset(api)
     transport = LosesFirstAnswer(api, "/datasets/d/episodes")
     rng = np.random.default_rng(8)

@@ -25,14 +25,14 @@ def test_the_apps_global_dependencies_are_the_one_the_lean_route_runs(tmp_path: 
 def test_the_adaptation_posts_take_the_lean_route_and_keep_their_openapi(
     tmp_path: Path,
 ) -> None:
-    lean = {route.path for route in adaptation.router.routes
-            if isinstance(route, JSONBodyRoute)}
+    lean = {route.path for route in adaptation.router.routes if isinstance(route, JSONBodyRoute)}
     assert lean == {"/adapt", "/infer-context"}
     schema = create_app(Settings(data_dir=tmp_path)).openapi()
     for path, model in (("/adapt", "AdaptIn"), ("/infer-context", "InferContextIn")):
         body = schema["paths"][path]["post"]["requestBody"]
         assert body["content"]["application/json"]["schema"] == {
-            "$ref": f"#/components/schemas/{model}"}
+            "$ref": f"#/components/schemas/{model}"
+        }
 
 
 def test_endpoints_it_cannot_serve_faithfully_are_refused() -> None:
@@ -47,5 +47,10 @@ def test_endpoints_it_cannot_serve_faithfully_are_refused() -> None:
     with pytest.raises(TypeError, match="one pydantic body"):
         router.add_api_route("/a", no_body, methods=["POST"])
     with pytest.raises(TypeError, match="no dependencies"):
-        router.add_api_route("/b", with_dependency, methods=["POST"], response_model=AdaptOut,
-                             dependencies=[Depends(authorize)])
+        router.add_api_route(
+            "/b",
+            with_dependency,
+            methods=["POST"],
+            response_model=AdaptOut,
+            dependencies=[Depends(authorize)],
+        )

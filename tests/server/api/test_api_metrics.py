@@ -36,9 +36,11 @@ def scrape(api: TestClient, **headers: str) -> dict[tuple[str, tuple], float]:
     response = api.get("/metrics", headers=headers)
     assert response.status_code == 200, response.text
     assert response.headers["content-type"].startswith("text/plain")
-    return {(sample.name, tuple(sorted(sample.labels.items()))): sample.value
-            for family in text_string_to_metric_families(response.text)
-            for sample in family.samples}
+    return {
+        (sample.name, tuple(sorted(sample.labels.items()))): sample.value
+        for family in text_string_to_metric_families(response.text)
+        for sample in family.samples
+    }
 
 
 def value(samples: dict, name: str, **labels: str) -> float:
@@ -46,8 +48,13 @@ def value(samples: dict, name: str, **labels: str) -> float:
 
 
 def requests_of(samples: dict, method: str, route: str, status: int) -> float:
-    return value(samples, "pandr_http_request_duration_seconds_count", method=method,
-                 route=route, status=str(status))
+    return value(
+        samples,
+        "pandr_http_request_duration_seconds_count",
+        method=method,
+        route=route,
+        status=str(status),
+    )
 
 
 def test_an_ingest_moves_the_episode_and_byte_counters_and_its_route_histogram(
@@ -57,14 +64,16 @@ def test_an_ingest_moves_the_episode_and_byte_counters_and_its_route_histogram(
     rng = np.random.default_rng(0)
     before = scrape(api)
     body = encode_episodes([make_episode(rng) for _ in range(3)])
-    response = api.post(f"/datasets/{name}/episodes", content=body,
-                        headers={"Content-Type": CONTENT_TYPE})
+    response = api.post(
+        f"/datasets/{name}/episodes", content=body, headers={"Content-Type": CONTENT_TYPE}
+    )
     assert response.status_code == 201, response.text
     json_body = {"episodes": [episode_json(make_episode(rng)) for _ in range(2)]}
     sent_json = api.post(f"/datasets/{name}/episodes", json=json_body)
     assert sent_json.status_code == 201, sent_json.text
-    refused = api.post(f"/datasets/{name}/episodes", content=b"not a batch",
-                       headers={"Content-Type": CONTENT_TYPE})
+    refused = api.post(
+        f"/datasets/{name}/episodes", content=b"not a batch", headers={"Content-Type": CONTENT_TYPE}
+    )
     assert refused.status_code == 422
     after = scrape(api)
 
@@ -75,14 +84,32 @@ def test_an_ingest_moves_the_episode_and_byte_counters_and_its_route_histogram(
     assert moved("pandr_episodes_ingested_total", format="json") == 2
     assert moved("pandr_episode_bytes_ingested_total", format="binary") == len(body)
     assert moved("pandr_episode_bytes_ingested_total", format="json") == len(
-        sent_json.request.content)
+        sent_json.request.content
+    )
     assert requests_of(after, "POST", EPISODES_ROUTE, 201) == 2
     assert requests_of(after, "POST", EPISODES_ROUTE, 422) == 1
     assert requests_of(after, "POST", "/datasets", 201) == 1
-    assert value(after, "pandr_http_request_duration_seconds_bucket", method="POST",
-                 route=EPISODES_ROUTE, status="201", le="+Inf") == 2
-    assert value(after, "pandr_http_request_duration_seconds_sum", method="POST",
-                 route=EPISODES_ROUTE, status="201") > 0
+    assert (
+        value(
+            after,
+            "pandr_http_request_duration_seconds_bucket",
+            method="POST",
+            route=EPISODES_ROUTE,
+            status="201",
+            le="+Inf",
+        )
+        == 2
+    )
+    assert (
+        value(
+            after,
+            "pandr_http_request_duration_seconds_sum",
+            method="POST",
+            route=EPISODES_ROUTE,
+            status="201",
+        )
+        > 0
+    )
     # the scrape before this one counts, under its own route
     assert requests_of(after, "GET", "/metrics", 200) == 1
 
@@ -98,8 +125,9 @@ def test_requests_are_labelled_by_route_template_never_by_raw_path(
     api.get("/no/such/path")
     api.delete("/datasets/alpha")  # a route with no DELETE: 405, still its template
     api.request("BREW", "/datasets/alpha")  # an invented method: labelled "other"
-    too_big = api.post("/datasets/alpha/episodes", content=b"x" * 2000,
-                       headers={"Content-Type": CONTENT_TYPE})
+    too_big = api.post(
+        "/datasets/alpha/episodes", content=b"x" * 2000, headers={"Content-Type": CONTENT_TYPE}
+    )
     assert too_big.status_code == 413  # answered by the body limit, before any routing
     samples = scrape(api)
     assert requests_of(samples, "GET", "/datasets/{name}", 200) == 2
@@ -119,8 +147,19 @@ def test_jobs_by_state_are_read_from_the_store_when_scraped(api: TestClient) -> 
         session.add(dataset)
         session.flush()
         for state in ("queued", "queued", "running", "failed"):
-            session.add(Job(dataset_id=dataset.id, algorithm="pandr", seed=0, preset="smoke",
-                            config={}, state=state, progress={}, losses={}, created=utc_now()))
+            session.add(
+                Job(
+                    dataset_id=dataset.id,
+                    algorithm="pandr",
+                    seed=0,
+                    preset="smoke",
+                    config={},
+                    state=state,
+                    progress={},
+                    losses={},
+                    created=utc_now(),
+                )
+            )
         session.commit()
     samples = scrape(api)
     expected = {"queued": 2, "running": 1, "failed": 1}
@@ -140,8 +179,7 @@ def test_apps_in_one_process_count_apart(app_factory: AppFactory) -> None:
     first, second = app_factory(), app_factory()
     name = make_dataset(first)
     rng = np.random.default_rng(1)
-    first.post(f"/datasets/{name}/episodes",
-               json={"episodes": [episode_json(make_episode(rng))]})
+    first.post(f"/datasets/{name}/episodes", json={"episodes": [episode_json(make_episode(rng))]})
     assert value(scrape(first), "pandr_episodes_ingested_total", format="json") == 1
     assert value(scrape(second), "pandr_episodes_ingested_total", format="json") == 0
     assert requests_of(scrape(second), "POST", "/datasets", 201) == 0
@@ -169,24 +207,38 @@ def test_openmetrics_when_asked(api: TestClient) -> None:
 @pytest.fixture(scope="module")
 def trained_model():
     """A tiny trained pandr model (synthetic data, smoke preset; about a second)."""
-    arrays = synthetic_arrays(num_variants=2, num_policies=2, episodes_per_pair=3,
-                              episode_length=20, min_length=12)
-    return train(OfflineData.from_arrays(arrays), "pandr-no-mi",
-                 make_config("smoke", {"segment_length": 10}), seed=0)
+    arrays = synthetic_arrays(
+        num_variants=2, num_policies=2, episodes_per_pair=3, episode_length=20, min_length=12
+    )
+    return train(
+        OfflineData.from_arrays(arrays),
+        "pandr-no-mi",
+        make_config("smoke", {"segment_length": 10}),
+        seed=0,
+    )
 
 
 def store_model(api: TestClient, model) -> int:
     settings = api.app.state.settings
     weights, config = model_to_safetensors(model)
-    weights_file, digest = write_model_files(settings.checkpoints_dir, "model-test", weights,
-                                             {"config": config})
+    weights_file, digest = write_model_files(
+        settings.checkpoints_dir, "model-test", weights, {"config": config}
+    )
     with Session(api.app.state.engine) as session:
         dataset = Dataset(name="trained", domain=DOMAIN)
         session.add(dataset)
         session.flush()
-        row = Model(dataset_id=dataset.id, domain=DOMAIN, algorithm=model.algorithm, seed=0,
-                    config=config, metrics=config["metrics"], weights_file=weights_file,
-                    weights_sha256=digest, created=utc_now())
+        row = Model(
+            dataset_id=dataset.id,
+            domain=DOMAIN,
+            algorithm=model.algorithm,
+            seed=0,
+            config=config,
+            metrics=config["metrics"],
+            weights_file=weights_file,
+            weights_sha256=digest,
+            created=utc_now(),
+        )
         session.add(row)
         session.commit()
         return row.id
@@ -195,8 +247,13 @@ def store_model(api: TestClient, model) -> int:
 def test_adapt_compute_time_and_the_model_cache(api: TestClient, trained_model) -> None:
     model_id = store_model(api, trained_model)
     spec = trained_model.spec
-    body = {"model": model_id, "z_e": [0.0] * spec.env_dim,
-            "initial_states": [[0.0] * spec.obs_dim], "steps": 5, "starts": 2}
+    body = {
+        "model": model_id,
+        "z_e": [0.0] * spec.env_dim,
+        "initial_states": [[0.0] * spec.obs_dim],
+        "steps": 5,
+        "starts": 2,
+    }
     before = scrape(api)
     assert value(before, "pandr_adapt_compute_seconds_count") == 0
     assert value(before, "pandr_model_cache_misses_total") == 0

@@ -25,8 +25,9 @@ from server.learning.value import QuadraticValue, ValueEnsemble, value_ranking_l
 
 @pytest.fixture(scope="module")
 def conservative(tiny_data):
-    return train(tiny_data, "pandr-c", make_config("smoke", {"segment_length": 20,
-                                                             "value_heads": 3}), seed=0)
+    return train(
+        tiny_data, "pandr-c", make_config("smoke", {"segment_length": 20, "value_heads": 3}), seed=0
+    )
 
 
 def _ensemble(seed: int = 0) -> ValueEnsemble:
@@ -51,9 +52,14 @@ def test_lower_confidence_bound_and_its_gradient_equal_autograd():
     objective = value_objective(value, states, z_e, kappa=0.7)
     assert isinstance(objective, EnsembleObjective)
     z = torch.randn(5, 4, requires_grad=True)
-    heads = torch.stack([h(states.repeat(5, 1), z_e.expand(30, -1),
-                           z.repeat_interleave(6, dim=0)).view(5, 6).mean(dim=1)
-                         for h in value.heads])
+    heads = torch.stack(
+        [
+            h(states.repeat(5, 1), z_e.expand(30, -1), z.repeat_interleave(6, dim=0))
+            .view(5, 6)
+            .mean(dim=1)
+            for h in value.heads
+        ]
+    )
     bound = heads.mean(dim=0) - 0.7 * heads.std(dim=0, unbiased=False)
     (expected,) = torch.autograd.grad(bound.sum(), z)
     values, gradient = objective.value_and_grad(z.detach())
@@ -88,8 +94,9 @@ def test_ranking_loss_counts_only_same_variant_pairs_of_different_policies():
     # pairs (0, 1) and (2, 3), both orders: ((0.1-0.5)-(0))^2 = 0.16, ((0.9-0.3)-1)^2 = 0.16
     loss = value_ranking_loss(predictions, targets, variants, policies)
     assert float(loss) == pytest.approx(0.16)
-    shifted = value_ranking_loss(predictions + torch.tensor([1.0, 1.0, -2.0, -2.0]), targets,
-                                 variants, policies)
+    shifted = value_ranking_loss(
+        predictions + torch.tensor([1.0, 1.0, -2.0, -2.0]), targets, variants, policies
+    )
     assert float(shifted) == pytest.approx(0.16)  # blind to a per-variant offset
     none = value_ranking_loss(predictions, targets, torch.arange(4), policies)
     assert float(none) == 0.0
@@ -103,8 +110,9 @@ def test_spearman_within_variants():
     variants = torch.tensor([0, 0, 0, 1, 1, 1])
     policies = torch.tensor([0, 1, 2, 0, 1, 2])
     assert within_variant_spearman(predicted, realised, variants, policies) == pytest.approx(0)
-    assert within_variant_spearman(predicted[:3], realised[:3], variants[:3],
-                                   policies[:3]) == pytest.approx(1)
+    assert within_variant_spearman(
+        predicted[:3], realised[:3], variants[:3], policies[:3]
+    ) == pytest.approx(1)
 
 
 def test_sign_rule_puts_the_supported_sign_first():
@@ -127,12 +135,12 @@ def test_pandr_c_trains_an_ensemble_that_round_trips(conservative, tiny_data):
     loaded = model_from_safetensors(blob, config)
     s = torch.as_tensor(tiny_data.initial_states()[:4])
     z_e, z_pi = torch.randn(4, 8), torch.randn(4, 8)
-    assert torch.equal(loaded.value.forward_heads(s, z_e, z_pi),
-                       conservative.value.forward_heads(s, z_e, z_pi))
+    assert torch.equal(
+        loaded.value.forward_heads(s, z_e, z_pi), conservative.value.forward_heads(s, z_e, z_pi)
+    )
 
 
-def test_conservative_adapt_reports_spread_ranked_collector_and_fallback(conservative,
-                                                                         tiny_data):
+def test_conservative_adapt_reports_spread_ranked_collector_and_fallback(conservative, tiny_data):
     steps = int(tiny_data.lengths[0])
     obs = tiny_data.observations[: steps + 1]
     z_e = encode_context(conservative, obs[:-1], tiny_data.actions[:steps], obs[1:])
@@ -146,16 +154,20 @@ def test_conservative_adapt_reports_spread_ranked_collector_and_fallback(conserv
     bound = answer["predicted_value"] - answer["predicted_std"]
     assert answer["gain_confident"] is (bound > best["predicted_value"])
     # every candidate within the radius of the collector embedding it started from
-    region = TrustRegion.around(conservative.policy_centroids, conservative.policy_centroids,
-                                0.5)
+    region = TrustRegion.around(conservative.policy_centroids, conservative.policy_centroids, 0.5)
     for candidate in answer["candidates"]:
         start = candidate["start"] % len(conservative.policy_ids)
         offset = (torch.tensor(candidate["z_pi"]) - region.centers[start]) / region.scale
         assert float(offset.norm()) <= 0.5 + 1e-5
     # kappa 0 and radius 0: the starts themselves, the best by mean V
     still = adapt(conservative, z_e, states, steps=5, kappa=0.0, radius=0.0)
-    assert np.allclose(still["z_pi"], conservative.policy_centroids[
-        conservative.policy_ids.index(still["ranked"]["policy"])].numpy(), atol=1e-6)
+    assert np.allclose(
+        still["z_pi"],
+        conservative.policy_centroids[
+            conservative.policy_ids.index(still["ranked"]["policy"])
+        ].numpy(),
+        atol=1e-6,
+    )
     assert still["gain_confident"] is False
 
 
@@ -170,8 +182,10 @@ def test_excluded_variants_never_reach_training(tiny_data):
     assert kept.num_episodes == int((tiny_data.variant != 1).sum())
     first = int(np.flatnonzero(tiny_data.variant != 1)[0])
     start = tiny_data.offsets[first] + first
-    assert np.array_equal(kept.observations[: tiny_data.lengths[first] + 1],
-                          tiny_data.observations[start: start + tiny_data.lengths[first] + 1])
+    assert np.array_equal(
+        kept.observations[: tiny_data.lengths[first] + 1],
+        tiny_data.observations[start : start + tiny_data.lengths[first] + 1],
+    )
 
 
 def test_excluded_policies_never_reach_training(tiny_data):

@@ -68,10 +68,12 @@ def test_policy_rows_carry_the_collectors_centroids(name, request, tiny_data):
     assert [row["policy"] for row in result["policies"]] == model.policy_ids
     assert [row["z_pi"] for row in result["policies"]] == model.policy_centroids.tolist()
     assert result["ranked"] in result["policies"]
-    predicted = predict_value(model, z_e, model.policy_centroids.numpy(),
-                              tiny_data.initial_states()[:4])
+    predicted = predict_value(
+        model, z_e, model.policy_centroids.numpy(), tiny_data.initial_states()[:4]
+    )
     assert [row["predicted_value"] for row in result["policies"]] == pytest.approx(
-        predicted.tolist(), rel=1e-5, abs=1e-5)
+        predicted.tolist(), rel=1e-5, abs=1e-5
+    )
 
 
 def test_quadratic_models_use_the_closed_form(quadratic, tiny_data):

@@ -10,8 +10,15 @@ from typer.testing import CliRunner
 from client.cli import app
 from shared.domains import DOMAINS, make_env
 
-REQUIRED = ("name", "observation_dim", "action_dim", "episode_length", "train_variants",
-            "test_variants", "variants")
+REQUIRED = (
+    "name",
+    "observation_dim",
+    "action_dim",
+    "episode_length",
+    "train_variants",
+    "test_variants",
+    "variants",
+)
 
 
 def test_domains_json_lists_every_domain_and_its_variants_build() -> None:

@@ -38,7 +38,8 @@ def test_env_passes_gymnasium_checker(
         warnings.simplefilter("always")
         check_env(env.unwrapped, skip_render_check=True)
     unexpected = [
-        str(w.message) for w in caught
+        str(w.message)
+        for w in caught
         if not any(p.search(str(w.message)) for p in EXPECTED_WARNINGS)
     ]
     assert unexpected == []
