@@ -264,17 +264,21 @@ def test_weak_oracle_flags() -> None:
     )
 
 
-@pytest.mark.skipif(
-    not (RESULTS_DIR / "spaceship-charge.json").is_file(), reason="no committed results"
-)
+OLDER_JSON = RESULTS_DIR / "swimmer-fluid.json"  # a run from before the interval estimates
+
+
+@pytest.mark.skipif(not OLDER_JSON.is_file(), reason="no committed results")
 def test_the_report_renders_an_older_json_and_a_new_algorithm(tmp_path: Path) -> None:
-    old = json.loads((RESULTS_DIR / "spaceship-charge.json").read_text())
+    old = json.loads(OLDER_JSON.read_text())
     assert "statistics" not in old and "baselines" not in old["algorithms"]["pandr"]
     old["algorithms"]["pandr-c"] = copy.deepcopy(old["algorithms"]["pandr"])
-    (tmp_path / "spaceship-charge.json").write_text(json.dumps(old))
+    (tmp_path / OLDER_JSON.name).write_text(json.dumps(old))
     text = report.write_doc(tmp_path, tmp_path / "docs" / "results.md")
     headline = text.split("## Headline")[1].split("\n## ")[0]
-    assert "not in this run" in headline and "pandr-c 0.713" in headline
+    lead = report.fmt(
+        old["algorithms"]["pandr"]["zero_shot"]["mean"], old["baselines"]["oracle"]["mean"]
+    )
+    assert "not in this run" in headline and f"pandr-c {lead}" in headline
     assert text.count("| pandr-c |") == 2  # the zero-shot and online tables
     assert report.OLDER_RUN in text
     assert "Interval estimates: not in this run" in text
