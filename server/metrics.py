@@ -44,43 +44,17 @@ UNMATCHED = "unmatched"
 METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
 """Method labels; any other method a client invents is labelled `other`, so that no
 request can add label values beyond these, the route templates and the status codes."""
-LATENCY_BUCKETS = (
-    0.001,
-    0.0025,
-    0.005,
-    0.01,
-    0.025,
-    0.05,
-    0.1,
-    0.25,
-    0.5,
-    1.0,
-    2.5,
-    5.0,
-    10.0,
-    30.0,
-    60.0,
-)
+
+
+def _one_two_five(first: int, stop: int) -> tuple[float, ...]:
+    """1, 2.5, 5 x 10^k for k in [first, stop): the usual spacing of latency buckets."""
+    return tuple(round(m * 10.0**k, 6) for k in range(first, stop) for m in (1.0, 2.5, 5.0))
+
+
+LATENCY_BUCKETS = (*_one_two_five(-3, 1), 10.0, 30.0, 60.0)  # 0.001 ... 60
 """Seconds. In process, `/adapt` with few steps answers in about a millisecond; a large
 batch upload under load takes seconds."""
-COMPUTE_BUCKETS = (
-    0.0001,
-    0.00025,
-    0.0005,
-    0.001,
-    0.0025,
-    0.005,
-    0.01,
-    0.025,
-    0.05,
-    0.1,
-    0.25,
-    0.5,
-    1.0,
-    2.5,
-    5.0,
-    10.0,
-)
+COMPUTE_BUCKETS = (*_one_two_five(-4, 1), 10.0)  # 0.0001 ... 10
 
 
 class Metrics:
