@@ -24,6 +24,27 @@ from tests.integration.conftest import DOMAIN, run_client
 SPEC = get_domain(DOMAIN)
 
 
+def run_report(live_server, model: int, variant: int, *options: str) -> dict:
+    """`client run --json` on a test variant with 2 episodes; its report."""
+    done = run_client(
+        "run",
+        "--domain",
+        DOMAIN,
+        "--variant",
+        str(variant),
+        "--model",
+        str(model),
+        "--episodes",
+        "2",
+        *options,
+        "--server",
+        live_server.url,
+        "--json",
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
 def test_the_grid_offers_no_adaptation_then_picking_then_switching_then_ascent() -> None:
     assert GRID[0] == PROBE_ONLY and GRID[0].act == "probe"
     assert GRID[1] == PICK_ONLY and GRID[1].steps == 0 and GRID[1].act == "decoded"
@@ -157,23 +178,7 @@ def test_fallback_acts_with_the_ranked_collector_unless_the_gain_is_confident(
 
 def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
     model = smoke_models["pandr-c"]["model"]
-    done = run_client(
-        "run",
-        "--domain",
-        DOMAIN,
-        "--variant",
-        str(SPEC.test_variants[1]),
-        "--model",
-        str(model),
-        "--episodes",
-        "2",
-        "--baselines",
-        "--server",
-        live_server.url,
-        "--json",
-    )
-    assert done.returncode == 0, done.stderr
-    report = json.loads(done.stdout)
+    report = run_report(live_server, model, SPEC.test_variants[1], "--baselines")
     assert report["acted_with"] in {"decoded", "collector"}
     assert (report["acted_with"] == "collector") == (not report["gain_confident"])
     if report["acted_with"] == "collector":
@@ -188,26 +193,9 @@ def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
 def test_client_run_switches_among_the_top_collectors(live_server, smoke_models) -> None:
     api = live_server.client()
     model = smoke_models["pandr-c"]["model"]
-    done = run_client(
-        "run",
-        "--domain",
-        DOMAIN,
-        "--variant",
-        str(SPEC.test_variants[0]),
-        "--model",
-        str(model),
-        "--episodes",
-        "2",
-        "--act",
-        "switching",
-        "--pool",
-        "3",
-        "--server",
-        live_server.url,
-        "--json",
+    report = run_report(
+        live_server, model, SPEC.test_variants[0], "--act", "switching", "--pool", "3"
     )
-    assert done.returncode == 0, done.stderr
-    report = json.loads(done.stdout)
     assert report["acted_with"] == "switching" and report["extra_episodes"] == 0
     shares = report["switch_shares"]
     assert shares and sum(shares.values()) == pytest.approx(1.0)
@@ -221,24 +209,7 @@ def test_client_run_without_adaptation_acts_with_the_probe_collector(
     live_server, smoke_models
 ) -> None:
     model = smoke_models["pandr-c"]["model"]
-    done = run_client(
-        "run",
-        "--domain",
-        DOMAIN,
-        "--variant",
-        str(SPEC.test_variants[2]),
-        "--model",
-        str(model),
-        "--episodes",
-        "2",
-        "--act",
-        "probe",
-        "--server",
-        live_server.url,
-        "--json",
-    )
-    assert done.returncode == 0, done.stderr
-    report = json.loads(done.stdout)
+    report = run_report(live_server, model, SPEC.test_variants[2], "--act", "probe")
     assert report["acted_with"] == "probe" and report["acting_policy"] == report["probe_policy"]
     # the same policy on the same reset seeds
     assert report["adapted_returns"] == report["probe_returns"]
