@@ -160,3 +160,36 @@ class LiveServer:
         trace: TracebackType | None,
     ) -> None:
         self.stop()
+
+
+def smoke_model(url: str, dataset: str, token: str | None = None, timeout_s: float = 900.0) -> int:
+    """Collect the spaceship-charge smoke dataset into `dataset` (`client collect`) and
+    train a pandr smoke model on it; returns the model id (the benchmarks' own server)."""
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "collect",
+        "--domain",
+        "spaceship-charge",
+        "--preset",
+        "smoke",
+        "--dataset",
+        dataset,
+        "--server",
+        url,
+        "--quiet",
+    ]
+    env = {**os.environ, **({"PANDR_TOKEN": token} if token else {})}
+    subprocess.run(command, cwd=REPO_ROOT, check=True, env=env)
+    with PandrClient(url, token=token) as client:
+        job = client.submit_job(dataset, "pandr", preset="smoke")
+        deadline = time.monotonic() + timeout_s
+        while job["state"] in ("queued", "running"):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"job {job['id']} still {job['state']} after {timeout_s} s")
+            time.sleep(0.5)
+            job = client.get_job(job["id"])
+    if job["state"] != "succeeded":
+        raise RuntimeError(f"job {job['id']} {job['state']}: {job.get('error')}")
+    return int(job["model"])

@@ -25,7 +25,6 @@ import json
 import os
 import platform
 import secrets
-import subprocess
 import sys
 import tempfile
 import threading
@@ -43,7 +42,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the repository root
     sys.path.insert(0, str(REPO_ROOT))
 
-from benchmarks.live_server import LiveServer
+from benchmarks.live_server import LiveServer, smoke_model
 from client.api import PandrClient
 from shared.domains import get_domain
 
@@ -235,35 +234,6 @@ def books_balance(report: dict) -> bool:
     )
 
 
-# Setting up a server of our own
-
-
-def prepare(url: str, token: str) -> int:
-    """Collect the smoke dataset and train a pandr smoke model; returns the model id."""
-    command = [
-        sys.executable,
-        "-m",
-        "client.cli",
-        "collect",
-        "--domain",
-        DOMAIN,
-        "--preset",
-        "smoke",
-        "--dataset",
-        SMOKE_DATASET,
-        "--server",
-        url,
-        "--quiet",
-    ]
-    subprocess.run(command, cwd=REPO_ROOT, check=True, env={**os.environ, "PANDR_TOKEN": token})
-    with PandrClient(url, token=token) as client:
-        job = client.submit_job(SMOKE_DATASET, "pandr", preset="smoke")
-        job = wait_for_state(client, job["id"], {"succeeded", "failed", "cancelled"}, 900)
-    if job["state"] != "succeeded":
-        raise RuntimeError(f"training the smoke model failed: {job}")
-    return int(job["model"])
-
-
 def print_table(report: dict) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -341,7 +311,7 @@ def main() -> int:
                 log_path=Path(temp) / "server.log",
             ) as server,
         ):
-            model = prepare(server.url, token)
+            model = smoke_model(server.url, SMOKE_DATASET, token)
             report = run_load(
                 server.url,
                 token,

@@ -36,7 +36,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -55,7 +54,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the repository root
     sys.path.insert(0, str(REPO_ROOT))
 
-from benchmarks.live_server import LiveServer
+from benchmarks.live_server import LiveServer, smoke_model
 from client.api import PandrClient, parse_server_timing
 from server.learning import inference
 from server.learning.checkpoint import model_from_safetensors
@@ -86,38 +85,6 @@ class Case:
     name: str
     http: dict[str, Callable[[], Answered]]
     local: Callable[[], Any]
-
-
-def collect(url: str) -> None:
-    command = [
-        sys.executable,
-        "-m",
-        "client.cli",
-        "collect",
-        "--domain",
-        DOMAIN,
-        "--preset",
-        "smoke",
-        "--dataset",
-        DATASET,
-        "--server",
-        url,
-        "--quiet",
-    ]
-    subprocess.run(command, cwd=REPO_ROOT, check=True)
-
-
-def train(client: PandrClient, timeout_s: float = 600.0) -> int:
-    job = client.submit_job(DATASET, "pandr", preset="smoke")
-    deadline = time.monotonic() + timeout_s
-    while job["state"] in ("queued", "running"):
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"job {job['id']} still {job['state']} after {timeout_s} s")
-        time.sleep(0.5)
-        job = client.get_job(job["id"])
-    if job["state"] != "succeeded":
-        raise RuntimeError(f"job {job['id']} {job['state']}: {job['error']}")
-    return int(job["model"])
 
 
 def load_model(client: PandrClient, model_id: int) -> TrainedModel:
@@ -504,9 +471,7 @@ def main() -> None:
             tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp,
             LiveServer(Path(tmp) / "data", log_path=Path(tmp) / "server.log") as server,
         ):
-            collect(server.url)
-            with server.client() as api:
-                model_id = train(api)
+            model_id = smoke_model(server.url, DATASET, timeout_s=600.0)
             report = run(server.url, model_id, args, server.pid)
     write_report(report, args)
 
