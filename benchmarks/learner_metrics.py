@@ -14,18 +14,10 @@ import statistics
 from pathlib import Path
 
 from client.api import PandrClient
+from shared.choices import ALGORITHMS
 
 METRICS = ("env_id_accuracy", "policy_id_accuracy", "club_mi", "value_r2")
-ORDER = (
-    "pandr",
-    "pdvf",
-    "pdvf-cer",
-    "pdvf-naga",
-    "pandr-no-mi",
-    "pandr-qa",
-    "pandr-no-min-mi",
-    "pandr-no-max-mi",
-)
+ORDER = ALGORITHMS  # the paper's eight, then ours
 
 
 def summarise(models: list[dict]) -> dict[str, dict]:
