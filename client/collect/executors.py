@@ -198,6 +198,9 @@ class LocalExecutor(Executor):
         # Python 3.14): terminate its worker processes, which ignore SIGINT themselves.
         processes = list((getattr(self._pool, "_processes", None) or {}).values())
         self._pool.shutdown(wait=False, cancel_futures=True)
+        # A Ctrl-C that lands while the pool spawns a worker leaves it started but not yet in
+        # the pool's table; left alive, the interpreter's exit would wait on it for ever.
+        processes += [p for p in multiprocessing.active_children() if p not in processes]
         for process in processes:
             process.terminate()
         for process in processes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import subprocess
 import sys
@@ -73,6 +74,17 @@ def test_cancel_stops_running_units_at_once() -> None:
     start = time.monotonic()
     pool.cancel()
     assert time.monotonic() - start < 10
+
+
+def test_cancel_also_stops_a_worker_the_pool_has_not_registered_yet() -> None:
+    # Ctrl-C can land between a worker's start and its entry in the pool's table; the exit
+    # of the interpreter would then wait on that worker for ever.
+    pool = LocalExecutor(workers=1)
+    stray = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(60,))
+    stray.start()
+    pool.cancel()
+    pool.close()
+    assert not stray.is_alive()
 
 
 def test_make_executor_checks_its_arguments() -> None:
