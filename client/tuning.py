@@ -9,7 +9,14 @@ predicted` would (the decoded z_pi, or the V-ranked collector's own policy where
 is not confident, or switching among the top collectors) and scores the setting by the
 rollouts' return. The best setting becomes the final model's adapt_* config, with the
 variants it was chosen on (`tuned_on`). Test variants are never probed, rolled out or
-read here: `validation_variants` draws only from the domain's train variants.
+read here: `validation_folds` draws only from the domain's train variants.
+
+The held-out variants come in contiguous blocks of the ordered train grid, one validation
+model per block, the blocks at the grid's two ends first. In every catalogue domain a test
+variant has no train variant on at least one side of it (the angle grids' test arc, 270 to
+360 degrees; halfcheetah's dampings 0.3 and 1.6 beyond the train range): a variant held out
+alone between two trained neighbours asks a model to interpolate, an easier question than a
+test variant's. A block at the grid's end has no trained neighbour on one side.
 """
 
 from __future__ import annotations
@@ -34,7 +41,8 @@ from client.api import PandrClient
 from client.switching import Member, SwitchingPolicy, pool
 from shared.domains import get_domain, make_env
 
-VALIDATION_SHARE = 0.2
+VALIDATION_SHARE = 0.2  # of the train variants, held out by each validation model
+FOLDS = 3  # validation models: blocks at the train grid's end, its start, its middle
 PROBES = 3  # probes per held-out variant: each its own probe collector, z_e and seeds
 
 
@@ -86,24 +94,53 @@ GRID: tuple[AdaptSettings, ...] = (
 
 
 @dataclass
+class Fold:
+    """One validation model: trained without `variants` and their collectors."""
+
+    variants: list[int]
+    excluded_policies: list[int]
+    model: int
+
+
+@dataclass
 class TuningResult:
     domain: str
-    validation_variants: list[int]
-    validation_model: int
+    folds: list[Fold]
     chosen: AdaptSettings
     scores: list[dict[str, Any]] = field(default_factory=list)
     episodes: int = 0
 
+    @property
+    def validation_variants(self) -> list[int]:
+        return [v for fold in self.folds for v in fold.variants]
+
     def to_json(self) -> dict[str, Any]:
-        return {**asdict(self), "chosen": asdict(self.chosen)}
+        return {
+            **asdict(self),
+            "validation_variants": self.validation_variants,
+            "chosen": asdict(self.chosen),
+        }
 
 
-def validation_variants(domain: str, share: float = VALIDATION_SHARE) -> list[int]:
-    """About `share` of the train variants, spread over the grid (never a test variant)."""
+def validation_folds(
+    domain: str, folds: int = FOLDS, share: float = VALIDATION_SHARE
+) -> list[list[int]]:
+    """Up to `folds` disjoint blocks of about `share` of the ordered train variants: the
+    grid's last block, its first, then its middle (never a test variant)."""
     train = sorted(get_domain(domain).train_variants)
-    count = max(1, round(len(train) * share))
-    picks = np.linspace(0, len(train) - 1, count + 2)[1:-1].round().astype(int)
-    return [train[i] for i in sorted(set(picks.tolist()))]
+    size = max(1, round(len(train) * share))
+    middle = (len(train) - size) // 2
+    blocks: list[list[int]] = []
+    for start in (len(train) - size, 0, middle)[:folds]:
+        block = train[start : start + size]
+        if not any(set(block) & set(other) for other in blocks):
+            blocks.append(block)
+    return blocks
+
+
+def validation_variants(domain: str, folds: int = FOLDS) -> list[int]:
+    """Every held-out variant of `validation_folds`, fold by fold."""
+    return [v for block in validation_folds(domain, folds) for v in block]
 
 
 def held_out_collectors(
@@ -151,6 +188,40 @@ def score_settings(
         for i, setting in enumerate(grid)
     ]
     return rows, spent
+
+
+def tune(
+    api: PandrClient,
+    domain: str,
+    dataset: str,
+    train: Callable[[dict[str, Any]], dict[str, Any]],
+    *,
+    folds: int = FOLDS,
+    episodes: int = 3,
+    seed: int = 0,
+    probes: int = PROBES,
+    on_variant: Callable[[int], None] | None = None,
+) -> TuningResult:
+    """Train a validation model per fold with `train(config)` (config: what it leaves out),
+    score GRID on the fold's variants with it, and choose over every fold's cases."""
+    done: list[Fold] = []
+    returns: list[list[float]] = [[] for _ in GRID]
+    spent = 0
+    for block in validation_folds(domain, folds):
+        excluded = held_out_collectors(api, domain, dataset, block)
+        model = train({"exclude_variants": block, "exclude_policies": excluded})
+        rows, used = score_settings(
+            api, model, block, GRID, episodes, seed, on_variant=on_variant, probes=probes
+        )
+        done.append(Fold(block, excluded, model["id"]))
+        spent += used
+        for i, row in enumerate(rows):
+            returns[i].extend(row["returns"])
+    scores = [
+        {**asdict(setting), "mean_return": float(np.mean(returns[i])), "returns": returns[i]}
+        for i, setting in enumerate(GRID)
+    ]
+    return TuningResult(domain, done, choose(scores, GRID), scores, spent)
 
 
 def _score_variant(

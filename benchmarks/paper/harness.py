@@ -28,7 +28,7 @@ from client import rollout
 from client.adaptation import fetch_decoder, fetch_value, probe_collector
 from client.api import PandrClient
 from client.switching import Member, SwitchingPolicy
-from client.tuning import GRID, choose, held_out_collectors, score_settings, validation_variants
+from client.tuning import FOLDS, tune
 from server.learning import inference
 from server.learning.algorithms import ALGORITHMS
 from server.learning.checkpoint import model_from_safetensors
@@ -296,38 +296,37 @@ class Harness:
 
     def tuning(self, algorithm: str) -> dict[str, Any]:
         """`client tune`'s leave-variants-out choice, once per (dataset, algorithm, preset):
-        a seed-0 model trained without a fifth of the train variants and their collectors,
-        every setting of tuning.GRID scored by rollouts there. No test variant is used."""
-        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}"
+        seed-0 models each trained without one block of train variants and their
+        collectors, every setting of tuning.GRID scored by rollouts there. No test variant
+        is used."""
+        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds"
         if key in self.cells:
             return self.cells.get(key)
-        held = validation_variants(self.plan.domain)
-        excluded = held_out_collectors(self.api, self.plan.domain, self.plan.dataset, held)
-        config = {"exclude_variants": held, "exclude_policies": excluded}
-        job = self._finished_job(algorithm, 0, config) or self.api.submit_job(
-            self.plan.dataset, algorithm, seed=0, preset=self.plan.train_preset, config=config
-        )
-        log.info("tuning %s on held-out train variants %s: job %d", algorithm, held, job["id"])
-        run = self.wait_model(job)
-        rows, spent = score_settings(
+
+        def train(config: dict[str, Any]) -> dict[str, Any]:
+            job = self._finished_job(algorithm, 0, config) or self.api.submit_job(
+                self.plan.dataset, algorithm, seed=0, preset=self.plan.train_preset, config=config
+            )
+            log.info(
+                "tuning %s on held-out train variants %s: job %d",
+                algorithm,
+                config["exclude_variants"],
+                job["id"],
+            )
+            return self.wait_model(job).model
+
+        smoke = self.plan.mode == "smoke"
+        result = tune(
             self.api,
-            run.model,
-            held,
-            GRID,
-            TUNING_EPISODES,
-            0,
-            probes=1 if self.plan.mode == "smoke" else TUNING_PROBES,
+            self.plan.domain,
+            self.plan.dataset,
+            train,
+            folds=1 if smoke else FOLDS,
+            episodes=TUNING_EPISODES,
+            probes=1 if smoke else TUNING_PROBES,
         )
-        chosen = choose(rows, GRID)
-        value = {
-            "validation_variants": held,
-            "excluded_policies": excluded,
-            "validation_model": run.model["id"],
-            "overrides": chosen.overrides(),
-            "scores": rows,
-            "episodes": spent,
-        }
-        log.info("tuning %s chose %s (%d episodes)", algorithm, chosen, spent)
+        value = {**result.to_json(), "overrides": result.chosen.overrides()}
+        log.info("tuning %s chose %s (%d episodes)", algorithm, result.chosen, result.episodes)
         self.cells.put(key, value)
         return value
 

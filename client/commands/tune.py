@@ -23,71 +23,61 @@ def tune(
     probes: int = typer.Option(
         3, min=1, help="Probes per held-out variant (each its own probe collector and z_e)."
     ),
+    folds: int = typer.Option(
+        3, min=1, max=3, help="Validation models: each holds out one block of train variants."
+    ),
     final: bool = typer.Option(True, help="Train the final model with the chosen settings."),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option("the tuning result"),
 ) -> None:
-    """Hold out some train variants (and their collectors), adapt there with every setting
-    of the grid, keep the most conservative within one standard error of the best by
-    rollouts, and train the final model with it (its config records the choice in adapt_*
-    and tuned_on). Test variants are never used."""
+    """Hold out blocks of train variants (and their collectors), one validation model per
+    block; adapt there with every setting of the grid, keep the most conservative within
+    one standard error of the best by rollouts, and train the final model with it (its
+    config records the choice in adapt_* and tuned_on). Test variants are never used."""
     from rich.console import Console
 
     from client.commands.train import follow_job
-    from client.tuning import (
-        GRID,
-        TuningResult,
-        choose,
-        held_out_collectors,
-        score_settings,
-        validation_variants,
-    )
+    from client.tuning import tune as run_tuning
 
     console = Console(stderr=True, quiet=as_json)
-    held = validation_variants(domain.value)
     with connect(server, token) as api:
         info = api.get_dataset(dataset)
         if info["domain"] != domain.value:
             raise Rejected(
                 f"--domain: dataset {dataset!r} belongs to {info['domain']!r}, not {domain.value!r}"
             )
-        collectors = held_out_collectors(api, domain.value, dataset, held)
-        console.print(
-            f"validation variants (train, held out of training with their "
-            f"collectors {collectors}): {held}"
-        )
-        model = _trained(
+
+        def train(config: dict[str, Any]) -> dict[str, Any]:
+            console.print(
+                f"validation model: train variants {config['exclude_variants']} and their "
+                f"collectors {config['exclude_policies']} held out"
+            )
+            return _trained(
+                api,
+                follow_job,
+                as_json,
+                dataset=dataset,
+                algorithm=algo.value,
+                seed=seed,
+                preset=preset.value,
+                config=config,
+            )
+
+        result = run_tuning(
             api,
-            follow_job,
-            as_json,
-            dataset=dataset,
-            algorithm=algo.value,
+            domain.value,
+            dataset,
+            train,
+            folds=folds,
+            episodes=episodes,
             seed=seed,
-            preset=preset.value,
-            config={"exclude_variants": held, "exclude_policies": collectors},
-        )
-        rows, spent = score_settings(
-            api,
-            model,
-            held,
-            GRID,
-            episodes,
-            seed,
-            on_variant=lambda v: console.print(f"scored variant {v}"),
             probes=probes,
-        )
-        result = TuningResult(
-            domain=domain.value,
-            validation_variants=held,
-            validation_model=model["id"],
-            chosen=choose(rows, GRID),
-            scores=rows,
-            episodes=spent,
+            on_variant=lambda v: console.print(f"scored variant {v}"),
         )
         output = result.to_json()
         if final:
-            overrides = {**result.chosen.overrides(), "tuned_on": held}
+            overrides = {**result.chosen.overrides(), "tuned_on": result.validation_variants}
             output["final_model"] = _trained(
                 api,
                 follow_job,
@@ -101,7 +91,7 @@ def tune(
     if as_json:
         echo_json(output)
         return
-    _print(rows, result, output.get("final_model"))
+    _print(result, output.get("final_model"))
 
 
 def _trained(api, follow_job, quiet: bool, **job: Any) -> dict[str, Any]:
@@ -114,7 +104,7 @@ def _trained(api, follow_job, quiet: bool, **job: Any) -> dict[str, Any]:
     return api.get_model(finished["model"])
 
 
-def _print(rows: list[dict[str, Any]], result: Any, final_model: int | None) -> None:
+def _print(result: Any, final_model: int | None) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -123,7 +113,7 @@ def _print(rows: list[dict[str, Any]], result: Any, final_model: int | None) -> 
     )
     for column in ("act", "pool", "kappa", "radius", "steps", "lr", "mean return"):
         table.add_column(column)
-    for row in sorted(rows, key=lambda r: -r["mean_return"])[:8]:
+    for row in sorted(result.scores, key=lambda r: -r["mean_return"])[:8]:
         pool = str(row["pool"]) if row["act"] == "switching" else ""
         table.add_row(
             row["act"],

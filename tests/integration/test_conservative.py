@@ -16,6 +16,7 @@ from client.tuning import (
     PROBES,
     AdaptSettings,
     choose,
+    validation_folds,
     validation_variants,
 )
 from shared.domains import get_domain, make_env
@@ -91,6 +92,22 @@ def test_validation_variants_are_train_variants_only() -> None:
         assert len(held) < len(spec.train_variants)
 
 
+def test_validation_folds_are_disjoint_blocks_from_the_grids_ends() -> None:
+    for name in ("spaceship-charge", "swimmer-fluid", "ant-wind", "halfcheetah-mass"):
+        train = sorted(get_domain(name).train_variants)
+        folds = validation_folds(name)
+        assert len(folds) == 3
+        assert folds[0][-1] == train[-1] and folds[1][0] == train[0]  # the two ends first
+        for block in folds:
+            start = train.index(block[0])
+            assert block == train[start : start + len(block)]  # contiguous in the grid
+            assert len(block) == max(1, round(len(train) * 0.2))
+        flat = [v for block in folds for v in block]
+        assert len(flat) == len(set(flat)) and flat == validation_variants(name)
+    assert validation_folds("spaceship-charge") == [[12, 13, 14], [0, 1, 2], [6, 7, 8]]
+    assert validation_folds("halfcheetah-mass", folds=1) == [[6, 7]]
+
+
 def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smoke_dataset) -> None:
     done = run_client(
         "tune",
@@ -102,6 +119,8 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
         "smoke",
         "--episodes",
         "1",
+        "--folds",
+        "2",
         "--server",
         live_server.url,
         "--json",
@@ -110,19 +129,23 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
     held = result["validation_variants"]
-    assert held == validation_variants(DOMAIN)
+    assert held == validation_variants(DOMAIN, folds=2)
     api = live_server.client()
-    validation = api.get_model(result["validation_model"])
-    train_config = validation["config"]["train_config"]
-    assert train_config["exclude_variants"] == held
-    assert not set(validation["config"]["variant_ids"]) & set(held)
-    trained_there = {
-        p["id"]
-        for p in api.list_policies(DOMAIN)
-        if p["name"].startswith(f"{smoke_dataset}/collector-v") and p["variant"] in held
-    }
-    assert set(train_config["exclude_policies"]) == trained_there
-    assert not set(validation["config"]["policy_ids"]) & trained_there
+    assert [fold["variants"] for fold in result["folds"]] == validation_folds(DOMAIN, folds=2)
+    for fold in result["folds"]:
+        validation = api.get_model(fold["model"])
+        train_config = validation["config"]["train_config"]
+        assert train_config["exclude_variants"] == fold["variants"]
+        assert not set(validation["config"]["variant_ids"]) & set(fold["variants"])
+        trained_there = {
+            p["id"]
+            for p in api.list_policies(DOMAIN)
+            if p["name"].startswith(f"{smoke_dataset}/collector-v")
+            and p["variant"] in fold["variants"]
+        }
+        assert set(train_config["exclude_policies"]) == trained_there
+        assert fold["excluded_policies"] == train_config["exclude_policies"]
+        assert not set(validation["config"]["policy_ids"]) & trained_there
     assert len(result["scores"]) == len(GRID)
     assert all(len(row["returns"]) == len(held) * PROBES for row in result["scores"])
     chosen = result["chosen"]
