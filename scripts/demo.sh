@@ -32,7 +32,7 @@ demo_domain() {
   local domain=$1 dataset="$1-quick" model results
   client collect --domain "${domain}" --preset quick
   client tune --domain "${domain}" --dataset "${dataset}" --algo pandr-c \
-    --preset "${TRAIN_PRESET}" --episodes 2 --probes 2 --json > "${DATA_DIR}/${domain}-tune.json"
+    --preset "${TRAIN_PRESET}" --episodes 2 --probes 2 --folds 2 --json > "${DATA_DIR}/${domain}-tune.json"
   model=$(python -c 'import json,sys; print(json.load(open(sys.argv[1]))["final_model"])' \
     "${DATA_DIR}/${domain}-tune.json")
   python -c 'import json,sys; t=json.load(open(sys.argv[1])); print("pandr-c model", t["final_model"], "adaptation settings chosen on train variants", t["validation_variants"], ":", t["chosen"])' \

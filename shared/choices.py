@@ -20,6 +20,7 @@ ALGORITHMS: tuple[str, ...] = (
     "pandr-no-min-mi",
     "pandr-no-max-mi",
     "pandr-c",
+    "pandr-com",
 )
 TRAIN_PRESETS: tuple[str, ...] = ("smoke", "quick", "bench", "paper")
 ADAPT_INITS: tuple[str, ...] = ("random", "policies")

@@ -24,6 +24,9 @@ class AlgorithmSpec:
     # within-variant ranking term, and ascent on their lower confidence bound inside a
     # trust region around the collectors' embeddings.
     conservative: bool = False
+    # Ours ("pandr-com"): beside the above, each head is pushed down at embeddings that
+    # gradient ascent on it reaches from the data (value.conservative_objective_loss).
+    adversarial_value: bool = False
 
     def normalizes_env(self, contrastive_unit_env: bool) -> bool:
         """PDVF's dynamics embeddings are always L2-normalised; contrastive ones when the
@@ -65,6 +68,16 @@ _TABLE = (
         True,
         "PAnDR, conservative: ranked value ensemble, LCB ascent in a trust region",
         conservative=True,
+    ),
+    AlgorithmSpec(
+        "pandr-com",
+        "contrastive",
+        "neural",
+        True,
+        True,
+        "pandr-c whose value heads are conservative objective models (COMs)",
+        conservative=True,
+        adversarial_value=True,
     ),
 )
 

@@ -63,6 +63,11 @@ class TrainConfig:
     value_heads: int = 5
     value_bootstrap: bool = True  # each head on its own bootstrap sample of the episodes
     rank_weight: float = 1.0  # weight of value.value_ranking_loss beside Eq. 7
+    # pandr-com only: value.conservative_objective_loss's weight, and the ascent that finds
+    # its embeddings (steps of com_step in the metric of the batch's policy embeddings)
+    com_weight: float = 0.5
+    com_steps: int = 5
+    com_step: float = 0.2
     # metrics
     metric_segments_per_episode: int = 2
     metric_club_steps: int = 300
@@ -142,10 +147,15 @@ def _validate(config: TrainConfig) -> None:
         f"adapt_act must be one of {ADAPT_ACTS}": config.adapt_act in ADAPT_ACTS,
         "adapt_pool must be >= 1": config.adapt_pool >= 1,
         "value_heads must be >= 2": config.value_heads >= 2,
-        "rank_weight, adapt_kappa and adapt_radius must be >= 0": min(
-            config.rank_weight, config.adapt_kappa, config.adapt_radius
+        "rank_weight, com_weight, com_step, adapt_kappa and adapt_radius must be >= 0": min(
+            config.rank_weight,
+            config.com_weight,
+            config.com_step,
+            config.adapt_kappa,
+            config.adapt_radius,
         )
         >= 0,
+        "com_steps must be >= 1": config.com_steps >= 1,
     }
     failed = [message for message, ok in checks.items() if not ok]
     if failed:

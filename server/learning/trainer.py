@@ -53,6 +53,8 @@ from server.learning.value import (
     QuadraticValue,
     ReturnNormaliser,
     ValueEnsemble,
+    adversarial_embeddings,
+    conservative_objective_loss,
     value_heads,
     value_mse_loss,
     value_ranking_loss,
@@ -359,11 +361,23 @@ class ValueTrainer:
     term (`value.value_ranking_loss`, weight `rank_weight`) beside Eq. 7.
     """
 
-    def __init__(self, value: nn.Module, config: TrainConfig, bank: EmbeddingBank, targets):
+    def __init__(
+        self,
+        value: nn.Module,
+        config: TrainConfig,
+        bank: EmbeddingBank,
+        targets,
+        adversarial: bool = False,
+    ):
         self.value, self.bank, self.targets = value, bank, targets
         self.batch = config.value_batch
         self.ensemble = isinstance(value, ValueEnsemble)
         self.rank_weight = config.rank_weight if self.ensemble else 0.0
+        # pandr-com: the conservative objective term, its ascent in the metric of the
+        # policies' centroid embeddings (the adaptation trust region's metric)
+        self.com_weight = config.com_weight if adversarial and self.ensemble else 0.0
+        self.com_steps, self.com_step = config.com_steps, config.com_step
+        self.com_scale = _centroid_scale(bank) if self.com_weight > 0 else None
         self.bootstrap = config.value_bootstrap
         self.samples_per_episode = config.value_samples_per_episode
         self.samples: torch.Tensor | None = None
@@ -406,17 +420,45 @@ class ValueTrainer:
         return loss, {"value": loss.item()}
 
     def _ensemble_loss(self, rows: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        b, mse, rank = self.bank, [], []
+        b, mse, rank, com = self.bank, [], [], []
         for head, r in zip(self.value.heads, rows, strict=True):
             predictions = head(b.states[r], b.z_e[r], b.z_pi[r])
             mse.append((predictions - self.targets[r]).pow(2).mean())
             rank.append(
                 value_ranking_loss(predictions, self.targets[r], b.variants[r], b.policies[r])
             )
+            if self.com_scale is not None:
+                com.append(self._conservative_term(head, r, predictions, self.com_scale))
         mse_sum, rank_sum = torch.stack(mse).sum(), torch.stack(rank).sum()
         heads = len(mse)
         losses = {"value": mse_sum.item() / heads, "rank": rank_sum.item() / heads}
-        return mse_sum + self.rank_weight * rank_sum, losses
+        loss = mse_sum + self.rank_weight * rank_sum
+        if com:
+            com_sum = torch.stack(com).sum()
+            losses["conservative"] = com_sum.item() / heads
+            loss = loss + self.com_weight * com_sum
+        return loss, losses
+
+    def _conservative_term(
+        self, head: nn.Module, r: torch.Tensor, predictions: torch.Tensor, scale: torch.Tensor
+    ) -> torch.Tensor:
+        b = self.bank
+        states, z_e = b.states[r], b.z_e[r]
+        moved = adversarial_embeddings(
+            head, states, z_e, b.z_pi[r], scale, self.com_steps, self.com_step
+        )
+        return conservative_objective_loss(head, states, z_e, predictions, moved)
+
+
+def _centroid_scale(bank: EmbeddingBank) -> torch.Tensor:
+    """Per-dimension std of the policies' mean embeddings in the bank."""
+    policies, index = torch.unique(bank.policies, return_inverse=True)
+    sums = torch.zeros(policies.shape[0], bank.z_pi.shape[1]).index_add_(0, index, bank.z_pi)
+    counts = torch.bincount(index, minlength=policies.shape[0]).clamp_min(1)[:, None]
+    centroids = sums / counts
+    if centroids.shape[0] < 2:
+        return torch.ones(bank.z_pi.shape[1])
+    return centroids.std(dim=0).clamp_min(1e-3)
 
 
 # ----------------------------------------------------------------------------- embedding
@@ -668,7 +710,13 @@ def value_trainer(setup: TrainingSetup) -> tuple[ValueTrainer, EmbeddingBank, Re
         modules, setup.sampler, setup.table, setup.data, setup.train_episodes, setup.config
     )
     normaliser = _normaliser(setup.config, bank.returns)
-    trainer = ValueTrainer(modules.value, setup.config, bank, normaliser.normalise(bank.returns))
+    trainer = ValueTrainer(
+        modules.value,
+        setup.config,
+        bank,
+        normaliser.normalise(bank.returns),
+        adversarial=setup.algorithm.adversarial_value,
+    )
     return trainer, bank, normaliser
 
 

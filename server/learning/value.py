@@ -163,3 +163,39 @@ def value_ranking_loss(
     predicted = predictions[:, None] - predictions[None, :]
     realised = targets[:, None] - targets[None, :]
     return (predicted - realised)[pairs].pow(2).mean()
+
+
+def adversarial_embeddings(
+    head: nn.Module,
+    states: torch.Tensor,
+    z_e: torch.Tensor,
+    z_pi: torch.Tensor,
+    scale: torch.Tensor,
+    steps: int,
+    step: float,
+) -> torch.Tensor:
+    """z_pi moved `steps` times by `step` up the head's gradient, steepest ascent in the
+    metric ||dz / scale|| (the adaptation trust region's): where ascent at adaptation time
+    would go from these embeddings. Detached: the head is not trained through the path."""
+    z = z_pi.detach().clone()
+    for _ in range(steps):
+        z.requires_grad_(True)
+        (grad,) = torch.autograd.grad(head(states, z_e, z).sum(), z)
+        direction = grad * scale
+        norm = direction.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        z = (z + step * scale * direction / norm).detach()
+    return z
+
+
+def conservative_objective_loss(
+    head: nn.Module,
+    states: torch.Tensor,
+    z_e: torch.Tensor,
+    predictions: torch.Tensor,
+    adversarial: torch.Tensor,
+) -> torch.Tensor:
+    """E V(s, z_e, z_adv) - E V(s, z_e, z_pi): the conservative objective models' term
+    (Trabucco et al., 2021, COMs), ours beside Eq. 7. It lowers the head where ascent from
+    the data leads and raises it at the data, so that V's gradient stops promising gains
+    off the collectors' embeddings that no episode supports."""
+    return head(states, z_e, adversarial).mean() - predictions.mean()

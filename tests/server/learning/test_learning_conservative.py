@@ -20,7 +20,13 @@ from server.learning.inference import adapt, encode_context
 from server.learning.metrics import spearman, within_variant_spearman
 from server.learning.presets import make_config
 from server.learning.trainer import train
-from server.learning.value import QuadraticValue, ValueEnsemble, value_ranking_loss
+from server.learning.value import (
+    QuadraticValue,
+    ValueEnsemble,
+    adversarial_embeddings,
+    conservative_objective_loss,
+    value_ranking_loss,
+)
 
 
 @pytest.fixture(scope="module")
@@ -195,3 +201,56 @@ def test_excluded_policies_never_reach_training(tiny_data):
     assert dropped not in model.policy_ids and len(model.policy_ids) == 2
     assert model.info["excluded_policies"] == [dropped]
     assert tiny_data.without() is tiny_data
+
+
+class _Linear(torch.nn.Module):
+    """V = w . z_pi: its ascent direction is known in closed form."""
+
+    def __init__(self, weights: torch.Tensor):
+        super().__init__()
+        self.weights = torch.nn.Parameter(weights)
+
+    def forward(self, states, z_e, z_pi):
+        return z_pi @ self.weights
+
+
+def test_adversarial_embeddings_take_steepest_steps_in_the_metric():
+    head = _Linear(torch.tensor([1.0, -2.0, 0.0]))
+    scale = torch.tensor([1.0, 0.5, 2.0])
+    z = torch.zeros(4, 3)
+    moved = adversarial_embeddings(head, torch.zeros(4, 1), torch.zeros(4, 1), z, scale, 3, 0.2)
+    # in whitened coordinates u = z / scale, V = (w * scale) . u: steps along w * scale
+    direction = head.weights.detach() * scale
+    expected = 3 * 0.2 * scale * direction / direction.norm()
+    assert torch.allclose(moved, expected.expand(4, 3), atol=1e-6)
+    assert torch.allclose(((moved - z) / scale).norm(dim=-1), torch.full((4,), 0.6))
+    assert not moved.requires_grad and head.weights.grad is None
+
+
+def test_conservative_objective_loss_is_the_gap_it_lowers():
+    head = _Linear(torch.tensor([1.0, 1.0]))
+    z = torch.zeros(3, 2)
+    moved = z + 1.0
+    predictions = head(None, None, z)
+    loss = conservative_objective_loss(head, None, None, predictions, moved)
+    assert loss.item() == pytest.approx(2.0)
+    loss.backward()
+    # d/dw [mean(moved @ w) - mean(z @ w)] = mean(moved - z): a step lowers V at moved
+    assert torch.allclose(head.weights.grad, torch.ones(2))
+
+
+def test_pandr_com_trains_its_heads_lower_where_ascent_leads(tiny_data):
+    config = make_config("smoke", {"segment_length": 20, "value_heads": 3, "com_weight": 2.0})
+    models = {name: train(tiny_data, name, config, seed=0) for name in ("pandr-c", "pandr-com")}
+    assert "conservative" in models["pandr-com"].info["final_losses"]["value"]
+    assert "conservative" not in models["pandr-c"].info["final_losses"]["value"]
+    steps = int(tiny_data.lengths[0])
+    obs = tiny_data.observations[: steps + 1]
+    states = tiny_data.initial_states()[:4]
+    gaps = {}
+    for name, model in models.items():
+        z_e = encode_context(model, obs[:-1], tiny_data.actions[:steps], obs[1:])
+        answer = adapt(model, z_e, states, steps=50, lr=0.5, kappa=0.0, radius=2.0)
+        gaps[name] = answer["predicted_value"] - answer["ranked"]["predicted_value"]
+    # ascent off the collectors: COMs' heads promise less of a gain than pandr-c's
+    assert 0.0 <= gaps["pandr-com"] < gaps["pandr-c"]
