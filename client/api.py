@@ -10,8 +10,9 @@ for every request (nothing was sent); a 503 (the server's "database busy", with
 Retry-After) and a dropped connection or lost answer are retried only for requests that
 change nothing or are safe to repeat: GET, HEAD, DELETE (cancelling twice cancels once),
 POST /infer-context (computes, stores nothing), and the episode uploads and job
-submissions, which send an `Idempotency-Key` (a fresh uuid4 per request, kept across its
-retries): the server answers a resend with its first answer and stores nothing twice.
+submissions, which send an `Idempotency-Key` (a fresh uuid4 per request, or for
+`client import` one derived from the body, kept across its retries): the server answers a
+resend with its first answer and stores nothing twice.
 The other POSTs (/datasets, /policies, /adapt, outcomes) are not retried on 503 or a
 dropped connection (docs/client.md).
 """
@@ -19,6 +20,7 @@ dropped connection (docs/client.md).
 from __future__ import annotations
 
 import base64
+import hashlib
 import os
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -123,6 +125,7 @@ class PandrClient:
         episodes: Sequence[Mapping[str, Any]],
         binary: bool = True,
         max_request_bytes: int = DEFAULT_REQUEST_BYTES,
+        content_keys: bool = False,
     ) -> list[int]:
         """Store EPISODE dicts; returns their ids in order.
 
@@ -132,7 +135,12 @@ class PandrClient:
         Each request carries an Idempotency-Key of its own, kept across its retries: a
         request whose answer was lost is resent, and the server answers the resend with
         the ids it stored the first time instead of storing the batch again.
+        With `content_keys` (binary only) a request's key is the sha256 of the dataset's
+        name and the request's body instead of a random one, so that the same upload
+        sent again later (`client import` run twice) is answered the same way.
         """
+        if content_keys and not binary:
+            raise ValueError("content_keys: only binary uploads derive their keys")
         chunks = list(_chunks(episodes, max_request_bytes))
         path = f"/datasets/{dataset}/episodes"
         if not binary:
@@ -141,14 +149,14 @@ class PandrClient:
                 body = {"episodes": [_episode_json(e) for e in chunk]}
                 ids.extend(self._keyed_json("POST", path, json=body)["ids"])
             return ids
-        return self._post_binary_chunks(path, chunks)
+        key_of = _content_key(dataset) if content_keys else _random_key
+        return self._post_binary_chunks(path, chunks, key_of)
 
-    def _post_binary_chunks(self, path: str, chunks: list[list[Mapping[str, Any]]]) -> list[int]:
-        headers = {"Content-Type": CONTENT_TYPE}
+    def _post_binary_chunks(
+        self, path: str, chunks: list[list[Mapping[str, Any]]], key_of: Callable[[bytes], str]
+    ) -> list[int]:
         if len(chunks) == 1:
-            return self._keyed_json(
-                "POST", path, content=encode_episodes(chunks[0]), headers=headers
-            )["ids"]
+            return self._post_binary(path, encode_episodes(chunks[0]), key_of)
         ids: list[int] = []
         with ThreadPoolExecutor(1, thread_name_prefix="pandr-encode") as encoder:
             pending = encoder.submit(encode_episodes, chunks[0])
@@ -156,8 +164,14 @@ class PandrClient:
                 content = pending.result()
                 if index + 1 < len(chunks):
                     pending = encoder.submit(encode_episodes, chunks[index + 1])
-                ids.extend(self._keyed_json("POST", path, content=content, headers=headers)["ids"])
+                ids.extend(self._post_binary(path, content, key_of))
         return ids
+
+    def _post_binary(self, path: str, content: bytes, key_of: Callable[[bytes], str]) -> list[int]:
+        headers = {"Content-Type": CONTENT_TYPE}
+        return self._keyed_json(
+            "POST", path, content=content, headers=headers, key=key_of(content)
+        )["ids"]
 
     def list_episodes(
         self,
@@ -342,11 +356,16 @@ class PandrClient:
         return self._request(method, path, **kwargs).json()
 
     def _keyed_json(
-        self, method: str, path: str, headers: Mapping[str, str] | None = None, **kwargs: Any
+        self,
+        method: str,
+        path: str,
+        headers: Mapping[str, str] | None = None,
+        key: str | None = None,
+        **kwargs: Any,
     ) -> Any:
-        """`_json` with a fresh Idempotency-Key, the same for every retry of the request,
-        which makes the request safe to retry."""
-        keyed = {**(headers or {}), IDEMPOTENCY_HEADER: str(uuid.uuid4())}
+        """`_json` with an Idempotency-Key (`key`, or a fresh random one), the same for
+        every retry of the request, which makes the request safe to retry."""
+        keyed = {**(headers or {}), IDEMPOTENCY_HEADER: key or _random_key(b"")}
         return self._request(method, path, headers=keyed, keyed=True, **kwargs).json()
 
     def _request(
@@ -382,6 +401,17 @@ def parse_server_timing(header: str) -> dict[str, float]:
         name, _, duration = metric.strip().partition(";dur=")
         metrics[name] = float(duration)
     return metrics
+
+
+def _random_key(_content: bytes) -> str:
+    return str(uuid.uuid4())
+
+
+def _content_key(dataset: str) -> Callable[[bytes], str]:
+    def key_of(content: bytes) -> str:
+        return hashlib.sha256(dataset.encode() + b"\0" + content).hexdigest()
+
+    return key_of
 
 
 def _retry_hook(repeatable: bool, keyed: bool = False) -> Callable[[Exception], bool | float]:

@@ -15,7 +15,7 @@ from typing import Any
 import typer
 from typer.core import TyperGroup
 
-from client.commands import collect, domains, resources, run, train, tune
+from client.commands import collect, domains, exchange, resources, run, train, tune
 from client.errors import EXIT_INTERRUPTED, EXIT_USAGE, exit_code_help, set_debug
 
 # Typer >= 0.17 carries its own copy of click: take the exception classes it raises.
@@ -105,6 +105,8 @@ app.command("datasets")(resources.datasets)
 app.command("models")(resources.models)
 app.command("jobs")(resources.jobs)
 app.command("adaptations")(resources.adaptations)
+app.command("export")(exchange.export)
+app.command("import")(exchange.import_dataset)
 
 
 if __name__ == "__main__":

@@ -89,6 +89,8 @@ def test_enums_are_choices_shown_in_help(command: str, option: str, values: tupl
         (["collect", "--domain", "ant-wind", "--executor", "dask"], "--executor"),
         (["models", "--algo", "bogus"], "--algo"),
         (["jobs", "--state", "sleeping"], "--state"),
+        (["export", "--dataset", "d", "--format", "csv", "--out", "x"], "--format"),
+        (["import", ".", "--format", "d4rl", "--dataset", "d"], "--format"),
     ],
 )
 def test_unknown_names_are_refused_before_any_request(args: list[str], option: str) -> None:
@@ -169,6 +171,23 @@ def test_a_missing_extra_names_it_in_one_line() -> None:
         "client collect: client collect needs the [collect] extra (torch is not installed): "
         "pip install 'pandr[collect]'"
     ]
+
+
+@pytest.mark.parametrize("absent", ["minari", "h5py"])
+def test_minari_format_without_its_extra_is_refused_before_anything(tmp_path, absent) -> None:
+    out = tmp_path / "export"
+    code = (
+        f"import sys; sys.modules[{absent!r}] = None; sys.argv = ['client', 'export', "
+        f"'--dataset', 'd', '--format', 'minari', '--out', {str(out)!r}, "
+        "'--server', 'http://127.0.0.1:9']; from client.cli import app; app()"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 6, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        f"client export: client export --format minari needs the [minari] extra ({absent} is "
+        "not installed): pip install 'pandr[minari]'"
+    ]
+    assert not out.exists()
 
 
 def test_plot_without_matplotlib_names_the_extra_in_one_line(tmp_path) -> None:

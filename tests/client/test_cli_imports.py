@@ -1,5 +1,6 @@
 """The light client: `client domains`, `client run` and the resource commands import none of
-torch, FastAPI, SQLAlchemy or stable-baselines3 (the base install has none of them)."""
+torch, FastAPI, SQLAlchemy or stable-baselines3 (the base install has none of them), nor
+Minari and what it brings ([minari] extra, loaded by `client export|import --format minari`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,18 @@ import sys
 
 import pytest
 
-HEAVY = ("torch", "fastapi", "sqlalchemy", "stable_baselines3", "alembic", "matplotlib", "ray")
+HEAVY = (
+    "torch",
+    "fastapi",
+    "sqlalchemy",
+    "stable_baselines3",
+    "alembic",
+    "matplotlib",
+    "ray",
+    "minari",
+    "h5py",
+    "jax",
+)
 
 # Runs in a fresh interpreter: imports the CLI, runs commands in-process, reports sys.modules.
 PROBE = """
@@ -45,6 +57,8 @@ def test_help_and_domains_import_nothing_heavy() -> None:
             ["train", "--help"],
             ["collect", "--help"],
             ["jobs", "--help"],
+            ["export", "--help"],
+            ["import", "--help"],
         ]
     )
     assert set(answer["codes"].values()) == {0}, answer
@@ -66,6 +80,7 @@ def test_listing_domains_builds_no_env() -> None:
         ["models"],
         ["jobs"],
         ["adaptations"],
+        ["export", "--dataset", "d", "--format", "pandr", "--out", "/nonexistent/pandr-export"],
     ],
 )
 def test_server_commands_import_nothing_heavy(command: list[str]) -> None:
