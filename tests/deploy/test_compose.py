@@ -1,15 +1,32 @@
-"""docker-compose.yml: the compose tool accepts it, and it declares the services we document."""
+"""docker-compose.yml and the Dockerfile: the compose tool accepts the file, it declares the
+services we document (the Ray and Postgres profiles wired to their own services), and the
+image installs its dependencies before the source and runs as a non-root user."""
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
+import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
+IMAGE = "pandr:latest"
+IMAGE_EXTRAS = ("server", "collect", "ray", "minari")
+
+
+def compose_file() -> dict:
+    return yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+
+
+def dockerfile_steps() -> list[str]:
+    """The Dockerfile's instructions, continuation lines joined, comments dropped."""
+    text = re.sub(r"\\\n\s*", " ", (ROOT / "Dockerfile").read_text())
+    return [line.strip() for line in text.splitlines() if line.strip() and line[0] != "#"]
 
 
 def _compose_command() -> list[str] | None:
@@ -38,7 +55,7 @@ def test_compose_config_accepts_the_file() -> None:
     assert done.returncode == 0, done.stderr
     config = yaml.safe_load(done.stdout)
     services = config["services"]
-    assert {"server", "client", "ray-head"} <= set(services)
+    assert {"server", "client", "ray-head", "ray-client", "server-a", "server-b"} <= set(services)
     assert services["ray-head"]["profiles"] == ["ray"]
     assert services["server"]["environment"]["PANDR_TOKEN"] == "t"
     assert services["client"]["environment"]["PANDR_SERVER"] == "http://server:8000"
@@ -52,3 +69,72 @@ def test_compose_file_runs_the_documented_commands() -> None:
     assert server["command"][:2] == ["server", "serve"]
     assert server["environment"]["PANDR_DATA_DIR"] == "/data"
     assert config["services"]["client"]["entrypoint"] == ["client"]
+
+
+def test_every_service_on_the_image_builds_it() -> None:
+    services = compose_file()["services"]
+    on_image = {name for name, service in services.items() if service.get("image") == IMAGE}
+    assert {"server", "client", "ray-head", "ray-client", "server-a", "server-b"} <= on_image
+    assert {name for name in on_image if services[name].get("build") != "."} == set()
+
+
+def test_ray_profile_points_its_client_at_its_head() -> None:
+    services = compose_file()["services"]
+    head, client = services["ray-head"], services["ray-client"]
+    assert head["profiles"] == client["profiles"] == ["ray"]
+    assert "--ray-client-server-port=10001" in head["command"]
+    entrypoint = client["entrypoint"]
+    assert entrypoint[:4] == ["client", "collect", "--executor", "ray"]
+    address = entrypoint[entrypoint.index("--ray-address") + 1]
+    assert address == "${PANDR_RAY_ADDRESS:-ray://ray-head:10001}"
+    assert head["environment"]["RAY_AUTH_TOKEN"] == client["environment"]["RAY_AUTH_TOKEN"]
+    assert client["environment"]["PANDR_SERVER"] == "http://server:8000"
+
+
+def test_postgres_profile_runs_two_replicas_on_one_database_and_data_volume() -> None:
+    services = compose_file()["services"]
+    replicas = [services["server-a"], services["server-b"]]
+    assert services["postgres"]["profiles"] == ["postgres"]
+    for replica in replicas:
+        assert replica["profiles"] == ["postgres"]
+        assert replica["environment"]["PANDR_DATABASE_URL"].endswith("@postgres:5432/pandr")
+        assert replica["depends_on"]["postgres"]["condition"] == "service_healthy"
+    assert replicas[0]["environment"] == replicas[1]["environment"]
+    assert replicas[0]["volumes"] == replicas[1]["volumes"] == ["pandr-replicas-data:/data"]
+    assert replicas[0]["ports"] != replicas[1]["ports"]
+
+
+def test_image_installs_dependencies_before_the_source_and_runs_as_a_user() -> None:
+    steps = dockerfile_steps()
+    install_deps = next(i for i, s in enumerate(steps) if "pip install -r" in s)
+    first_source = next(i for i, s in enumerate(steps) if s.startswith("COPY shared"))
+    assert install_deps < first_source
+    assert any(s.startswith("RUN pip install --no-deps /src") for s in steps[first_source:])
+    assert (
+        steps[install_deps - 1]
+        == "COPY --from=requirements /requirements.txt /tmp/requirements.txt"
+    )
+    users = [s.split()[1] for s in steps if s.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0")
+    assert f"requirements.py --pyproject /src/pyproject.toml {' '.join(IMAGE_EXTRAS)}" in " ".join(
+        steps
+    )
+
+
+def test_requirements_script_lists_the_image_extras_from_pyproject() -> None:
+    done = subprocess.run(
+        [sys.executable, "scripts/requirements.py", *IMAGE_EXTRAS],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    groups = project["optional-dependencies"]
+    expected = project["dependencies"] + [line for extra in IMAGE_EXTRAS for line in groups[extra]]
+    assert done.stdout.splitlines() == list(dict.fromkeys(expected))
+    everything = subprocess.run(
+        [sys.executable, "scripts/requirements.py", "all"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.splitlines()
+    assert not [line for line in everything if line.startswith("pandr[")]
+    assert set(groups["dev"]) <= set(everything)
