@@ -49,14 +49,14 @@ def rollout(variant: int, seed: int, policy: int | None) -> dict:
     }
 
 
-def odd_episode(seed: int) -> dict:
+def odd_episode(seed: int, high_deg: float) -> dict:
     """No variant, partial params, -0.0, a subnormal, huge values, truncated."""
     rng = np.random.default_rng(seed)
     observations = rng.standard_normal((4, SPEC.observation_dim)) * 1e300
     observations[0] = [-0.0, 5e-324]
     return {
         "variant": None,
-        "params": {"charge_angle_high_deg": 33.3},
+        "params": {"charge_angle_high_deg": high_deg},
         "policy": None,
         "seed": seed,
         "observations": observations,
@@ -73,7 +73,8 @@ def weights() -> bytes:
 
 @pytest.fixture(scope="module")
 def stored(live_server) -> dict:
-    """A dataset of two pairs with a collector policy, one without, and an odd episode."""
+    """Two pairs with a collector policy, one without, and two odd episodes: no variant,
+    no policy, two parameter sets (two Minari datasets)."""
     name = f"exchange-{uuid.uuid4().hex[:8]}"
     with live_server.client() as client:
         client.create_dataset(name, DOMAIN, "exchange source")
@@ -82,7 +83,7 @@ def stored(live_server) -> dict:
         )
         episodes = [rollout(2, seed, policy) for seed in (1, 2)]
         episodes += [rollout(7, seed, policy) for seed in (3, 4)]
-        episodes += [rollout(7, 5, None), odd_episode(6)]
+        episodes += [rollout(7, 5, None), odd_episode(6, 33.3), odd_episode(7, 40.0)]
         client.post_episodes(name, episodes)
     return {"name": name, "policy": policy, "episodes": {e["seed"]: e for e in episodes}}
 
@@ -122,13 +123,13 @@ def test_round_trip_is_bit_exact_and_a_rerun_stores_nothing(
 ) -> None:
     out = tmp_path / "export"
     report = export(live_server, stored["name"], fmt, out)
-    assert (report["episodes"], report["format"]) == (6, fmt)
+    assert (report["episodes"], report["format"]) == (7, fmt)
     target = unique_name("imported")
     args = ("import", str(out), "--format", fmt, "--dataset", target)
     code, first = cli(live_server, *args)
     assert code == 0, first
     assert first["created"] and first["dropped_policies"] == []
-    assert first["episodes_without_policy"] == 2
+    assert first["episodes_without_policy"] == 3
     with live_server.client() as client:
         got = stored_episodes(client, target)
         assert sorted(got) == sorted(stored["episodes"])
@@ -137,7 +138,7 @@ def test_round_trip_is_bit_exact_and_a_rerun_stores_nothing(
         code, again = cli(live_server, *args)
         assert code == 0, again
         assert not again["created"] and again["ids"] == first["ids"]
-        assert client.get_dataset(target)["episodes"] == 6
+        assert client.get_dataset(target)["episodes"] == 7
 
 
 def test_minari_export_is_minaris_own(live_server, stored, tmp_path, monkeypatch) -> None:
@@ -150,15 +151,18 @@ def test_minari_export_is_minaris_own(live_server, stored, tmp_path, monkeypatch
         f"{prefix}/variant-7-policy-{policy}-v0",
         f"{prefix}/variant-7-policy-none-v0",
         f"{prefix}/variant-none-policy-none-v0",
+        f"{prefix}/variant-none-policy-none-params-2-v0",
     ]
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(out))
-    assert sorted(minari.list_local_datasets()) == report["written"]
+    assert sorted(minari.list_local_datasets()) == sorted(report["written"])
     pair = minari.load_dataset(report["written"][1])
     assert pair.spec.total_episodes == 2
     assert pair.storage.metadata["algorithm_name"] == f"{stored['name']}/collector-v2"
     env = pair.recover_environment()
     assert env.spec.kwargs == SPEC.variant(7).params
     env.close()
+    split = [minari.load_dataset(i).env_spec.kwargs for i in report["written"][-2:]]
+    assert [kwargs["charge_angle_high_deg"] for kwargs in split] == [33.3, 40.0]
     for episode in pair.iterate_episodes():
         sent = stored["episodes"][3 + episode.id]
         assert np.array_equal(episode.actions, sent["actions"])
