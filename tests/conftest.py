@@ -7,7 +7,7 @@
 - `backend` (session, parametrised "sqlite" / "postgres"): the store a test's servers use;
   `store_server` (session, per backend: `live_server` itself on SQLite) and
   `backend_factory` (function: a `server_factory` whose servers each get a fresh Postgres
-  database) build on it. `postgres` (session) is the throwaway cluster (tests/postgres.py):
+  database) build on it. `postgres` (session) is the throwaway cluster (benchmarks/postgres.py):
   without Postgres binaries its tests skip, unless CI or PANDR_REQUIRE_POSTGRES=1 is set,
   where they fail.
 - `smoke_dataset`, `smoke_models` (session): a smoke collection of spaceship-charge on
@@ -31,15 +31,10 @@ from pathlib import Path
 import pytest
 
 from benchmarks.live_server import LiveServer
+from benchmarks.postgres import PostgresCluster, PostgresUnavailable, find_bindir
 from tests.integration.conftest import DOMAIN, SMOKE_DATASET, run_client, wait_for_job
-from tests.postgres import (
-    REQUIRE_ENV,
-    PostgresCluster,
-    PostgresUnavailable,
-    find_bindir,
-    postgres_required,
-)
 from tests.postgres import check_integrity as check_postgres_integrity
+from tests.postgres import skip_or_fail
 
 BACKENDS = ("sqlite", "postgres")
 
@@ -111,9 +106,7 @@ def postgres() -> Iterator[PostgresCluster]:
     try:
         cluster = PostgresCluster(find_bindir()).start()
     except PostgresUnavailable as error:
-        if postgres_required():
-            pytest.fail(f"Postgres is required here (CI or {REQUIRE_ENV}=1): {error}")
-        pytest.skip(f"no Postgres here: {error}")
+        skip_or_fail(error)
     try:
         yield cluster
     finally:

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 import safetensors.numpy
 
+from benchmarks.postgres import PostgresCluster
 from shared.domains import get_domain
 from tests.conftest import LiveServer
 from tests.integration.conftest import FINAL_STATES
 from tests.integration.test_crashes import children
-from tests.postgres import PostgresCluster
 
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
