@@ -1,17 +1,23 @@
 """Ingest throughput: posting episodes over HTTP (binary format) against inserting the
-same episodes straight into SQLite in process.
+same episodes straight into the store in process, on SQLite and on Postgres in one run.
 
     .venv/bin/python benchmarks/ingest.py [--episodes 1000] [--steps 1000] [--batch 100]
+        [--backends sqlite,postgres]
 
 Episodes are Swimmer-sized (8-d observations, 2-d actions). Both paths write batches of
-`--batch` episodes, one transaction per batch, into a fresh SQLite file with the same
-schema and pragmas. "direct" is SQLAlchemy Core executemany of the rows (blobs from
-ndarray.tobytes()); "http" is one PandrClient.post_episodes call (it sends the batches
-one after the other, encoding the next while the current one is in flight) against a
-`server serve` process on loopback, with encoding, transfer, decoding, validation and
-the insert all timed.
+`--batch` episodes, one transaction per batch, into a fresh database with the same
+schema (on SQLite, a fresh file with the server's pragmas). "direct" is SQLAlchemy Core
+executemany of the rows (blobs from ndarray.tobytes()); "http" is one
+PandrClient.post_episodes call (it sends the batches one after the other, encoding the
+next while the current one is in flight) against a `server serve` process on loopback,
+with encoding, transfer, decoding, validation and the insert all timed. On Postgres both
+paths get a database of their own in one throwaway cluster (benchmarks/postgres.py: fsync
+off, as in the tests) and the server gets it through PANDR_DATABASE_URL; without Postgres
+binaries its rows are skipped with a one-line note. Each repeat runs every backend's direct
+then http path, so drift hits them alike.
 MB are 10^6 bytes of float64 array payload. Prints a table and writes JSON
-(default benchmarks/results/ingest.json).
+(default benchmarks/results/ingest.json): `backends` holds each backend's rows, and the
+SQLite ones also stay at the top level (`direct`, `http`, `ratio_*`), as before.
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ import statistics
 import sys
 import tempfile
 import time
+from contextlib import ExitStack, nullcontext
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -35,6 +43,7 @@ if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the rep
     sys.path.insert(0, str(REPO_ROOT))
 
 from benchmarks.live_server import LiveServer
+from benchmarks.postgres import PostgresCluster, cluster_or_note
 from client.api import PandrClient
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.migrations import upgrade
@@ -43,6 +52,7 @@ from shared.domains import get_domain
 
 DOMAIN = "swimmer-fluid"
 RESULTS = Path(__file__).resolve().parent / "results" / "ingest.json"
+BACKENDS = ("sqlite", "postgres")
 
 
 def make_episodes(count: int, steps: int, seed: int = 0) -> list[dict]:
@@ -141,51 +151,141 @@ def row(label: str, seconds: list[float], episodes: int, megabytes: float) -> di
     }
 
 
-def main() -> None:
+@dataclass
+class Target:
+    """One backend's stores: the database the direct path inserts into, the server that
+    the http path posts to, and the seconds each path took per repeat."""
+
+    backend: str
+    direct_url: str
+    server: LiveServer
+    direct_s: list[float] = field(default_factory=list)
+    http_s: list[float] = field(default_factory=list)
+
+
+def make_target(backend: str, tmp: Path, cluster: PostgresCluster | None) -> Target:
+    """SQLite files in `tmp`, or two fresh databases of `cluster`; the direct one migrated."""
+    if cluster is None:
+        direct_url, env = f"sqlite:///{tmp / 'direct.sqlite3'}", {}
+    else:
+        direct_url = cluster.create_database("ingest_direct")
+        env = {"PANDR_DATABASE_URL": cluster.create_database("ingest_http")}
+    upgrade(direct_url)
+    server = LiveServer(
+        tmp / f"http-{backend}",
+        env=env,
+        args=["--no-access-log", "--log-level", "warning"],
+        log_path=tmp / f"server-{backend}.log",
+    )
+    return Target(backend, direct_url, server)
+
+
+def backend_report(target: Target, episodes: int, megabytes: float) -> dict:
+    direct = row("direct (in-process Core executemany)", target.direct_s, episodes, megabytes)
+    http = row("http (binary, PandrClient -> server serve)", target.http_s, episodes, megabytes)
+    # each repeat runs direct then http back to back: their ratio is less exposed to drift
+    return {
+        "backend": target.backend,
+        "direct": direct,
+        "http": http,
+        "ratio_http_over_direct": http["episodes_per_s"] / direct["episodes_per_s"],
+        "ratio_per_repeat": [d / h for d, h in zip(target.direct_s, target.http_s, strict=True)],
+    }
+
+
+def print_table(reports: dict[str, dict], versus: dict[str, float] | None) -> None:
+    print(f"{'backend':<9} {'path':<44} {'episodes/s':>11} {'MB/s':>8} {'median s':>9}")
+    for backend, report in reports.items():
+        for result in (report["direct"], report["http"]):
+            print(
+                f"{backend:<9} {result['path']:<44} {result['episodes_per_s']:>11.0f} "
+                f"{result['mb_per_s']:>8.1f} {result['seconds_median']:>9.3f}"
+            )
+    for backend, report in reports.items():
+        pair_ratios = report["ratio_per_repeat"]
+        target = " (target >= 0.50)" if backend == "sqlite" else ""
+        print(
+            f"http / direct on {backend}: {report['ratio_http_over_direct']:.2f}{target}; "
+            f"per repeat: {', '.join(f'{r:.2f}' for r in pair_ratios)} "
+            f"(median {statistics.median(pair_ratios):.2f})"
+        )
+    if versus is not None:
+        paths = ", ".join(f"{path} {ratio:.2f}" for path, ratio in versus.items())
+        print(f"postgres / sqlite episodes/s: {paths}")
+
+
+def postgres_over_sqlite(reports: dict[str, dict]) -> dict[str, float] | None:
+    """Postgres' episodes/s over SQLite's, per path; None unless both ran."""
+    if set(reports) != set(BACKENDS):
+        return None
+    return {
+        path: reports["postgres"][path]["episodes_per_s"]
+        / reports["sqlite"][path]["episodes_per_s"]
+        for path in ("direct", "http")
+    }
+
+
+def parse_backends(text: str) -> list[str]:
+    backends = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = sorted(set(backends) - set(BACKENDS))
+    if unknown or not backends:
+        raise argparse.ArgumentTypeError(f"backends are {', '.join(BACKENDS)}, not {text!r}")
+    return list(dict.fromkeys(backends))
+
+
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--batch", type=int, default=100, help="episodes per request")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--backends",
+        type=parse_backends,
+        default=list(BACKENDS),
+        help="comma-separated: sqlite, postgres (default both)",
+    )
     parser.add_argument("--output", type=Path, default=RESULTS)
-    args = parser.parse_args()
+    return parser.parse_args()
 
+
+def measure(args: argparse.Namespace, episodes: list[dict], megabytes: float) -> dict[str, dict]:
+    """Every backend's direct and http seconds, repeats alternating over the backends."""
+    with (
+        tempfile.TemporaryDirectory(prefix="pandr-ingest-") as tmp,
+        cluster_or_note() if "postgres" in args.backends else nullcontext() as cluster,
+        ExitStack() as servers,
+    ):
+        targets = [
+            make_target(backend, Path(tmp), cluster if backend == "postgres" else None)
+            for backend in args.backends
+            if backend == "sqlite" or cluster is not None
+        ]
+        for target in targets:
+            servers.enter_context(target.server)
+        for repeat in range(args.repeats):  # alternate, so drift hits all alike
+            for target in targets:
+                target.direct_s.append(
+                    time_direct(target.direct_url, episodes, args.batch, f"d{repeat}")
+                )
+                target.http_s.append(
+                    time_http(target.server.url, episodes, args.batch, f"h{repeat}")
+                )
+    return {t.backend: backend_report(t, args.episodes, megabytes) for t in targets}
+
+
+def main() -> None:
+    args = parse_args()
     episodes = make_episodes(args.episodes, args.steps)
     megabytes = payload_bytes(episodes) / 1e6
-    direct_s, http_s = [], []
-    with tempfile.TemporaryDirectory(prefix="pandr-ingest-") as tmp:
-        direct_url = f"sqlite:///{Path(tmp) / 'direct.sqlite3'}"
-        upgrade(direct_url)
-        with LiveServer(
-            Path(tmp) / "http",
-            args=["--no-access-log", "--log-level", "warning"],
-            log_path=Path(tmp) / "server.log",
-        ) as server:
-            for repeat in range(args.repeats):  # alternate, so drift hits both alike
-                direct_s.append(time_direct(direct_url, episodes, args.batch, f"d{repeat}"))
-                http_s.append(time_http(server.url, episodes, args.batch, f"h{repeat}"))
-
-    direct = row("direct (in-process Core executemany)", direct_s, args.episodes, megabytes)
-    http = row("http (binary, PandrClient -> server serve)", http_s, args.episodes, megabytes)
-    ratio = http["episodes_per_s"] / direct["episodes_per_s"]
-    # each repeat runs direct then http back to back: their ratio is less exposed to drift
-    pair_ratios = [d / h for d, h in zip(direct_s, http_s, strict=True)]
+    reports = measure(args, episodes, megabytes)
     print(
         f"{args.episodes} episodes x {args.steps} steps ({DOMAIN}), {megabytes:.1f} MB, "
         f"batches of {args.batch}, median of {args.repeats}"
     )
-    print(f"{'path':<44} {'episodes/s':>11} {'MB/s':>8} {'median s':>9}")
-    for result in (direct, http):
-        print(
-            f"{result['path']:<44} {result['episodes_per_s']:>11.0f} "
-            f"{result['mb_per_s']:>8.1f} {result['seconds_median']:>9.3f}"
-        )
-    print(
-        f"http / direct: {ratio:.2f} (target >= 0.50); per repeat: "
-        f"{', '.join(f'{r:.2f}' for r in pair_ratios)} "
-        f"(median {statistics.median(pair_ratios):.2f})"
-    )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
+    versus = postgres_over_sqlite(reports)
+    print_table(reports, versus)
+    sqlite = reports.get("sqlite", {})
     report = {
         "measured": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": {
@@ -198,12 +298,12 @@ def main() -> None:
         "batch": args.batch,
         "repeats": args.repeats,
         "payload_mb": megabytes,
-        "direct": direct,
-        "http": http,
-        "ratio_http_over_direct": ratio,
-        "ratio_per_repeat": pair_ratios,
+        **{key: value for key, value in sqlite.items() if key != "backend"},  # older readers
+        "backends": reports,
+        "postgres_over_sqlite": versus,
         "load_average": os.getloadavg(),
     }
+    args.output.parent.mkdir(parents=True, exist_ok=True)
     tmp_output = args.output.with_suffix(".json.tmp")
     tmp_output.write_text(json.dumps(report, indent=2) + "\n")
     tmp_output.replace(args.output)
