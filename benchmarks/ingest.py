@@ -30,7 +30,7 @@ import statistics
 import sys
 import tempfile
 import time
-from contextlib import ExitStack, nullcontext
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -43,7 +43,12 @@ if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the rep
     sys.path.insert(0, str(REPO_ROOT))
 
 from benchmarks.live_server import LiveServer
-from benchmarks.postgres import PostgresCluster, cluster_or_note
+from benchmarks.postgres import (
+    BACKENDS,
+    PostgresCluster,
+    add_backends_argument,
+    backend_clusters,
+)
 from client.api import PandrClient
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.migrations import upgrade
@@ -52,7 +57,6 @@ from shared.domains import get_domain
 
 DOMAIN = "swimmer-fluid"
 RESULTS = Path(__file__).resolve().parent / "results" / "ingest.json"
-BACKENDS = ("sqlite", "postgres")
 
 
 def make_episodes(count: int, steps: int, seed: int = 0) -> list[dict]:
@@ -225,26 +229,13 @@ def postgres_over_sqlite(reports: dict[str, dict]) -> dict[str, float] | None:
     }
 
 
-def parse_backends(text: str) -> list[str]:
-    backends = [name.strip() for name in text.split(",") if name.strip()]
-    unknown = sorted(set(backends) - set(BACKENDS))
-    if unknown or not backends:
-        raise argparse.ArgumentTypeError(f"backends are {', '.join(BACKENDS)}, not {text!r}")
-    return list(dict.fromkeys(backends))
-
-
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--batch", type=int, default=100, help="episodes per request")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument(
-        "--backends",
-        type=parse_backends,
-        default=list(BACKENDS),
-        help="comma-separated: sqlite, postgres (default both)",
-    )
+    add_backends_argument(parser)
     parser.add_argument("--output", type=Path, default=RESULTS)
     return parser.parse_args()
 
@@ -253,14 +244,10 @@ def measure(args: argparse.Namespace, episodes: list[dict], megabytes: float) ->
     """Every backend's direct and http seconds, repeats alternating over the backends."""
     with (
         tempfile.TemporaryDirectory(prefix="pandr-ingest-") as tmp,
-        cluster_or_note() if "postgres" in args.backends else nullcontext() as cluster,
+        backend_clusters(args.backends) as clusters,
         ExitStack() as servers,
     ):
-        targets = [
-            make_target(backend, Path(tmp), cluster if backend == "postgres" else None)
-            for backend in args.backends
-            if backend == "sqlite" or cluster is not None
-        ]
+        targets = [make_target(name, Path(tmp), cluster) for name, cluster in clusters.items()]
         for target in targets:
             servers.enter_context(target.server)
         for repeat in range(args.repeats):  # alternate, so drift hits all alike

@@ -6,6 +6,9 @@ cluster harness that the tests (tests/postgres.py, tests/conftest.py) and the be
     with cluster_or_note() as cluster:       # None, with a one-line note, without Postgres
         url = cluster.create_database()      # a SQLAlchemy URL
 
+A benchmark's `--backends sqlite,postgres` (`add_backends_argument`) and the stores behind
+them (`backend_clusters`: each backend that can run, with its cluster) come from here too.
+
 The binaries come from `PANDR_PG_BIN` (only from there, when it is set), else
 `pg_config --bindir`, else Debian's
 /usr/lib/postgresql/<version>/bin, else PATH. initdb refuses to run as root, so as root
@@ -15,6 +18,7 @@ the machine may already run.
 
 from __future__ import annotations
 
+import argparse
 import glob
 import itertools
 import os
@@ -23,7 +27,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -31,6 +35,7 @@ import psycopg
 
 from benchmarks.live_server import HOST, free_port
 
+BACKENDS = ("sqlite", "postgres")
 SUPERUSER = "pandr"
 START_TIMEOUT_S = 60
 # A throwaway cluster: many short databases, servers with pools, no durability across an
@@ -154,3 +159,34 @@ def cluster_or_note() -> Iterator[PostgresCluster | None]:
         yield cluster
     finally:
         cluster.stop()
+
+
+@contextmanager
+def backend_clusters(backends: Sequence[str]) -> Iterator[dict[str, PostgresCluster | None]]:
+    """The `backends` that can run, in their order, each with its cluster (None for SQLite):
+    postgres only where asked for and a cluster starts (else cluster_or_note's note)."""
+    if "postgres" not in backends:
+        yield dict.fromkeys(backends)
+        return
+    with cluster_or_note() as cluster:
+        yield {
+            backend: cluster if backend == "postgres" else None
+            for backend in backends
+            if backend != "postgres" or cluster is not None
+        }
+
+
+def parse_backends(text: str) -> list[str]:
+    backends = [name.strip() for name in text.split(",") if name.strip()]
+    if not backends or set(backends) - set(BACKENDS):
+        raise argparse.ArgumentTypeError(f"backends are {', '.join(BACKENDS)}, not {text!r}")
+    return list(dict.fromkeys(backends))
+
+
+def add_backends_argument(parser: argparse.ArgumentParser, help_suffix: str = "") -> None:
+    parser.add_argument(
+        "--backends",
+        type=parse_backends,
+        default=list(BACKENDS),
+        help=f"comma-separated: sqlite, postgres (default both){help_suffix}",
+    )

@@ -1,15 +1,23 @@
 """Serving latency: `/infer-context` and `/adapt` over HTTP against the same computation
 in process, measured in the same run.
 
-    .venv/bin/python benchmarks/serve.py [--requests 300] [--server URL --model ID]
+    .venv/bin/python benchmarks/serve.py [--requests 300] [--backends sqlite,postgres]
+        [--server URL --model ID]
 
-Without --server it starts its own `server serve` process on a free loopback port
-(PANDR_DATA_DIR a temporary directory), collects the spaceship-charge smoke preset
-(`client collect --preset smoke`) and trains a pandr smoke model through the API. The
-in-process side loads the same checkpoint (GET /models/{id}/weights, the file the server
-serves) with server.learning.checkpoint.model_from_safetensors and calls
-server.learning.inference.encode_context / adapt on the same inputs, with one torch
-thread like the server.
+Without --server it starts its own `server serve` process on a free loopback port for each
+of --backends in turn (PANDR_DATA_DIR a temporary directory; on Postgres, PANDR_DATABASE_URL
+a fresh database of a throwaway cluster, benchmarks/postgres.py, fsync off as in the tests;
+without Postgres binaries its rows are skipped with a one-line note), collects the
+spaceship-charge smoke preset (`client collect --preset smoke`) and trains a pandr smoke
+model through that server's API, then measures it and stops it before the next backend's
+server starts. Each backend's server collects and trains its own model, the simplest
+honest way to give both the same dataset and model: the same preset and code on either
+store (copying a model row would take its dataset, episodes and job rows along), and each
+backend's HTTP / in-process ratio is against its own checkpoint. The in-process side loads
+that checkpoint (GET /models/{id}/weights, the file the server serves) with
+server.learning.checkpoint.model_from_safetensors and calls
+server.learning.inference.encode_context / adapt on the same inputs, with one torch thread
+like the server.
 
 Two HTTP clients, each one persistent keep-alive connection: the standard library's
 http.client, the least client code there is on top of the server's latency (the
@@ -23,8 +31,11 @@ before the answer; each answer's Server-Timing header (the computation, and the 
 call around it) splits that time into computation, service around it, and outside the
 service. CPU columns (ms per call, means): the in-process call's thread CPU, and, with
 its own server, the server process's CPU per request (/proc; the load-independent cost).
-Prints a table and writes JSON (default benchmarks/results/serve.json) with a plot
-beside it (serve.png: the latency distributions and where the time goes).
+Prints a table per backend and writes JSON (default benchmarks/results/serve.json) with a
+plot beside it (serve.png: the latency distributions and where the time goes, of SQLite's
+run where it ran, else the first). The JSON's `backends` holds each backend's run, each
+with its verdict on the same targets; SQLite's run also stays at the top level (`rows`,
+`verdict`, ...) as before (with --server, that server's run, and no `backends`).
 """
 
 from __future__ import annotations
@@ -55,6 +66,7 @@ if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the rep
     sys.path.insert(0, str(REPO_ROOT))
 
 from benchmarks.live_server import LiveServer, smoke_model
+from benchmarks.postgres import PostgresCluster, add_backends_argument, backend_clusters
 from client.api import PandrClient, parse_server_timing
 from server.learning import inference
 from server.learning.checkpoint import model_from_safetensors
@@ -443,6 +455,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument(
         "--server-pid", type=int, help="with --server: its process id, for the server CPU column"
     )
+    add_backends_argument(parser, "; each its own server, unless --server")
     parser.add_argument("--requests", type=int, default=300)
     parser.add_argument("--warmup", type=int, default=30)
     parser.add_argument("--steps", type=int, default=100, help="gradient-ascent steps")
@@ -462,21 +475,60 @@ def parse_args() -> argparse.Namespace:
     return args
 
 
+def own_server_run(
+    backend: str, tmp: Path, cluster: PostgresCluster | None, args: argparse.Namespace
+) -> dict[str, Any]:
+    """Start a server on `backend`, train its smoke model, measure it, stop it."""
+    env = {} if cluster is None else {"PANDR_DATABASE_URL": cluster.create_database("serve")}
+    data_dir, log_path = tmp / f"data-{backend}", tmp / f"server-{backend}.log"
+    with LiveServer(data_dir, env=env, log_path=log_path) as server:
+        model_id = smoke_model(server.url, DATASET, timeout_s=600.0)
+        print(f"\n{backend}: own server, model {model_id}")
+        return {"backend": backend, **run(server.url, model_id, args, server.pid)}
+
+
+def own_servers(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """One run per backend that can run, one after the other."""
+    with (
+        tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp,
+        backend_clusters(args.backends) as clusters,
+    ):
+        return {
+            name: own_server_run(name, Path(tmp), cluster, args)
+            for name, cluster in clusters.items()
+        }
+
+
+def compare(runs: dict[str, dict[str, Any]]) -> None:
+    """The 1-state /adapt HTTP / in-process p50 ratio (and HTTP p50) of each backend."""
+    print()
+    for client in CLIENTS:
+        prefix = "" if client == VERDICT_CLIENT else f"{client}_"
+        measured = ", ".join(
+            f"{name} {run['verdict'][f'{prefix}adapt_ratio_p50']:.2f} "
+            f"({run['verdict'][f'{prefix}adapt_http_p50_ms']:.2f} ms)"
+            for name, run in runs.items()
+        )
+        print(f"/adapt HTTP / in-process p50 (HTTP p50) through {client}: {measured}")
+
+
 def main() -> None:
     args = parse_args()
     if args.server is not None:
-        report = run(args.server, args.model, args, args.server_pid)
-    else:
-        with (
-            tempfile.TemporaryDirectory(prefix="pandr-serve-") as tmp,
-            LiveServer(Path(tmp) / "data", log_path=Path(tmp) / "server.log") as server,
-        ):
-            model_id = smoke_model(server.url, DATASET, timeout_s=600.0)
-            report = run(server.url, model_id, args, server.pid)
-    write_report(report, args)
+        write_report(run(args.server, args.model, args, args.server_pid), None, args)
+        return
+    runs = own_servers(args)
+    compare(runs)
+    write_report(runs.get("sqlite"), runs, args)
 
 
-def write_report(report: dict[str, Any], args: argparse.Namespace) -> None:
+def write_report(
+    primary: dict[str, Any] | None,
+    runs: dict[str, dict[str, Any]] | None,
+    args: argparse.Namespace,
+) -> None:
+    """`primary` (SQLite's run, or the --server one) at the top level, as before; `runs`,
+    every backend's, under `backends`; the plot of the first."""
     report = {
         "measured": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": {
@@ -486,30 +538,33 @@ def write_report(report: dict[str, Any], args: argparse.Namespace) -> None:
             "torch": torch.__version__,
         },
         "domain": DOMAIN,
-        "server": args.server or "own (smoke collection + training)",
+        "server": args.server or "own, one per backend (smoke collection + training)",
         "steps": args.steps,
         "starts": args.starts,
         "context_steps": args.context_steps,
         "warmup": args.warmup,
-        **report,
+        **(primary or {}),
+        **({} if runs is None else {"backends": runs}),
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     tmp_output = args.output.with_suffix(".json.tmp")
     tmp_output.write_text(json.dumps(report, indent=2) + "\n")
     tmp_output.replace(args.output)
-    plot(report, args.output.with_suffix(".png"))
+    shown = primary or next(iter((runs or {}).values()), None)
+    if shown is not None:
+        plot(shown, report["measured"], args.output.with_suffix(".png"))
 
 
-def plot(report: dict[str, Any], path: Path) -> None:
-    """Left: the 1-state /adapt latencies in process and through each client (empirical
-    CDF, the target 1.5x the in-process p50 dashed). Right: where each request's p50
-    time goes, per endpoint and client."""
+def plot(measured_run: dict[str, Any], measured: str, path: Path) -> None:
+    """One run's plot. Left: the 1-state /adapt latencies in process and through each
+    client (empirical CDF, the target 1.5x the in-process p50 dashed). Right: where each
+    request's p50 time goes, per endpoint and client."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = report["rows"]
+    rows = measured_run["rows"]
     adapt = next(row for row in rows if row["endpoint"].startswith("/adapt"))
     fig, (cdf, bars) = plt.subplots(1, 2, figsize=(12, 4.2))
     series = {
@@ -547,7 +602,8 @@ def plot(report: dict[str, Any], path: Path) -> None:
     bars.tick_params(axis="y", labelsize=7)
     bars.set(xlabel="ms (p50 of each part)", title="where a request's time goes")
     bars.legend(fontsize=8)
-    fig.suptitle(f"benchmarks/serve.py, {report['measured']}", fontsize=9)
+    backend = measured_run.get("backend", "given server")
+    fig.suptitle(f"benchmarks/serve.py, {measured}, {backend}", fontsize=9)
     fig.tight_layout()
     tmp_path = path.with_suffix(".png.tmp")
     fig.savefig(tmp_path, dpi=110, format="png")
