@@ -8,9 +8,28 @@ from sqlalchemy.orm import Session
 from server.api.common import idempotency_key, raw_body, stored_answer_response
 from server.db import get_session
 from server.store import idempotency, training_queries
+from server.store.errors import Invalid
 from shared.training_schemas import JobIn, JobOut, JobState
 
 router = APIRouter(tags=["jobs"])
+
+
+def check_training(request: JobIn) -> None:
+    """The job's algorithm, preset and config are ones learning accepts, else Invalid
+    naming the field (training_queries.submit_job calls it after the dataset's check)."""
+    # learning is imported here so that the routes' import stays light
+    from server.learning.algorithms import get_algorithm
+    from server.learning.presets import make_config
+
+    try:
+        get_algorithm(request.algorithm)
+    except ValueError as error:
+        raise Invalid(str(error)) from None
+    try:
+        make_config(request.preset, request.config)
+    except ValueError as error:
+        field = "preset" if "preset" in str(error) else "config"
+        raise Invalid(f"{field}: {error}") from None
 
 
 @router.post("/jobs", status_code=status.HTTP_202_ACCEPTED, response_model=JobOut)
@@ -23,7 +42,7 @@ def submit_job(
 ) -> Response:
     # `raw` is the body FastAPI parsed into `body` (read once, kept by the request)
     claim = idempotency.Claim.of(key, idempotency.JOBS_ROUTE, None, raw)
-    answer = training_queries.submit_job(session, body, claim)
+    answer = training_queries.submit_job(session, body, claim, check=check_training)
     if not answer.replayed:
         request.app.state.job_runner.notify()
     return stored_answer_response(request, answer, idempotency.JOBS_ROUTE)

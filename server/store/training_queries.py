@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 from sqlalchemy import func, select
@@ -16,27 +17,23 @@ from server.store.training import UNFINISHED_STATES, Job, Model
 from shared.training_schemas import JobIn, JobOut, ModelOut
 
 
-def submit_job(session: Session, request: JobIn, claim: Claim | None = None) -> Answer:
+def submit_job(
+    session: Session,
+    request: JobIn,
+    claim: Claim | None = None,
+    *,
+    check: Callable[[JobIn], None],
+) -> Answer:
     """A queued job, answered as 202 with the job; with a claim (an Idempotency-Key), its
     key and answer go in the job's transaction, and a key answered already returns that
-    answer (the job as it was then) with nothing queued (server/store/idempotency.py)."""
-    # learning is imported here so that the store's import stays light for the routes
-    from server.learning.algorithms import get_algorithm
-    from server.learning.presets import make_config
-
+    answer (the job as it was then) with nothing queued (server/store/idempotency.py).
+    `check` raises Invalid for an algorithm or config learning refuses (the store does not
+    import learning: server.api.jobs.check_training)."""
     if claim is not None and (earlier := find_answer(session, claim)) is not None:
         session.rollback()
         return earlier  # a resend: answered before its checks, as it was the first time
     dataset = find_dataset(session, request.dataset)
-    try:
-        get_algorithm(request.algorithm)
-    except ValueError as error:
-        raise Invalid(str(error)) from None
-    try:
-        make_config(request.preset, request.config)
-    except ValueError as error:
-        field = "preset" if "preset" in str(error) else "config"
-        raise Invalid(f"{field}: {error}") from None
+    check(request)
     if _episode_count(session, dataset.id) == 0:
         raise Invalid(f"dataset: dataset {dataset.name!r} holds no episodes to train on")
     session.commit()  # end the read transaction: a writer must start with BEGIN IMMEDIATE

@@ -15,6 +15,7 @@ import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from server.api.jobs import check_training
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.migrations import upgrade
 from server.store import idempotency, ingest, training_queries
@@ -94,7 +95,10 @@ def test_the_key_with_another_body_route_or_dataset_is_refused(sessions) -> None
     jobs_claim = Claim(key, idempotency.JOBS_ROUTE, None, "0" * 64)
     with sessions() as session, pytest.raises(Invalid, match="^Idempotency-Key: "):
         training_queries.submit_job(
-            session, JobIn(dataset="d", algorithm="pandr", preset="smoke"), jobs_claim
+            session,
+            JobIn(dataset="d", algorithm="pandr", preset="smoke"),
+            jobs_claim,
+            check=check_training,
         )
     assert counts(sessions) == (3, 1)
     with sessions() as session:
@@ -136,14 +140,14 @@ def test_a_job_resend_gets_the_job_as_first_answered(sessions) -> None:
         str(uuid.uuid4()), idempotency.JOBS_ROUTE, None, request.model_dump_json().encode()
     )
     with sessions() as session:
-        first = training_queries.submit_job(session, request, claim)
+        first = training_queries.submit_job(session, request, claim, check=check_training)
     job = json.loads(first.content)
     assert first.status == 202 and job["state"] == "queued" and job["dataset"] == "d"
     with sessions() as session:
         session.get(Job, job["id"]).state = "running"
         session.commit()
     with sessions() as session:
-        again = training_queries.submit_job(session, request, claim)
+        again = training_queries.submit_job(session, request, claim, check=check_training)
     assert again.replayed and again.content == first.content  # queued, as answered then
     with sessions() as session:
         assert session.scalar(select(func.count(Job.id))) == 1
