@@ -17,14 +17,13 @@ install: $(STAMP)
 lint: install
 	$(BIN)/ruff format --check .
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 
-test: install
-	$(BIN)/ruff format --check .
-	$(BIN)/ruff check .
+test: lint
 	$(BIN)/pytest -q
 
 demo: install
 	DOMAINS="$(DOMAINS)" PATH=$(CURDIR)/$(BIN):$$PATH bash scripts/demo.sh
 
 clean:
-	rm -rf $(VENV) pandr-data .pytest_cache
+	rm -rf $(VENV) pandr-data .pytest_cache .mypy_cache

@@ -282,7 +282,7 @@ def collector_baselines(
         row["id"]: float(np.mean(rollout.evaluate(make, collector_actor(api, row), seeds)))
         for row in training_collectors(api, model)
     }
-    best = max(returns, key=returns.get)
+    best = max(returns, key=returns.get)  # type: ignore[arg-type]  # dict.get is overloaded
     return {
         "blind_mean": float(np.mean(list(returns.values()))),
         "perfect_pick": returns[best],
@@ -327,7 +327,7 @@ def choose_policy(
     ranked_id = None if ranked is None else ranked["policy"]
 
     def ranked_actor():
-        return collector_actor(api, api.get_policy(ranked_id))
+        return collector_actor(api, api.get_policy(ranked_id))  # type: ignore[arg-type]  # ranked is given
 
     if options.select == "online":
         return select_online(
@@ -361,7 +361,7 @@ def select_online(
     own policy and the switching policy, when given), keep the best measured one; extra
     episodes count them all."""
     seeds = [options.seed * 1000 + 900 + i for i in range(options.online_episodes)]
-    options_list = [
+    options_list: list[tuple[Any, str, int | None, int]] = [
         (decoder.policy(np.asarray(c["z_pi"])), "decoded", None, c["step"]) for c in candidates
     ]
     if collector is not None:

@@ -384,12 +384,12 @@ def parse_server_timing(header: str) -> dict[str, float]:
     return metrics
 
 
-def _retry_hook(repeatable: bool, keyed: bool = False) -> Callable[[Exception], bool | float]:
+def _retry_hook(repeatable: bool, keyed: bool = False) -> Callable[[BaseException], bool | float]:
     """stamina's backoff hook: whether to retry, or after how many seconds (Retry-After).
     `keyed`: the request carries an Idempotency-Key, and a 409 about the key (a racing
     request with it was being answered) is retried too."""
 
-    def hook(error: Exception) -> bool | float:
+    def hook(error: BaseException) -> bool | float:
         if isinstance(error, httpx.ConnectError | httpx.ConnectTimeout):
             return True  # the request never left: repeating it cannot do anything twice
         if not repeatable:

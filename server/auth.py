@@ -42,12 +42,11 @@ def token_matches(expected: str, authorization: str | None) -> bool:
 async def authorize(request: Request) -> None:
     """Dependency of every route: 401 unless the request may go on."""
     settings: Settings = request.app.state.settings
-    if not requires_token(settings, request.method, request.url.path):
+    token = settings.token  # requires_token is False without one
+    if token is None or not requires_token(settings, request.method, request.url.path):
         return
     authorization = request.headers.get("authorization")
-    if authorization is not None and token_matches(
-        settings.token.get_secret_value(), authorization
-    ):
+    if authorization is not None and token_matches(token.get_secret_value(), authorization):
         return
     await _drain(request)
     detail = (

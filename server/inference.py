@@ -286,13 +286,14 @@ def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
 
 
 def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:
-    if (request.z_e is None) == (request.context is None):
+    z_e, context = request.z_e, request.context
+    if context is not None and z_e is None:
+        return _embed_context(model, context, "context")
+    if z_e is None or context is not None:
         raise Invalid("z_e: give exactly one of z_e and context")
-    if request.context is not None:
-        return _embed_context(model, request.context, "context")
-    if len(request.z_e) != model.spec.env_dim:
-        raise Invalid(f"z_e: expected {model.spec.env_dim} numbers, got {len(request.z_e)}")
-    return np.asarray(request.z_e, dtype=np.float32)
+    if len(z_e) != model.spec.env_dim:
+        raise Invalid(f"z_e: expected {model.spec.env_dim} numbers, got {len(z_e)}")
+    return np.asarray(z_e, dtype=np.float32)
 
 
 def record_outcome(session: Session, adaptation_id: int, outcome: OutcomeIn) -> AdaptationOut:

@@ -25,8 +25,9 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any, cast
 
-from sqlalchemy import Connection, Engine, func, select, update
+from sqlalchemy import Connection, CursorResult, Engine, func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.db import begin_write, is_postgres
@@ -64,7 +65,7 @@ def mark_unfinished_interrupted(sessions: sessionmaker[Session]) -> int:
             )
         )
         session.commit()
-        return result.rowcount or 0
+        return cast(CursorResult[Any], result).rowcount or 0  # what DML executes to
 
 
 def interrupt_orphaned_jobs(sessions: sessionmaker[Session]) -> int:

@@ -54,7 +54,10 @@ def script_directory() -> ScriptDirectory:
 
 
 def head_revision(scripts: ScriptDirectory | None = None) -> str:
-    return (scripts or script_directory()).get_current_head()
+    head = (scripts or script_directory()).get_current_head()
+    if head is None:
+        raise RuntimeError("migrations: the script directory holds no revision")
+    return head
 
 
 def schema_status(engine: Engine, scripts: ScriptDirectory | None = None) -> SchemaStatus:

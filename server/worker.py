@@ -128,8 +128,8 @@ def run_job(job_id: int, parent_pid: int) -> int:
     sessions = make_sessionmaker(engine)
     context = JobContext(sessions, job_id, parent_pid)
     with sessions() as session:
-        job = session.get(Job, job_id)
-        dataset = session.get(Dataset, job.dataset_id)
+        job = session.get_one(Job, job_id)
+        dataset = session.get_one(Dataset, job.dataset_id)
         config = make_config(job.preset, job.config)
         arrays = load_dataset_arrays(session, dataset.name)
         algorithm, seed, domain, dataset_id = job.algorithm, job.seed, dataset.domain, dataset.id

@@ -118,7 +118,7 @@ def _checked_parts(
     episodes: Sequence[Mapping[str, Any]],
     observation_dim: int | None = None,
     action_dim: int | None = None,
-) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[dict]]:
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[dict[str, Any]]]:
     if not episodes:
         raise CodecError("episodes: the batch is empty")
     observations, actions, rewards = [], [], []
@@ -184,7 +184,8 @@ def _safetensors_bytes(
     header_bytes = json.dumps(header, separators=(",", ":")).encode()
     header_bytes += b" " * (-len(header_bytes) % 8)
     data = [part.reshape(-1).view(np.uint8) for _, _, _, parts in tensors for part in parts]
-    return b"".join([struct.pack("<Q", len(header_bytes)), header_bytes, *data])
+    # an ndarray is a buffer; numpy's stubs declare its __buffer__ only from Python 3.12
+    return b"".join([struct.pack("<Q", len(header_bytes)), header_bytes, *data])  # type: ignore[list-item]
 
 
 def decode_batch(data: bytes) -> EpisodeBatch:

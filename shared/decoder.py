@@ -76,7 +76,8 @@ class DecodedPolicy:
         for weight_t, bias in self._layers[:-1]:
             h = np.maximum(h @ weight_t + bias, 0.0)
         weight_t, bias = self._layers[-1]
-        return self._mid + np.tanh(h @ weight_t + bias) * self._half
+        action: np.ndarray = self._mid + np.tanh(h @ weight_t + bias) * self._half
+        return action
 
 
 @dataclass
@@ -111,4 +112,5 @@ def header_config(data: bytes, key: str, what: str) -> dict[str, Any]:
     header = header_metadata(data, what)
     if key not in header:
         raise ValueError(f"{what}: the file has no {key!r} metadata")
-    return json.loads(header[key])
+    config: dict[str, Any] = json.loads(header[key])
+    return config

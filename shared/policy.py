@@ -19,7 +19,7 @@ collector stored before they existed) acts on its input as it is.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,7 +32,7 @@ OBS_MEAN = "obs_norm.mean"
 OBS_VAR = "obs_norm.var"
 # Kept in float64, as VecNormalize keeps its running statistics.
 _FLOAT64_TENSORS = (OBS_MEAN, OBS_VAR)
-_ACTIVATIONS = {
+_ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, 0.0),
 }
@@ -59,7 +59,11 @@ class ActorConfig:
     def __post_init__(self) -> None:
         if (self.obs_clip is None) != (self.obs_epsilon is None):
             raise ValueError("obs_clip/obs_epsilon: give both or neither")
-        if self.obs_clip is not None and not (self.obs_clip > 0 and self.obs_epsilon >= 0):
+        if (
+            self.obs_clip is not None
+            and self.obs_epsilon is not None
+            and not (self.obs_clip > 0 and self.obs_epsilon >= 0)
+        ):
             raise ValueError(
                 f"obs_clip/obs_epsilon: expected obs_clip > 0 and obs_epsilon "
                 f">= 0, got {self.obs_clip!r} and {self.obs_epsilon!r}"
@@ -131,7 +135,7 @@ class Actor:
     def __init__(self, config: ActorConfig, tensors: dict[str, np.ndarray]) -> None:
         _check_tensors(config, tensors)
         self.config = config
-        self.tensors = {
+        self.tensors: dict[str, np.ndarray] = {
             name: np.asarray(t, dtype=np.float64 if name in _FLOAT64_TENSORS else np.float32)
             for name, t in tensors.items()
         }
@@ -146,7 +150,7 @@ class Actor:
         self._activation = _ACTIVATIONS[config.activation]
         self._low = np.asarray(config.action_low, dtype=np.float64)
         self._high = np.asarray(config.action_high, dtype=np.float64)
-        if config.normalises:
+        if config.obs_epsilon is not None:  # set with obs_clip: config.normalises
             if not np.all(self.tensors[OBS_VAR] >= 0):
                 raise ValueError(f"weights: {OBS_VAR} must be >= 0 everywhere")
             self._obs_mean = self.tensors[OBS_MEAN]
@@ -167,18 +171,21 @@ class Actor:
     def normalise(self, observations: np.ndarray) -> np.ndarray:
         """What the MLP sees: VecNormalize's normalisation of raw observations, or them."""
         h = np.asarray(observations, dtype=np.float64)
-        if not self.config.normalises:
-            return h
         clip = self.config.obs_clip
-        return np.clip((h - self._obs_mean) / self._obs_scale, -clip, clip)
+        if clip is None:  # not config.normalises
+            return h
+        normalised: np.ndarray = np.clip((h - self._obs_mean) / self._obs_scale, -clip, clip)
+        return normalised
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """The deterministic action: the mean clipped to the action box."""
-        return np.clip(self.mean(observations), self._low, self._high)
+        action: np.ndarray = np.clip(self.mean(observations), self._low, self._high)
+        return action
 
 
 def _linear(h: np.ndarray, weight_t: np.ndarray, bias: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,io->...o", h, weight_t) + bias
+    out: np.ndarray = np.einsum("...i,io->...o", h, weight_t) + bias
+    return out
 
 
 def actor_to_safetensors(actor: Actor) -> tuple[bytes, ActorConfig]:

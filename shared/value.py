@@ -145,7 +145,8 @@ class ValueFunction:
         for weight_t, bias in self._layers[:-1]:
             h = np.maximum(h @ weight_t + bias, 0.0)
         weight_t, bias = self._layers[-1]
-        return (h @ weight_t + bias).reshape(heads, count, candidates)
+        values: np.ndarray = (h @ weight_t + bias).reshape(heads, count, candidates)
+        return values
 
     def bound(
         self, states: np.ndarray, z_e: np.ndarray, z_pi: np.ndarray, kappa: float = 0.0
@@ -153,7 +154,8 @@ class ValueFunction:
         """(N, K): the heads' mean - kappa * their population std, in normalised units
         (one head: its prediction, whatever kappa)."""
         values = self.heads(states, z_e, z_pi)
-        return values.mean(axis=0) - kappa * values.std(axis=0)
+        bound: np.ndarray = values.mean(axis=0) - kappa * values.std(axis=0)
+        return bound
 
 
 def _rows(array: np.ndarray, columns: int, field: str) -> np.ndarray:

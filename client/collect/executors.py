@@ -177,7 +177,7 @@ class LocalExecutor(Executor):
 
     def _wait_any(self, handles: list[Future]) -> list[tuple[Any, Any, str | None]]:
         done, _ = wait(handles, return_when=FIRST_COMPLETED)
-        outcomes = []
+        outcomes: list[tuple[Any, Any, str | None]] = []
         broken = False
         for future in done:
             owner = self._owner.pop(future)
@@ -254,7 +254,7 @@ class RayExecutor(Executor):
 
     def _wait_any(self, handles: list[Any]) -> list[tuple[Any, Any, str | None]]:
         ready, _ = self._ray.wait(handles, num_returns=1)
-        outcomes = []
+        outcomes: list[tuple[Any, Any, str | None]] = []
         for ref in ready:
             try:
                 outcomes.append((ref, self._ray.get(ref), None))
@@ -298,7 +298,8 @@ def _import_ray_for(address: str | None) -> Any:
         os.environ["RAY_AUTH_MODE"] = "token"
         os.environ.setdefault("RAY_AUTH_TOKEN", secrets.token_hex(32))
         if "ray" in sys.modules:
-            from ray._raylet import Config  # re-read the auth mode already cached
+            # re-read the auth mode already cached (ray/_raylet.pyi omits Config)
+            from ray._raylet import Config  # type: ignore[attr-defined]
 
             Config.initialize("")
     try:

@@ -17,13 +17,14 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from client.collect.presets import PPOSettings, ppo_settings
@@ -108,8 +109,10 @@ class LeanDummyVecEnv(DummyVecEnv):
                 infos[index]["TimeLimit.truncated"] = truncated and not terminated
                 infos[index]["terminal_observation"] = obs
                 obs, self.reset_infos[index] = env.reset()
-            self.buf_obs[None][index] = obs
-        return self.buf_obs[None].copy(), self.buf_rews.copy(), self.buf_dones.copy(), infos
+            # a Box space's buffer is keyed None (SB3 annotates the keys as str)
+            self.buf_obs[None][index] = obs  # type: ignore[index]
+        observations = self.buf_obs[None].copy()  # type: ignore[index]
+        return observations, self.buf_rews.copy(), self.buf_dones.copy(), infos
 
 
 class _SigmoidTanhFunction(torch.autograd.Function):
@@ -246,8 +249,9 @@ def actor_from_sb3(policy: Any, action_space: Any, normalizer: VecNormalize | No
     tensors["mean.bias"] = _numpy(policy.action_net.bias)
     norm: dict[str, float] = {}
     if normalizer is not None and normalizer.norm_obs:
-        tensors[OBS_MEAN] = np.array(normalizer.obs_rms.mean, dtype=np.float64)
-        tensors[OBS_VAR] = np.array(normalizer.obs_rms.var, dtype=np.float64)
+        statistics = cast(RunningMeanStd, normalizer.obs_rms)  # one, for a Box space
+        tensors[OBS_MEAN] = np.array(statistics.mean, dtype=np.float64)
+        tensors[OBS_VAR] = np.array(statistics.var, dtype=np.float64)
         norm = {"obs_clip": float(normalizer.clip_obs), "obs_epsilon": float(normalizer.epsilon)}
     low, high = box_bounds(action_space)
     config = ActorConfig(

@@ -82,7 +82,7 @@ class SpaceshipVecEnv(VecEnv):
         pass
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name)] * len(self._get_indices(indices))
+        return [getattr(self, attr_name)] * len(list(self._get_indices(indices)))
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         setattr(self, attr_name, value)
@@ -93,7 +93,7 @@ class SpaceshipVecEnv(VecEnv):
         raise AttributeError(f"{method_name}: SpaceshipVecEnv has no per-env methods")
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False] * len(self._get_indices(indices))
+        return [False] * len(list(self._get_indices(indices)))
 
     # --- physics ----------------------------------------------------------------------
     def _reset_ships(self, mask: np.ndarray) -> None:

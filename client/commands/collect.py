@@ -31,9 +31,14 @@ if TYPE_CHECKING:
 
 EXECUTORS = ("local", "ray")
 """client.collect.executors.make_executor's kinds (tests/client/test_cli.py checks)."""
-Domain = choices("Domain", list(DOMAINS))
-CollectPreset = choices("CollectPreset", list(PRESETS))
-ExecutorKind = choices("ExecutorKind", EXECUTORS)
+if TYPE_CHECKING:  # choices() builds these Enums at run time; the checker sees Enums
+    from enum import Enum as CollectPreset
+    from enum import Enum as Domain
+    from enum import Enum as ExecutorKind
+else:
+    Domain = choices("Domain", list(DOMAINS))
+    CollectPreset = choices("CollectPreset", list(PRESETS))
+    ExecutorKind = choices("ExecutorKind", EXECUTORS)
 _EXTRAS = {"torch": "collect", "stable_baselines3": "collect", "ray": "ray"}
 
 
@@ -50,10 +55,10 @@ def _import_runner() -> ModuleType:
 
 @cli_errors("collect")
 def collect(
-    domain: Domain = typer.Option(..., "--domain", help="The domain."),  # type: ignore[valid-type]
+    domain: Domain = typer.Option(..., "--domain", help="The domain."),
     preset: CollectPreset = typer.Option(
         "quick",
-        "--preset",  # type: ignore[valid-type]
+        "--preset",
         help="Scale of the collection.",
     ),
     dataset: str | None = typer.Option(
@@ -63,7 +68,7 @@ def collect(
     token: str | None = token_option(),
     executor: ExecutorKind = typer.Option(
         "local",
-        "--executor",  # type: ignore[valid-type]
+        "--executor",
         help="local (process pool) or ray ([ray] extra).",
     ),
     ray_address: str | None = typer.Option(

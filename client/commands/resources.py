@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
@@ -21,9 +21,17 @@ from shared.choices import ALGORITHMS
 
 JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled", "interrupted")
 """shared.training_schemas.JobState (tests/client/test_cli.py checks)."""
-JobState = choices("JobState", JOB_STATES)
-Algorithm = choices("Algorithm", ALGORITHMS)
+if TYPE_CHECKING:  # choices() builds these Enums at run time; the checker sees Enums
+    from enum import Enum as Algorithm
+    from enum import Enum as JobState
+else:
+    JobState = choices("JobState", JOB_STATES)
+    Algorithm = choices("Algorithm", ALGORITHMS)
 Column = tuple[str, Callable[[dict[str, Any]], Any]]
+
+
+def _value_of(key: str) -> Callable[[dict[str, Any]], Any]:
+    return lambda row: row.get(key)
 
 
 def print_table(title: str, columns: Sequence[Column], rows: Sequence[dict[str, Any]]) -> None:
@@ -98,7 +106,7 @@ def datasets(
         if pairs:
             print_table(
                 f"{name}: episodes per (variant, policy)",
-                [(key, lambda r, key=key: r.get(key)) for key in pairs[0]],
+                [(key, _value_of(key)) for key in pairs[0]],
                 pairs,
             )
 
@@ -108,7 +116,7 @@ def models(
     model_id: int | None = typer.Argument(None, help="A model id: its config and metrics."),
     domain: str | None = typer.Option(None, help="Only this domain's models."),
     dataset: str | None = typer.Option(None, help="Only models trained on this dataset."),
-    algo: Algorithm | None = typer.Option(None, "--algo", help="Only this algorithm."),  # type: ignore[valid-type]
+    algo: Algorithm | None = typer.Option(None, "--algo", help="Only this algorithm."),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option(),
@@ -157,7 +165,7 @@ def jobs(
     job_id: int | None = typer.Argument(None, help="A job id."),
     follow: bool = typer.Option(False, "--follow", help="Follow the job until it ends."),
     cancel: bool = typer.Option(False, "--cancel", help="Cancel the job."),
-    state: JobState | None = typer.Option(None, help="Only jobs in this state."),  # type: ignore[valid-type]
+    state: JobState | None = typer.Option(None, help="Only jobs in this state."),
     plot: Path | None = typer.Option(
         None,
         "--plot",

@@ -12,13 +12,18 @@ from client.settings import choices, connect, json_option, server_option, token_
 from shared.choices import ACTS, ADAPT_INITS, SELECTIONS
 from shared.domains import DOMAINS
 
-if TYPE_CHECKING:
-    from client.adaptation import RunReport
+if TYPE_CHECKING:  # choices() builds these Enums at run time; the checker sees Enums
+    from enum import Enum as Act
+    from enum import Enum as Domain
+    from enum import Enum as Init
+    from enum import Enum as Selection
 
-Domain = choices("Domain", list(DOMAINS))
-Selection = choices("Selection", SELECTIONS)
-Init = choices("Init", ADAPT_INITS)
-Act = choices("Act", ACTS)
+    from client.adaptation import RunReport
+else:
+    Domain = choices("Domain", list(DOMAINS))
+    Selection = choices("Selection", SELECTIONS)
+    Init = choices("Init", ADAPT_INITS)
+    Act = choices("Act", ACTS)
 REPORT_KEYS = (
     "domain",
     "variant",
@@ -60,7 +65,7 @@ def _parse_params(pairs: list[str]) -> dict[str, float]:
 
 @cli_errors("run")
 def run_command(
-    domain: Domain = typer.Option(..., help="The domain."),  # type: ignore[valid-type]
+    domain: Domain = typer.Option(..., help="The domain."),
     variant: int | None = typer.Option(None, help="A variant id of the domain's grid."),
     param: list[str] = typer.Option(
         [],
@@ -70,7 +75,7 @@ def run_command(
     model: int | None = typer.Option(None, help="Model id (default: newest for the domain)."),
     select: Selection = typer.Option(
         "predicted",
-        help="predicted (zero-shot: best by V) "  # type: ignore[valid-type]
+        help="predicted (zero-shot: best by V) "
         "or online (roll out the recorded candidates, keep "
         "the best).",
     ),
@@ -82,8 +87,7 @@ def run_command(
     record_every: int = typer.Option(10, min=1, help="Record a candidate every N GA steps."),
     init: Init = typer.Option(
         "policies",
-        help="GA starting points: policies (the "  # type: ignore[valid-type]
-        "training collectors' z_pi) or random.",
+        help="GA starting points: policies (the training collectors' z_pi) or random.",
     ),
     seed: int = typer.Option(0, min=0, help="Seed of the probe, the starts and the episodes."),
     baselines: bool = typer.Option(
@@ -92,7 +96,7 @@ def run_command(
     ),
     act: Act | None = typer.Option(
         None,
-        help="decoded (the adapted z_pi through the "  # type: ignore[valid-type]
+        help="decoded (the adapted z_pi through the "
         "decoder) or switching (at every state the best by V of "
         "the V-ranked collectors); default: the model's tuned rule.",
     ),

@@ -29,18 +29,23 @@ if TYPE_CHECKING:
     from client.api import PandrClient
 
 FINAL_STATES = {"succeeded", "failed", "cancelled", "interrupted"}
-Domain = choices("Domain", list(DOMAINS))
-Algorithm = choices("Algorithm", ALGORITHMS)
-Preset = choices("Preset", TRAIN_PRESETS)
+if TYPE_CHECKING:  # choices() builds these Enums at run time; the checker sees Enums
+    from enum import Enum as Algorithm
+    from enum import Enum as Domain
+    from enum import Enum as Preset
+else:
+    Domain = choices("Domain", list(DOMAINS))
+    Algorithm = choices("Algorithm", ALGORITHMS)
+    Preset = choices("Preset", TRAIN_PRESETS)
 
 
 @cli_errors("train")
 def train(
-    domain: Domain = typer.Option(..., help="The domain the dataset belongs to."),  # type: ignore[valid-type]
+    domain: Domain = typer.Option(..., help="The domain the dataset belongs to."),
     dataset: str = typer.Option(..., help="The dataset to train on."),
-    algo: Algorithm = typer.Option("pandr", "--algo", help="The algorithm."),  # type: ignore[valid-type]
+    algo: Algorithm = typer.Option("pandr", "--algo", help="The algorithm."),
     seed: int = typer.Option(0, min=0, help="Training seed."),
-    preset: Preset = typer.Option("bench", help="Training preset."),  # type: ignore[valid-type]
+    preset: Preset = typer.Option("bench", help="Training preset."),
     config: str = typer.Option("{}", help="JSON object of training-config overrides."),
     cancel_on_interrupt: bool = typer.Option(
         False, "--cancel-on-interrupt", help="Ctrl-C cancels the job (default: it runs on)."

@@ -14,11 +14,11 @@ from client.settings import connect, echo_json, json_option, server_option, toke
 
 @cli_errors("tune")
 def tune(
-    domain: Domain = typer.Option(..., help="The domain the dataset belongs to."),  # type: ignore[valid-type]
+    domain: Domain = typer.Option(..., help="The domain the dataset belongs to."),
     dataset: str = typer.Option(..., help="The dataset to train on."),
-    algo: Algorithm = typer.Option("pandr-c", "--algo", help="A conservative algorithm."),  # type: ignore[valid-type]
+    algo: Algorithm = typer.Option("pandr-c", "--algo", help="A conservative algorithm."),
     seed: int = typer.Option(0, min=0, help="Training seed of the validation and final models."),
-    preset: Preset = typer.Option("bench", help="Training preset."),  # type: ignore[valid-type]
+    preset: Preset = typer.Option("bench", help="Training preset."),
     episodes: int = typer.Option(3, min=1, help="Evaluation episodes per setting and probe."),
     probes: int = typer.Option(
         3, min=1, help="Probes per held-out variant (each its own probe collector and z_e)."

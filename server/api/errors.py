@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -37,7 +37,7 @@ def field_path(location: Sequence[Any]) -> str:
     return path or "body"
 
 
-def describe_validation_errors(errors: Sequence[dict[str, Any]]) -> str:
+def describe_validation_errors(errors: Sequence[Mapping[str, Any]]) -> str:
     described = []
     for error in errors[:MAX_LISTED_ERRORS]:
         location = error.get("loc", ())

@@ -16,8 +16,12 @@ def health() -> Health:
     return Health(status="ok")
 
 
-@router.get("/ready", responses={503: {"description": "not ready; `detail` says why"}})
-def ready(request: Request) -> Ready:
+@router.get(
+    "/ready",
+    response_model=Ready,
+    responses={503: {"description": "not ready; `detail` says why"}},
+)
+def ready(request: Request) -> Ready | JSONResponse:
     try:
         status = schema_status(request.app.state.engine, request.app.state.scripts)
     except SchemaTooNewError as error:

@@ -51,6 +51,7 @@ class JSONBodyRoute(APIRoute):
 
     def _body_model(self) -> type[BaseModel]:
         params = self.dependant.body_params
-        if len(params) != 1 or not issubclass(params[0].field_info.annotation, BaseModel):
+        body = params[0].field_info.annotation if len(params) == 1 else None
+        if not (isinstance(body, type) and issubclass(body, BaseModel)):
             raise TypeError(f"{self.path}: JSONBodyRoute needs one pydantic body parameter")
-        return params[0].field_info.annotation
+        return body

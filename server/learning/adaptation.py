@@ -7,8 +7,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import torch
+from torch import nn
 
 from server.learning.value import NeuralValue, QuadraticValue, ValueEnsemble
 
@@ -45,7 +47,7 @@ class NeuralObjective(Objective):
     tiled weights: a step is five matrix products and four elementwise calls, whatever N."""
 
     def __init__(self, value: NeuralValue, initial_states: torch.Tensor, z_e: torch.Tensor):
-        first, hidden, last = value.net[0], value.net[2], value.net[4]
+        first, hidden, last = (cast(nn.Linear, value.net[i]) for i in (0, 2, 4))
         with torch.no_grad():
             context = value.context_part(initial_states, z_e)  # (N, H1)
             states = context.shape[0]
@@ -62,7 +64,7 @@ class NeuralObjective(Objective):
             self.last_bias = last.bias.detach()
         super().__init__(lambda z: self._forward(z)[0])
 
-    def _forward(self, z: torch.Tensor):
+    def _forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """values (S,), h1 (S * N, H1) and h2 (S * N, H2) of the starts z (S, d)."""
         starts = z.shape[0]
         h1 = torch.addmm(self.context, z, self.policy_weight_t).relu_()  # (S, N * H1)
@@ -82,7 +84,8 @@ class NeuralObjective(Objective):
 
 def _relu_backward(grad: torch.Tensor, output: torch.Tensor) -> torch.Tensor:
     """grad where the ReLU's output is positive, else 0 (one fused call)."""
-    return torch.ops.aten.threshold_backward(grad, output, 0)
+    masked: torch.Tensor = torch.ops.aten.threshold_backward(grad, output, 0)
+    return masked
 
 
 class QuadraticObjective(Objective):
@@ -151,7 +154,8 @@ class TrustRegion:
 
     def distance(self, z: torch.Tensor) -> torch.Tensor:
         """(S,) each row's distance from its center in the region's metric."""
-        return ((z - self.centers) / self.scale).norm(dim=-1)
+        distance: torch.Tensor = ((z - self.centers) / self.scale).norm(dim=-1)
+        return distance
 
     def project(self, z: torch.Tensor) -> torch.Tensor:
         """The nearest point of the region (in its metric) for each row of z (S, d)."""
@@ -187,7 +191,9 @@ def value_objective(
     if isinstance(value, QuadraticValue):
         return QuadraticObjective(value, initial_states, z_e)
     if isinstance(value, ValueEnsemble):
-        heads = [NeuralObjective(head, initial_states, z_e) for head in value.heads]
+        heads = [
+            NeuralObjective(cast(NeuralValue, head), initial_states, z_e) for head in value.heads
+        ]
         return EnsembleObjective(heads, kappa)
     return NeuralObjective(value, initial_states, z_e)
 

@@ -6,7 +6,7 @@ One training path reads these switches; no algorithm has its own copy of the cod
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Any, Literal
 
 EnvRepresentation = Literal["contrastive", "dynamics"]
 ValueKind = Literal["neural", "quadratic"]
@@ -40,7 +40,7 @@ class AlgorithmSpec:
     def adaptation(self) -> Literal["gradient_ascent", "closed_form"]:
         return "closed_form" if self.value == "quadratic" else "gradient_ascent"
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         return {
             **asdict(self),
             "normalize_policy_embedding": self.normalize_policy_embedding,

@@ -13,7 +13,7 @@ shared/value.py).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import safetensors.torch
 from torch import nn
@@ -68,7 +68,7 @@ def model_from_safetensors(blob: bytes, config: dict[str, Any]) -> TrainedModel:
     for name, module in modules.items():
         prefix = f"{name}."
         state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-        module.load_state_dict(state, strict=True)
+        cast(nn.Module, module).load_state_dict(state, strict=True)  # a TypedDict's values
     metrics = {
         key: float("nan") if value is None else float(value)
         for key, value in config.get("metrics", {}).items()

@@ -10,10 +10,13 @@ with one anchor per group this is exactly Eq. 1.
 from __future__ import annotations
 
 import copy
+from typing import TypeVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
 
 class BilinearCritic(nn.Module):
@@ -64,7 +67,7 @@ def joint_contrast_loss(
     return info_nce_loss(critic(z_anchor, z_keys), pairs)
 
 
-def momentum_copy(encoder: nn.Module) -> nn.Module:
+def momentum_copy(encoder: ModuleT) -> ModuleT:
     """A frozen copy that only `momentum_update` changes (the keys' encoder of Eq. 1)."""
     target = copy.deepcopy(encoder)
     for parameter in target.parameters():

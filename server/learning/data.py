@@ -129,7 +129,8 @@ class OfflineData:
         total = np.concatenate([[0.0], np.cumsum(weighted)])
         episode_end = total[self.offsets[1:]][episode]
         suffix = episode_end - total[:-1]
-        return suffix / scale
+        returns: np.ndarray = suffix / scale
+        return returns
 
     def usable_episodes(self) -> np.ndarray:
         """Episodes with a known variant, a known policy and at least one transition."""
@@ -161,7 +162,13 @@ class OfflineData:
         )
 
 
-def _check_shapes(obs, act, rew, lengths, per_episode) -> None:
+def _check_shapes(
+    obs: np.ndarray,
+    act: np.ndarray,
+    rew: np.ndarray,
+    lengths: np.ndarray,
+    per_episode: dict[str, np.ndarray],
+) -> None:
     episodes = lengths.shape[0]
     _require(obs.ndim == 2 and act.ndim == 2, "observations and actions must be 2-D")
     _require(bool(np.all(lengths >= 0)), "lengths must be >= 0")
@@ -228,7 +235,8 @@ class Groups:
         if np.any(counts == 0):
             raise ValueError("offline data: sampled an empty episode group")
         offset = (rng.random(groups.shape[0]) * counts).astype(np.int64)
-        return self.members[self.starts[groups] + offset]
+        members: np.ndarray = self.members[self.starts[groups] + offset]
+        return members
 
 
 class SegmentSampler:

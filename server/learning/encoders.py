@@ -8,6 +8,7 @@ buffers, so a checkpoint alone reproduces it. Batches are (B, K, features) tenso
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -20,6 +21,9 @@ class SetEncoder(nn.Module):
     The design PDVF uses for its embeddings. `normalize=True` puts the output on the unit
     sphere (PDVF's L2-normalised embeddings).
     """
+
+    input_mean: torch.Tensor  # buffers
+    input_std: torch.Tensor
 
     def __init__(self, in_dim: int, out_dim: int, hidden: int = 64, normalize: bool = False):
         super().__init__()
@@ -53,7 +57,8 @@ class SetEncoder(nn.Module):
         scores = query @ key.transpose(1, 2) * (query.shape[-1] ** -0.5)
         if mask is not None:
             scores = scores.masked_fill(~mask[:, None, :], float("-inf"))
-        return torch.softmax(scores, dim=-1) @ value
+        attended: torch.Tensor = torch.softmax(scores, dim=-1) @ value
+        return attended
 
     def set_input_stats(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         self.input_mean.copy_(mean)
@@ -79,6 +84,11 @@ class PolicyDecoder(nn.Module):
     `net.{2n}.*` the output layer. Input is cat[(s - obs_mean) / obs_std, z]; output is
     low + (tanh(net(x)) + 1) * (high - low) / 2. Bounds live in the JSON config.
     """
+
+    obs_mean: torch.Tensor  # buffers
+    obs_std: torch.Tensor
+    action_mid: torch.Tensor
+    action_half: torch.Tensor
 
     def __init__(
         self,
@@ -107,7 +117,7 @@ class PolicyDecoder(nn.Module):
         self.net = mlp(obs_dim + z_dim, hidden, act_dim)
 
     @classmethod
-    def from_config(cls, config: dict) -> PolicyDecoder:
+    def from_config(cls, config: dict[str, Any]) -> PolicyDecoder:
         return cls(**{key: config[key] for key in cls.config_keys()})
 
     @staticmethod
@@ -123,6 +133,13 @@ class PolicyDecoder(nn.Module):
 
 class DynamicsDecoder(nn.Module):
     """PDVF's dynamics model [z_e, s, a] -> 32 -> 32 -> s', predicting the normalised s' - s."""
+
+    obs_mean: torch.Tensor  # buffers
+    obs_std: torch.Tensor
+    act_mean: torch.Tensor
+    act_std: torch.Tensor
+    delta_mean: torch.Tensor
+    delta_std: torch.Tensor
 
     def __init__(self, obs_dim: int, act_dim: int, z_dim: int, hidden: Sequence[int] = (32, 32)):
         super().__init__()
@@ -141,7 +158,8 @@ class DynamicsDecoder(nn.Module):
         z_e = z_e.expand(*states.shape[:-1], z_e.shape[-1])
         s = (states - self.obs_mean) / self.obs_std
         a = (actions - self.act_mean) / self.act_std
-        return self.net(torch.cat([z_e, s, a], dim=-1))
+        delta: torch.Tensor = self.net(torch.cat([z_e, s, a], dim=-1))
+        return delta
 
     def normalised_delta(self, states: torch.Tensor, next_states: torch.Tensor) -> torch.Tensor:
         return (next_states - states - self.delta_mean) / self.delta_std

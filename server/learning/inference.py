@@ -3,7 +3,7 @@ adapt z_pi (Eq. 8 or the closed form), predict values, decode actions."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -94,7 +94,8 @@ def decode_actions(model: TrainedModel, states: Any, z_pi: Any) -> np.ndarray:
     """phi_pi^dec(s, z_pi) for states (N, obs) -> actions (N, act)."""
     s = _tensor(states, "states", model.spec.obs_dim)
     z = torch.as_tensor(np.asarray(z_pi, dtype=np.float32)).view(1, -1)
-    return model.policy_decoder(s, z).numpy()
+    actions: np.ndarray = model.policy_decoder(s, z).numpy()
+    return actions
 
 
 def adapt(
@@ -214,7 +215,8 @@ def _confident(chosen: dict[str, Any], ranked: dict[str, Any] | None, kappa: flo
     if ranked is None:
         return True
     bound = chosen["predicted_value"] - kappa * chosen["predicted_std"]
-    return bound > ranked["predicted_value"]
+    confident: bool = bound > ranked["predicted_value"]
+    return confident
 
 
 def _closed_form(
@@ -224,7 +226,8 @@ def _closed_form(
     objective: Objective,
     policies: list[dict[str, Any]],
 ) -> dict[str, Any]:
-    candidates, _ = quadratic_optimum(model.value, states, env, model.policy_centroids)
+    value = cast(QuadraticValue, model.value)  # adapt() answers in closed form for it only
+    candidates, _ = quadratic_optimum(value, states, env, model.policy_centroids)
     scored, ranked = _score(model, objective, candidates), _ranked(policies)
     listed = [{"step": 0, "start": i, **row} for i, row in enumerate(scored)]
     return {

@@ -5,6 +5,8 @@ policies within a variant.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from server.learning.mi import GaussianCLUB, club_mle_loss, club_upper_bound
@@ -28,7 +30,7 @@ def identification_accuracy(
     return float((nearest_centroid(embeddings, centroids) == labels).float().mean())
 
 
-def _standardiser(reference: torch.Tensor):
+def _standardiser(reference: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
     mean = reference.mean(dim=0)
     std = reference.std(dim=0).clamp_min(1e-6)
     return lambda x: (x - mean) / std
@@ -112,7 +114,12 @@ def within_variant_spearman(
             continue
         counts = torch.bincount(inverse, minlength=labels.numel()).double()
 
-        def means(x: torch.Tensor, rows=rows, inverse=inverse, counts=counts) -> torch.Tensor:
+        def means(
+            x: torch.Tensor,
+            rows: torch.Tensor = rows,
+            inverse: torch.Tensor = inverse,
+            counts: torch.Tensor = counts,
+        ) -> torch.Tensor:
             return (
                 torch.zeros(counts.numel(), dtype=torch.float64).index_add_(
                     0, inverse, x[rows].double()

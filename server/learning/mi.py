@@ -43,7 +43,8 @@ def club_upper_bound(q: GaussianCLUB, z_e: torch.Tensor, z_pi: torch.Tensor) -> 
     x_mean = z_e.mean(dim=0, keepdim=True)
     x_var = z_e.var(dim=0, unbiased=False, keepdim=True)
     negative = (mu - x_mean).pow(2) + x_var
-    return ((negative - positive) * inverse_var).sum(dim=-1).mean() / 2
+    bound: torch.Tensor = ((negative - positive) * inverse_var).sum(dim=-1).mean() / 2
+    return bound
 
 
 def club_mle_loss(q: GaussianCLUB, z_e: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
@@ -52,7 +53,8 @@ def club_mle_loss(q: GaussianCLUB, z_e: torch.Tensor, z_pi: torch.Tensor) -> tor
     Train q with it on detached embeddings, alternating with the encoder step on Eq. 3.
     """
     mu, logvar = q(z_pi)
-    return (((mu - z_e).pow(2) * torch.exp(-logvar) + logvar).sum(dim=-1)).mean() / 2
+    loss: torch.Tensor = (((mu - z_e).pow(2) * torch.exp(-logvar) + logvar).sum(dim=-1)).mean() / 2
+    return loss
 
 
 def standardise_batch(z: torch.Tensor) -> torch.Tensor:
@@ -99,7 +101,8 @@ def completeness_loss(
     mean, scale = q(z_e, z_pi)
     z_b = z_b.detach()
     nll = 0.5 * ((z_b - mean) / scale).pow(2) + torch.log(scale) + 0.5 * math.log(2 * math.pi)
-    return nll.sum(dim=-1).mean()
+    loss: torch.Tensor = nll.sum(dim=-1).mean()
+    return loss
 
 
 def total_representation_loss(

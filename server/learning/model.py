@@ -4,7 +4,7 @@ domain-free metadata the adaptation service needs."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, TypedDict
 
 import torch
 from torch import nn
@@ -83,13 +83,20 @@ class ModelSpec:
         }
 
 
-def build_inference_modules(spec: ModelSpec) -> dict[str, nn.Module]:
+class InferenceModules(TypedDict):
+    env_encoder: SetEncoder
+    policy_encoder: SetEncoder
+    policy_decoder: PolicyDecoder
+    value: NeuralValue | QuadraticValue | ValueEnsemble
+
+
+def build_inference_modules(spec: ModelSpec) -> InferenceModules:
     """Fresh env encoder, policy encoder, policy decoder and value net for a spec."""
     context_dim = 2 * spec.obs_dim + spec.act_dim
     behaviour_dim = spec.obs_dim + spec.act_dim
     dims = (spec.obs_dim, spec.env_dim, spec.policy_dim, spec.value_hidden)
     if spec.value_kind == "quadratic":
-        value: nn.Module = QuadraticValue(*dims)
+        value: NeuralValue | QuadraticValue | ValueEnsemble = QuadraticValue(*dims)
     elif spec.value_heads > 1:
         value = ValueEnsemble(*dims, heads=spec.value_heads)
     else:

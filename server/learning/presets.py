@@ -116,7 +116,7 @@ def _build(base: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise ValueError(f"train config: unknown keys {unknown} (known: {sorted(known)})")
-    values = {
+    values: dict[str, Any] = {
         key: tuple(value) if key in _TUPLE_FIELDS and value is not None else value
         for key, value in overrides.items()
     }

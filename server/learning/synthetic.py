@@ -54,10 +54,14 @@ def synthetic_arrays(
     return _pack(episodes, episode_length, policy_id_offset)
 
 
-def _rollout(dynamics, policy, length: int, rng: np.random.Generator):
+Pair = tuple[np.ndarray, np.ndarray]  # (matrix, drift) of a variant, (gain, bias) of a policy
+Rollout = tuple[np.ndarray, np.ndarray, np.ndarray]  # observations, actions, rewards
+
+
+def _rollout(dynamics: Pair, policy: Pair, length: int, rng: np.random.Generator) -> Rollout:
     matrix, drift = dynamics
     gain, bias = policy
-    state = rng.normal(0, 0.1, matrix.shape[0])
+    state = rng.normal(0, 0.1, (matrix.shape[0],))
     observations, actions, rewards = [state], [], []
     for _ in range(length):
         action = np.clip(np.tanh(gain @ state + bias) + rng.normal(0, 0.1, bias.shape), -1, 1)
@@ -68,7 +72,9 @@ def _rollout(dynamics, policy, length: int, rng: np.random.Generator):
     return np.array(observations), np.array(actions), np.array(rewards)
 
 
-def _pack(episodes, full_length: int, policy_id_offset: int) -> dict[str, np.ndarray]:
+def _pack(
+    episodes: list[tuple[int, int, int, Rollout]], full_length: int, policy_id_offset: int
+) -> dict[str, np.ndarray]:
     return {
         "observations": np.concatenate([e[3][0] for e in episodes]).astype(np.float32),
         "actions": np.concatenate([e[3][1] for e in episodes]).astype(np.float32),

@@ -9,10 +9,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
-from torch import nn
 
 from server.learning.algorithms import AlgorithmSpec, get_algorithm
 from server.learning.contrast import (
@@ -58,9 +58,11 @@ from server.learning.value import (
     value_ranking_loss,
 )
 
-Progress = Callable[[dict], None]
+Progress = Callable[[dict[str, Any]], None]
 ShouldStop = Callable[[], bool]
 EMBED_CHUNK = 1024
+Built = TypeVar("Built")
+Batch = TypeVar("Batch")
 
 
 class Cancelled(Exception):
@@ -124,6 +126,13 @@ class TrainingModules:
     joint_key_encoder: SetEncoder | None = None
     joint_critic: BilinearCritic | None = None
     completeness: GaussianCompleteness | None = None
+
+
+def _built(part: Built | None, name: str) -> Built:
+    """A part the algorithm's switches build (TrainingModules holds None where they are off)."""
+    if part is None:
+        raise ValueError(f"training: {name} was not built for this algorithm")
+    return part
 
 
 def build_training_modules(
@@ -220,20 +229,22 @@ class JointPretrainer:
 
     def __init__(self, modules: TrainingModules, config: TrainConfig):
         self.modules, self.config = modules, config
-        params = [*modules.joint_encoder.parameters(), *modules.joint_critic.parameters()]
+        self.encoder = _built(modules.joint_encoder, "joint_encoder")
+        self.key_encoder = _built(modules.joint_key_encoder, "joint_key_encoder")
+        self.critic = _built(modules.joint_critic, "joint_critic")
+        params = [*self.encoder.parameters(), *self.critic.parameters()]
         self.optimiser = torch.optim.Adam(params, lr=config.lr_joint, fused=True)
 
     def step(self, batch: tuple[torch.Tensor, Segments, Segments]) -> dict[str, float]:
         pairs, anchor, positive = batch
-        m = self.modules
-        z_anchor = m.joint_encoder(anchor.context(), anchor.mask)
+        z_anchor = self.encoder(anchor.context(), anchor.mask)
         with torch.no_grad():
-            z_keys = m.joint_key_encoder(positive.context(), positive.mask)
-        loss = joint_contrast_loss(z_anchor, z_keys, m.joint_critic, pairs)
+            z_keys = self.key_encoder(positive.context(), positive.mask)
+        loss = joint_contrast_loss(z_anchor, z_keys, self.critic, pairs)
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
         self.optimiser.step()
-        momentum_update(m.joint_key_encoder, m.joint_encoder, self.config.momentum_tau)
+        momentum_update(self.key_encoder, self.encoder, self.config.momentum_tau)
         return {"joint_contrast": loss.item()}
 
 
@@ -275,22 +286,31 @@ class RepresentationTrainer:
         m, positive = self.modules, batch.positive
         if m.env_critic is not None:
             with torch.no_grad():
-                keys = m.env_key_encoder(positive.context(), positive.mask)
+                keys = _built(m.env_key_encoder, "env_key_encoder")(
+                    positive.context(), positive.mask
+                )
             return context_contrast_loss(z_e, keys, m.env_critic, batch.variants)
         return dynamics_prediction_loss(
-            m.dynamics, z_e, positive.states, positive.actions, positive.next_states, positive.mask
+            _built(m.dynamics, "dynamics"),
+            z_e,
+            positive.states,
+            positive.actions,
+            positive.next_states,
+            positive.mask,
         )
 
     def fit_club(self, z_e: torch.Tensor, z_pi: torch.Tensor) -> float:
         """Eq. 4 on detached embeddings: q follows the current encoders."""
+        club = _built(self.modules.club, "club")
+        optimiser = _built(self.club_optimiser, "club optimiser")
         loss = torch.zeros(())
-        self.modules.club.requires_grad_(True)
+        club.requires_grad_(True)
         for _ in range(self.config.club_q_steps):
-            loss = club_mle_loss(self.modules.club, z_e.detach(), z_pi.detach())
-            self.club_optimiser.zero_grad(set_to_none=True)
+            loss = club_mle_loss(club, z_e.detach(), z_pi.detach())
+            optimiser.zero_grad(set_to_none=True)
             loss.backward()
-            self.club_optimiser.step()
-        self.modules.club.requires_grad_(False)
+            optimiser.step()
+        club.requires_grad_(False)
         return loss.item()
 
     def step(self, batch: RepresentationBatch) -> dict[str, float]:
@@ -320,7 +340,8 @@ class RepresentationTrainer:
             )
         if m.completeness is not None:
             with torch.no_grad():
-                z_b = m.joint_encoder(batch.joint.context(), batch.joint.mask)
+                joint = _built(batch.joint, "joint batch")
+                z_b = _built(m.joint_encoder, "joint_encoder")(joint.context(), joint.mask)
                 z_b = (z_b - self.joint_mean) / self.joint_std
             completeness = completeness_loss(m.completeness, z_e, z_pi, z_b)
         total = total_representation_loss(
@@ -359,8 +380,15 @@ class ValueTrainer:
     term (`value.value_ranking_loss`, weight `rank_weight`) beside Eq. 7.
     """
 
-    def __init__(self, value: nn.Module, config: TrainConfig, bank: EmbeddingBank, targets):
+    def __init__(
+        self,
+        value: NeuralValue | QuadraticValue | ValueEnsemble,
+        config: TrainConfig,
+        bank: EmbeddingBank,
+        targets: torch.Tensor,
+    ):
         self.value, self.bank, self.targets = value, bank, targets
+        self.heads = value_heads(value)
         self.batch = config.value_batch
         self.ensemble = isinstance(value, ValueEnsemble)
         self.rank_weight = config.rank_weight if self.ensemble else 0.0
@@ -377,14 +405,14 @@ class ValueTrainer:
         if self.samples is None:
             self.samples = self._bootstrap_rows(generator)
         picks = torch.randint(
-            0, self.samples.shape[1], (len(self.value.heads), self.batch), generator=generator
+            0, self.samples.shape[1], (len(self.heads), self.batch), generator=generator
         )
         return self.samples.gather(1, picks)
 
     def _bootstrap_rows(self, generator: torch.Generator) -> torch.Tensor:
         """(E, rows) per head: every row, or the rows of a bootstrap sample of episodes
         (the bank holds `value_samples_per_episode` consecutive rows per episode)."""
-        heads, rows = len(self.value.heads), self.bank.returns.shape[0]
+        heads, rows = len(self.heads), self.bank.returns.shape[0]
         if not self.bootstrap:
             return torch.arange(rows).expand(heads, rows).clone()
         per = self.samples_per_episode
@@ -407,7 +435,7 @@ class ValueTrainer:
 
     def _ensemble_loss(self, rows: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         b, mse, rank = self.bank, [], []
-        for head, r in zip(self.value.heads, rows, strict=True):
+        for head, r in zip(self.heads, rows, strict=True):
             predictions = head(b.states[r], b.z_e[r], b.z_pi[r])
             mse.append((predictions - self.targets[r]).pow(2).mean())
             rank.append(
@@ -425,7 +453,8 @@ class ValueTrainer:
 @torch.no_grad()
 def embed_segments(encoder: SetEncoder, segments: Segments, kind: str) -> torch.Tensor:
     features = segments.context() if kind == "context" else segments.behaviour()
-    return encoder(features, segments.mask)
+    embeddings: torch.Tensor = encoder(features, segments.mask)
+    return embeddings
 
 
 @torch.no_grad()
@@ -476,7 +505,8 @@ def build_value_bank(
 
 def _pair_labels(sampler: SegmentSampler, data: OfflineData, episodes: np.ndarray) -> np.ndarray:
     keys = data.variant_index[episodes] * sampler.num_policies + data.policy_index[episodes]
-    return np.searchsorted(sampler.pair_keys, keys)
+    labels: np.ndarray = np.searchsorted(sampler.pair_keys, keys)
+    return labels
 
 
 def _value_targets(
@@ -506,7 +536,13 @@ def class_means(embeddings: torch.Tensor, labels: torch.Tensor, classes: int) ->
 class Reporter:
     """Progress callbacks and cancellation checks, with an overall fraction."""
 
-    def __init__(self, totals: dict[str, int], every: int, progress, should_stop):
+    def __init__(
+        self,
+        totals: dict[str, int],
+        every: int,
+        progress: Progress | None,
+        should_stop: ShouldStop | None,
+    ):
         self.totals, self.every = totals, every
         self.progress, self.should_stop = progress, should_stop
         self.done_before: dict[str, int] = {}
@@ -517,7 +553,9 @@ class Reporter:
         self.grand_total = max(running, 1)
         self.step_seconds = dict.fromkeys(totals, 0.0)
 
-    def timed_step(self, stage: str, step_fn, batch) -> dict[str, float]:
+    def timed_step(
+        self, stage: str, step_fn: Callable[[Batch], dict[str, float]], batch: Batch
+    ) -> dict[str, float]:
         """Run one optimisation step, adding its time to the stage's pure-step seconds
         (what benchmarks/train.py compares the stage's wall time against)."""
         started = time.perf_counter()
@@ -641,7 +679,11 @@ def representation_trainer(setup: TrainingSetup) -> RepresentationTrainer:
         episodes = setup.train_episodes
         sample = episodes[setup.sampler.rng.integers(0, episodes.size, 1024)]
         z_b = embed_episodes(
-            setup.modules.joint_encoder, setup.sampler, setup.table, sample, "context"
+            _built(setup.modules.joint_encoder, "joint_encoder"),
+            setup.sampler,
+            setup.table,
+            sample,
+            "context",
         )
         trainer.set_joint_stats(z_b)
     return trainer
@@ -682,7 +724,14 @@ def run_value(setup: TrainingSetup, trainer: ValueTrainer, reporter: Reporter) -
     return losses
 
 
-def _train(data, spec, config, seed, progress, should_stop) -> TrainedModel:
+def _train(
+    data: OfflineData,
+    spec: AlgorithmSpec,
+    config: TrainConfig,
+    seed: int,
+    progress: Progress | None,
+    should_stop: ShouldStop | None,
+) -> TrainedModel:
     started = time.perf_counter()
     data = data.without(config.exclude_variants, config.exclude_policies)
     setup = prepare_training(data, spec, config, seed)

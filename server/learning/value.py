@@ -5,6 +5,7 @@ quadratic V, and pandr-c's ensemble of neural heads, all on normalised Monte-Car
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 from torch import nn
@@ -37,6 +38,9 @@ class ReturnNormaliser:
 class NeuralValue(nn.Module):
     """V_theta(s, z_e, z_pi): MLP [s, z_e, z_pi] -> 128 -> 128 (ReLU) -> 1."""
 
+    obs_mean: torch.Tensor  # buffers
+    obs_std: torch.Tensor
+
     def __init__(self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128):
         super().__init__()
         self.obs_dim, self.env_dim, self.policy_dim = obs_dim, env_dim, policy_dim
@@ -47,22 +51,27 @@ class NeuralValue(nn.Module):
     def forward(self, states: torch.Tensor, z_e: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
         """(N, obs), (N, d_e), (N, d_pi) -> (N,)."""
         s = (states - self.obs_mean) / self.obs_std
-        return self.net(torch.cat([s, z_e, z_pi], dim=-1)).squeeze(-1)
+        values: torch.Tensor = self.net(torch.cat([s, z_e, z_pi], dim=-1)).squeeze(-1)
+        return values
 
     @torch.no_grad()
     def context_part(self, states: torch.Tensor, z_e: torch.Tensor) -> torch.Tensor:
         """The first layer's pre-activation from [s, z_e] plus bias, (N, hidden): constant
         during adaptation, so gradient ascent only pays for the z_pi columns."""
-        first = self.net[0]
+        first = self.first_layer()
         s = (states - self.obs_mean) / self.obs_std
         context = torch.cat([s, z_e.expand(s.shape[0], -1)], dim=-1)
         return context @ first.weight[:, : self.obs_dim + self.env_dim].T + first.bias
 
     def from_context(self, context: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
         """context (N, hidden), z_pi (S, d) -> values (S, N), equal to forward()."""
-        policy_weight = self.net[0].weight[:, self.obs_dim + self.env_dim :]
+        policy_weight = self.first_layer().weight[:, self.obs_dim + self.env_dim :]
         h = context[None, :, :] + (z_pi @ policy_weight.T)[:, None, :]
-        return self.net[1:](h).squeeze(-1)
+        values: torch.Tensor = self.net[1:](h).squeeze(-1)
+        return values
+
+    def first_layer(self) -> nn.Linear:
+        return cast(nn.Linear, self.net[0])
 
 
 class ValueEnsemble(nn.Module):
@@ -94,14 +103,21 @@ class ValueEnsemble(nn.Module):
         return self.forward_heads(states, z_e, z_pi).mean(dim=0)
 
 
-def value_heads(value: nn.Module) -> list[nn.Module]:
+def value_heads(
+    value: NeuralValue | QuadraticValue | ValueEnsemble,
+) -> list[NeuralValue | QuadraticValue]:
     """The networks that hold the value's parameters and input statistics."""
-    return list(value.heads) if isinstance(value, ValueEnsemble) else [value]
+    if isinstance(value, ValueEnsemble):  # its heads are NeuralValues
+        return cast(list[NeuralValue | QuadraticValue], list(value.heads))
+    return [value]
 
 
 class QuadraticValue(nn.Module):
     """PDVF's V = z_pi^T A(s, z_e) z_pi with A = L L^T, L (d x d) from an MLP on [s, z_e]
     (128 ReLU, 128 tanh). V >= 0, matching returns normalised to [0, 1]."""
+
+    obs_mean: torch.Tensor  # buffers
+    obs_std: torch.Tensor
 
     def __init__(self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128):
         super().__init__()
@@ -119,7 +135,7 @@ class QuadraticValue(nn.Module):
     def factor(self, states: torch.Tensor, z_e: torch.Tensor) -> torch.Tensor:
         """L (N, d, d)."""
         s = (states - self.obs_mean) / self.obs_std
-        out = self.net(torch.cat([s, z_e.expand(s.shape[0], -1)], dim=-1))
+        out: torch.Tensor = self.net(torch.cat([s, z_e.expand(s.shape[0], -1)], dim=-1))
         return out.view(-1, self.policy_dim, self.policy_dim)
 
     def matrix(self, states: torch.Tensor, z_e: torch.Tensor) -> torch.Tensor:
@@ -133,14 +149,15 @@ class QuadraticValue(nn.Module):
 
 
 def value_mse_loss(
-    value: NeuralValue | QuadraticValue,
+    value: NeuralValue | QuadraticValue | ValueEnsemble,
     states: torch.Tensor,
     z_e: torch.Tensor,
     z_pi: torch.Tensor,
     targets: torch.Tensor,
 ) -> torch.Tensor:
     """L_V of Eq. 7: E (G(s) - V(s, z_e, z_pi))^2, targets the normalised MC returns."""
-    return (value(states, z_e, z_pi) - targets).pow(2).mean()
+    loss: torch.Tensor = (value(states, z_e, z_pi) - targets).pow(2).mean()
+    return loss
 
 
 def value_ranking_loss(

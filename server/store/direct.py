@@ -15,12 +15,13 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import Column, Engine
 from sqlalchemy.engine.interfaces import DBAPIConnection, Dialect
 from sqlalchemy.exc import DBAPIError
-from sqlalchemy.sql.expression import Executable
+from sqlalchemy.sql.compiler import SQLCompiler
+from sqlalchemy.sql.expression import ClauseElement
 
 
 class DirectStatement:
@@ -29,13 +30,14 @@ class DirectStatement:
 
     def __init__(
         self,
-        statement: Executable,
+        statement: ClauseElement,
         dialect: Dialect,
         bind_types: Mapping[str, Column],
         results: Sequence[Column] = (),
         column_keys: Sequence[str] | None = None,
     ) -> None:
-        compiled = statement.compile(dialect=dialect, column_keys=column_keys)
+        # a statement (not a DDL element) compiles to an SQLCompiler
+        compiled = cast(SQLCompiler, statement.compile(dialect=dialect, column_keys=column_keys))
         self.sql = compiled.string
         self.dialect = dialect
         self.names = list(compiled.positiontup or []) if compiled.positional else None

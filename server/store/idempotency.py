@@ -21,8 +21,9 @@ import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
+from typing import cast
 
-from sqlalchemy import Integer, String, Text, insert, select
+from sqlalchemy import Integer, String, Table, Text, insert, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
@@ -53,7 +54,7 @@ class IdempotencyKey(Base):
     created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
 
 
-idempotency_keys_table = IdempotencyKey.__table__
+idempotency_keys_table = cast(Table, IdempotencyKey.__table__)  # typed a FromClause
 
 
 @dataclass(frozen=True)

@@ -77,7 +77,8 @@ def _insert(session: Session, rows: list[dict[str, Any]]) -> list[int]:
 
 def _insert_numbered(session: Session, rows: list[dict[str, Any]]) -> list[int]:
     """SQLite: the write lock is held, so max(id) + 1 onwards is ours; a plain executemany."""
-    first_id = session.scalar(select(func.coalesce(func.max(episodes_table.c.id), 0))) + 1
+    last_id = session.execute(select(func.coalesce(func.max(episodes_table.c.id), 0))).scalar_one()
+    first_id = last_id + 1
     ids = list(range(first_id, first_id + len(rows)))
     for episode_id, row in zip(ids, rows, strict=True):
         row["id"] = episode_id
@@ -179,4 +180,5 @@ def episode_rows(batch: EpisodeBatch, dataset_id: int) -> list[dict[str, Any]]:
 
 
 def _blob(rows: np.ndarray) -> memoryview:
-    return memoryview(np.ascontiguousarray(rows, dtype="<f8")).cast("B")
+    # an ndarray is a buffer; numpy's stubs declare its __buffer__ only from Python 3.12
+    return memoryview(np.ascontiguousarray(rows, dtype="<f8")).cast("B")  # type: ignore[arg-type]

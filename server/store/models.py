@@ -8,7 +8,7 @@ columns stay in a row's local page and do not walk blob overflow pages.
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import (
     JSON,
@@ -22,6 +22,7 @@ from sqlalchemy import (
     LargeBinary,
     MetaData,
     String,
+    Table,
     Text,
     TypeDecorator,
 )
@@ -118,7 +119,7 @@ class Episode(Base):
     rewards: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
 
 
-episodes_table = Episode.__table__
+episodes_table = cast(Table, Episode.__table__)  # typed a FromClause by DeclarativeBase
 
 
 def import_all_models() -> None:

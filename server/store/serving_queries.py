@@ -6,15 +6,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import Engine, bindparam, select
+from sqlalchemy import Engine, Table, bindparam, select
 from sqlalchemy.engine.interfaces import DBAPIConnection
 
 from server.store.direct import DirectStatement, write_transaction
 from server.store.training import Adaptation, Model
 
-_MODELS, _ADAPTATIONS = Model.__table__, Adaptation.__table__
+# DeclarativeBase types __table__ as a FromClause; a mapped class's is a Table
+_MODELS, _ADAPTATIONS = cast(Table, Model.__table__), cast(Table, Adaptation.__table__)
 ADAPTATION_COLUMNS = (
     "model_id",
     "request",

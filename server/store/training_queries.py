@@ -59,14 +59,15 @@ def submit_job(
 
 
 def _episode_count(session: Session, dataset_id: int) -> int:
-    return session.scalar(select(func.count(Episode.id)).where(Episode.dataset_id == dataset_id))
+    count = select(func.count(Episode.id)).where(Episode.dataset_id == dataset_id)
+    return session.execute(count).scalar_one()
 
 
 def get_job(session: Session, job_id: int) -> JobOut:
     job = session.get(Job, job_id)
     if job is None:
         raise NotFound(f"job: no job with id {job_id}")
-    return job_out(job, session.get(Dataset, job.dataset_id).name)
+    return job_out(job, session.get_one(Dataset, job.dataset_id).name)
 
 
 def list_jobs(session: Session, state: str | None = None) -> list[JobOut]:
@@ -89,7 +90,7 @@ def cancel_job(session: Session, job_id: int) -> JobOut:
         job.state = "cancelled"
         job.finished = utc_now()
     session.commit()
-    return job_out(job, session.get(Dataset, job.dataset_id).name)
+    return job_out(job, session.get_one(Dataset, job.dataset_id).name)
 
 
 def job_out(job: Job, dataset_name: str, history: bool = True) -> JobOut:
@@ -126,7 +127,7 @@ def find_model(session: Session, model_id: int) -> Model:
 
 def get_model(session: Session, model_id: int) -> ModelOut:
     model = find_model(session, model_id)
-    return model_out(model, session.get(Dataset, model.dataset_id).name)
+    return model_out(model, session.get_one(Dataset, model.dataset_id).name)
 
 
 def list_models(

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from shared.domains.catalogue import DOMAINS, DomainSpec, Variant, catalogue_json, get_domain
 
@@ -77,7 +77,7 @@ def make_env(domain: str, variant: int | None = None, **params: float) -> gym.En
     """
     import gymnasium as gym
 
-    resolved = variant_params(domain, variant, **params)
+    resolved: dict[str, Any] = variant_params(domain, variant, **params)
     register_domains()
     return gym.make(get_domain(domain).env_id, **resolved)
 

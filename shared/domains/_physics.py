@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 
 def planar_vector(speed: float, angle_deg: float) -> np.ndarray:
@@ -22,7 +23,10 @@ class ParamsInInfo:
 
     _params: dict[str, float]
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    # MujocoEnv.step's types (its info is dict[str, np.float64]; params make it Any here)
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float64], np.float64, bool, bool, dict[str, Any]]:
         observation, reward, terminated, truncated, info = super().step(action)  # type: ignore[misc]
         info["params"] = dict(self._params)
         return observation, reward, terminated, truncated, info

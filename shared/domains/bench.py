@@ -10,19 +10,20 @@ import argparse
 import contextlib
 import tempfile
 import time
+from typing import Any
 
 import gymnasium as gym
 
 from shared.domains import DOMAINS, make_env
 
-STOCK_ENVS: dict[str, tuple[str, dict[str, object]]] = {
+STOCK_ENVS: dict[str, tuple[str, dict[str, Any]]] = {
     "ant-wind": ("Ant-v5", {"include_cfrc_ext_in_observation": False}),
     "swimmer-fluid": ("Swimmer-v5", {}),
     "halfcheetah-mass": ("HalfCheetah-v5", {}),
 }
 
 
-def stock_env(env_id: str, kwargs: dict[str, object]) -> gym.Env:
+def stock_env(env_id: str, kwargs: dict[str, Any]) -> gym.Env:
     # Stock HalfCheetah-v5 makes MuJoCo write MUJOCO_LOG.TXT into the working directory.
     with tempfile.TemporaryDirectory() as scratch, contextlib.chdir(scratch):
         return gym.make(env_id, **kwargs)
