@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 DOMAINS ?= $(or $(DOMAIN),swimmer-fluid spaceship-charge)
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint demo clean
+.PHONY: install test test-fast lint demo clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -21,6 +21,10 @@ lint: install
 
 test: lint
 	$(BIN)/pytest -q
+
+# the inner loop: everything not marked slow (pyproject's pytest markers)
+test-fast: install
+	$(BIN)/pytest -q -m "not slow"
 
 demo: install
 	DOMAINS="$(DOMAINS)" PATH=$(CURDIR)/$(BIN):$$PATH bash scripts/demo.sh

@@ -41,7 +41,8 @@ from tests.postgres import (
 )
 from tests.postgres import check_integrity as check_postgres_integrity
 
-BACKENDS = ("sqlite", "postgres")
+# the Postgres variant starts a cluster (a server process): slow, left out of `make test-fast`
+BACKENDS = ("sqlite", pytest.param("postgres", marks=pytest.mark.slow))
 
 
 @dataclass(frozen=True)

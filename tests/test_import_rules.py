@@ -14,6 +14,8 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("shared", "server", "client")
 
@@ -135,18 +137,22 @@ def import_cycle(imports: list[Import]) -> list[str] | None:
     return None
 
 
-def test_no_package_imports_across_the_forbidden_lines() -> None:
-    assert violations(imports_of(project_modules(ROOT))) == []
+@pytest.fixture(scope="module")
+def project_imports() -> list[Import]:
+    return imports_of(project_modules(ROOT))
 
 
-def test_no_import_cycles_among_the_project_modules() -> None:
-    assert import_cycle(imports_of(project_modules(ROOT))) is None
+def test_no_package_imports_across_the_forbidden_lines(project_imports: list[Import]) -> None:
+    assert violations(project_imports) == []
 
 
-def test_the_checker_reads_the_real_imports() -> None:
-    imports = imports_of(project_modules(ROOT))
-    assert Import("server.api.jobs", "server.store.training_queries", True) in imports
-    assert Import("client.commands.run", "client.adaptation", False) in imports
+def test_no_import_cycles_among_the_project_modules(project_imports: list[Import]) -> None:
+    assert import_cycle(project_imports) is None
+
+
+def test_the_checker_reads_the_real_imports(project_imports: list[Import]) -> None:
+    assert Import("server.api.jobs", "server.store.training_queries", True) in project_imports
+    assert Import("client.commands.run", "client.adaptation", False) in project_imports
 
 
 def _write(root: Path, files: dict[str, str]) -> dict[str, Path]:

@@ -4,9 +4,12 @@ rollouts client run makes, and the summary is their mean."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from benchmarks import adapt_report
 from tests.integration.conftest import DOMAIN
+
+pytestmark = pytest.mark.slow
 
 
 def test_report_rows_and_summary(live_server, smoke_models) -> None:

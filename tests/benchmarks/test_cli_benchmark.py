@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from benchmarks.cli import percentile
 
 REPO = Path(__file__).resolve().parents[2]
@@ -19,6 +21,7 @@ def test_percentile_interpolates_between_ranks() -> None:
     assert percentile([4.0], 0.9) == 4.0
 
 
+@pytest.mark.slow
 def test_cli_benchmark_reports_every_case(tmp_path: Path) -> None:
     output = tmp_path / "cli.json"
     done = subprocess.run(

@@ -22,6 +22,8 @@ from shared.domains import get_domain, make_env
 from shared.policy import actor_from_safetensors
 from tests.integration.conftest import DOMAIN
 
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[2]
 SPEC = get_domain(DOMAIN)
 VARIANTS = [str(v) for v in SPEC.test_variants]

@@ -68,6 +68,7 @@ def test_score_matrix_normalises_each_cell() -> None:
     assert stats.score_matrix(cells, ["15", "16"], 5.0, 5.0) is None
 
 
+@pytest.mark.slow  # rliable's bootstrap intervals
 def test_iqm_and_intervals_by_hand() -> None:
     # 8 cells 0..7: the IQM is the mean of the middle four, 2..5 -> 3.5; the mean 3.5 too
     scores_ = np.arange(8, dtype=float).reshape(4, 2)
@@ -84,6 +85,7 @@ def test_iqm_and_intervals_by_hand() -> None:
     assert constant["iqm"] == {"point": 0.25, "low": 0.25, "high": 0.25}
 
 
+@pytest.mark.slow  # rliable's bootstrap intervals
 def test_probability_of_improvement_by_hand() -> None:
     x = np.array([[2.0, 5.0], [3.0, 6.0]])
     y = np.array([[1.0, 5.5], [4.0, 7.0]])
@@ -168,6 +170,7 @@ def _fixed(value: float) -> dict:
     }
 
 
+@pytest.mark.slow  # rliable's bootstrap intervals
 def test_add_scores_writes_gaps_and_intervals_for_every_algorithm() -> None:
     data = {
         "domain": "spaceship-charge",
@@ -268,6 +271,7 @@ OLDER_JSON = RESULTS_DIR / "swimmer-fluid.json"  # a run from before the interva
 
 
 @pytest.mark.skipif(not OLDER_JSON.is_file(), reason="no committed results")
+@pytest.mark.slow  # writes the benchmark's whole results doc
 def test_the_report_renders_an_older_json_and_a_new_algorithm(tmp_path: Path) -> None:
     old = json.loads(OLDER_JSON.read_text())
     assert "statistics" not in old and "baselines" not in old["algorithms"]["pandr"]

@@ -69,7 +69,8 @@ class Handler(BaseHTTPRequestHandler):
 @pytest.fixture
 def flaky(request: pytest.FixtureRequest) -> Iterator[Flaky]:
     server = Flaky(*getattr(request, "param", (1,)))
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    # polled every 10 ms, not serve_forever's 0.5 s: shutdown() waits for the next poll
+    thread = threading.Thread(target=server.serve_forever, args=(0.01,), daemon=True)
     thread.start()
     try:
         yield server

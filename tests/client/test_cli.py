@@ -140,15 +140,18 @@ def test_bad_input_is_one_line_and_nothing_is_sent(args: list[str], needle: str)
         ["adaptations", "--model", "3"],
     ],
 )
+@pytest.mark.slow  # each waits out the client's connection retries
 def test_server_down_is_exit_3_naming_the_url(args: list[str]) -> None:
     assert_one_line(invoke(*args, *DOWN), 3, "cannot reach the server at http://127.0.0.1:9")
 
 
+@pytest.mark.slow  # waits out the client's connection retries
 def test_pandr_server_and_token_come_from_the_environment() -> None:
     result = invoke("jobs", env={"PANDR_SERVER": "http://127.0.0.1:9", "PANDR_TOKEN": "t"})
     assert_one_line(result, 3, "http://127.0.0.1:9")
 
 
+@pytest.mark.slow  # waits out the client's connection retries, twice
 def test_debug_shows_the_traceback() -> None:
     for args, env in ((["--debug", "jobs", *DOWN], None), (["jobs", *DOWN], {"PANDR_DEBUG": "1"})):
         result = invoke(*args, env=env)
@@ -156,6 +159,7 @@ def test_debug_shows_the_traceback() -> None:
         assert "Traceback" in result.stderr and "ConnectError" in result.stderr
 
 
+@pytest.mark.slow  # a fresh interpreter
 def test_a_missing_extra_names_it_in_one_line() -> None:
     # torch absent, as in the base install: importing it raises ModuleNotFoundError.
     code = (
@@ -171,6 +175,7 @@ def test_a_missing_extra_names_it_in_one_line() -> None:
     ]
 
 
+@pytest.mark.slow  # a fresh interpreter
 def test_plot_without_matplotlib_names_the_extra_in_one_line(tmp_path) -> None:
     # matplotlib absent (the [plots] extra): refused before any request, nothing written.
     png = tmp_path / "curves.png"
@@ -188,6 +193,7 @@ def test_plot_without_matplotlib_names_the_extra_in_one_line(tmp_path) -> None:
     assert not png.exists()
 
 
+@pytest.mark.slow  # its last case waits out the client's connection retries
 def test_plot_needs_one_job_and_no_cancel(tmp_path) -> None:
     png = str(tmp_path / "curves.png")
     assert_one_line(invoke("jobs", "--plot", png, *DOWN), 2, "JOB_ID", "--plot")

@@ -9,6 +9,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow
+
 HEAVY = ("torch", "fastapi", "sqlalchemy", "stable_baselines3", "alembic", "matplotlib", "ray")
 
 # Runs in a fresh interpreter: imports the CLI, runs commands in-process, reports sys.modules.

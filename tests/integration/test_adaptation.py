@@ -17,6 +17,8 @@ from shared.domains import get_domain
 from shared.value import ValueFunction
 from tests.integration.conftest import DOMAIN, run_client
 
+pytestmark = pytest.mark.slow
+
 SPEC = get_domain(DOMAIN)
 RUN_FIELDS = {
     "domain",

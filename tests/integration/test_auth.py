@@ -22,6 +22,8 @@ from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from tests.conftest import LiveServer, ServerFactory
 
+pytestmark = pytest.mark.slow
+
 TOKEN = f"tok-{secrets.token_hex(16)}"
 WRONG = f"not-{secrets.token_hex(16)}"
 DOMAIN = "spaceship-charge"

@@ -13,6 +13,8 @@ import pytest
 
 from tests.integration.conftest import DOMAIN, run_client, wait_for_job
 
+pytestmark = pytest.mark.slow
+
 LONG_CONFIG = '{"representation_steps": 200000}'
 
 

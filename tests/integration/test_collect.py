@@ -17,6 +17,8 @@ from client.api import PandrClient
 from client.collect.presets import get_preset
 from shared.domains import get_domain
 
+pytestmark = pytest.mark.slow
+
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
 SMOKE = get_preset("smoke")

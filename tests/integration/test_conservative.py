@@ -21,6 +21,8 @@ from client.tuning import (
 from shared.domains import get_domain, make_env
 from tests.integration.conftest import DOMAIN, run_client
 
+pytestmark = pytest.mark.slow
+
 SPEC = get_domain(DOMAIN)
 
 

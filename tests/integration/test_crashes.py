@@ -36,6 +36,8 @@ from shared.domains import get_domain
 from tests.conftest import Backend, LiveServer, ServerFactory
 from tests.integration.conftest import DOMAIN, wait_for_job
 
+pytestmark = pytest.mark.slow
+
 TOKEN = f"crash-{secrets.token_hex(16)}"
 SMOKE = get_preset("smoke")
 SPEC = get_domain(DOMAIN)

@@ -26,6 +26,8 @@ from shared.domains import get_domain
 from shared.schemas import MAX_JSON_DEPTH
 from tests.conftest import Backend, LiveServer, ServerFactory
 
+pytestmark = pytest.mark.slow
+
 LIMIT = 1_000_000
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)

@@ -4,7 +4,11 @@ concurrent /adapt clients against the session's server. Zero errors, nothing los
 
 from __future__ import annotations
 
+import pytest
+
 from benchmarks.load import books_balance, run_load
+
+pytestmark = pytest.mark.slow
 
 SECONDS = 10
 

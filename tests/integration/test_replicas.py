@@ -25,6 +25,8 @@ from tests.integration.conftest import FINAL_STATES
 from tests.integration.test_crashes import children
 from tests.postgres import PostgresCluster
 
+pytestmark = pytest.mark.slow
+
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
 DATASET = "replicas"

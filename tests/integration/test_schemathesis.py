@@ -28,6 +28,8 @@ from shared.codec import CONTENT_TYPE
 from tests.conftest import LiveServer, ServerFactory
 from tests.integration.conftest import SMOKE_DATASET
 
+pytestmark = pytest.mark.slow
+
 TOKEN = f"fuzz-{secrets.token_hex(16)}"
 MAX_EXAMPLES = 20
 # Path parameters naming rows the copied data holds (the smoke dataset's first rows).

@@ -19,6 +19,8 @@ import safetensors.numpy
 from shared.codec import CONTENT_TYPE, META_FIELDS, METADATA_KEY
 from shared.domains import get_domain
 
+pytestmark = pytest.mark.slow
+
 DOMAIN = "swimmer-fluid"
 SPEC = get_domain(DOMAIN)
 JSON = "application/json"

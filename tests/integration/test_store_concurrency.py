@@ -5,8 +5,11 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import pytest
 
 from shared.domains import get_domain
+
+pytestmark = pytest.mark.slow
 
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)

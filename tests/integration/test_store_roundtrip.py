@@ -15,6 +15,8 @@ from client.api import ApiError
 from shared.codec import CONTENT_TYPE
 from shared.domains import catalogue_json, get_domain
 
+pytestmark = pytest.mark.slow
+
 DOMAIN = "swimmer-fluid"
 SPEC = get_domain(DOMAIN)
 

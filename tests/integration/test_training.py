@@ -12,6 +12,8 @@ from safetensors.numpy import load as load_safetensors
 from client.api import ApiError
 from tests.integration.conftest import DOMAIN, run_client, wait_for_job
 
+pytestmark = pytest.mark.slow
+
 METRICS = ("env_id_accuracy", "policy_id_accuracy", "club_mi", "value_r2")
 LONG_CONFIG = {"representation_steps": 200_000}
 

@@ -3,8 +3,12 @@
 
 from __future__ import annotations
 
+import pytest
+
 from shared.training_schemas import HISTORY_POINTS
 from tests.integration.conftest import run_client
+
+pytestmark = pytest.mark.slow
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 STAGES = ["joint_pretraining", "representation", "value"]

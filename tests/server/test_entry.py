@@ -9,6 +9,8 @@ import pytest
 
 from server.entry import EXIT_MISSING_EXTRA
 
+pytestmark = pytest.mark.slow
+
 # A fresh interpreter where `import <package>` fails as if it were not installed.
 WITHOUT = (
     "import sys; sys.modules[{package!r}] = None; sys.argv = ['server', 'serve']; "

@@ -95,6 +95,7 @@ def test_newer_schema_is_refused_in_code(tmp_path: Path) -> None:
         engine.dispose()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", [["migrate"], ["serve", "--port", "1"]])
 def test_server_commands_refuse_a_newer_schema(tmp_path: Path, command: list[str]) -> None:
     data_dir = tmp_path / "data"
@@ -114,6 +115,7 @@ def test_server_commands_refuse_a_newer_schema(tmp_path: Path, command: list[str
     assert "ffff_from_the_future" in result.stderr and "newer pandr" in result.stderr
 
 
+@pytest.mark.slow
 def test_migrate_command_creates_the_schema(tmp_path: Path) -> None:
     data_dir = tmp_path / "fresh"
     result = subprocess.run(
@@ -128,6 +130,7 @@ def test_migrate_command_creates_the_schema(tmp_path: Path) -> None:
     assert STORE_TABLES <= tables(f"sqlite:///{data_dir / DATABASE_FILENAME}")
 
 
+@pytest.mark.slow
 def test_database_url_overrides_the_data_dir(tmp_path: Path) -> None:
     data_dir, elsewhere = tmp_path / "data", tmp_path / "elsewhere.sqlite3"
     result = subprocess.run(

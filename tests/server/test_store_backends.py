@@ -60,6 +60,7 @@ def test_models_match_the_migrations(database_url: str) -> None:
     assert differences == [], "the ORM models and migrations/ disagree: add a migration"
 
 
+@pytest.mark.slow
 def test_servers_migrating_at_once_all_find_the_head(database_url: str, tmp_path: Path) -> None:
     """`server migrate` x3 started together (Alembic's context is per process, as servers
     are): all exit 0 and report the head; the schema is whole."""

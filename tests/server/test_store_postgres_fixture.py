@@ -32,6 +32,7 @@ def run_without_postgres(**extra: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("required", [None, "PANDR_REQUIRE_POSTGRES"])
 def test_missing_postgres_skips_locally_and_fails_where_required(required: str | None) -> None:
     done = run_without_postgres(**({required: "1"} if required else {}))

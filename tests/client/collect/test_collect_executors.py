@@ -14,6 +14,8 @@ import pytest
 
 from client.collect.executors import LocalExecutor, make_executor
 
+pytestmark = pytest.mark.slow
+
 REPO_ROOT = Path(__file__).resolve().parents[3]
 
 

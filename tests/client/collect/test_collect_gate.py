@@ -53,6 +53,7 @@ def _result(variant: int, own: float, random: float) -> CollectorResult:
     return CollectorResult(DOMAIN, variant, b"", {}, stats)
 
 
+@pytest.mark.slow
 def test_a_forced_failure_is_retrained_once_with_the_next_seed_and_the_better_kept() -> None:
     plan = CollectionPlan(DOMAIN, TINY, "gate-unit", seed=4)
     results = {
@@ -81,6 +82,7 @@ def test_a_forced_failure_is_retrained_once_with_the_next_seed_and_the_better_ke
         assert apply_gate(off, pool, progress, CollectReport("x"), dict(results)) == results
 
 
+@pytest.mark.slow
 def test_snapshots_and_gate_in_a_whole_collection(live_server) -> None:
     """Every train collector goes up with one snapshot (role and variant explicit), both
     are rolled out in every train variant, the gate's retrainings are reported, and a rerun

@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
+
 from client.collect.executors import LocalExecutor
 from client.collect.presets import PPO_SETTINGS
 from client.collect.resume import TrainedCollectors
 from client.collect.runner import CollectProgress, CollectReport, _run_collector_jobs
 from client.collect.training import CollectorJob, train_collector
+
+pytestmark = pytest.mark.slow
 
 TINY_SHIP = dataclasses.replace(
     PPO_SETTINGS["spaceship-charge"], n_envs=16, n_steps=32, batch_size=256

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -21,6 +22,8 @@ from client.collect.training import (
 )
 from shared.domains import make_env
 from shared.policy import actor_from_safetensors
+
+pytestmark = pytest.mark.slow
 
 TINY_SHIP = dataclasses.replace(
     PPO_SETTINGS["spaceship-charge"], n_envs=16, n_steps=32, batch_size=256

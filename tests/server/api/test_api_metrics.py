@@ -244,6 +244,7 @@ def store_model(api: TestClient, model) -> int:
         return row.id
 
 
+@pytest.mark.slow  # trains a model
 def test_adapt_compute_time_and_the_model_cache(api: TestClient, trained_model) -> None:
     model_id = store_model(api, trained_model)
     spec = trained_model.spec

@@ -17,6 +17,8 @@ from server.learning.inference import adapt, encode_context
 from server.learning.presets import make_config
 from server.learning.trainer import train
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module", params=["pandr", "pdvf"])
 def trained(request, tiny_data):

@@ -127,6 +127,7 @@ def test_sign_rule_puts_the_supported_sign_first():
         assert values[0] == pytest.approx(float(values[1]), rel=1e-5)  # V is even in z
 
 
+@pytest.mark.slow  # trains a model
 def test_pandr_c_trains_an_ensemble_that_round_trips(conservative, tiny_data):
     assert isinstance(conservative.value, ValueEnsemble)
     assert len(conservative.value.heads) == 3 and conservative.spec.value_heads == 3
@@ -140,6 +141,7 @@ def test_pandr_c_trains_an_ensemble_that_round_trips(conservative, tiny_data):
     )
 
 
+@pytest.mark.slow  # trains a model
 def test_conservative_adapt_reports_spread_ranked_collector_and_fallback(conservative, tiny_data):
     steps = int(tiny_data.lengths[0])
     obs = tiny_data.observations[: steps + 1]
@@ -171,6 +173,7 @@ def test_conservative_adapt_reports_spread_ranked_collector_and_fallback(conserv
     assert still["gain_confident"] is False
 
 
+@pytest.mark.slow  # trains a model
 def test_excluded_variants_never_reach_training(tiny_data):
     config = make_config("smoke", {"segment_length": 20, "exclude_variants": [1]})
     model = train(tiny_data, "pandr-no-mi", config, seed=0)
@@ -188,6 +191,7 @@ def test_excluded_variants_never_reach_training(tiny_data):
     )
 
 
+@pytest.mark.slow  # trains a model
 def test_excluded_policies_never_reach_training(tiny_data):
     dropped = tiny_data.policy_ids[0]
     config = make_config("smoke", {"segment_length": 20, "exclude_policies": [dropped]})

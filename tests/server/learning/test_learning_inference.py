@@ -13,6 +13,8 @@ from server.learning.inference import (
 from server.learning.presets import make_config
 from server.learning.trainer import train
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def neural(tiny_data):

@@ -12,6 +12,8 @@ from server.learning.presets import make_config
 from server.learning.synthetic import synthetic_arrays
 from server.learning.trainer import Cancelled, train
 
+pytestmark = pytest.mark.slow
+
 SMOKE = {"segment_length": 20}
 METRICS = ("env_id_accuracy", "policy_id_accuracy", "club_mi", "value_r2", "value_spearman")
 
