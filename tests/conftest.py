@@ -36,7 +36,8 @@ from tests.integration.conftest import DOMAIN, SMOKE_DATASET, run_client, wait_f
 from tests.postgres import check_integrity as check_postgres_integrity
 from tests.postgres import skip_or_fail
 
-BACKENDS = ("sqlite", "postgres")
+# the Postgres variant starts a cluster (a server process): slow, left out of `make test-fast`
+BACKENDS = ("sqlite", pytest.param("postgres", marks=pytest.mark.slow))
 
 
 @dataclass(frozen=True)

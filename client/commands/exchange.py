@@ -20,7 +20,10 @@ if TYPE_CHECKING:
     from client.exchange.transfer import Exported, Imported
 
 FORMATS = ("minari", "pandr")
-Format = choices("ExchangeFormat", FORMATS)
+if TYPE_CHECKING:  # choices() builds the Enum at run time; the checker sees an Enum
+    from enum import Enum as Format
+else:
+    Format = choices("ExchangeFormat", FORMATS)
 
 
 def _format_module(name: str, command: str) -> ModuleType:
@@ -44,7 +47,7 @@ def _format_module(name: str, command: str) -> ModuleType:
 @cli_errors("export")
 def export(
     dataset: str = typer.Option(..., "--dataset", help="The stored dataset to export."),
-    fmt: Format = typer.Option(..., "--format", help="minari or pandr."),  # type: ignore[valid-type]
+    fmt: Format = typer.Option(..., "--format", help="minari or pandr."),
     out: Path = typer.Option(
         ..., "--out", help="A folder to create (or an empty one): the export, whole or nothing."
     ),
@@ -76,7 +79,7 @@ def export(
 @cli_errors("import")
 def import_dataset(
     path: Path = typer.Argument(..., exists=True, help="What `client export` wrote, or Minari."),
-    fmt: Format = typer.Option(..., "--format", help="minari or pandr."),  # type: ignore[valid-type]
+    fmt: Format = typer.Option(..., "--format", help="minari or pandr."),
     dataset: str = typer.Option(
         ..., "--dataset", help="The dataset to store into (created with the files' domain)."
     ),

@@ -21,6 +21,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 from minari import EpisodeData, MinariDataset
 from minari import __version__ as MINARI_VERSION
 from minari.data_collector import EpisodeBuffer
@@ -107,7 +108,7 @@ def _float64_box(space: gym.Space) -> gym.spaces.Box:
     return gym.spaces.Box(space.low.astype(np.float64), space.high.astype(np.float64))
 
 
-def _env_spec(domain: str, variant: int | None, params: dict[str, float]) -> gym.envs.EnvSpec:
+def _env_spec(domain: str, variant: int | None, params: dict[str, float]) -> EnvSpec:
     register_domains()
     base = gym.spec(get_domain(domain).env_id)
     return dataclasses.replace(base, kwargs=variant_params(domain, variant, **params))
@@ -184,7 +185,7 @@ def _read_one(data_path: Path) -> Exported:
     return Exported(domain, converted, names, pandr["dataset"], pandr["dataset_description"])
 
 
-def _domain(env_spec: gym.envs.EnvSpec | None, source: str) -> str:
+def _domain(env_spec: EnvSpec | None, source: str) -> str:
     by_env_id = {spec.env_id: name for name, spec in DOMAINS.items()}
     env_id = env_spec.id if env_spec is not None else None
     if env_id not in by_env_id:
@@ -194,7 +195,7 @@ def _domain(env_spec: gym.envs.EnvSpec | None, source: str) -> str:
 
 
 def _pair_facts(
-    pandr: dict[str, Any] | None, env_spec: gym.envs.EnvSpec, domain: str, source: str
+    pandr: dict[str, Any] | None, env_spec: EnvSpec, domain: str, source: str
 ) -> tuple[dict[str, Any], str | None]:
     """({variant, params, policy}, policy name) of the dataset's episodes: pandr's own
     metadata where it wrote it, else the env's parameters and no policy."""
