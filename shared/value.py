@@ -26,6 +26,15 @@ from shared.decoder import header_config
 
 VALUE_FORMAT = "pandr-value"
 VALUE_CONFIG_KEY = "pandr_value_config"
+# Relative margin under which a predicted gain is float noise: one embedding valued on two
+# paths (the ascent's trajectory, the collectors' scores) can differ in the last digits.
+GAIN_TOLERANCE = 1e-6
+
+
+def beats(bound: float, ranked_value: float) -> bool:
+    """The fallback rule's test: does an answer's lower bound beat the V-ranked collector's
+    predicted value by more than float noise? (Else the collector's own policy acts.)"""
+    return bound > ranked_value + GAIN_TOLERANCE * max(1.0, abs(ranked_value))
 
 
 @dataclass(frozen=True)

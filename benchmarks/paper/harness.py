@@ -35,6 +35,7 @@ from server.learning.checkpoint import model_from_safetensors
 from server.learning.model import TrainedModel
 from shared.domains import get_domain, make_env
 from shared.policy import actor_from_safetensors
+from shared.value import beats
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -637,7 +638,7 @@ class Harness:
         ranked = result.predicted["v_ranked"]
 
         def fall_back(index: int) -> bool:
-            return scores.bound(candidates[index], kappa) <= ranked
+            return not beats(scores.bound(candidates[index], kappa), ranked)
 
         if fall_back(chosen["zero_shot"]):
             result.zero_shot = result.baselines["v_ranked"]

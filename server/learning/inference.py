@@ -21,6 +21,7 @@ from server.learning.adaptation import (
 from server.learning.encoders import SetEncoder
 from server.learning.model import TrainedModel
 from server.learning.value import QuadraticValue
+from shared.value import beats
 
 
 def _tensor(array: Any, name: str, columns: int) -> torch.Tensor:
@@ -215,8 +216,7 @@ def _confident(chosen: dict[str, Any], ranked: dict[str, Any] | None, kappa: flo
     if ranked is None:
         return True
     bound = chosen["predicted_value"] - kappa * chosen["predicted_std"]
-    confident: bool = bound > ranked["predicted_value"]
-    return confident
+    return beats(float(bound), float(ranked["predicted_value"]))
 
 
 def _closed_form(

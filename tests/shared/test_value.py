@@ -16,7 +16,7 @@ from server.learning.model import ModelSpec, TrainedModel, build_inference_modul
 from server.learning.presets import make_config
 from server.learning.value import ReturnNormaliser, ValueEnsemble
 from shared.decoder import Decoder
-from shared.value import VALUE_CONFIG_KEY, VALUE_FORMAT, ValueConfig, ValueFunction
+from shared.value import VALUE_CONFIG_KEY, VALUE_FORMAT, ValueConfig, ValueFunction, beats
 
 OBS, ACT = 5, 2
 
@@ -186,3 +186,11 @@ def test_bad_files_and_inputs_are_refused() -> None:
         value.heads(
             np.zeros((2, OBS + 1)), np.zeros(config["env_dim"]), np.zeros((1, config["policy_dim"]))
         )
+
+
+def test_a_gain_counts_only_above_float_noise() -> None:
+    assert not beats(0.8, 0.8)
+    assert not beats(0.8 + 1e-9, 0.8)  # the same embedding valued on two paths
+    assert beats(0.8 + 1e-4, 0.8)
+    assert not beats(120.0 + 1e-5, 120.0) and beats(120.01, 120.0)  # relative to the scale
+    assert not beats(0.5, 0.8)
