@@ -29,8 +29,9 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.1"
 READY_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 15.0
-# Settings a server must not inherit from the caller's shell: another database, a token.
-CLEARED_ENV = ("PANDR_DATABASE_URL", "PANDR_TOKEN", "PANDR_MAX_BODY_BYTES")
+# Settings a server must not inherit from the caller's shell: another database, a token,
+# a Ray cluster.
+CLEARED_ENV = ("PANDR_DATABASE_URL", "PANDR_TOKEN", "PANDR_MAX_BODY_BYTES", "PANDR_RAY_ADDRESS")
 
 
 def free_port() -> int:

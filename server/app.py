@@ -23,7 +23,7 @@ from server.api.errors import install_error_handlers
 from server.auth import authorize
 from server.db import make_engine, make_sessionmaker
 from server.inference import AdaptationService, ModelCache
-from server.jobs import JobRunner, mark_unfinished_interrupted
+from server.jobs import JobRunner, make_launcher, mark_unfinished_interrupted
 from server.metrics import Metrics, RequestMetrics
 from server.middleware import BodySizeLimit
 from server.migrations import script_directory
@@ -47,13 +47,14 @@ ROUTERS: list[APIRouter] = [
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The app over `settings` (default: from the environment). It does not migrate:
-    `server serve` / `server migrate` do, and `GET /ready` reports the schema state."""
+    `server serve` / `server migrate` do, and `GET /ready` reports the schema state.
+    Raises RayNotInstalled where `ray_address` is set and ray is missing."""
     settings = settings or Settings()
     settings.ensure_dirs()
     engine = make_engine(settings.resolved_database_url)
 
     sessions = make_sessionmaker(engine)
-    runner = JobRunner(settings, sessions, max_jobs=settings.max_jobs)
+    runner = JobRunner(settings, sessions, make_launcher(settings), max_jobs=settings.max_jobs)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

@@ -36,15 +36,25 @@ def serve(
     port: int = typer.Option(8000, help="Port to listen on."),
     log_level: str = typer.Option("info", help="uvicorn log level."),
     access_log: bool = typer.Option(True, help="Log every request."),
+    ray_address: str | None = typer.Option(
+        None,
+        help="Run training jobs as Ray tasks on this cluster (PANDR_RAY_ADDRESS; needs the "
+        "[ray] extra). Default: local worker processes.",
+    ),
 ) -> None:
     """Apply pending migrations, then serve the API."""
     from server.app import create_app
+    from server.entry import EXIT_MISSING_EXTRA
+    from server.jobs import RayNotInstalled
 
-    settings = Settings()
+    settings = Settings(**({"ray_address": ray_address} if ray_address else {}))
+    try:
+        api = create_app(settings)
+    except RayNotInstalled as error:
+        typer.echo(f"server: {error}", err=True)
+        raise typer.Exit(code=EXIT_MISSING_EXTRA) from None
     _migrate_or_exit(settings)
-    uvicorn.run(
-        create_app(settings), host=host, port=port, log_level=log_level, access_log=access_log
-    )
+    uvicorn.run(api, host=host, port=port, log_level=log_level, access_log=access_log)
 
 
 @app.command()

@@ -1,10 +1,12 @@
 """Training jobs: queue, runner and the worker process that trains outside the request path.
 
 The server process never trains. `JobRunner` (a thread inside the server) starts one
-worker process per job (`python -m server.worker JOB_ID`), at most `max_jobs` at a time.
-The worker reads the dataset once, trains from memory, reports progress into the job
-row, writes the checkpoint atomically and only then inserts the model row, in the same
-transaction that marks the job succeeded: a model is visible whole or not at all.
+worker per job through its launcher, at most `max_jobs` at a time: a local process
+(`python -m server.worker JOB_ID PARENT_PID`, the default), or with `ray_address` set a
+Ray task that runs the same entry on the cluster (server/ray_launcher.py). The worker
+reads the dataset once, trains from memory, reports progress into the job row, writes the
+checkpoint atomically and only then inserts the model row, in the same transaction that
+marks the job succeeded: a model is visible whole or not at all.
 
 On Postgres several servers may share one database (docs/operations.md, "The store").
 A runner claims a job with `SELECT ... FOR UPDATE SKIP LOCKED`, so each queued job goes
@@ -25,6 +27,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from sqlalchemy import Connection, Engine, func, select, update
 from sqlalchemy.orm import Session, sessionmaker
@@ -38,7 +41,11 @@ log = logging.getLogger("pandr.jobs")
 POLL_S = 0.5
 ORPHAN_CHECK_S = 5.0
 JOB_LOCK_SPACE = 0x70616E64  # "pand": the first key of pandr's advisory locks, the job id second
+CANCEL_GRACE_S = 10.0
+STOP_WAIT_S = 10.0
 ORPHAN_ERROR = "the server running the job stopped before the job finished"
+SHUTDOWN_ERROR = "the server stopped before the job finished"
+CANCEL_ERROR = f"stopped {CANCEL_GRACE_S:g} s after the cancel request, which it had not obeyed"
 
 
 def _engine(sessions: sessionmaker[Session]) -> Engine:
@@ -60,7 +67,7 @@ def mark_unfinished_interrupted(sessions: sessionmaker[Session]) -> int:
                 state="interrupted",
                 finished=utc_now(),
                 worker_pid=None,
-                error="the server stopped before the job finished",
+                error=SHUTDOWN_ERROR,
             )
         )
         session.commit()
@@ -154,19 +161,130 @@ def claim_next_job(sessions: sessionmaker[Session], locks: JobLocks | None = Non
         return job_id
 
 
+@dataclass(frozen=True)
+class Ended:
+    """How a worker ended, for a job it left unsettled: the state to give the job, and why."""
+
+    state: str
+    error: str
+
+
+class Worker(Protocol):
+    """One job's training, as a launcher started it."""
+
+    def ended(self) -> Ended | None:
+        """None while it runs; once it has ended, what a job it left unsettled becomes."""
+
+    def stop(self) -> None:
+        """Ask it to stop now, without waiting (cancellation past its grace, shutdown)."""
+
+    def wait_ended(self, timeout_s: float) -> Ended:
+        """After `stop()`: wait for the end (forcing it past `timeout_s`) and say how it went."""
+
+
+class Launcher(Protocol):
+    """Starts one job's worker: a local process (default), or a Ray task."""
+
+    def start(self) -> None:
+        """Connect to what runs the workers (before the first launch)."""
+
+    def launch(self, job_id: int) -> Worker: ...
+
+    def close(self) -> None:
+        """After the last worker is reaped."""
+
+
+class RayNotInstalled(RuntimeError):
+    """PANDR_RAY_ADDRESS is set, but ray is not importable."""
+
+
+@dataclass
+class LocalWorker:
+    process: subprocess.Popen[bytes]
+    stderr_path: str
+
+    def ended(self) -> Ended | None:
+        code = self.process.poll()
+        if code is None:
+            return None
+        return Ended("failed", f"worker exited with code {code}: {_tail(self.stderr_path)}")
+
+    def stop(self) -> None:
+        self.process.terminate()
+
+    def wait_ended(self, timeout_s: float) -> Ended:
+        try:
+            self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        return self.ended() or Ended("failed", "worker did not exit")
+
+
+@dataclass
+class LocalLauncher:
+    """`python -m server.worker JOB_ID PARENT_PID`, its stderr in `<data dir>/logs`."""
+
+    settings: Settings
+
+    def start(self) -> None:
+        pass
+
+    def launch(self, job_id: int) -> LocalWorker:
+        self.settings.ensure_dirs()
+        logs = self.settings.data_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        stderr_path = str(logs / f"job-{job_id}.log")
+        env = {**os.environ, **worker_environment(self.settings)}
+        with open(stderr_path, "wb") as stderr:
+            process = subprocess.Popen(
+                [sys.executable, "-m", "server.worker", str(job_id), str(os.getpid())],
+                stdout=subprocess.DEVNULL,
+                stderr=stderr,
+                env=env,
+            )
+        log.info("job %s started in worker pid %s", job_id, process.pid)
+        return LocalWorker(process, stderr_path)
+
+    def close(self) -> None:
+        pass
+
+
+def make_launcher(settings: Settings) -> Launcher:
+    """Local worker processes, or Ray tasks when `ray_address` is set (ray imported only then)."""
+    if not settings.ray_address:
+        return LocalLauncher(settings)
+    try:
+        from server.ray_launcher import RayLauncher
+    except ModuleNotFoundError as error:
+        if (error.name or "").partition(".")[0] != "ray":
+            raise
+        raise RayNotInstalled(
+            "PANDR_RAY_ADDRESS (--ray-address) needs the [ray] extra (ray is not "
+            "installed): pip install 'pandr[ray]'"
+        ) from None
+    return RayLauncher(settings)
+
+
 @dataclass
 class _Running:
     job_id: int
-    process: subprocess.Popen[bytes]
-    stderr_path: str
+    worker: Worker
+    cancel_seen: float | None = None  # when the runner first saw the job's cancel request
+    stopped: Ended | None = None  # why the runner stopped it: the job's state, and the reason
 
 
 @dataclass
 class JobRunner:
-    """Starts queued jobs as worker processes and reaps them; wakes on `notify()`."""
+    """Starts queued jobs through its launcher and reaps them; wakes on `notify()`.
+
+    A running job whose cancel request its worker has not obeyed within `CANCEL_GRACE_S`
+    (a Ray task still waiting for a CPU, a worker still loading its dataset) is stopped
+    and ends `cancelled`."""
 
     settings: Settings
     sessions: sessionmaker[Session]
+    launcher: Launcher
     max_jobs: int = 1
     _running: dict[int, _Running] = field(default_factory=dict)
     _wake: threading.Event = field(default_factory=threading.Event)
@@ -179,6 +297,7 @@ class JobRunner:
         engine = _engine(self.sessions)
         if is_postgres(engine):
             self._locks = JobLocks(engine)
+        self.launcher.start()
         self._thread = threading.Thread(target=self._loop, name="pandr-job-runner", daemon=True)
         self._thread.start()
 
@@ -191,14 +310,13 @@ class JobRunner:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
+        for running in self._running.values():
+            running.stopped = Ended("interrupted", SHUTDOWN_ERROR)
+            running.worker.stop()
         for running in list(self._running.values()):
-            running.process.terminate()
-        for running in list(self._running.values()):
-            try:
-                running.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                running.process.kill()
-            self._reap(running, state="interrupted")
+            self._reap(running, running.worker.wait_ended(STOP_WAIT_S))
+        self._running.clear()
+        self.launcher.close()
         if self._locks is not None:
             self._locks.close()
 
@@ -206,6 +324,7 @@ class JobRunner:
         while not self._stop.is_set():
             try:
                 self._reap_finished()
+                self._enforce_cancels()
                 self._check_orphans()
                 self._start_queued()
             except Exception:  # the runner must outlive any one bad job
@@ -219,7 +338,7 @@ class JobRunner:
             if job_id is None:
                 return
             try:
-                self._running[job_id] = self._spawn(job_id)
+                self._running[job_id] = _Running(job_id, self.launcher.launch(job_id))
             except Exception as error:
                 self._settle_unspawned(job_id, error)
                 raise
@@ -250,45 +369,45 @@ class JobRunner:
         self._next_orphan_check = time.monotonic() + ORPHAN_CHECK_S
         interrupt_orphaned_jobs(self.sessions)
 
-    def _spawn(self, job_id: int) -> _Running:
-        self.settings.ensure_dirs()
-        logs = self.settings.data_dir / "logs"
-        logs.mkdir(parents=True, exist_ok=True)
-        stderr_path = str(logs / f"job-{job_id}.log")
-        env = {**os.environ, **worker_environment(self.settings)}
-        with open(stderr_path, "wb") as stderr:
-            process = subprocess.Popen(
-                [sys.executable, "-m", "server.worker", str(job_id), str(os.getpid())],
-                stdout=subprocess.DEVNULL,
-                stderr=stderr,
-                env=env,
-            )
+    def _enforce_cancels(self) -> None:
+        """Stop the workers of jobs cancelled more than CANCEL_GRACE_S ago and still running."""
+        if not self._running:
+            return
         with self.sessions() as session:
-            begin_write(session)
-            session.execute(update(Job).where(Job.id == job_id).values(worker_pid=process.pid))
-            session.commit()
-        log.info("job %s started in worker pid %s", job_id, process.pid)
-        return _Running(job_id, process, stderr_path)
+            asked = session.scalars(
+                select(Job.id).where(
+                    Job.id.in_(list(self._running)), Job.state == "running", Job.cancel_requested
+                )
+            ).all()
+        now = time.monotonic()
+        for job_id in asked:
+            running = self._running[job_id]
+            running.cancel_seen = running.cancel_seen or now
+            if running.stopped is None and now - running.cancel_seen >= CANCEL_GRACE_S:
+                log.warning("job %s ignored its cancel request: stopping it", job_id)
+                running.stopped = Ended("cancelled", CANCEL_ERROR)
+                running.worker.stop()
 
     def _reap_finished(self) -> None:
         for job_id, running in list(self._running.items()):
-            if running.process.poll() is not None:
-                self._reap(running)
+            ended = running.worker.ended()
+            if ended is not None:
+                self._reap(running, ended)
                 del self._running[job_id]
 
-    def _reap(self, running: _Running, state: str = "failed") -> None:
-        """A worker that exited without settling its job fails it (a crash, an OOM kill), or
-        leaves it `interrupted` when the server itself is stopping."""
+    def _reap(self, running: _Running, ended: Ended) -> None:
+        """A worker that ended without settling its job: the job takes the state the runner
+        stopped it for, or what the launcher says of the end (a crashed local worker
+        fails it; a Ray worker lost for good interrupts it)."""
+        if running.stopped is not None:
+            ended = Ended(running.stopped.state, f"{running.stopped.error} ({ended.error})")
         with self.sessions() as session:
             begin_write(session)
             job = session.get(Job, running.job_id)
             if job is not None and job.state in UNFINISHED_STATES:
-                job.state = state
+                job.state = ended.state
                 job.finished = utc_now()
-                job.error = (
-                    f"worker exited with code {running.process.returncode}: "
-                    f"{_tail(running.stderr_path)}"
-                )
+                job.error = ended.error
             session.commit()
         if self._locks is not None:
             self._locks.release(running.job_id)

@@ -24,7 +24,13 @@ class Settings(BaseSettings):
     max_body_bytes: int = 64 * MIB
     """Requests with a larger body are refused with 413."""
     max_jobs: int = 1
-    """Training jobs run at the same time (each in its own worker process)."""
+    """Training jobs run at the same time (each in its own worker process, or Ray task)."""
+    ray_address: str | None = None
+    """Run training jobs as Ray tasks on the cluster at this address (`HOST:PORT`, `auto`,
+    `ray://HOST:10001`) instead of local worker processes; needs the [ray] extra. Empty =
+    unset. The tasks reach the store by its URL and write checkpoints to `data_dir`: on
+    more than one node, Postgres and a shared data dir (docs/operations.md, "Training on
+    Ray")."""
     run_jobs: bool = True
     """Start the job runner; off only for processes that serve reads (tests, tools)."""
     model_cache_size: int = 8
@@ -38,9 +44,9 @@ class Settings(BaseSettings):
     read_requires_token: bool = False
     """With a token set, reads (GET) need it too; /health and /ready stay open."""
 
-    @field_validator("token", mode="before")
+    @field_validator("token", "ray_address", mode="before")
     @classmethod
-    def _empty_token_is_none(cls, value: object) -> object:
+    def _empty_is_none(cls, value: object) -> object:
         return None if value in ("", None) else value
 
     @property

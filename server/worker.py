@@ -1,9 +1,12 @@
-"""The training worker: `python -m server.worker JOB_ID PARENT_PID`, one process per job.
+"""The training worker: `python -m server.worker JOB_ID PARENT_PID`, one process per job,
+or `run_job(JOB_ID)` inside a Ray task (server/ray_launcher.py).
 
-It is the only bridge between the store and learning: it reads the dataset once into
-arrays, trains from memory, reports progress into the job row (throttled), and on
-success writes the checkpoint atomically before inserting the model row. It stops by
-itself when the job is cancelled or when the server that started it has died.
+It is the only bridge between the store and learning: it records its pid in the job row,
+reads the dataset once into arrays, trains from memory, reports progress into the job row
+(throttled), and on success writes the checkpoint atomically before inserting the model
+row. It stops by itself when the job is cancelled, when the row says the job is no longer
+running (settled by a restarted server or an orphan check), or, as a local process, when
+the server that started it has died.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import sys
 import time
 import traceback
 import uuid
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -74,12 +78,17 @@ class LossHistory:
 
 
 class JobContext:
-    """Progress reporting and cancellation checks for one job, throttled to the database."""
+    """Progress reporting and cancellation checks for one job, throttled to the database.
 
-    def __init__(self, sessions, job_id: int, parent_pid: int) -> None:
+    `parent_pid`: the server that started this process (None in a Ray task, whose owner's
+    death Ray handles). After `should_stop()` said yes, `stop_state` is the state to settle
+    the job with, or None where the row was settled by someone else already."""
+
+    def __init__(self, sessions, job_id: int, parent_pid: int | None) -> None:
         self.sessions = sessions
         self.job_id = job_id
         self.parent_pid = parent_pid
+        self.stop_state: str | None = None
         self._last_report = 0.0
         self._last_check = 0.0
         self._losses: dict[str, Any] = {}
@@ -103,14 +112,20 @@ class JobContext:
         return {**self._progress, "history": self.history.to_json()}
 
     def should_stop(self) -> bool:
-        if os.getppid() != self.parent_pid:
-            return True  # the server died: nobody will ever collect this result
+        if self.parent_pid is not None and os.getppid() != self.parent_pid:
+            self.stop_state = "interrupted"  # the server died: nobody will collect this result
+            return True
         now = time.monotonic()
         if now - self._last_check < CANCEL_CHECK_EVERY_S:
             return False
         self._last_check = now
         with self.sessions() as session:
-            return bool(session.get(Job, self.job_id).cancel_requested)
+            job = session.get(Job, self.job_id)
+            if job.state != "running":
+                return True  # settled elsewhere; stop_state stays None
+            if job.cancel_requested:
+                self.stop_state = "cancelled"
+            return bool(job.cancel_requested)
 
     def _update(self, **values: Any) -> None:
         with self.sessions() as session:
@@ -121,30 +136,68 @@ class JobContext:
             session.commit()
 
 
-def run_job(job_id: int, parent_pid: int) -> int:
+@dataclass
+class Work:
+    """What one job trains: read once, before training."""
+
+    arrays: Any
+    algorithm: str
+    config: Any
+    seed: int
+    domain: str
+    dataset_id: int
+
+
+def begin_job(sessions, job_id: int) -> Work | None:
+    """Record this process as the job's worker and read its work; None if the job is not
+    to run after all: settled meanwhile, or cancelled before its worker started (a Ray
+    task that waited for a CPU, or a retried one), which settles it here."""
+    with sessions() as session:
+        begin_write(session)
+        job = session.get(Job, job_id)
+        if job.state != "running" or job.cancel_requested:
+            if job.state == "running":
+                job.state, job.finished = "cancelled", utc_now()
+            session.commit()
+            return None
+        job.worker_pid = os.getpid()
+        session.commit()
+        dataset = session.get(Dataset, job.dataset_id)
+        return Work(
+            load_dataset_arrays(session, dataset.name),
+            job.algorithm,
+            make_config(job.preset, job.config),
+            job.seed,
+            dataset.domain,
+            dataset.id,
+        )
+
+
+def run_job(job_id: int, parent_pid: int | None = None) -> int:
+    """Train job `job_id` and settle it (settings from PANDR_* variables). `parent_pid`:
+    the server process that started this worker; None in a Ray task."""
     settings = Settings()
     torch.set_num_threads(1)
     engine = make_engine(settings.resolved_database_url)
     sessions = make_sessionmaker(engine)
+    work = begin_job(sessions, job_id)
+    if work is None:
+        return 0
     context = JobContext(sessions, job_id, parent_pid)
-    with sessions() as session:
-        job = session.get(Job, job_id)
-        dataset = session.get(Dataset, job.dataset_id)
-        config = make_config(job.preset, job.config)
-        arrays = load_dataset_arrays(session, dataset.name)
-        algorithm, seed, domain, dataset_id = job.algorithm, job.seed, dataset.domain, dataset.id
     try:
         model = train(
-            OfflineData.from_arrays(arrays),
-            algorithm,
-            config,
-            seed,
+            OfflineData.from_arrays(work.arrays),
+            work.algorithm,
+            work.config,
+            work.seed,
             progress=context.progress,
             should_stop=context.should_stop,
         )
     except Cancelled:
-        state = "cancelled" if os.getppid() == parent_pid else "interrupted"
-        context._update(state=state, finished=utc_now(), progress=context.current_progress())
+        if context.stop_state is not None:
+            context._update(
+                state=context.stop_state, finished=utc_now(), progress=context.current_progress()
+            )
         return 0
     except Exception as error:
         context._update(
@@ -158,8 +211,8 @@ def run_job(job_id: int, parent_pid: int) -> int:
         settings,
         sessions,
         job_id,
-        dataset_id,
-        domain,
+        work.dataset_id,
+        work.domain,
         model,
         context._losses,
         context.current_progress(),

@@ -3,9 +3,12 @@ that use them live in tests/conftest.py, so tests outside tests/integration shar
 
 from __future__ import annotations
 
+import shutil
+import sqlite3
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 DOMAIN = "spaceship-charge"
 SMOKE_DATASET = "e2e-spaceship-smoke"
@@ -26,3 +29,14 @@ def wait_for_job(client, job_id: int, timeout_s: float = 240) -> dict:
             return job
         time.sleep(0.3)
     raise AssertionError(f"job {job_id} did not finish in {timeout_s} s: {job}")
+
+
+def copy_data_dir(source: Path, target: Path) -> None:
+    """A consistent copy of a live server's data: SQLite's online backup and the files."""
+    target.mkdir(parents=True)
+    with (
+        sqlite3.connect(source / "pandr.sqlite3") as src,
+        sqlite3.connect(target / "pandr.sqlite3") as dst,
+    ):
+        src.backup(dst)
+    shutil.copytree(source / "checkpoints", target / "checkpoints")

@@ -12,10 +12,8 @@ goes past the auth check; the 401 path has its own tests (test_auth.py).
 from __future__ import annotations
 
 import secrets
-import shutil
 import sqlite3
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 import schemathesis
@@ -26,7 +24,7 @@ from schemathesis.checks import not_a_server_error, response_schema_conformance
 from server.app import ROUTERS
 from shared.codec import CONTENT_TYPE
 from tests.conftest import LiveServer, ServerFactory
-from tests.integration.conftest import SMOKE_DATASET
+from tests.integration.conftest import SMOKE_DATASET, copy_data_dir
 
 TOKEN = f"fuzz-{secrets.token_hex(16)}"
 MAX_EXAMPLES = 20
@@ -39,17 +37,6 @@ EXISTING_ROWS = {
     "model_id": 1,
     "adaptation_id": 1,
 }
-
-
-def copy_data_dir(source: Path, target: Path) -> None:
-    """A consistent copy of a live server's data: SQLite's online backup and the files."""
-    target.mkdir(parents=True)
-    with (
-        sqlite3.connect(source / "pandr.sqlite3") as src,
-        sqlite3.connect(target / "pandr.sqlite3") as dst,
-    ):
-        src.backup(dst)
-    shutil.copytree(source / "checkpoints", target / "checkpoints")
 
 
 @pytest.fixture(scope="module")

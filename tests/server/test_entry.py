@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -37,3 +38,29 @@ def test_with_the_extra_the_cli_runs() -> None:
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "serve" in done.stdout
+
+
+def test_a_ray_address_without_ray_names_the_extra(tmp_path) -> None:
+    code = WITHOUT.format(package="ray").replace("'serve']", "'serve', '--ray-address', 'auto']")
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PANDR_DATA_DIR": str(tmp_path)},
+    )
+    assert done.returncode == EXIT_MISSING_EXTRA, done.stderr
+    assert done.stderr.strip() == (
+        "server: PANDR_RAY_ADDRESS (--ray-address) needs the [ray] extra (ray is not "
+        "installed): pip install 'pandr[ray]'"
+    )
+
+
+def test_without_a_ray_address_the_server_never_imports_ray(tmp_path) -> None:
+    code = (
+        "import sys; from server.app import create_app; from server.settings import Settings; "
+        f"create_app(Settings(data_dir={str(tmp_path)!r})); "
+        "assert 'ray' not in sys.modules, 'ray was imported'"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
