@@ -6,6 +6,8 @@
 #   export RAY_AUTH_TOKEN=$(openssl rand -hex 32)
 #   docker compose --profile ray up -d server ray-head
 #   docker compose --profile ray run --rm ray-client --domain spaceship-charge --preset smoke
+# With PANDR_RAY_ADDRESS=ray://ray-head:10001 exported, the server trains its jobs on the
+# head too (start ray-head first: the server connects while it starts).
 # Profile "postgres": two server replicas on one Postgres and one data volume.
 #   POSTGRES_PASSWORD=$(openssl rand -hex 16) docker compose --profile postgres up server-a server-b
 x-pandr: &pandr
@@ -43,6 +45,8 @@ services:
     environment:
       <<: *token
       PANDR_DATA_DIR: /data
+      PANDR_RAY_ADDRESS: ${PANDR_RAY_ADDRESS:-}  # empty: local worker processes
+      RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:-change-me-ray}
     volumes:
       - pandr-data:/data
     ports:
@@ -68,12 +72,14 @@ services:
               "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"]
     environment:
       RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:-change-me-ray}
+    volumes:
+      - pandr-data:/data  # the server's: its training tasks write the store and checkpoints
     shm_size: "2gb"  # Ray's object store lives in /dev/shm (64 MB by default)
     ports:
       - "10001:10001"
 
-  # `client collect --executor ray` on the head. pandr reads no PANDR_RAY_ADDRESS: compose
-  # puts it into the command line (default: this file's head).
+  # `client collect --executor ray` on the head: compose puts PANDR_RAY_ADDRESS into the
+  # command line (default: this file's head).
   ray-client:
     <<: *pandr
     profiles: ["ray"]

@@ -91,6 +91,15 @@ def test_ray_profile_points_its_client_at_its_head() -> None:
     assert client["environment"]["PANDR_SERVER"] == "http://server:8000"
 
 
+def test_the_server_trains_on_the_head_by_the_same_address() -> None:
+    services = compose_file()["services"]
+    server, head = services["server"], services["ray-head"]
+    assert server["environment"]["PANDR_RAY_ADDRESS"] == "${PANDR_RAY_ADDRESS:-}"
+    assert server["environment"]["RAY_AUTH_TOKEN"] == head["environment"]["RAY_AUTH_TOKEN"]
+    # the head's workers write the server's SQLite file and checkpoints: one volume, one path
+    assert "pandr-data:/data" in head["volumes"] and "pandr-data:/data" in server["volumes"]
+
+
 def test_postgres_profile_runs_two_replicas_on_one_database_and_data_volume() -> None:
     services = compose_file()["services"]
     replicas = [services["server-a"], services["server-b"]]
