@@ -4,7 +4,8 @@
     nohup .venv/bin/python -m benchmarks.paper --domain D > benchmarks/runs/D.log 2>&1 &
     .venv/bin/python -m benchmarks.paper --report-only      # docs/results.md from the JSONs
 
-Steps: (1) start a server on the data dir (or use --server); (2) collect the dataset with
+Steps: (1) start a server on the data dir (--max-jobs jobs at once, as Ray tasks with
+--ray-address), or use --server; (2) collect the dataset with
 `client collect` unless it is complete; (3) submit every missing training job (the --main
 algorithms x --seeds-main, the others x --seeds-ablation; finished models are found by
 dataset, algorithm, seed and preset); (4) baselines on the 5 test variants: the oracle
@@ -62,13 +63,15 @@ SERVER_STOP_S = 30.0  # a server with training jobs running takes a while to sto
 
 
 @contextmanager
-def server_at(url: str | None, data_dir: Path, log_path: Path) -> Iterator[str]:
-    """`url` if given, else a server of our own on `data_dir` for the block."""
+def server_at(
+    url: str | None, data_dir: Path, log_path: Path, env: Mapping[str, str]
+) -> Iterator[str]:
+    """`url` if given, else a server of our own on `data_dir` (with `env`) for the block."""
     if url:
         yield url.rstrip("/")
         return
     data_dir.mkdir(parents=True, exist_ok=True)
-    server = LiveServer(data_dir, log_path=log_path).start(SERVER_READY_S)
+    server = LiveServer(data_dir, env, log_path=log_path).start(SERVER_READY_S)
     log.info("server %s on data dir %s (pid %s)", server.url, data_dir, server.pid)
     try:
         yield server.url
@@ -81,6 +84,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--domain", choices=sorted(DOMAINS))
     p.add_argument("--server", help="a running server (default: start one on --data-dir)")
     p.add_argument("--data-dir", type=Path, help="server data dir (default: the state dir)")
+    p.add_argument(
+        "--ray-address",
+        help="our own server trains its jobs as Ray tasks on this cluster (PANDR_RAY_ADDRESS; "
+        "the cluster's token in RAY_AUTH_TOKEN)",
+    )
+    p.add_argument(
+        "--max-jobs", type=int, default=1, help="our own server's PANDR_MAX_JOBS (jobs at once)"
+    )
     p.add_argument("--state-dir", type=Path, help="cells, logs (default benchmarks/runs/<domain>)")
     p.add_argument("--dataset", help="default <domain>-<collect preset>")
     p.add_argument("--collect-preset", default="bench")
@@ -144,6 +155,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args.bootstrap_reps = args.bootstrap_reps or (SMOKE_REPS if args.smoke else stats.REPS)
     if not args.report_only and not args.domain:
         p.error("--domain is required unless --report-only")
+    if args.server and (args.ray_address or args.max_jobs != 1):
+        p.error("--ray-address and --max-jobs set up our own server: not with --server")
     runs = REPO / "benchmarks" / "runs"
     if args.smoke:
         args.state_dir = args.state_dir or runs / f"{args.domain}-smoke"
@@ -190,7 +203,9 @@ def run_benchmark(args: argparse.Namespace, plan: Plan, state_dir: Path) -> dict
     cells = CellStore(state_dir / "cells.jsonl")
     log.info("plan %s; %d cells loaded", asdict(plan), cells.loaded)
     with (
-        server_at(args.server, args.data_dir or state_dir, state_dir / "server.log") as url,
+        server_at(
+            args.server, args.data_dir or state_dir, state_dir / "server.log", server_env(args)
+        ) as url,
         PandrClient(url, timeout=300) as api,
     ):
         harness = Harness(api, plan, cells)
@@ -225,6 +240,14 @@ def run_benchmark(args: argparse.Namespace, plan: Plan, state_dir: Path) -> dict
     add_scores(results, args.bootstrap_reps)
     results["run"] = run_record(args, plan, cells, state_dir, time.monotonic() - started)
     return results
+
+
+def server_env(args: argparse.Namespace) -> dict[str, str]:
+    """Our own server's settings: jobs at once, and Ray."""
+    env = {"PANDR_MAX_JOBS": str(args.max_jobs)}
+    if args.ray_address:
+        env["PANDR_RAY_ADDRESS"] = args.ray_address
+    return env
 
 
 def protocol(plan: Plan) -> dict[str, Any]:

@@ -348,12 +348,15 @@ class Harness:
         return None
 
     def submit_missing(self) -> dict[tuple[str, int], dict[str, Any]]:
-        """Job (or finished model's job) per planned (algorithm, seed); submits what lacks."""
+        """Job (or finished model's job) per planned (algorithm, seed); submits what lacks,
+        all before any wait (with PANDR_MAX_JOBS > 1, or on Ray, the seeds then train side
+        by side), except that those of a conservative algorithm come last: their config
+        waits for its tuning, whose fold jobs queue behind the others."""
         jobs: dict[tuple[str, int], dict[str, Any]] = {}
         for job in sorted(self.api.list_jobs(), key=lambda j: j["id"]):
             if self._ours(job) and not (job["state"] in FINAL and job["state"] != "succeeded"):
                 jobs[(job["algorithm"], job["seed"])] = job  # the newest live or good one
-        for algorithm, seed in self.plan.runs():
+        for algorithm, seed in sorted(self.plan.runs(), key=lambda run: _conservative(run[0])):
             if (algorithm, seed) not in jobs:
                 jobs[(algorithm, seed)] = self.api.submit_job(
                     self.plan.dataset,
