@@ -205,20 +205,21 @@ class LocalWorker:
 
     def ended(self) -> Ended | None:
         code = self.process.poll()
-        if code is None:
-            return None
-        return Ended("failed", f"worker exited with code {code}: {_tail(self.stderr_path)}")
+        return None if code is None else self._exited(code)
 
     def stop(self) -> None:
         self.process.terminate()
 
     def wait_ended(self, timeout_s: float) -> Ended:
         try:
-            self.process.wait(timeout=timeout_s)
+            code = self.process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             self.process.kill()
-            self.process.wait()
-        return self.ended() or Ended("failed", "worker did not exit")
+            code = self.process.wait()
+        return self._exited(code)
+
+    def _exited(self, code: int) -> Ended:
+        return Ended("failed", f"worker exited with code {code}: {_tail(self.stderr_path)}")
 
 
 @dataclass
