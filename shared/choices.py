@@ -1,14 +1,17 @@
 """Names the server accepts, kept here so the client can offer them as choices without
-importing the server (and torch). Standard library only.
+importing the server (and torch), and the request schemas can list them (OpenAPI `enum`).
+Standard library only.
 
 tests/shared/test_choices.py holds each tuple equal to the table that defines it:
-server/learning/algorithms.py (ALGORITHMS), server/learning/presets.py (PRESETS),
-shared/training_schemas.py (AdaptIn.init, OutcomeIn.selection), client/adaptation.py
-(ACTS). A new algorithm goes
+shared/domains/catalogue.py (DOMAINS), server/learning/algorithms.py (ALGORITHMS),
+server/learning/presets.py (PRESETS), shared/training_schemas.py (AdaptIn.init,
+OutcomeIn.selection), client/adaptation.py (ACTS). A new algorithm goes
 into both this tuple and the server's table, or that test fails.
 """
 
 from __future__ import annotations
+
+DOMAINS: tuple[str, ...] = ("spaceship-charge", "ant-wind", "swimmer-fluid", "halfcheetah-mass")
 
 ALGORITHMS: tuple[str, ...] = (
     "pandr",

@@ -11,9 +11,20 @@ import math
 from datetime import datetime
 from typing import Annotated, Any
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, WithJsonSchema
+
+from shared.choices import DOMAINS
 
 DATASET_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+NO_NUL_PATTERN = r"^[^\x00]*$"
+"""Free text the store keeps: no NUL character (Postgres text cannot hold one)."""
+_B64 = "[A-Za-z0-9+/]"
+BASE64_PATTERN = rf"^(?:(?:{_B64}{{4}})*(?:{_B64}{{2}}==|{_B64}{{3}}=)|(?:{_B64}{{4}})+={{0,2}})?$"
+"""What `base64.b64decode(..., validate=True)` accepts: RFC 4648 base64, padded, and up to
+two surplus `=` after a whole group (tests/server/api/test_openapi_schema.py holds the
+two equal)."""
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+"""The stores' integer range: ids, seeds and variants are 64-bit integers."""
 MAX_JSON_DEPTH = 32
 """Objects and lists nested in one free-form JSON field (architecture, stats, config)."""
 
@@ -34,6 +45,29 @@ def _plain_json(value: dict[str, Any]) -> dict[str, Any]:
     return value
 
 
+def stated(**keywords: Any) -> Any:
+    """JSON Schema keywords for a rule the server checks after the model, with a message
+    of its own (the store or the codec): the schema states it, the check stays there."""
+    return Field(json_schema_extra=keywords)
+
+
+# OpenAPI's `format: int64` states the range (FastAPI would write minimum and maximum as
+# floats, and 2**63 - 1 is not one).
+Int64 = Annotated[
+    int,
+    Field(ge=INT64_MIN, le=INT64_MAX),
+    WithJsonSchema({"type": "integer", "format": "int64"}),
+]
+"""An integer the server looks up or stores: outside 64 bits is refused here (422)."""
+CodecInt64 = Annotated[int, stated(format="int64")]
+"""An episode's integer: the codec refuses one outside 64 bits (`does not fit in 64 bits`)."""
+DomainName = Annotated[str, stated(enum=list(DOMAINS))]
+"""A domain of the catalogue; the store refuses another (`unknown domain`)."""
+PlainText = Annotated[str, stated(pattern=NO_NUL_PATTERN)]
+"""Free text; the store refuses a NUL character in it."""
+Base64Text = Annotated[str, stated(pattern=BASE64_PATTERN, contentEncoding="base64")]
+"""Bytes as base64 text; the store refuses text that does not decode (`not valid base64`)."""
+
 JsonObject = Annotated[dict[str, Any], AfterValidator(_plain_json)]
 """A free-form JSON object that stores and serves back as it came: finite numbers only,
 nested at most MAX_JSON_DEPTH levels (a deeper one could be stored but not answered)."""
@@ -49,8 +83,8 @@ class _Response(BaseModel):
 
 class DatasetIn(_Request):
     name: str = Field(pattern=DATASET_NAME_PATTERN, description="letters, digits, . _ -")
-    domain: str
-    description: str | None = Field(default=None, max_length=10_000)
+    domain: DomainName
+    description: PlainText | None = Field(default=None, max_length=10_000)
 
 
 class DatasetOut(_Response):
@@ -66,19 +100,20 @@ class DatasetOut(_Response):
 class EpisodeIn(_Request):
     """EPISODE: T steps, so T+1 observations and T actions and rewards."""
 
-    variant: int | None = None
+    variant: CodecInt64 | None = None
     params: dict[str, float] = Field(default_factory=dict)
-    policy: int | None = None
-    seed: int | None = None
-    observations: list[list[float]]
-    actions: list[list[float]]
-    rewards: list[float]
+    policy: CodecInt64 | None = None
+    seed: CodecInt64 | None = None
+    # the codec checks these lengths (T >= 1), and each row's width against the domain
+    observations: list[list[float]] = stated(minItems=2)
+    actions: list[list[float]] = stated(minItems=1)
+    rewards: list[float] = stated(minItems=1)
     terminated: bool = False
     truncated: bool = False
 
 
 class EpisodeBatchIn(_Request):
-    episodes: list[EpisodeIn]
+    episodes: list[EpisodeIn] = stated(minItems=1)  # the codec refuses an empty batch
 
 
 class EpisodeIds(_Response):
@@ -140,12 +175,12 @@ class DatasetSummary(_Response):
 
 
 class PolicyIn(_Request):
-    domain: str
+    domain: DomainName
     variant: int | None = Field(default=None, description="the variant it was trained on")
-    name: str | None = Field(default=None, max_length=200)
+    name: PlainText | None = Field(default=None, max_length=200)
     architecture: JsonObject
     stats: JsonObject = Field(default_factory=dict, description="training statistics")
-    weights: str = Field(description="the safetensors file, base64-encoded (RFC 4648)")
+    weights: Base64Text = Field(description="the safetensors file, base64-encoded (RFC 4648)")
 
 
 class PolicyCreated(_Response):

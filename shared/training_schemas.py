@@ -3,25 +3,26 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.schemas import DATASET_NAME_PATTERN, JsonObject
+from shared.choices import ALGORITHMS, TRAIN_PRESETS
+from shared.schemas import DATASET_NAME_PATTERN, DomainName, Int64, JsonObject, stated
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
+# The server checks these names against its tables (`unknown algorithm`, `unknown preset`).
+AlgorithmName = Annotated[str, stated(enum=list(ALGORITHMS))]
+PresetName = Annotated[str, stated(enum=list(TRAIN_PRESETS))]
 
 
 class JobIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     dataset: str = Field(pattern=DATASET_NAME_PATTERN)
-    algorithm: str = Field(
-        description="pandr, pdvf, pdvf-cer, pdvf-naga, pandr-no-mi, "
-        "pandr-qa, pandr-no-min-mi or pandr-no-max-mi"
-    )
+    algorithm: AlgorithmName
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
-    preset: str = Field(default="bench", description="smoke, bench or paper")
+    preset: PresetName = "bench"
     config: JsonObject = Field(
         default_factory=dict, description="overrides of the preset's training config"
     )
@@ -97,8 +98,10 @@ class Context(_Strict):
 
 
 class InferContextIn(_Strict):
-    model: int
-    domain: str | None = Field(default=None, description="if given, must be the model's domain")
+    model: Int64
+    domain: DomainName | None = Field(
+        default=None, description="if given, must be the model's domain"
+    )
     context: Context
 
 
@@ -114,8 +117,10 @@ class InferContextOut(BaseModel):
 
 
 class AdaptIn(_Strict):
-    model: int
-    domain: str | None = Field(default=None, description="if given, must be the model's domain")
+    model: Int64
+    domain: DomainName | None = Field(
+        default=None, description="if given, must be the model's domain"
+    )
     z_e: list[float] | None = Field(default=None, description="the env embedding, or give context")
     context: Context | None = None
     initial_states: list[list[float]] = Field(min_length=1, max_length=MAX_INITIAL_STATES)

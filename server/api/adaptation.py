@@ -17,13 +17,13 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 import anyio.to_thread
-from fastapi import APIRouter, Depends, Query, Request, status
+from fastapi import APIRouter, Depends, Request, status
 from fastapi.responses import Response
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
 from server import inference
-from server.api.common import JSON
+from server.api.common import JSON, QueryInt64, RowId
 from server.api.lean import JSONBodyRoute
 from server.db import get_session
 from server.learning.presets import TrainConfig
@@ -113,7 +113,7 @@ async def adapt(body: AdaptIn, request: Request) -> Response:
     responses={200: {"content": {DECODER_MEDIA_TYPE: {}}}},
 )
 def get_decoder(
-    model_id: int, service: inference.AdaptationService = Depends(adaptation_service)
+    model_id: RowId, service: inference.AdaptationService = Depends(adaptation_service)
 ) -> Response:
     return Response(service.decoder_file(model_id), media_type=DECODER_MEDIA_TYPE)
 
@@ -127,7 +127,7 @@ def get_decoder(
     },
 )
 def get_value(
-    model_id: int, service: inference.AdaptationService = Depends(adaptation_service)
+    model_id: RowId, service: inference.AdaptationService = Depends(adaptation_service)
 ) -> Response:
     return Response(service.value_file(model_id), media_type=VALUE_MEDIA_TYPE)
 
@@ -138,13 +138,13 @@ def get_value(
     status_code=status.HTTP_201_CREATED,
 )
 def record_outcome(
-    adaptation_id: int, body: OutcomeIn, session: Session = Depends(get_session)
+    adaptation_id: RowId, body: OutcomeIn, session: Session = Depends(get_session)
 ) -> AdaptationOut:
     return inference.record_outcome(session, adaptation_id, body)
 
 
 @router.get("/adaptations", response_model=list[AdaptationOut])
 def list_adaptations(
-    model: int | None = Query(default=None), session: Session = Depends(get_session)
+    model: QueryInt64 = None, session: Session = Depends(get_session)
 ) -> list[AdaptationOut]:
     return inference.list_adaptations(session, model)

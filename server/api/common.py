@@ -3,12 +3,19 @@ header and answers stored under it."""
 
 from __future__ import annotations
 
-from fastapi import Header, HTTPException, Request, Response
+from typing import Annotated
+
+from fastapi import Header, HTTPException, Path, Query, Request, Response
 
 from server.store import idempotency
+from shared.schemas import INT64_MAX, INT64_MIN
 
 JSON = "application/json"
 REPLAYED_HEADER = "Idempotent-Replayed"
+# Integers in a path or query are looked up in the store, whose integers are 64-bit: one
+# outside that range is refused (422); an unknown one in range is a 404 or an empty list.
+RowId = Annotated[int, Path(ge=INT64_MIN, le=INT64_MAX)]
+QueryInt64 = Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)]
 
 
 def media_type(request: Request) -> str:

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Request, Response
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
 from server.api.common import (
     JSON,
+    QueryInt64,
+    RowId,
     idempotency_key,
     media_type,
     raw_body,
@@ -21,7 +23,7 @@ from server.db import get_session
 from server.store import idempotency, ingest, queries
 from server.store.errors import Invalid
 from shared.codec import CONTENT_TYPE, EpisodeBatch, decode_batch, encode_episodes
-from shared.schemas import EpisodeBatchIn, EpisodeIds, EpisodeOut, EpisodePage
+from shared.schemas import INT64_MAX, EpisodeBatchIn, EpisodeIds, EpisodeOut, EpisodePage
 
 router = APIRouter(tags=["episodes"])
 _BODY_DOC = {
@@ -87,10 +89,12 @@ def parse_episodes(content_type: str, body: bytes) -> EpisodeBatch | list[dict[s
 @router.get("/datasets/{name}/episodes")
 def list_episodes(
     name: str,
-    variant: int | None = None,
-    policy: int | None = None,
-    limit: int | None = None,
-    offset: int | None = None,
+    variant: QueryInt64 = None,
+    policy: QueryInt64 = None,
+    limit: Annotated[
+        int | None, Query(ge=0, le=queries.MAX_PAGE, description=f"default {queries.DEFAULT_PAGE}")
+    ] = None,
+    offset: Annotated[int | None, Query(ge=0, le=INT64_MAX)] = None,
     session: Session = Depends(get_session),
 ) -> EpisodePage:
     return queries.list_episodes(session, name, variant, policy, limit, offset)
@@ -107,7 +111,7 @@ def list_episodes(
     },
 )
 def get_episode(
-    episode_id: int, request: Request, session: Session = Depends(get_session)
+    episode_id: RowId, request: Request, session: Session = Depends(get_session)
 ) -> Response:
     stored = queries.get_episode(session, episode_id)
     if CONTENT_TYPE in request.headers.get("accept", ""):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, Query, Request, Response, status
 from sqlalchemy.orm import Session
 
-from server.api.common import idempotency_key, raw_body, stored_answer_response
+from server.api.common import RowId, idempotency_key, raw_body, stored_answer_response
 from server.db import get_session
 from server.store import idempotency, training_queries
 from shared.training_schemas import JobIn, JobOut, JobState
@@ -37,10 +37,10 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut)
-def get_job(job_id: int, session: Session = Depends(get_session)) -> JobOut:
+def get_job(job_id: RowId, session: Session = Depends(get_session)) -> JobOut:
     return training_queries.get_job(session, job_id)
 
 
 @router.delete("/jobs/{job_id}", response_model=JobOut)
-def cancel_job(job_id: int, session: Session = Depends(get_session)) -> JobOut:
+def cancel_job(job_id: RowId, session: Session = Depends(get_session)) -> JobOut:
     return training_queries.cancel_job(session, job_id)

@@ -6,6 +6,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import Response
 from sqlalchemy.orm import Session
 
+from server.api.common import RowId
 from server.checkpoints import read_verified
 from server.db import get_session
 from server.store import training_queries
@@ -26,7 +27,7 @@ def list_models(
 
 
 @router.get("/models/{model_id}", response_model=ModelOut)
-def get_model(model_id: int, session: Session = Depends(get_session)) -> ModelOut:
+def get_model(model_id: RowId, session: Session = Depends(get_session)) -> ModelOut:
     return training_queries.get_model(session, model_id)
 
 
@@ -36,7 +37,7 @@ def get_model(model_id: int, session: Session = Depends(get_session)) -> ModelOu
     responses={200: {"content": {SAFETENSORS: {}}}},
 )
 def get_model_weights(
-    model_id: int, request: Request, session: Session = Depends(get_session)
+    model_id: RowId, request: Request, session: Session = Depends(get_session)
 ) -> Response:
     path, digest = training_queries.model_weights_path(
         session, model_id, request.app.state.settings.checkpoints_dir

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, Response
 from sqlalchemy.orm import Session
 
-from server.api.common import require_json
+from server.api.common import RowId, require_json
 from server.db import get_session
 from server.store import queries
 from shared.schemas import PolicyCreated, PolicyIn, PolicyOut
@@ -27,7 +27,7 @@ def list_policies(
 
 
 @router.get("/policies/{policy_id}")
-def get_policy(policy_id: int, session: Session = Depends(get_session)) -> PolicyOut:
+def get_policy(policy_id: RowId, session: Session = Depends(get_session)) -> PolicyOut:
     return queries.get_policy(session, policy_id)
 
 
@@ -36,5 +36,5 @@ def get_policy(policy_id: int, session: Session = Depends(get_session)) -> Polic
     response_class=Response,
     responses={200: {"content": {SAFETENSORS: {}}, "description": "safetensors bytes"}},
 )
-def get_policy_weights(policy_id: int, session: Session = Depends(get_session)) -> Response:
+def get_policy_weights(policy_id: RowId, session: Session = Depends(get_session)) -> Response:
     return Response(queries.get_policy_weights(session, policy_id), media_type=SAFETENSORS)

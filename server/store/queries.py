@@ -201,10 +201,6 @@ def list_episodes(
     dataset = find_dataset(session, name)
     limit = DEFAULT_PAGE if limit is None else limit
     offset = offset or 0
-    if not 0 <= limit <= MAX_PAGE:
-        raise Invalid(f"limit: must lie in 0..{MAX_PAGE}, got {limit}")
-    if offset < 0:
-        raise Invalid(f"offset: must be >= 0, got {offset}")
     where = [Episode.dataset_id == dataset.id]
     if variant is not None:
         where.append(Episode.variant == variant)

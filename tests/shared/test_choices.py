@@ -7,11 +7,16 @@ from typing import get_args
 from server.learning.algorithms import ALGORITHMS
 from server.learning.presets import ADAPT_ACTS, PRESETS
 from shared import choices
+from shared.domains import DOMAINS
 from shared.training_schemas import AdaptIn, JobState, OutcomeIn
 
 
 def test_algorithm_names_are_the_servers_table() -> None:
     assert choices.ALGORITHMS == tuple(ALGORITHMS)
+
+
+def test_domain_names_are_the_catalogues() -> None:
+    assert choices.DOMAINS == tuple(DOMAINS)
 
 
 def test_train_presets_are_the_servers_presets() -> None:
