@@ -114,3 +114,79 @@ def test_a_model_id_past_64_bits_is_refused_in_a_body(api: TestClient) -> None:
     response = api.post("/infer-context", json=body)
     assert response.status_code == 422
     assert response.json()["detail"].startswith("model: ")
+
+
+def operations(schema: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:
+    for path, methods in schema["paths"].items():
+        for method, operation in methods.items():
+            yield f"{method.upper()} {path}", operation
+
+
+def links(schema: dict[str, Any]) -> Iterator[tuple[dict[str, Any], str, dict[str, Any]]]:
+    """(source operation, status, link) for every link in the document."""
+    for _label, operation in operations(schema):
+        for status, answer in operation["responses"].items():
+            for link in answer.get("links", {}).values():
+                yield operation, status, link
+
+
+def field_schema(document: dict[str, Any], schema: dict[str, Any], pointer: str) -> dict[str, Any]:
+    """The schema of the value at JSON pointer `pointer` in an instance of `schema`; a
+    free-form object (the domain catalogue's entries) holds any field, as its schema."""
+    for token in pointer.strip("/").split("/"):
+        if "$ref" in schema:
+            schema = resolve(document, schema["$ref"])
+        if token.isdigit():
+            schema = schema["items"]
+        elif "properties" in schema or schema.get("additionalProperties") is not True:
+            schema = schema["properties"][token]
+    return schema
+
+
+def body_schema(operation: dict[str, Any], status: str) -> dict[str, Any]:
+    content = operation["responses"][status]["content"]["application/json"]
+    return content["schema"]
+
+
+def test_the_document_has_links(schema: dict[str, Any]) -> None:
+    assert len(list(links(schema))) >= 20
+
+
+def test_each_link_names_an_operation_and_its_parameters(schema: dict[str, Any]) -> None:
+    by_id = {operation["operationId"]: operation for _label, operation in operations(schema)}
+    for source, status, link in links(schema):
+        target = by_id[link["operationId"]]
+        declared = {(p["in"], p["name"]) for p in target.get("parameters", [])}
+        for parameter in link.get("parameters", {}):
+            location, name = parameter.split(".")
+            assert (location, name) in declared, (link["operationId"], parameter)
+        if "requestBody" in link:
+            ref = target["requestBody"]["content"]["application/json"]["schema"]["$ref"]
+            assert link["requestBody"].keys() <= resolve(schema, ref)["properties"].keys()
+        assert status.isdigit() and 200 <= int(status) < 300, (source["operationId"], status)
+
+
+def expressions(link: dict[str, Any]) -> list[str]:
+    return [*link.get("parameters", {}).values(), *link.get("requestBody", {}).values()]
+
+
+def test_each_link_takes_values_its_source_has(schema: dict[str, Any]) -> None:
+    for source, status, link in links(schema):
+        source_path = {p["name"] for p in source.get("parameters", []) if p["in"] == "path"}
+        for expression in expressions(link):
+            if expression.startswith("$request.path."):
+                assert expression.removeprefix("$request.path.") in source_path, expression
+                continue
+            prefix, pointer = expression.split("#")
+            assert prefix == "$response.body", expression
+            field_schema(schema, body_schema(source, status), pointer)  # KeyError if absent
+
+
+def test_every_operation_with_a_path_parameter_is_a_links_target(schema: dict[str, Any]) -> None:
+    targets = {link["operationId"] for _source, _status, link in links(schema)}
+    needing = {
+        operation["operationId"]
+        for _label, operation in operations(schema)
+        if any(p["in"] == "path" for p in operation.get("parameters", []))
+    }
+    assert needing - targets == set()
