@@ -147,3 +147,38 @@ def test_requirements_script_lists_the_image_extras_from_pyproject() -> None:
     ).stdout.splitlines()
     assert not [line for line in everything if line.startswith("pandr[")]
     assert set(groups["dev"]) <= set(everything)
+
+
+def _docker_engine() -> str | None:
+    """The docker CLI, where it reaches a running engine (there is none on the development
+    machine nor in CI: this test skips there; docs/operations.md says what ran)."""
+    docker = shutil.which("docker")
+    if docker is None or _compose_command() is None:
+        return None
+    probe = subprocess.run([docker, "info"], capture_output=True, timeout=60)
+    return docker if probe.returncode == 0 else None
+
+
+@pytest.mark.slow
+def test_the_image_builds_and_the_server_answers_in_its_container() -> None:
+    if _docker_engine() is None:
+        pytest.skip("no reachable Docker engine (`docker info` fails): the image is not built")
+    command = [*(_compose_command() or []), "-p", "pandr-test"]
+    env = {"PATH": "/usr/bin:/bin:/usr/local/bin", "PANDR_TOKEN": "t"}
+
+    def compose(*args: str, timeout: int = 1800) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [*command, *args], cwd=ROOT, capture_output=True, text=True, env=env, timeout=timeout
+        )
+
+    try:
+        built = compose("build", "server")
+        assert built.returncode == 0, built.stderr[-2000:]
+        started = compose("up", "-d", "--wait", "server", timeout=600)
+        assert started.returncode == 0, started.stderr[-2000:]
+        user = compose("exec", "-T", "server", "id", "-u", timeout=60)
+        assert user.stdout.strip() not in ("", "0"), user.stdout  # not root
+        ready = compose("exec", "-T", "server", "client", "domains", "--json", timeout=120)
+        assert ready.returncode == 0 and "spaceship-charge" in ready.stdout, ready.stderr
+    finally:
+        compose("down", "-v", timeout=300)
