@@ -183,11 +183,7 @@ def score_settings(
                 returns[i].append(value)
         if on_variant is not None:
             on_variant(variant)
-    rows = [
-        {**asdict(setting), "mean_return": float(np.mean(returns[i])), "returns": returns[i]}
-        for i, setting in enumerate(grid)
-    ]
-    return rows, spent
+    return score_rows(grid, [returns[i] for i in range(len(grid))]), spent
 
 
 def tune(
@@ -217,11 +213,18 @@ def tune(
         spent += used
         for i, row in enumerate(rows):
             returns[i].extend(row["returns"])
-    scores = [
-        {**asdict(setting), "mean_return": float(np.mean(returns[i])), "returns": returns[i]}
-        for i, setting in enumerate(GRID)
-    ]
+    scores = score_rows(GRID, returns)
     return TuningResult(domain, done, choose(scores, GRID), scores, spent)
+
+
+def score_rows(
+    grid: Sequence[AdaptSettings], returns: Sequence[list[float]]
+) -> list[dict[str, Any]]:
+    """One row per setting: its fields, its returns per case and their mean."""
+    return [
+        {**asdict(setting), "mean_return": float(np.mean(cases)), "returns": cases}
+        for setting, cases in zip(grid, returns, strict=True)
+    ]
 
 
 def _score_variant(
