@@ -20,11 +20,12 @@ import numpy as np
 
 from client import rollout
 from client.api import PandrClient
+from client.mixture import mixture_policy
 from client.switching import Member, SwitchingPolicy, pool
 from shared.choices import ACTS
 from shared.decoder import Decoder
 from shared.domains import get_domain, make_env, variant_params
-from shared.policy import actor_from_safetensors
+from shared.policy import ActorMixture, actor_from_safetensors
 from shared.value import ValueFunction
 
 PROBE_STEPS = 50
@@ -80,6 +81,8 @@ class RunReport:
     baselines: dict[str, Any] | None = None
     # switching: each member collector's share of the evaluation steps (policy id -> share)
     switch_shares: dict[str, float] | None = None
+    # mixture: the collectors acted with and their weights
+    mixture: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -126,6 +129,12 @@ def acting_rule(model: dict[str, Any], options: RunOptions) -> tuple[str, int]:
     if size < 1:
         raise ValueError(f"pool: must be >= 1, got {size}")
     return act, size
+
+
+def server_act(act: str, size: int) -> dict[str, Any]:
+    """/adapt's `act` and `pool` for a client acting rule: the server ascends in the
+    collectors' mixture weights for "mixture", in z_pi (for the decoder) otherwise."""
+    return {"act": "mixture", "pool": size} if act == "mixture" else {"act": "decoded"}
 
 
 def newest_model(api: PandrClient, domain: str) -> dict[str, Any]:
@@ -180,6 +189,7 @@ def run(
     context = rollout.probe(make, collector, options.probe_steps, seed=options.seed * 1000)
     inferred = api.infer_context(model["id"], context, domain=domain)
     starts = rollout.initial_states(make, seeds[: min(len(seeds), 8)])
+    act, size = acting_rule(model, options)
     answer = api.adapt(
         model["id"],
         starts,
@@ -191,6 +201,7 @@ def run(
         init=options.init,
         record_every=options.record_every,
         seed=options.seed,
+        **server_act(act, size),
     )
     decoder = fetch_decoder(api, model)
     switching = switching_policy(api, model, answer, inferred["z_e"], options)
@@ -225,6 +236,11 @@ def run(
         baselines=baselines,
         switch_shares=(
             choice.policy.shares() if isinstance(choice.policy, SwitchingPolicy) else None
+        ),
+        mixture=(
+            {"policies": list(choice.policy.policies), "weights": list(choice.policy.weights)}
+            if isinstance(choice.policy, ActorMixture)
+            else None
         ),
     )
 
@@ -302,7 +318,7 @@ class Choice:
     """What `client run` acts with, and what choosing it cost."""
 
     policy: Any
-    acted_with: str  # "decoded" or "collector"
+    acted_with: str  # "decoded", "collector", "mixture", "switching" or "probe"
     acting_policy: int | None  # the collector's policy id when acted_with == "collector"
     step: int
     extra_episodes: int
@@ -322,7 +338,9 @@ def choose_policy(
     switching policy where the model acts by switching; else the decoded z_pi where the
     server predicts it beats the V-ranked collector with confidence, else that
     collector's own policy (no decoder loss). Online: every recorded candidate, that
-    collector and the switching policy rolled out, the best measured kept."""
+    collector and the switching policy rolled out, the best measured kept. An answer with a
+    `mixture` (the model acts "mixture") acts with the collectors' weighted mean action
+    where the decoder would act."""
     ranked = answer.get("ranked")
     ranked_id = None if ranked is None else ranked["policy"]
 
@@ -338,6 +356,7 @@ def choose_policy(
             None if ranked_id is None else ranked_actor(),
             ranked_id,
             switching,
+            _mixtures(api, make) if answer.get("mixture") else None,
         )
     if probe is not None:
         return Choice(probe[0], "probe", probe[1], 0, 0)
@@ -345,7 +364,25 @@ def choose_policy(
         return Choice(switching, "switching", None, 0, 0)
     if ranked_id is not None and not answer.get("gain_confident", True):
         return Choice(ranked_actor(), "collector", ranked_id, 0, 0)
+    if answer.get("mixture"):
+        return Choice(_mixtures(api, make)(answer["mixture"]), "mixture", None, answer["step"], 0)
     return Choice(decoder.policy(np.asarray(answer["z_pi"])), "decoded", None, answer["step"], 0)
+
+
+def _mixtures(api: PandrClient, make):
+    """mixture dict -> ActorMixture, the members' actors downloaded once each."""
+    space = make().action_space
+    actors: dict[int, Any] = {}
+
+    def actor_of(policy_id: int):
+        if policy_id not in actors:
+            actors[policy_id] = collector_actor(api, api.get_policy(policy_id))
+        return actors[policy_id]
+
+    def build(mixture: dict[str, Any]) -> ActorMixture:
+        return mixture_policy(mixture, actor_of, space.low, space.high)
+
+    return build
 
 
 def select_online(
@@ -356,13 +393,17 @@ def select_online(
     collector: Any = None,
     collector_id: int | None = None,
     switching: SwitchingPolicy | None = None,
+    mixtures: Any = None,
 ) -> Choice:
     """The paper's protocol: roll out every recorded candidate (and the V-ranked collector's
     own policy and the switching policy, when given), keep the best measured one; extra
     episodes count them all."""
     seeds = [options.seed * 1000 + 900 + i for i in range(options.online_episodes)]
     options_list: list[tuple[Any, str, int | None, int]] = [
-        (decoder.policy(np.asarray(c["z_pi"])), "decoded", None, c["step"]) for c in candidates
+        (mixtures(c["mixture"]), "mixture", None, c["step"])
+        if mixtures is not None and c.get("mixture")
+        else (decoder.policy(np.asarray(c["z_pi"])), "decoded", None, c["step"])
+        for c in candidates
     ]
     if collector is not None:
         options_list.append((collector, "collector", collector_id, 0))

@@ -35,9 +35,11 @@ from client.adaptation import (
     collector_actor,
     fetch_decoder,
     fetch_value,
+    server_act,
     training_collectors,
 )
 from client.api import PandrClient
+from client.mixture import mixture_key
 from client.switching import Member, SwitchingPolicy, pool
 from shared.domains import get_domain, make_env
 
@@ -71,8 +73,9 @@ class AdaptSettings:
 # Then picking without ascent (0 steps: the answer is a collector's embedding, whose
 # bound never beats the V-ranked collector, so `client run` acts with that collector).
 # Then switching among the top 2, 3, 5 and all collectors (kappa the lower bound's
-# weight at each state: 1, 0), which acts with collectors' own networks only; then
-# ascent through the decoder. So validation can choose not to adapt, or only to pick.
+# weight at each state: 1, 0), which acts with collectors' own networks only; then ascent
+# over mixtures of the top collectors (their own networks too); then ascent through the
+# decoder. So validation can choose not to adapt, or only to pick.
 PROBE_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01, act="probe")
 PICK_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01)
 ALL_COLLECTORS = 1000  # a pool larger than any dataset's collectors: all of them
@@ -80,10 +83,17 @@ SWITCHING: tuple[AdaptSettings, ...] = tuple(
     AdaptSettings(kappa, 0.0, 0, 0.01, act="switching", pool=size)
     for size, kappa in itertools.product((2, 3, 5, ALL_COLLECTORS), (1.0, 0.0))
 )
+# Ascent over the mixture weights of the top 2, 3 or 5 collectors (acts with their own
+# networks; lr is the most a step moves a weight): after switching, before the decoder.
+MIXTURE: tuple[AdaptSettings, ...] = tuple(
+    AdaptSettings(kappa, 0.0, steps, lr, act="mixture", pool=size)
+    for size, kappa, steps, lr in itertools.product((2, 3, 5), (1.0, 0.0), (20, 100), (0.01, 0.05))
+)
 GRID: tuple[AdaptSettings, ...] = (
     PROBE_ONLY,
     PICK_ONLY,
     *SWITCHING,
+    *MIXTURE,
     *(
         AdaptSettings(kappa, radius, steps, lr)
         for kappa, radius, steps, lr in itertools.product(
@@ -146,12 +156,19 @@ def validation_variants(domain: str, folds: int = FOLDS) -> list[int]:
 def held_out_collectors(
     api: PandrClient, domain: str, dataset: str, variants: Sequence[int]
 ) -> list[int]:
-    """Policy ids of the dataset's collectors trained on the held-out variants."""
-    return [
-        row["id"]
-        for row in training_collectors(api, {"domain": domain, "dataset": dataset})
-        if row["variant"] in set(variants)
-    ]
+    """Policy ids of the dataset's policies that know a held-out variant: the collectors
+    trained there, their PPO snapshots, and the mixtures with such a collector as member."""
+    held = set(variants)
+    prefix = f"{dataset}/"
+    ids = []
+    for row in api.list_policies(domain):
+        if not (row.get("name") or "").startswith(prefix):
+            continue
+        stats = row.get("stats") or {}
+        members = set(stats.get("members") or ()) if stats.get("role") == "mixture" else set()
+        if row["variant"] in held or members & held:
+            ids.append(row["id"])
+    return sorted(ids)
 
 
 def score_settings(
@@ -269,6 +286,7 @@ def _score_variant(
             radius=setting.radius,
             init="policies",
             seed=seed,
+            **server_act(setting.act, setting.pool),
         )
         switching = (
             _switching(api, model, answer, z_e, setting, actors)
@@ -307,6 +325,8 @@ def _acting_key(choice, answer: dict[str, Any], setting: AdaptSettings) -> tuple
     if choice.acted_with == "switching":
         members = tuple(m.policy_id for m in choice.policy.members)
         return ("switching", members, setting.kappa)
+    if choice.acted_with == "mixture":
+        return mixture_key(answer["mixture"])
     return tuple(np.round(answer["z_pi"], 6))
 
 

@@ -174,6 +174,8 @@ class AdaptationService:
                 seed=request.seed,
                 kappa=request.kappa,
                 radius=request.radius,
+                act=request.act,
+                pool=request.pool,
             )
             compute_s = time.perf_counter() - start
             z_e_list = z_e.tolist()
@@ -183,6 +185,7 @@ class AdaptationService:
                     "z_pi": c["z_pi"],
                     "predicted_value": c["predicted_value"],
                     "predicted_std": c["predicted_std"],
+                    **({"mixture": c["mixture"]} if "mixture" in c else {}),
                 }
                 for c in result["candidates"]
             ]
@@ -211,6 +214,7 @@ class AdaptationService:
             policies=result["policies"],
             ranked=result["ranked"],
             gain_confident=result["gain_confident"],
+            mixture=result.get("mixture"),
         )
         return answer, compute_s
 

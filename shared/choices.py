@@ -28,4 +28,5 @@ ALGORITHMS: tuple[str, ...] = (
 TRAIN_PRESETS: tuple[str, ...] = ("smoke", "quick", "bench", "paper")
 ADAPT_INITS: tuple[str, ...] = ("random", "policies")
 SELECTIONS: tuple[str, ...] = ("predicted", "online")
-ACTS: tuple[str, ...] = ("decoded", "switching", "probe")
+ACTS: tuple[str, ...] = ("decoded", "switching", "probe", "mixture")
+SERVER_ACTS: tuple[str, ...] = ("decoded", "mixture")  # the acting rules /adapt ascends for

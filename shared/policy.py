@@ -1,4 +1,4 @@
-"""Networks both sides rebuild from safetensors: the collector actor.
+"""Networks both sides rebuild from safetensors: the collector actor, and mixtures of them.
 
 A collector is a PPO policy whose actor is an MLP (64-64 tanh by default) giving the
 mean of a Gaussian; its deterministic action is that mean clipped to the action box.
@@ -15,6 +15,10 @@ the config fields `obs_clip` and `obs_epsilon`. The actor then acts on RAW obser
 normalising them first exactly as VecNormalize does:
 clip((obs - mean) / sqrt(var + epsilon), -obs_clip, obs_clip). An actor without them (every
 collector stored before they existed) acts on its input as it is.
+
+A mixture of collectors (`ActorMixture`: the weighted mean of their actions; stored as a
+policy by the `bench-mixtures` collection preset, and what pandr-c's mixture ascent acts
+with) travels as one safetensors file with each member's tensors under `m<k>.`.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
 ACTOR_KIND = "gaussian-mlp-actor"
+MIXTURE_KIND = "actor-mixture"
 OBS_MEAN = "obs_norm.mean"
 OBS_VAR = "obs_norm.var"
 # Kept in float64, as VecNormalize keeps its running statistics.
@@ -193,10 +198,79 @@ def actor_to_safetensors(actor: Actor) -> tuple[bytes, ActorConfig]:
     return save_safetensors(dict(actor.tensors), metadata={"kind": ACTOR_KIND}), actor.config
 
 
-def actor_from_safetensors(data: bytes, config: ActorConfig | dict[str, Any]) -> Actor:
+def actor_from_safetensors(
+    data: bytes, config: ActorConfig | dict[str, Any]
+) -> Actor | ActorMixture:
+    """The policy of a stored file: an actor, or a mixture of actors (`MIXTURE_KIND`)."""
+    if isinstance(config, dict) and config.get("kind") == MIXTURE_KIND:
+        return mixture_from_safetensors(data, config)
     if isinstance(config, dict):
         config = ActorConfig.from_json(config)
     return Actor(config, load_safetensors(data))
+
+
+@dataclass
+class ActorMixture:
+    """A policy acting with the weighted mean of its members' deterministic actions,
+    clipped to the action box: sum_k w_k pi_k(s). Between two collectors trained on
+    neighbouring variants it is a policy for the variant between them; at a one-hot w it
+    is the member itself. `policies` names the members (policy ids) where known."""
+
+    members: Sequence[Any]  # anything with act(observations (N, obs)) -> (N, act)
+    weights: Sequence[float]
+    low: np.ndarray
+    high: np.ndarray
+    policies: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.members or len(self.members) != len(self.weights):
+            raise ValueError("mixture: one weight per member policy, at least one member")
+        if min(self.weights) < 0 or not np.isclose(sum(self.weights), 1.0):
+            raise ValueError(f"mixture: weights must be >= 0 and sum to 1, got {self.weights}")
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        observations = np.asarray(observations, dtype=np.float64)
+        total = sum(
+            w * np.asarray(m.act(observations), dtype=np.float64)
+            for m, w in zip(self.members, self.weights, strict=True)
+        )
+        action: np.ndarray = np.clip(total, self.low, self.high)
+        return action
+
+
+def mixture_to_safetensors(
+    members: Sequence[Actor], weights: Sequence[float]
+) -> tuple[bytes, dict[str, Any]]:
+    """A stored mixture of actors: member k's tensors under `m<k>.`, the architecture
+    {"kind": MIXTURE_KIND, "weights", "members": [each member's ActorConfig JSON]}."""
+    tensors = {f"m{k}.{name}": t for k, m in enumerate(members) for name, t in m.tensors.items()}
+    floats = [float(w) for w in weights]
+    config = {
+        "kind": MIXTURE_KIND,
+        "weights": floats,
+        "members": [m.config.to_json() for m in members],
+    }
+    bounds = members[0].config
+    ActorMixture(  # checks the weights
+        list(members), floats, np.asarray(bounds.action_low), np.asarray(bounds.action_high)
+    )
+    return save_safetensors(tensors, metadata={"kind": MIXTURE_KIND}), config
+
+
+def mixture_from_safetensors(data: bytes, config: dict[str, Any]) -> ActorMixture:
+    tensors = load_safetensors(data)
+    members = []
+    for k, member in enumerate(config["members"]):
+        prefix = f"m{k}."
+        own = {n[len(prefix) :]: t for n, t in tensors.items() if n.startswith(prefix)}
+        members.append(Actor(ActorConfig.from_json(member), own))
+    first = members[0].config
+    return ActorMixture(
+        members,
+        [float(w) for w in config["weights"]],
+        np.asarray(first.action_low, dtype=np.float64),
+        np.asarray(first.action_high, dtype=np.float64),
+    )
 
 
 def box_bounds(space: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:

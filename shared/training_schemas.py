@@ -151,6 +151,25 @@ class AdaptIn(_Strict):
         le=100,
         description="conservative models: trust radius; default: the model's",
     )
+    act: Literal["decoded", "mixture"] | None = Field(
+        default=None,
+        description="conservative models: where the ascent runs: 'decoded' (z_pi, for the "
+        "decoder) or 'mixture' (weights of the pool V-ranked collectors); default: the "
+        "model's adapt_act ('mixture' if it is, else 'decoded')",
+    )
+    pool: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_ADAPT_STARTS,
+        description="act 'mixture': how many V-ranked collectors; default: the model's",
+    )
+
+
+class Mixture(BaseModel):
+    """A policy that acts with the weighted mean of collectors' own actions."""
+
+    policies: list[int]
+    weights: list[float] = Field(description="one per policy, summing to 1")
 
 
 class Candidate(BaseModel):
@@ -158,6 +177,7 @@ class Candidate(BaseModel):
     z_pi: list[float]
     predicted_value: float
     predicted_std: float = 0.0
+    mixture: Mixture | None = Field(default=None, description="act 'mixture' only")
 
 
 class PolicyScore(BaseModel):
@@ -192,6 +212,9 @@ class AdaptOut(BaseModel):
         description="z_pi's lower bound beats the V-ranked "
         "collector's predicted value; if not, act with that "
         "collector's own policy"
+    )
+    mixture: Mixture | None = Field(
+        default=None, description="act 'mixture': the collectors and weights to act with"
     )
 
 

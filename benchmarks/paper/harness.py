@@ -27,12 +27,14 @@ from benchmarks.paper.evaluation import DecodedSet, PolicyList, RandomPolicy, re
 from client import rollout
 from client.adaptation import fetch_decoder, fetch_value, probe_collector
 from client.api import PandrClient
+from client.mixture import mixture_policy
 from client.switching import Member, SwitchingPolicy
-from client.tuning import FOLDS, tune
+from client.tuning import FOLDS, GRID, AdaptSettings, tune
 from server.learning import inference
 from server.learning.algorithms import ALGORITHMS
 from server.learning.checkpoint import model_from_safetensors
 from server.learning.model import TrainedModel
+from shared.choices import ACTS
 from shared.domains import get_domain, make_env
 from shared.policy import actor_from_safetensors
 from shared.value import beats
@@ -300,7 +302,8 @@ class Harness:
         seed-0 models each trained without one block of train variants and their
         collectors, every setting of tuning.GRID scored by rollouts there. No test variant
         is used."""
-        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds"
+        grid = z_hash([float(x) for st in GRID for x in _setting_numbers(st)])
+        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds|grid{grid}"
         if key in self.cells:
             return self.cells.get(key)
 
@@ -511,6 +514,7 @@ class Harness:
                     "z_pi": c["z_pi"],
                     "predicted_value": c["predicted_value"],
                     "predicted_std": c.get("predicted_std", 0.0),
+                    **({"mixture": c["mixture"]} if c.get("mixture") else {}),
                 }
                 for c in answer["candidates"]
             ],
@@ -540,6 +544,39 @@ class Harness:
         got = self.returns(variant, list(keys.values()), build, seeds)
         return {name: float(np.mean(got[key])) for name, key in keys.items()}
 
+    def mixture_returns(
+        self,
+        run: ModelRun,
+        variant: int,
+        mixtures: Mapping[Any, Mapping[str, Any]],
+        seeds: Sequence[int],
+        tag: str,
+    ) -> dict[Any, float]:
+        """Mean return of each mixture of train collectors (a model acting "mixture")."""
+        keys = {
+            name: f"ret|{run.key}|v{variant}|mix{z_hash(_flat(mixture))}|{tag}{len(seeds)}"
+            for name, mixture in mixtures.items()
+        }
+        by_key = {k: name for name, k in keys.items()}
+        by_id = {p["id"]: p for p in self.api.list_policies(self.plan.domain)}
+        space = self.make(variant)().action_space
+
+        def build(missing):
+            return PolicyList(
+                [
+                    mixture_policy(
+                        mixtures[by_key[k]],
+                        lambda p: self.actor(by_id[p]),
+                        space.low,
+                        space.high,
+                    )
+                    for k in missing
+                ]
+            )
+
+        got = self.returns(variant, list(keys.values()), build, seeds)
+        return {name: float(np.mean(got[key])) for name, key in keys.items()}
+
     def evaluate(self, run: ModelRun, variant: int, decoder) -> Evaluated:
         cell = self.adapt_cell(run, variant)
         candidates = cell["candidates"]
@@ -547,6 +584,9 @@ class Harness:
         plan = self.plan
 
         def scored(indices: Sequence[int], seeds: Sequence[int], tag: str) -> dict[int, float]:
+            if candidates and candidates[0].get("mixture"):
+                mixtures = {i: candidates[i]["mixture"] for i in indices}
+                return self.mixture_returns(run, variant, mixtures, seeds, tag)
             return self.decoded_returns(
                 run, variant, decoder, {i: candidates[i]["z_pi"] for i in indices}, seeds, tag
             )
@@ -842,6 +882,17 @@ class Harness:
                     }
                 )
         return points
+
+
+def _setting_numbers(setting: AdaptSettings) -> list[float]:
+    """A tuning setting as numbers (its act by its index in ACTS), for the grid's hash."""
+    act = float(ACTS.index(setting.act))
+    return [setting.kappa, setting.radius, setting.steps, setting.lr, act, setting.pool]
+
+
+def _flat(mixture: Mapping[str, Any]) -> list[float]:
+    """A mixture as one list of numbers (for its cell key)."""
+    return [float(p) for p in mixture["policies"]] + [float(w) for w in mixture["weights"]]
 
 
 def _conservative(algorithm: str) -> bool:

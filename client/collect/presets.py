@@ -146,6 +146,9 @@ class Preset:
     # PPO snapshots kept along each train collector's training (at k / (snapshots + 1) of its
     # steps), uploaded and rolled out in every train variant like the collectors.
     snapshots: int = 0
+    # Mixtures of two train collectors (client/collect/mixtures.py: the weighted mean of
+    # their actions), uploaded and rolled out in every train variant like the collectors.
+    mixtures: int = 0
     # The quality gate (client/collect/gate.py): a collector under this fraction of the
     # others' median improvement over random is retrained once. 0 turns the gate off.
     gate_fraction: float = 0.5
@@ -160,6 +163,7 @@ class Preset:
             "episodes_per_pair": self.episodes_per_pair,
             "eval_episodes": self.eval_episodes,
             "snapshots": self.snapshots,
+            "mixtures": self.mixtures,
             "gate_fraction": self.gate_fraction,
         }
 
@@ -221,6 +225,17 @@ PRESETS: dict[str, Preset] = {
             episodes_per_pair=5,
             eval_episodes=5,
             snapshots=3,
+        ),
+        # bench's collectors plus 45 mixtures of two train collectors each (pairs and
+        # weights 0.25 / 0.5 / 0.75 drawn from the seed): policies between the collectors'
+        # islands, 15 + 45 = 60 policies x 15 variants x 5 episodes = 4,500, as bench's.
+        Preset(
+            "bench-mixtures",
+            "bench plus 45 two-collector mixtures, same episodes",
+            ppo_steps=BENCH_STEPS,
+            episodes_per_pair=5,
+            eval_episodes=5,
+            mixtures=45,
         ),
         Preset(
             "paper",

@@ -14,9 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from client.collect.mixtures import INDEX_BASE as MIXTURE_INDEX_BASE
 from client.collect.seeds import RANDOM_EPISODE, derive_seed, episode_seed
 from shared.domains import make_env, variant_params
-from shared.policy import Actor, actor_from_safetensors
+from shared.policy import Actor, ActorMixture, actor_from_safetensors
 
 # Envs stepped together in one process: enough to amortise the actor's forward pass.
 ROLLOUT_BATCH = 16
@@ -43,6 +44,10 @@ class PairJob:
         return (self.variant, self.policy_index, self.snapshot)
 
     def label(self) -> str:
+        if self.policy_index >= MIXTURE_INDEX_BASE:
+            return (
+                f"pair (variant {self.variant}, mixture {self.policy_index - MIXTURE_INDEX_BASE})"
+            )
         suffix = f"-s{self.snapshot}" if self.snapshot else ""
         return f"pair (variant {self.variant}, collector v{self.policy_index}{suffix})"
 
@@ -90,7 +95,7 @@ def collect_pair(job: PairJob) -> PairResult:
 def run_episodes(
     domain: str,
     variant: int,
-    actor: Actor | None,
+    actor: Actor | ActorMixture | None,
     seeds: Sequence[int],
     *,
     policy_id: int = -1,
@@ -126,7 +131,7 @@ def run_episodes(
     return [finished[i] for i in range(len(seeds))]
 
 
-def _actor_actions(actor: Actor) -> ActionFn:
+def _actor_actions(actor: Actor | ActorMixture) -> ActionFn:
     def act(observations: np.ndarray, _slots: list[_Slot]) -> np.ndarray:
         return actor.act(observations).astype(np.float32)
 

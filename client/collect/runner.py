@@ -7,8 +7,9 @@ with the next derived seed, the better kept), and uploads each as
 `<dataset>/collector-v<variant>`; the test-variant collectors are the "PPO trained on the
 test environment" oracle and never feed the offline data. With a preset's `snapshots`,
 each train collector's PPO snapshots go up beside it as `<dataset>/collector-v<variant>-s<k>`
-(stats role "snapshot"). Stage 2 rolls out every train collector, and every snapshot, in
-every train variant.
+(stats role "snapshot"); with its `mixtures`, mixtures of two train collectors go up as
+`<dataset>/mixture-<k>` (client/collect/mixtures.py). Stage 2 rolls out every train
+collector, every snapshot and every mixture in every train variant.
 
 A rerun skips what the server already holds: collectors by name (their stats must carry
 the same preset and seed), pairs whose episode count is the preset's. Units run on an
@@ -34,11 +35,13 @@ from rich.table import Table
 from client.api import PandrClient
 from client.collect.executors import Executor, UnitOutcome
 from client.collect.gate import failing_collectors, gate_threshold
+from client.collect.mixtures import MixtureSpec, mixture_specs
 from client.collect.presets import Preset, ppo_settings
 from client.collect.resume import TrainedCollectors
 from client.collect.rollout import PairJob, PairResult, collect_pair
 from client.collect.training import CollectorJob, CollectorResult, Snapshot, train_collector
 from shared.domains import DomainSpec, get_domain
+from shared.policy import actor_from_safetensors, mixture_to_safetensors
 
 
 class CollectError(Exception):
@@ -65,6 +68,13 @@ class CollectionPlan:
 
     def snapshot_name(self, variant: int, index: int) -> str:
         return f"{self.dataset}/collector-v{variant}-s{index}"
+
+    def mixture_name(self, index: int) -> str:
+        return f"{self.dataset}/mixture-{index}"
+
+    @property
+    def mixtures(self) -> list[MixtureSpec]:
+        return mixture_specs(self.spec.train_variants, self.preset.mixtures, self.seed)
 
     def snapshots_of(self, variant: int) -> int:
         """Snapshots kept of this variant's collector: train collectors only."""
@@ -122,6 +132,8 @@ class CollectReport:
     collectors: dict[int, Collector] = field(default_factory=dict)
     # (collector variant, snapshot index) -> the snapshot policy.
     snapshots: dict[tuple[int, int], Collector] = field(default_factory=dict)
+    # mixture index -> the mixture policy (its `variant` is the spec's policy_index)
+    mixtures: dict[int, Collector] = field(default_factory=dict)
     collectors_trained: list[int] = field(default_factory=list)
     gate: list[GateDecision] = field(default_factory=list)
     collectors_skipped: list[int] = field(default_factory=list)
@@ -253,6 +265,7 @@ def collect(
     )
     try:
         train_collectors(client, plan, executor, progress, report)
+        upload_mixtures(client, plan, report)
         collect_pairs(client, plan, executor, progress, report)
     except KeyboardInterrupt:
         executor.cancel()
@@ -460,6 +473,44 @@ def _post(
     )
 
 
+def upload_mixtures(client: PandrClient, plan: CollectionPlan, report: CollectReport) -> None:
+    """Store the plan's mixtures that the server does not hold yet (by name); a mixture
+    whose member collector is missing (its training failed) is skipped."""
+    stored = {
+        p.get("name"): p for p in sorted(client.list_policies(plan.domain), key=lambda p: -p["id"])
+    }
+    for spec in plan.mixtures:
+        name = plan.mixture_name(spec.index)
+        if name in stored:
+            row = stored[name]
+            report.mixtures[spec.index] = Collector(
+                spec.policy_index, int(row["id"]), row["architecture"], row["stats"]
+            )
+            continue
+        members = [report.collectors.get(v) for v in spec.members]
+        if any(m is None for m in members):
+            continue
+        actors = []
+        for member in members:
+            assert member is not None
+            if member.weights is None:
+                member.weights = client.get_policy_weights(member.policy_id)
+            actors.append(actor_from_safetensors(member.weights, member.architecture))
+        weights, architecture = mixture_to_safetensors(actors, spec.weights)  # type: ignore[arg-type]  # members are actors
+        stats = {
+            "role": "mixture",
+            "members": list(spec.members),
+            "member_policies": [m.policy_id for m in members if m is not None],
+            "weights": list(spec.weights),
+            "preset": plan.preset.name,
+            "seed": plan.seed,
+        }
+        policy_id = client.create_policy(plan.domain, None, architecture, weights, stats, name=name)
+        report.mixtures[spec.index] = Collector(
+            spec.policy_index, policy_id, architecture, stats, weights
+        )
+
+
 def collect_pairs(
     client: PandrClient,
     plan: CollectionPlan,
@@ -498,7 +549,7 @@ def collect_pairs(
 
 def _rolled_out_policies(plan: CollectionPlan, report: CollectReport) -> list[Collector]:
     """Every train collector (one whose training failed is reported already), each followed
-    by its snapshots."""
+    by its snapshots, then the mixtures."""
     policies = []
     for index in plan.spec.train_variants:
         if index not in report.collectors:
@@ -509,7 +560,7 @@ def _rolled_out_policies(plan: CollectionPlan, report: CollectReport) -> list[Co
             for k in range(1, plan.snapshots_of(index) + 1)
             if (index, k) in report.snapshots
         ]
-    return policies
+    return policies + [report.mixtures[k] for k in sorted(report.mixtures)]
 
 
 def _pair_job(

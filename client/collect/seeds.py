@@ -12,6 +12,7 @@ COLLECTOR = 1
 PAIR_EPISODE = 2
 EVAL_EPISODE = 3
 RANDOM_EPISODE = 4
+MIXTURE = 5  # which collectors a preset's mixtures mix, and with what weights
 
 
 def derive_seed(seed: int, stream: int, *parts: int) -> int:

@@ -224,6 +224,55 @@ def gradient_ascent(
     return AscentTrace(iterates=torch.stack(iterates), values=torch.stack(values))
 
 
+def simplex_projection(w: torch.Tensor) -> torch.Tensor:
+    """Each row of w (S, M) projected onto the probability simplex (Euclidean; the sort
+    algorithm of Duchi et al., 2008, "Efficient projections onto the l1-ball")."""
+    sorted_w, _ = torch.sort(w, dim=-1, descending=True)
+    cumulative = sorted_w.cumsum(dim=-1) - 1.0
+    index = torch.arange(1, w.shape[-1] + 1, dtype=w.dtype)
+    support = (sorted_w - cumulative / index) > 0
+    count = support.sum(dim=-1, keepdim=True).clamp_min(1)
+    threshold = cumulative.gather(-1, count - 1) / count.to(w.dtype)
+    return (w - threshold).clamp_min(0.0)
+
+
+@dataclass(frozen=True)
+class MixtureTrace:
+    """Mixture ascent: weights (steps + 1, S, M) over the M vertices, the embeddings
+    (steps + 1, S, d) they give, and the objective's values (steps + 1, S)."""
+
+    weights: torch.Tensor
+    iterates: torch.Tensor
+    values: torch.Tensor
+
+    def best(self) -> tuple[int, int]:
+        flat = int(torch.argmax(self.values))
+        return divmod(flat, self.values.shape[1])
+
+
+def mixture_ascent(
+    objective: Objective, vertices: torch.Tensor, steps: int, lr: float
+) -> MixtureTrace:
+    """Eq. 8 restricted to the convex hull of M collectors' embeddings (vertices (M, d)):
+    z = w @ vertices with w on the simplex, one start at each vertex (w = e_k), projected
+    gradient ascent on w. The policy at w acts as the w-weighted mean of the collectors'
+    own actions (client/mixture.py), so no decoder enters and step 0 is the collector
+    itself. Each step moves w by at most lr in its largest coordinate (the gradient is
+    divided by its max-norm), so lr is in weight units whatever the value's scale."""
+    w = torch.eye(vertices.shape[0], dtype=vertices.dtype)
+    weights, iterates, values = [w], [w @ vertices], []
+    for _ in range(steps):
+        value, gradient = objective.value_and_grad(w @ vertices)
+        values.append(value)
+        grad_w = gradient @ vertices.T
+        scale = grad_w.abs().amax(dim=-1, keepdim=True).clamp_min(1e-12)
+        w = simplex_projection(w + lr * grad_w / scale)
+        weights.append(w)
+        iterates.append(w @ vertices)
+    values.append(objective(iterates[-1]))
+    return MixtureTrace(torch.stack(weights), torch.stack(iterates), torch.stack(values))
+
+
 def quadratic_optimum(
     value: QuadraticValue,
     initial_states: torch.Tensor,

@@ -15,6 +15,7 @@ from server.learning.adaptation import (
     TrustRegion,
     gradient_ascent,
     initial_embeddings,
+    mixture_ascent,
     quadratic_optimum,
     value_objective,
 )
@@ -112,6 +113,8 @@ def adapt(
     given: Any = None,
     kappa: float | None = None,
     radius: float | None = None,
+    act: str | None = None,
+    pool: int | None = None,
 ) -> dict[str, Any]:
     """Optimise z_pi for the env embedding z_e from the given initial states.
 
@@ -145,6 +148,10 @@ def adapt(
     lr = config.adapt_lr if lr is None else lr
     starts = config.adapt_starts if starts is None else starts
     record_every = config.adapt_record_every if record_every is None else record_every
+    act = (config.adapt_act if act is None else act) if conservative else "decoded"
+    if act == "mixture":
+        pool = config.adapt_pool if pool is None else pool
+        return _mixture(model, objective, policies, steps, lr, pool, record_every, kappa)
     generator = torch.Generator().manual_seed(seed)
     given_tensor = None if given is None else torch.as_tensor(np.asarray(given, np.float32))
     z_init = initial_embeddings(init, starts, generator, model.policy_centroids, given_tensor)
@@ -170,6 +177,55 @@ def adapt(
         "gain_confident": _confident(chosen, ranked, kappa),
         **({"kappa": kappa, "radius": region.radius} if region is not None else {}),
     }
+
+
+def _mixture(
+    model: TrainedModel,
+    objective: Objective,
+    policies: list[dict[str, Any]],
+    steps: int,
+    lr: float,
+    pool: int,
+    record_every: int,
+    kappa: float,
+) -> dict[str, Any]:
+    """adapt() for a model acting "mixture": ascent over the weights of the `pool`
+    collectors V ranks first (by the bound), the best iterate over steps and starts."""
+    order = sorted(
+        range(len(policies)),
+        key=lambda i: (-(policies[i]["predicted_value"] - kappa * policies[i]["predicted_std"]), i),
+    )[: max(1, min(pool, len(policies)))]
+    members = [policies[i]["policy"] for i in order]
+    trace = mixture_ascent(objective, model.policy_centroids[order], steps, lr)
+    recorded = sorted({*range(0, steps + 1, max(record_every, 1)), steps})
+    rows = [(step, int(torch.argmax(trace.values[step]))) for step in recorded]
+    best_step, best_start = trace.best()
+    rows.append((best_step, best_start))
+    scored = _score(model, objective, torch.stack([trace.iterates[s, k] for s, k in rows]))
+    mixtures = [_mixture_of(members, trace.weights[s, k]) for s, k in rows]
+    candidates = [
+        {"step": s, "start": k, **scored[i], "mixture": mixtures[i]}
+        for i, (s, k) in enumerate(rows[:-1])
+    ]
+    chosen, ranked = scored[-1], _ranked(policies)
+    return {
+        "method": "gradient_ascent",
+        **chosen,
+        "step": best_step,
+        "candidates": candidates,
+        "policies": policies,
+        "ranked": ranked,
+        "gain_confident": _confident(chosen, ranked, kappa),
+        "mixture": mixtures[-1],
+        "kappa": kappa,
+    }
+
+
+def _mixture_of(members: list[int], weights: torch.Tensor) -> dict[str, Any]:
+    """The collectors with a positive weight, and their weights (summing to 1)."""
+    kept = [(p, float(w)) for p, w in zip(members, weights.tolist(), strict=True) if w > 1e-9]
+    total = sum(w for _, w in kept)
+    return {"policies": [p for p, _ in kept], "weights": [w / total for _, w in kept]}
 
 
 def _score(model: TrainedModel, objective: Objective, z: torch.Tensor) -> list[dict[str, Any]]:

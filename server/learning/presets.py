@@ -85,7 +85,9 @@ class TrainConfig:
     # V-ranked collector where the gain is not confident), "switching" (at every state
     # the best by V(s, z_e, z_pi) of the adapt_pool V-ranked collectors' own policies,
     # client/switching.py) or "probe" (no adaptation: the probe collector acts on, where
-    # validation found that nothing the model picks beats it); chosen by client tune
+    # validation found that nothing the model picks beats it) or "mixture" (ascent over the
+    # weights of the adapt_pool V-ranked collectors; the client acts with the weighted mean
+    # of their own actions, client/mixture.py); chosen by client tune
     adapt_act: str = "decoded"
     adapt_pool: int = 3
     # leave-variants-out validation: train variants whose episodes training leaves out, and
@@ -110,7 +112,7 @@ def _jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
-ADAPT_ACTS = ("decoded", "switching", "probe")
+ADAPT_ACTS = ("decoded", "switching", "probe", "mixture")
 """How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
 
 _TUPLE_FIELDS = {f.name for f in fields(TrainConfig) if "tuple" in str(f.type)}

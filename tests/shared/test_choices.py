@@ -27,6 +27,8 @@ def test_adaptation_choices_are_the_request_schemas() -> None:
     assert choices.ADAPT_INITS == get_args(AdaptIn.model_fields["init"].annotation)
     assert choices.SELECTIONS == get_args(OutcomeIn.model_fields["selection"].annotation)
     assert choices.ACTS == ADAPT_ACTS
+    act = AdaptIn.model_fields["act"].annotation
+    assert choices.SERVER_ACTS == get_args(next(a for a in get_args(act) if get_args(a)))
 
 
 def test_the_client_job_states_are_the_schemas() -> None:

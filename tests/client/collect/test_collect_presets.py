@@ -9,7 +9,14 @@ from shared.domains import DOMAINS
 
 
 def test_every_preset_covers_every_domain_with_positive_budgets() -> None:
-    assert list(PRESETS) == ["smoke", "quick", "bench", "bench-snapshots", "paper"]
+    assert list(PRESETS) == [
+        "smoke",
+        "quick",
+        "bench",
+        "bench-snapshots",
+        "bench-mixtures",
+        "paper",
+    ]
     for preset in PRESETS.values():
         assert set(preset.ppo_steps) == set(DOMAINS), preset.name
         assert min(preset.ppo_steps.values()) > 0 and preset.episodes_per_pair >= 1
