@@ -34,7 +34,7 @@ from server.store.training import Job
 from shared.training_schemas import JobState
 
 if TYPE_CHECKING:
-    from server.inference import ModelCache
+    from server.services.adaptation import ModelCache
 
 log = logging.getLogger(__name__)
 JOB_STATES = get_args(JobState)

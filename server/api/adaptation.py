@@ -22,11 +22,11 @@ from fastapi.responses import Response
 from pydantic import BaseModel
 from sqlalchemy.orm import Session
 
-from server import inference
 from server.api.common import JSON, QueryInt64, RowId
 from server.api.lean import JSONBodyRoute
 from server.db import get_session
 from server.learning.presets import TrainConfig
+from server.services import adaptation
 from shared.training_schemas import (
     AdaptationOut,
     AdaptIn,
@@ -42,12 +42,12 @@ VALUE_MEDIA_TYPE = "application/vnd.pandr.value+safetensors"
 Endpoint = Callable[..., Awaitable[Response]]
 
 
-def adaptation_service(request: Request) -> inference.AdaptationService:
+def adaptation_service(request: Request) -> adaptation.AdaptationService:
     return request.app.state.adaptation_service
 
 
 async def _serve(
-    service: Callable[[Any], inference.Served],
+    service: Callable[[Any], adaptation.Served],
     body: InferContextIn | AdaptIn,
     inline: bool,
     observe: Callable[[float], None] | None = None,
@@ -113,7 +113,7 @@ async def adapt(body: AdaptIn, request: Request) -> Response:
     responses={200: {"content": {DECODER_MEDIA_TYPE: {}}}},
 )
 def get_decoder(
-    model_id: RowId, service: inference.AdaptationService = Depends(adaptation_service)
+    model_id: RowId, service: adaptation.AdaptationService = Depends(adaptation_service)
 ) -> Response:
     return Response(service.decoder_file(model_id), media_type=DECODER_MEDIA_TYPE)
 
@@ -127,7 +127,7 @@ def get_decoder(
     },
 )
 def get_value(
-    model_id: RowId, service: inference.AdaptationService = Depends(adaptation_service)
+    model_id: RowId, service: adaptation.AdaptationService = Depends(adaptation_service)
 ) -> Response:
     return Response(service.value_file(model_id), media_type=VALUE_MEDIA_TYPE)
 
@@ -140,11 +140,11 @@ def get_value(
 def record_outcome(
     adaptation_id: RowId, body: OutcomeIn, session: Session = Depends(get_session)
 ) -> AdaptationOut:
-    return inference.record_outcome(session, adaptation_id, body)
+    return adaptation.record_outcome(session, adaptation_id, body)
 
 
 @router.get("/adaptations", response_model=list[AdaptationOut])
 def list_adaptations(
     model: QueryInt64 = None, session: Session = Depends(get_session)
 ) -> list[AdaptationOut]:
-    return inference.list_adaptations(session, model)
+    return adaptation.list_adaptations(session, model)
