@@ -22,12 +22,12 @@ from server.api import (
 from server.api.errors import install_error_handlers
 from server.auth import authorize
 from server.db import make_engine, make_sessionmaker
-from server.jobs import JobRunner, make_launcher, mark_unfinished_interrupted
 from server.metrics import Metrics, RequestMetrics
 from server.middleware import BodySizeLimit
 from server.migrations import script_directory
 from server.openapi import install_openapi
 from server.services.adaptation import AdaptationService, ModelCache
+from server.services.jobs import JobRunner, make_launcher, mark_unfinished_interrupted
 from server.settings import Settings
 
 # Each resource adds its router here, one line each. The adaptation service comes first:

@@ -45,7 +45,7 @@ def serve(
     """Apply pending migrations, then serve the API."""
     from server.app import create_app
     from server.entry import EXIT_MISSING_EXTRA
-    from server.jobs import RayNotInstalled
+    from server.services.jobs import RayNotInstalled
 
     settings = Settings()
     if ray_address:

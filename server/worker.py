@@ -1,5 +1,5 @@
 """The training worker: `python -m server.worker JOB_ID PARENT_PID`, one process per job,
-or `run_job(JOB_ID)` inside a Ray task (server/ray_launcher.py).
+or `run_job(JOB_ID)` inside a Ray task (server/services/ray_launcher.py).
 
 It is the only bridge between the store and learning: it records its pid in the job row,
 reads the dataset once into arrays, trains from memory, reports progress into the job row

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 import pytest
 
 from benchmarks.ray_cluster import RayHead, session_members
-from server.jobs import CANCEL_GRACE_S
+from server.services.jobs import CANCEL_GRACE_S
 from tests.conftest import LiveServer, ServerFactory
 from tests.integration.conftest import copy_data_dir, wait_for_job
 from tests.integration.test_crashes import children, command_line, is_gone, job_files, wait_until

@@ -1,6 +1,6 @@
 """Training jobs as Ray tasks: the launcher of a server with PANDR_RAY_ADDRESS set.
 
-Imported only then (server.jobs.make_launcher), so ray stays an optional extra. The
+Imported only then (server.services.jobs.make_launcher), so ray stays an optional extra. The
 server is a Ray driver on the cluster at that address; each job is one task of 1 CPU
 that runs `server.worker.run_job` in a fresh worker process (`max_calls=1`), with the
 worker's environment (data dir, database URL, one thread) as the task's runtime env. The
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import ray
 from ray.exceptions import RayError, RayTaskError, TaskCancelledError
 
-from server.jobs import Ended, worker_environment
+from server.services.jobs import Ended, worker_environment
 from server.settings import Settings
 from server.worker import run_job
 

@@ -3,7 +3,7 @@
 The server process never trains. `JobRunner` (a thread inside the server) starts one
 worker per job through its launcher, at most `max_jobs` at a time: a local process
 (`python -m server.worker JOB_ID PARENT_PID`, the default), or with `ray_address` set a
-Ray task that runs the same entry on the cluster (server/ray_launcher.py). The worker
+Ray task that runs the same entry on the cluster (server/services/ray_launcher.py). The worker
 reads the dataset once, trains from memory, reports progress into the job row, writes the
 checkpoint atomically and only then inserts the model row, in the same transaction that
 marks the job succeeded: a model is visible whole or not at all.
@@ -256,7 +256,7 @@ def make_launcher(settings: Settings) -> Launcher:
     if not settings.ray_address:
         return LocalLauncher(settings)
     try:
-        from server.ray_launcher import RayLauncher
+        from server.services.ray_launcher import RayLauncher
     except ModuleNotFoundError as error:
         if (error.name or "").partition(".")[0] != "ray":
             raise
