@@ -1,4 +1,4 @@
-"""Alembic environment: run by server.migrations (and by `alembic` with alembic.ini).
+"""Alembic environment: run by server.schema (and by `alembic` with alembic.ini).
 
 Notes for writing migrations here:
 - SQLite alters tables in batch mode (`with op.batch_alter_table(...)`), which copies

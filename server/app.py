@@ -24,8 +24,8 @@ from server.auth import authorize
 from server.db import make_engine, make_sessionmaker
 from server.metrics import Metrics, RequestMetrics
 from server.middleware import BodySizeLimit
-from server.migrations import script_directory
 from server.openapi import install_openapi
+from server.schema import script_directory
 from server.services.adaptation import AdaptationService, ModelCache
 from server.services.jobs import JobRunner, make_launcher, mark_unfinished_interrupted
 from server.settings import Settings

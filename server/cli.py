@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 import uvicorn
 
-from server.migrations import SchemaTooNewError, upgrade
+from server.schema import SchemaTooNewError, upgrade
 from server.settings import Settings
 
 app = typer.Typer(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
-from server.migrations import SchemaTooNewError, schema_status
+from server.schema import SchemaTooNewError, schema_status
 from shared.schemas import Health, Ready
 
 router = APIRouter(tags=["health"])

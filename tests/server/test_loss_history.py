@@ -7,7 +7,7 @@ import pytest
 from sqlalchemy.orm import Session
 
 from server.db import make_engine, make_sessionmaker
-from server.migrations import upgrade
+from server.schema import upgrade
 from server.store.models import Dataset, utc_now
 from server.store.training import Job
 from server.store.training_queries import get_job, job_out, list_jobs

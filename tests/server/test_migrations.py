@@ -13,7 +13,7 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import inspect
 
 from server.db import make_engine
-from server.migrations import (
+from server.schema import (
     SchemaTooNewError,
     downgrade,
     head_revision,

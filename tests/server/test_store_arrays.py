@@ -12,7 +12,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.db import make_engine, make_sessionmaker
-from server.migrations import upgrade
+from server.schema import upgrade
 from server.store.arrays import load_dataset_arrays
 from server.store.errors import Invalid, NotFound
 from server.store.ingest import insert_episodes

@@ -18,7 +18,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server.db import make_engine, make_sessionmaker, normalise_url
-from server.migrations import downgrade, head_revision, upgrade
+from server.schema import downgrade, head_revision, upgrade
 from server.services.jobs import JobLocks, claim_next_job, interrupt_orphaned_jobs
 from server.store.models import Base, Dataset, import_all_models, utc_now
 from server.store.training import Job

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from server.api.jobs import check_training
 from server.db import begin_write, make_engine, make_sessionmaker
-from server.migrations import upgrade
+from server.schema import upgrade
 from server.store import idempotency, ingest, training_queries
 from server.store.errors import Invalid
 from server.store.idempotency import Answer, Claim, IdempotencyKey, write_once

@@ -14,7 +14,7 @@ from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
 from server.db import make_engine
-from server.migrations import upgrade
+from server.schema import upgrade
 from server.store.direct import pooled_connection, write_transaction
 from server.store.models import Dataset
 from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries

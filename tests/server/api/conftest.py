@@ -11,7 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
-from server.migrations import upgrade
+from server.schema import upgrade
 from server.settings import Settings
 from shared.domains import get_domain
 
