@@ -21,7 +21,6 @@ from typing import Any
 
 import torch
 
-from server.checkpoints import write_model_files
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.learning.checkpoint import model_to_safetensors
 from server.learning.data import OfflineData
@@ -29,6 +28,7 @@ from server.learning.presets import make_config
 from server.learning.trainer import Cancelled, train
 from server.settings import Settings
 from server.store.arrays import load_dataset_arrays
+from server.store.files import write_model_files
 from server.store.models import Dataset, utc_now
 from server.store.training import Job, Model
 from shared.training_schemas import HISTORY_POINTS

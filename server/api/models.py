@@ -7,9 +7,9 @@ from fastapi.responses import Response
 from sqlalchemy.orm import Session
 
 from server.api.common import RowId
-from server.checkpoints import read_verified
 from server.db import get_session
 from server.store import training_queries
+from server.store.files import read_verified
 from shared.training_schemas import ModelOut
 
 router = APIRouter(tags=["models"])

@@ -30,7 +30,6 @@ from sqlalchemy import Engine, select
 from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.orm import Session
 
-from server.checkpoints import read_verified
 from server.db import begin_write
 from server.learning import inference
 from server.learning.checkpoint import (
@@ -41,6 +40,7 @@ from server.learning.checkpoint import (
 from server.learning.model import TrainedModel
 from server.store.direct import pooled_connection
 from server.store.errors import Conflict, Invalid, NotFound
+from server.store.files import read_verified
 from server.store.models import utc_now
 from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
 from server.store.training import Adaptation

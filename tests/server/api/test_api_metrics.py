@@ -9,12 +9,12 @@ from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 from sqlalchemy.orm import Session
 
-from server.checkpoints import write_model_files
 from server.learning.checkpoint import model_to_safetensors
 from server.learning.data import OfflineData
 from server.learning.presets import make_config
 from server.learning.synthetic import synthetic_arrays
 from server.learning.trainer import train
+from server.store.files import write_model_files
 from server.store.models import Dataset, utc_now
 from server.store.training import Job, Model
 from shared.codec import CONTENT_TYPE, encode_episodes

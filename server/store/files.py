@@ -1,4 +1,5 @@
-"""Checkpoint files: atomic writes (temporary file, fsync, rename) and verified reads.
+"""The store's files beside the database: checkpoints, written atomically (temporary
+file, fsync, rename, directory fsync) and read back verified against their recorded hash.
 
 A model is one safetensors file (tensors plus its JSON config in the header metadata)
 and a JSON sidecar with config and metrics. Nothing here unpickles anything.
