@@ -52,7 +52,7 @@ from benchmarks.postgres import (
 from client.api import PandrClient
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.schema import upgrade
-from server.store.models import Dataset, episodes_table, utc_now
+from server.store.tables import Dataset, episodes_table, utc_now
 from shared.domains import get_domain
 
 DOMAIN = "swimmer-fluid"

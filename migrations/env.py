@@ -17,11 +17,10 @@ from alembic import context
 from sqlalchemy import text
 
 from server.db import BEGIN_MODE_OPTION, make_engine
-from server.store.models import Base, import_all_models
+from server.store.tables import Base
 
 config = context.config
 MIGRATION_LOCK_KEY = 0x70616E6472  # "pandr"
-import_all_models()
 target_metadata = Base.metadata
 
 

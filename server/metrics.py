@@ -30,7 +30,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.routing import BaseRoute, Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from server.store.training import Job
+from server.store.tables import Job
 from shared.training_schemas import JobState
 
 if TYPE_CHECKING:

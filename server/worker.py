@@ -29,8 +29,7 @@ from server.learning.trainer import Cancelled, train
 from server.settings import Settings
 from server.store.arrays import load_dataset_arrays
 from server.store.files import write_model_files
-from server.store.models import Dataset, utc_now
-from server.store.training import Job, Model
+from server.store.tables import Dataset, Job, Model, utc_now
 from shared.training_schemas import HISTORY_POINTS
 
 PROGRESS_EVERY_S = 0.5

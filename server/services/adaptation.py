@@ -41,9 +41,8 @@ from server.learning.model import TrainedModel
 from server.store.direct import pooled_connection
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.files import read_verified
-from server.store.models import utc_now
 from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
-from server.store.training import Adaptation
+from server.store.tables import Adaptation, utc_now
 from shared.training_schemas import (
     AdaptationOut,
     AdaptIn,

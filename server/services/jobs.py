@@ -34,8 +34,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from server.db import begin_write, is_postgres
 from server.settings import Settings
-from server.store.models import utc_now
-from server.store.training import UNFINISHED_STATES, Job
+from server.store.tables import UNFINISHED_STATES, Job, utc_now
 
 log = logging.getLogger("pandr.jobs")
 POLL_S = 0.5

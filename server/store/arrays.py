@@ -10,8 +10,8 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server.store.models import Episode
 from server.store.queries import find_dataset
+from server.store.tables import Episode
 from shared.domains import get_domain
 
 STREAM_ROWS = 256

@@ -20,41 +20,21 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime
-from typing import cast
 
-from sqlalchemy import Integer, String, Table, Text, insert, select
+from sqlalchemy import insert, select
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Mapped, Session, mapped_column
+from sqlalchemy.orm import Session
 
 from server.db import begin_write
 from server.store.errors import Conflict, Invalid
-from server.store.models import Base, UTCDateTime, utc_now
+from server.store.tables import MAX_KEY_LENGTH as MAX_KEY_LENGTH  # the header's, the column's
+from server.store.tables import IdempotencyKey, idempotency_keys_table, utc_now
 
 HEADER = "Idempotency-Key"
-MAX_KEY_LENGTH = 255
 KEY_PATTERN = r"^[\x21-\x7e]+$"
 """Visible ASCII, no spaces: a uuid4 (what PandrClient sends) and any usual token fit."""
 EPISODES_ROUTE = "POST /datasets/{name}/episodes"
 JOBS_ROUTE = "POST /jobs"
-
-
-class IdempotencyKey(Base):
-    __tablename__ = "idempotency_keys"
-
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    key: Mapped[str] = mapped_column(String(MAX_KEY_LENGTH), unique=True)
-    route: Mapped[str] = mapped_column(String(64))
-    target: Mapped[str | None] = mapped_column(String(128))
-    """The dataset of an episode upload; null for a job (its dataset is in the body)."""
-    request_sha256: Mapped[str] = mapped_column(String(64))
-    status: Mapped[int] = mapped_column(Integer)
-    answer: Mapped[str] = mapped_column(Text)
-    """The first answer's JSON body, as sent."""
-    created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
-
-
-idempotency_keys_table = cast(Table, IdempotencyKey.__table__)  # typed a FromClause
 
 
 @dataclass(frozen=True)

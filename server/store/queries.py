@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 
 from server.db import begin_write
 from server.store.errors import Conflict, Invalid, NotFound
-from server.store.models import Dataset, Episode, Policy, utc_now
+from server.store.tables import Dataset, Episode, Policy, utc_now
 from shared.domains import DomainSpec, get_domain
 from shared.schemas import (
     DatasetIn,

@@ -12,7 +12,7 @@ from sqlalchemy import Engine, Table, bindparam, select
 from sqlalchemy.engine.interfaces import DBAPIConnection
 
 from server.store.direct import DirectStatement, write_transaction
-from server.store.training import Adaptation, Model
+from server.store.tables import Adaptation, Model
 
 # DeclarativeBase types __table__ as a FromClause; a mapped class's is a Table
 _MODELS, _ADAPTATIONS = cast(Table, Model.__table__), cast(Table, Adaptation.__table__)

@@ -11,9 +11,8 @@ from sqlalchemy.orm import Session
 from server.db import begin_write
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.idempotency import Answer, Claim, find_answer, write_once
-from server.store.models import Dataset, Episode, utc_now
 from server.store.queries import find_dataset, has_nul
-from server.store.training import UNFINISHED_STATES, Job, Model
+from server.store.tables import UNFINISHED_STATES, Dataset, Episode, Job, Model, utc_now
 from shared.training_schemas import JobIn, JobOut, ModelOut
 
 

@@ -21,7 +21,7 @@ from server.schema import (
     upgrade,
 )
 from server.settings import DATABASE_FILENAME
-from server.store.models import Base, import_all_models
+from server.store.tables import Base
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 STORE_TABLES = {"datasets", "policies", "episodes"}
@@ -50,7 +50,6 @@ def test_upgrade_downgrade_upgrade(tmp_path: Path) -> None:
 def test_models_match_the_migrations(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'store.sqlite3'}"
     upgrade(url)
-    import_all_models()
     engine = make_engine(url)
     try:
         with engine.connect() as connection:

@@ -16,8 +16,8 @@ from server.schema import upgrade
 from server.store.arrays import load_dataset_arrays
 from server.store.errors import Invalid, NotFound
 from server.store.ingest import insert_episodes
-from server.store.models import Episode
 from server.store.queries import create_dataset, create_policy
+from server.store.tables import Episode
 from shared.codec import decode_batch, encode_episodes
 from shared.domains import get_domain
 from shared.schemas import DatasetIn, PolicyIn

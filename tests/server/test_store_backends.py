@@ -20,8 +20,7 @@ from sqlalchemy.orm import Session
 from server.db import make_engine, make_sessionmaker, normalise_url
 from server.schema import downgrade, head_revision, upgrade
 from server.services.jobs import JobLocks, claim_next_job, interrupt_orphaned_jobs
-from server.store.models import Base, Dataset, import_all_models, utc_now
-from server.store.training import Job
+from server.store.tables import Base, Dataset, Job, utc_now
 from tests.server.test_migrations import tables
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -50,7 +49,6 @@ def test_upgrade_downgrade_upgrade(database_url: str) -> None:
 
 def test_models_match_the_migrations(database_url: str) -> None:
     upgrade(database_url)
-    import_all_models()
     engine = make_engine(database_url)
     try:
         with engine.connect() as connection:

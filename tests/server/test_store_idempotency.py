@@ -20,10 +20,9 @@ from server.db import begin_write, make_engine, make_sessionmaker
 from server.schema import upgrade
 from server.store import idempotency, ingest, training_queries
 from server.store.errors import Invalid
-from server.store.idempotency import Answer, Claim, IdempotencyKey, write_once
-from server.store.models import Episode
+from server.store.idempotency import Answer, Claim, write_once
 from server.store.queries import create_dataset
-from server.store.training import Job
+from server.store.tables import Episode, IdempotencyKey, Job
 from shared.codec import encode_episodes
 from shared.schemas import DatasetIn
 from shared.training_schemas import JobIn

@@ -16,9 +16,8 @@ from sqlalchemy.orm import Session
 from server.db import make_engine
 from server.schema import upgrade
 from server.store.direct import pooled_connection, write_transaction
-from server.store.models import Dataset
 from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
-from server.store.training import Adaptation, Model
+from server.store.tables import Adaptation, Dataset, Model
 
 CONFIG = {"spec": {"obs_dim": 2, "hidden": [32, 32]}, "adapt_lr": 0.01, "name": "naïve ✓"}
 

@@ -15,8 +15,7 @@ from server.learning.presets import make_config
 from server.learning.synthetic import synthetic_arrays
 from server.learning.trainer import train
 from server.store.files import write_model_files
-from server.store.models import Dataset, utc_now
-from server.store.training import Job, Model
+from server.store.tables import Dataset, Job, Model, utc_now
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.training_schemas import JobState
 from tests.server.api.conftest import (

@@ -1,4 +1,9 @@
-"""ORM models of the store. The schema itself is owned by migrations/ (Alembic).
+"""Every ORM table of the store, in one module. The schema itself is owned by migrations/
+(Alembic); tests/server/test_migrations.py checks that these tables and the migrations agree.
+
+The offline experience (datasets, collector policies, episodes), training (jobs and the
+models they produce), serving (an adaptation per `/adapt` answer) and the idempotency keys
+of the writes that take one (server/store/idempotency.py).
 
 Episode arrays are float64 little-endian blobs (lossless, so JSON floats round-trip
 bit-exact). The blob columns come last in each row so that scans of the small
@@ -62,6 +67,9 @@ def utc_now() -> datetime:
     return datetime.now(UTC)
 
 
+# The offline experience
+
+
 class Dataset(Base):
     __tablename__ = "datasets"
 
@@ -122,13 +130,86 @@ class Episode(Base):
 episodes_table = cast(Table, Episode.__table__)  # typed a FromClause by DeclarativeBase
 
 
-def import_all_models() -> None:
-    """Import every module of server.store, so Base.metadata holds every table
-    (migrations' autogenerate and the models-match-migrations test need them all)."""
-    import importlib
-    import pkgutil
+# Training and serving
 
-    import server.store
+UNFINISHED_STATES = ("queued", "running")
 
-    for module in pkgutil.iter_modules(server.store.__path__):
-        importlib.import_module(f"server.store.{module.name}")
+
+class Job(Base):
+    __tablename__ = "jobs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"))
+    algorithm: Mapped[str] = mapped_column(String(64))
+    seed: Mapped[int] = mapped_column(Integer)
+    preset: Mapped[str] = mapped_column(String(64))
+    config: Mapped[dict[str, Any]] = mapped_column(JSON)
+    state: Mapped[str] = mapped_column(String(16), index=True)
+    progress: Mapped[dict[str, Any]] = mapped_column(JSON)
+    losses: Mapped[dict[str, Any]] = mapped_column(JSON)
+    error: Mapped[str | None] = mapped_column(Text)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    worker_pid: Mapped[int | None] = mapped_column(Integer)
+    model_id: Mapped[int | None] = mapped_column(Integer)
+    created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    started: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    finished: Mapped[datetime | None] = mapped_column(UTCDateTime)
+
+
+class Model(Base):
+    """A trained model: its weights live in a safetensors file under the checkpoints dir."""
+
+    __tablename__ = "models"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"))
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"))
+    domain: Mapped[str] = mapped_column(String(64), index=True)
+    algorithm: Mapped[str] = mapped_column(String(64))
+    seed: Mapped[int] = mapped_column(Integer)
+    config: Mapped[dict[str, Any]] = mapped_column(JSON)
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON)
+    weights_file: Mapped[str] = mapped_column(String(255))
+    weights_sha256: Mapped[str] = mapped_column(String(64))
+    created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+class Adaptation(Base):
+    """One `/adapt` answer, and what the client later measured with it."""
+
+    __tablename__ = "adaptations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    model_id: Mapped[int] = mapped_column(ForeignKey("models.id", ondelete="CASCADE"), index=True)
+    request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    z_e: Mapped[list[float]] = mapped_column(JSON)
+    z_pi: Mapped[list[float]] = mapped_column(JSON)
+    predicted_value: Mapped[float] = mapped_column(Float)
+    candidates: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    returns: Mapped[list[float] | None] = mapped_column(JSON)
+    selection: Mapped[str | None] = mapped_column(String(32))
+    created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+    outcome_recorded: Mapped[datetime | None] = mapped_column(UTCDateTime)
+
+
+# Idempotency keys
+
+MAX_KEY_LENGTH = 255
+
+
+class IdempotencyKey(Base):
+    __tablename__ = "idempotency_keys"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    key: Mapped[str] = mapped_column(String(MAX_KEY_LENGTH), unique=True)
+    route: Mapped[str] = mapped_column(String(64))
+    target: Mapped[str | None] = mapped_column(String(128))
+    """The dataset of an episode upload; null for a job (its dataset is in the body)."""
+    request_sha256: Mapped[str] = mapped_column(String(64))
+    status: Mapped[int] = mapped_column(Integer)
+    answer: Mapped[str] = mapped_column(Text)
+    """The first answer's JSON body, as sent."""
+    created: Mapped[datetime] = mapped_column(UTCDateTime, default=utc_now)
+
+
+idempotency_keys_table = cast(Table, IdempotencyKey.__table__)  # typed a FromClause
