@@ -107,7 +107,7 @@ class JobContext:
 
     def current_progress(self) -> dict[str, Any]:
         """The latest report and, under "history", the loss curves (split out as the job's
-        `history` field by server.store.training_queries.job_out)."""
+        `history` field by server.store.jobs.job_out)."""
         return {**self._progress, "history": self.history.to_json()}
 
     def should_stop(self) -> bool:

@@ -151,7 +151,7 @@ def test_no_import_cycles_among_the_project_modules(project_imports: list[Import
 
 
 def test_the_checker_reads_the_real_imports(project_imports: list[Import]) -> None:
-    assert Import("server.api.jobs", "server.store.training_queries", True) in project_imports
+    assert Import("server.api.jobs", "server.store.jobs", True) in project_imports
     assert Import("client.commands.run", "client.adaptation", False) in project_imports
 
 

@@ -27,6 +27,7 @@ from server.api.lean import JSONBodyRoute
 from server.db import get_session
 from server.learning.presets import TrainConfig
 from server.services import adaptation
+from server.store import adaptations as store
 from shared.training_schemas import (
     AdaptationOut,
     AdaptIn,
@@ -140,11 +141,11 @@ def get_value(
 def record_outcome(
     adaptation_id: RowId, body: OutcomeIn, session: Session = Depends(get_session)
 ) -> AdaptationOut:
-    return adaptation.record_outcome(session, adaptation_id, body)
+    return store.record_outcome(session, adaptation_id, body)
 
 
 @router.get("/adaptations", response_model=list[AdaptationOut])
 def list_adaptations(
     model: QueryInt64 = None, session: Session = Depends(get_session)
 ) -> list[AdaptationOut]:
-    return adaptation.list_adaptations(session, model)
+    return store.list_adaptations(session, model)

@@ -7,7 +7,7 @@ from sqlalchemy.orm import Session
 
 from server.api.common import require_json
 from server.db import get_session
-from server.store import queries
+from server.store import datasets as store
 from shared.schemas import DatasetIn, DatasetOut, DatasetSummary
 
 router = APIRouter(tags=["datasets"])
@@ -20,19 +20,19 @@ router = APIRouter(tags=["datasets"])
     responses={409: {"description": "the name exists"}},
 )
 def create_dataset(request: DatasetIn, session: Session = Depends(get_session)) -> DatasetOut:
-    return queries.create_dataset(session, request)
+    return store.create_dataset(session, request)
 
 
 @router.get("/datasets")
 def list_datasets(session: Session = Depends(get_session)) -> list[DatasetOut]:
-    return queries.list_datasets(session)
+    return store.list_datasets(session)
 
 
 @router.get("/datasets/{name}")
 def get_dataset(name: str, session: Session = Depends(get_session)) -> DatasetOut:
-    return queries.get_dataset(session, name)
+    return store.get_dataset(session, name)
 
 
 @router.get("/datasets/{name}/summary")
 def dataset_summary(name: str, session: Session = Depends(get_session)) -> DatasetSummary:
-    return queries.dataset_summary(session, name)
+    return store.dataset_summary(session, name)

@@ -20,7 +20,8 @@ from server.api.common import (
 )
 from server.api.errors import describe_validation_errors
 from server.db import get_session
-from server.store import idempotency, ingest, queries
+from server.store import episodes as store
+from server.store import idempotency, ingest
 from server.store.errors import Invalid
 from shared.codec import CONTENT_TYPE, EpisodeBatch, decode_batch, encode_episodes
 from shared.schemas import INT64_MAX, EpisodeBatchIn, EpisodeIds, EpisodeOut, EpisodePage
@@ -92,12 +93,12 @@ def list_episodes(
     variant: QueryInt64 = None,
     policy: QueryInt64 = None,
     limit: Annotated[
-        int | None, Query(ge=0, le=queries.MAX_PAGE, description=f"default {queries.DEFAULT_PAGE}")
+        int | None, Query(ge=0, le=store.MAX_PAGE, description=f"default {store.DEFAULT_PAGE}")
     ] = None,
     offset: Annotated[int | None, Query(ge=0, le=INT64_MAX)] = None,
     session: Session = Depends(get_session),
 ) -> EpisodePage:
-    return queries.list_episodes(session, name, variant, policy, limit, offset)
+    return store.list_episodes(session, name, variant, policy, limit, offset)
 
 
 @router.get(
@@ -113,7 +114,7 @@ def list_episodes(
 def get_episode(
     episode_id: RowId, request: Request, session: Session = Depends(get_session)
 ) -> Response:
-    stored = queries.get_episode(session, episode_id)
+    stored = store.get_episode(session, episode_id)
     if CONTENT_TYPE in request.headers.get("accept", ""):
         return Response(encode_episodes([stored.episode_dict()]), media_type=CONTENT_TYPE)
     meta = stored.meta

@@ -7,7 +7,8 @@ from sqlalchemy.orm import Session
 
 from server.api.common import RowId, idempotency_key, raw_body, stored_answer_response
 from server.db import get_session
-from server.store import idempotency, training_queries
+from server.store import idempotency
+from server.store import jobs as store
 from server.store.errors import Invalid
 from shared.training_schemas import JobIn, JobOut, JobState
 
@@ -16,7 +17,7 @@ router = APIRouter(tags=["jobs"])
 
 def check_training(request: JobIn) -> None:
     """The job's algorithm, preset and config are ones learning accepts, else Invalid
-    naming the field (training_queries.submit_job calls it after the dataset's check)."""
+    naming the field (server.store.jobs.submit_job calls it after the dataset's check)."""
     # learning is imported here so that the routes' import stays light
     from server.learning.algorithms import get_algorithm
     from server.learning.presets import make_config
@@ -42,7 +43,7 @@ def submit_job(
 ) -> Response:
     # `raw` is the body FastAPI parsed into `body` (read once, kept by the request)
     claim = idempotency.Claim.of(key, idempotency.JOBS_ROUTE, None, raw)
-    answer = training_queries.submit_job(session, body, claim, check=check_training)
+    answer = store.submit_job(session, body, claim, check=check_training)
     if not answer.replayed:
         request.app.state.job_runner.notify()
     return stored_answer_response(request, answer, idempotency.JOBS_ROUTE)
@@ -52,14 +53,14 @@ def submit_job(
 def list_jobs(
     state: JobState | None = Query(default=None), session: Session = Depends(get_session)
 ) -> list[JobOut]:
-    return training_queries.list_jobs(session, state)
+    return store.list_jobs(session, state)
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut)
 def get_job(job_id: RowId, session: Session = Depends(get_session)) -> JobOut:
-    return training_queries.get_job(session, job_id)
+    return store.get_job(session, job_id)
 
 
 @router.delete("/jobs/{job_id}", response_model=JobOut)
 def cancel_job(job_id: RowId, session: Session = Depends(get_session)) -> JobOut:
-    return training_queries.cancel_job(session, job_id)
+    return store.cancel_job(session, job_id)

@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 
 from server.api.common import RowId
 from server.db import get_session
-from server.store import training_queries
+from server.store import models as store
 from server.store.files import read_verified
 from shared.training_schemas import ModelOut
 
@@ -23,12 +23,12 @@ def list_models(
     algorithm: str | None = Query(default=None),
     session: Session = Depends(get_session),
 ) -> list[ModelOut]:
-    return training_queries.list_models(session, domain, dataset, algorithm)
+    return store.list_models(session, domain, dataset, algorithm)
 
 
 @router.get("/models/{model_id}", response_model=ModelOut)
 def get_model(model_id: RowId, session: Session = Depends(get_session)) -> ModelOut:
-    return training_queries.get_model(session, model_id)
+    return store.get_model(session, model_id)
 
 
 @router.get(
@@ -39,7 +39,7 @@ def get_model(model_id: RowId, session: Session = Depends(get_session)) -> Model
 def get_model_weights(
     model_id: RowId, request: Request, session: Session = Depends(get_session)
 ) -> Response:
-    path, digest = training_queries.model_weights_path(
+    path, digest = store.model_weights_path(
         session, model_id, request.app.state.settings.checkpoints_dir
     )
     data = read_verified(path.parent, path.name, digest)

@@ -7,7 +7,7 @@ from sqlalchemy.orm import Session
 
 from server.api.common import RowId, require_json
 from server.db import get_session
-from server.store import queries
+from server.store import policies as store
 from shared.schemas import PolicyCreated, PolicyIn, PolicyOut
 
 router = APIRouter(tags=["policies"])
@@ -16,19 +16,19 @@ SAFETENSORS = "application/octet-stream"
 
 @router.post("/policies", status_code=201, dependencies=[Depends(require_json)])
 def create_policy(request: PolicyIn, session: Session = Depends(get_session)) -> PolicyCreated:
-    return PolicyCreated(id=queries.create_policy(session, request))
+    return PolicyCreated(id=store.create_policy(session, request))
 
 
 @router.get("/policies")
 def list_policies(
     domain: str | None = None, session: Session = Depends(get_session)
 ) -> list[PolicyOut]:
-    return queries.list_policies(session, domain)
+    return store.list_policies(session, domain)
 
 
 @router.get("/policies/{policy_id}")
 def get_policy(policy_id: RowId, session: Session = Depends(get_session)) -> PolicyOut:
-    return queries.get_policy(session, policy_id)
+    return store.get_policy(session, policy_id)
 
 
 @router.get(
@@ -37,4 +37,4 @@ def get_policy(policy_id: RowId, session: Session = Depends(get_session)) -> Pol
     responses={200: {"content": {SAFETENSORS: {}}, "description": "safetensors bytes"}},
 )
 def get_policy_weights(policy_id: RowId, session: Session = Depends(get_session)) -> Response:
-    return Response(queries.get_policy_weights(session, policy_id), media_type=SAFETENSORS)
+    return Response(store.get_policy_weights(session, policy_id), media_type=SAFETENSORS)

@@ -8,7 +8,7 @@ an environment.
 `AdaptationService.infer_context_json` and `.adapt_json` are what the routes call (on
 the event loop or in one worker thread): model lookup, computation, the Adaptation row
 and the JSON answer in one go, their SQL straight on one pooled DBAPI connection
-(server/store/serving_queries.py). Everything around the computation is on the
+(server/store/adaptations.py). Everything around the computation is on the
 request's critical path: docs/api.md, "Serving latency", has what each part costs.
 """
 
@@ -26,11 +26,9 @@ from typing import Any
 import numpy as np
 import safetensors.torch
 from pydantic import BaseModel
-from sqlalchemy import Engine, select
+from sqlalchemy import Engine
 from sqlalchemy.engine.interfaces import DBAPIConnection
-from sqlalchemy.orm import Session
 
-from server.db import begin_write
 from server.learning import inference
 from server.learning.checkpoint import (
     decoder_to_safetensors,
@@ -38,13 +36,12 @@ from server.learning.checkpoint import (
     value_to_safetensors,
 )
 from server.learning.model import TrainedModel
+from server.store.adaptations import ModelRef, NewAdaptation, ServingQueries
 from server.store.direct import pooled_connection
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.files import read_verified
-from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
-from server.store.tables import Adaptation, utc_now
+from server.store.tables import utc_now
 from shared.training_schemas import (
-    AdaptationOut,
     AdaptIn,
     AdaptOut,
     Candidate,
@@ -52,7 +49,6 @@ from shared.training_schemas import (
     InferContextIn,
     InferContextOut,
     NearestVariant,
-    OutcomeIn,
 )
 
 NEAREST = 5
@@ -293,39 +289,3 @@ def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:
     if len(z_e) != model.spec.env_dim:
         raise Invalid(f"z_e: expected {model.spec.env_dim} numbers, got {len(z_e)}")
     return np.asarray(z_e, dtype=np.float32)
-
-
-def record_outcome(session: Session, adaptation_id: int, outcome: OutcomeIn) -> AdaptationOut:
-    begin_write(session)
-    adaptation = session.get(Adaptation, adaptation_id)
-    if adaptation is None:
-        raise NotFound(f"adaptation: no adaptation with id {adaptation_id}")
-    adaptation.returns = list(outcome.returns)
-    adaptation.selection = outcome.selection
-    adaptation.outcome_recorded = utc_now()
-    session.commit()
-    return adaptation_out(adaptation)
-
-
-def list_adaptations(session: Session, model_id: int | None) -> list[AdaptationOut]:
-    query = select(Adaptation).order_by(Adaptation.id)
-    if model_id is not None:
-        query = query.where(Adaptation.model_id == model_id)
-    return [adaptation_out(a) for a in session.scalars(query)]
-
-
-def adaptation_out(adaptation: Adaptation) -> AdaptationOut:
-    returns = adaptation.returns
-    return AdaptationOut(
-        id=adaptation.id,
-        model=adaptation.model_id,
-        z_e=adaptation.z_e,
-        z_pi=adaptation.z_pi,
-        predicted_value=adaptation.predicted_value,
-        candidates=[Candidate(**c) for c in adaptation.candidates],
-        returns=returns,
-        selection=adaptation.selection,
-        return_mean=float(np.mean(returns)) if returns else None,
-        created=adaptation.created,
-        outcome_recorded=adaptation.outcome_recorded,
-    )

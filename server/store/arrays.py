@@ -10,7 +10,7 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from server.store.queries import find_dataset
+from server.store.datasets import find_dataset
 from server.store.tables import Episode
 from shared.domains import get_domain
 

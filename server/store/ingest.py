@@ -16,9 +16,10 @@ from sqlalchemy import func, insert, select
 from sqlalchemy.orm import Session
 
 from server.db import begin_write
+from server.store.checks import check_variant, domain_spec
+from server.store.datasets import find_dataset
 from server.store.errors import Invalid
 from server.store.idempotency import Answer, Claim, write_once
-from server.store.queries import check_variant, domain_spec, find_dataset
 from server.store.tables import Policy, episodes_table, utc_now
 from shared.codec import CodecError, EpisodeBatch, batch_from_episodes
 from shared.domains import DomainSpec

@@ -8,8 +8,8 @@ from sqlalchemy.orm import Session
 
 from server.db import make_engine, make_sessionmaker
 from server.schema import upgrade
+from server.store.jobs import get_job, job_out, list_jobs
 from server.store.tables import Dataset, Job, utc_now
-from server.store.training_queries import get_job, job_out, list_jobs
 from server.worker import JobContext, LossHistory
 from shared.training_schemas import HISTORY_POINTS, JobOut
 

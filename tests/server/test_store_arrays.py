@@ -14,9 +14,10 @@ from sqlalchemy.orm import Session, sessionmaker
 from server.db import make_engine, make_sessionmaker
 from server.schema import upgrade
 from server.store.arrays import load_dataset_arrays
+from server.store.datasets import create_dataset
 from server.store.errors import Invalid, NotFound
 from server.store.ingest import insert_episodes
-from server.store.queries import create_dataset, create_policy
+from server.store.policies import create_policy
 from server.store.tables import Episode
 from shared.codec import decode_batch, encode_episodes
 from shared.domains import get_domain

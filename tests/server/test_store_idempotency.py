@@ -18,10 +18,10 @@ from sqlalchemy.orm import Session, sessionmaker
 from server.api.jobs import check_training
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.schema import upgrade
-from server.store import idempotency, ingest, training_queries
+from server.store import idempotency, ingest, jobs
+from server.store.datasets import create_dataset
 from server.store.errors import Invalid
 from server.store.idempotency import Answer, Claim, write_once
-from server.store.queries import create_dataset
 from server.store.tables import Episode, IdempotencyKey, Job
 from shared.codec import encode_episodes
 from shared.schemas import DatasetIn
@@ -93,7 +93,7 @@ def test_the_key_with_another_body_route_or_dataset_is_refused(sessions) -> None
         ingest.store_batch(session, "e", sent, claim_for(sent, key, dataset="e"))
     jobs_claim = Claim(key, idempotency.JOBS_ROUTE, None, "0" * 64)
     with sessions() as session, pytest.raises(Invalid, match="^Idempotency-Key: "):
-        training_queries.submit_job(
+        jobs.submit_job(
             session,
             JobIn(dataset="d", algorithm="pandr", preset="smoke"),
             jobs_claim,
@@ -139,14 +139,14 @@ def test_a_job_resend_gets_the_job_as_first_answered(sessions) -> None:
         str(uuid.uuid4()), idempotency.JOBS_ROUTE, None, request.model_dump_json().encode()
     )
     with sessions() as session:
-        first = training_queries.submit_job(session, request, claim, check=check_training)
+        first = jobs.submit_job(session, request, claim, check=check_training)
     job = json.loads(first.content)
     assert first.status == 202 and job["state"] == "queued" and job["dataset"] == "d"
     with sessions() as session:
         session.get(Job, job["id"]).state = "running"
         session.commit()
     with sessions() as session:
-        again = training_queries.submit_job(session, request, claim, check=check_training)
+        again = jobs.submit_job(session, request, claim, check=check_training)
     assert again.replayed and again.content == first.content  # queued, as answered then
     with sessions() as session:
         assert session.scalar(select(func.count(Job.id))) == 1

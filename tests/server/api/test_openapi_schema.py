@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from server.app import create_app
 from server.settings import Settings
-from server.store.queries import has_nul
+from server.store.checks import has_nul
 from shared.schemas import BASE64_PATTERN, INT64_MAX, NO_NUL_PATTERN
 
 
@@ -74,7 +74,7 @@ def ecma_matches(pattern: str, text: str) -> bool:
 
 
 def decodes(text: str) -> bool:
-    """What the store accepts as weights (server/store/queries.py, `_decode_weights`)."""
+    """What the store accepts as weights (server/store/policies.py, `_decode_weights`)."""
     try:
         base64.b64decode(text, validate=True)
     except (binascii.Error, ValueError):

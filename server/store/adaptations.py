@@ -1,6 +1,10 @@
-"""The adaptation service's statements: a model row's reference and config, and the
-Adaptation row `/adapt` writes. They run on DBAPI connections (server/store/direct.py):
-they are the only SQL on `/adapt`'s and `/infer-context`'s path."""
+"""Adaptations: the statements of the adaptation service's path, and the ORM queries of the
+rows it leaves.
+
+`ServingQueries` reads a model row's reference and config and writes the Adaptation row
+`/adapt` answers with, on DBAPI connections (server/store/direct.py): the only SQL on
+`/adapt`'s and `/infer-context`'s path. A client's outcome (`POST
+/adaptations/{id}/outcome`) and the list (`GET /adaptations`) go through the ORM."""
 
 from __future__ import annotations
 
@@ -8,11 +12,16 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, cast
 
+import numpy as np
 from sqlalchemy import Engine, Table, bindparam, select
 from sqlalchemy.engine.interfaces import DBAPIConnection
+from sqlalchemy.orm import Session
 
+from server.db import begin_write
 from server.store.direct import DirectStatement, write_transaction
-from server.store.tables import Adaptation, Model
+from server.store.errors import NotFound
+from server.store.tables import Adaptation, Model, utc_now
+from shared.training_schemas import AdaptationOut, Candidate, OutcomeIn
 
 # DeclarativeBase types __table__ as a FromClause; a mapped class's is a Table
 _MODELS, _ADAPTATIONS = cast(Table, Model.__table__), cast(Table, Adaptation.__table__)
@@ -93,3 +102,39 @@ class ServingQueries:
         with write_transaction(connection, self.dialect):
             [(adaptation_id,)] = self._insert_adaptation.rows(connection, values)
         return adaptation_id
+
+
+def record_outcome(session: Session, adaptation_id: int, outcome: OutcomeIn) -> AdaptationOut:
+    begin_write(session)
+    adaptation = session.get(Adaptation, adaptation_id)
+    if adaptation is None:
+        raise NotFound(f"adaptation: no adaptation with id {adaptation_id}")
+    adaptation.returns = list(outcome.returns)
+    adaptation.selection = outcome.selection
+    adaptation.outcome_recorded = utc_now()
+    session.commit()
+    return adaptation_out(adaptation)
+
+
+def list_adaptations(session: Session, model_id: int | None) -> list[AdaptationOut]:
+    query = select(Adaptation).order_by(Adaptation.id)
+    if model_id is not None:
+        query = query.where(Adaptation.model_id == model_id)
+    return [adaptation_out(a) for a in session.scalars(query)]
+
+
+def adaptation_out(adaptation: Adaptation) -> AdaptationOut:
+    returns = adaptation.returns
+    return AdaptationOut(
+        id=adaptation.id,
+        model=adaptation.model_id,
+        z_e=adaptation.z_e,
+        z_pi=adaptation.z_pi,
+        predicted_value=adaptation.predicted_value,
+        candidates=[Candidate(**c) for c in adaptation.candidates],
+        returns=returns,
+        selection=adaptation.selection,
+        return_mean=float(np.mean(returns)) if returns else None,
+        created=adaptation.created,
+        outcome_recorded=adaptation.outcome_recorded,
+    )

@@ -1,6 +1,7 @@
-"""The adaptation service's statements on DBAPI connections (server/store/direct.py and
-serving_queries.py): rows they write read back through the ORM as the ORM's own, and
-driver errors come out as SQLAlchemy's, with nothing left half-written."""
+"""server/store/adaptations.py. The adaptation service's statements on DBAPI connections
+(and server/store/direct.py): rows they write read back through the ORM as the ORM's own,
+and driver errors come out as SQLAlchemy's, with nothing left half-written. The ORM side:
+an outcome recorded on such a row, and the list by model."""
 
 from __future__ import annotations
 
@@ -15,9 +16,17 @@ from sqlalchemy.orm import Session
 
 from server.db import make_engine
 from server.schema import upgrade
+from server.store.adaptations import (
+    ModelRef,
+    NewAdaptation,
+    ServingQueries,
+    list_adaptations,
+    record_outcome,
+)
 from server.store.direct import pooled_connection, write_transaction
-from server.store.serving_queries import ModelRef, NewAdaptation, ServingQueries
+from server.store.errors import NotFound
 from server.store.tables import Adaptation, Dataset, Model
+from shared.training_schemas import OutcomeIn
 
 CONFIG = {"spec": {"obs_dim": 2, "hidden": [32, 32]}, "adapt_lr": 0.01, "name": "naïve ✓"}
 
@@ -127,3 +136,24 @@ def test_a_write_transaction_takes_the_write_lock_up_front(engine: Engine, model
                 with write_transaction(other, engine.dialect):
                     pass
         assert not in_transaction(other)
+
+
+def test_an_outcome_is_recorded_on_the_row_and_listed(engine: Engine, model_id: int) -> None:
+    with pooled_connection(engine) as connection:
+        first, second = (
+            ServingQueries(engine).insert_adaptation(
+                connection, new_adaptation(model_id, datetime.now(UTC))
+            )
+            for _ in range(2)
+        )
+    with Session(engine) as session:
+        answer = record_outcome(session, second, OutcomeIn(returns=[1.0, 2.0], selection="online"))
+    assert (answer.id, answer.returns, answer.return_mean) == (second, [1.0, 2.0], 1.5)
+    assert answer.selection == "online" and answer.outcome_recorded is not None
+    with Session(engine) as session, pytest.raises(NotFound, match="adaptation"):
+        record_outcome(session, second + 1, OutcomeIn(returns=[0.0]))
+    with Session(engine) as session:
+        listed = list_adaptations(session, model_id)
+        assert [(a.id, a.return_mean) for a in listed] == [(first, None), (second, 1.5)]
+        assert list_adaptations(session, None) == listed
+        assert list_adaptations(session, model_id + 1) == []

@@ -1,19 +1,19 @@
-"""Store queries of training: submitting, reading and cancelling jobs; listing models."""
+"""Training jobs: submit (with its Idempotency-Key), get, list, cancel. The runner's own
+statements (claiming, interrupting) are server/services/jobs.py's."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from server.db import begin_write
+from server.store.datasets import find_dataset
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.idempotency import Answer, Claim, find_answer, write_once
-from server.store.queries import find_dataset, has_nul
-from server.store.tables import UNFINISHED_STATES, Dataset, Episode, Job, Model, utc_now
-from shared.training_schemas import JobIn, JobOut, ModelOut
+from server.store.tables import UNFINISHED_STATES, Dataset, Episode, Job, utc_now
+from shared.training_schemas import JobIn, JobOut
 
 
 def submit_job(
@@ -114,56 +114,4 @@ def job_out(job: Job, dataset_name: str, history: bool = True) -> JobOut:
         created=job.created,
         started=job.started,
         finished=job.finished,
-    )
-
-
-def find_model(session: Session, model_id: int) -> Model:
-    model = session.get(Model, model_id)
-    if model is None:
-        raise NotFound(f"model: no model with id {model_id}")
-    return model
-
-
-def get_model(session: Session, model_id: int) -> ModelOut:
-    model = find_model(session, model_id)
-    return model_out(model, session.get_one(Dataset, model.dataset_id).name)
-
-
-def list_models(
-    session: Session,
-    domain: str | None = None,
-    dataset: str | None = None,
-    algorithm: str | None = None,
-) -> list[ModelOut]:
-    if has_nul(domain, dataset, algorithm):
-        return []  # matches nothing stored (and Postgres text cannot hold it)
-    query = (
-        select(Model, Dataset.name).join(Dataset, Dataset.id == Model.dataset_id).order_by(Model.id)
-    )
-    if domain is not None:
-        query = query.where(Model.domain == domain)
-    if dataset is not None:
-        query = query.where(Dataset.name == dataset)
-    if algorithm is not None:
-        query = query.where(Model.algorithm == algorithm)
-    return [model_out(model, name) for model, name in session.execute(query)]
-
-
-def model_weights_path(session: Session, model_id: int, checkpoints_dir: Path) -> tuple[Path, str]:
-    model = find_model(session, model_id)
-    return checkpoints_dir / model.weights_file, model.weights_sha256
-
-
-def model_out(model: Model, dataset_name: str) -> ModelOut:
-    return ModelOut(
-        id=model.id,
-        domain=model.domain,
-        dataset=dataset_name,
-        algorithm=model.algorithm,
-        seed=model.seed,
-        job=model.job_id,
-        config=model.config,
-        metrics=model.metrics,
-        weights_sha256=model.weights_sha256,
-        created=model.created,
     )

@@ -1,0 +1,67 @@
+"""Trained models: get, list (by domain, dataset, algorithm), where their weights file is.
+The serving path reads a model's row straight on a DBAPI connection
+(server/store/adaptations.py, `ServingQueries`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.store.checks import has_nul
+from server.store.errors import NotFound
+from server.store.tables import Dataset, Model
+from shared.training_schemas import ModelOut
+
+
+def find_model(session: Session, model_id: int) -> Model:
+    model = session.get(Model, model_id)
+    if model is None:
+        raise NotFound(f"model: no model with id {model_id}")
+    return model
+
+
+def get_model(session: Session, model_id: int) -> ModelOut:
+    model = find_model(session, model_id)
+    return model_out(model, session.get_one(Dataset, model.dataset_id).name)
+
+
+def list_models(
+    session: Session,
+    domain: str | None = None,
+    dataset: str | None = None,
+    algorithm: str | None = None,
+) -> list[ModelOut]:
+    if has_nul(domain, dataset, algorithm):
+        return []  # matches nothing stored (and Postgres text cannot hold it)
+    query = (
+        select(Model, Dataset.name).join(Dataset, Dataset.id == Model.dataset_id).order_by(Model.id)
+    )
+    if domain is not None:
+        query = query.where(Model.domain == domain)
+    if dataset is not None:
+        query = query.where(Dataset.name == dataset)
+    if algorithm is not None:
+        query = query.where(Model.algorithm == algorithm)
+    return [model_out(model, name) for model, name in session.execute(query)]
+
+
+def model_weights_path(session: Session, model_id: int, checkpoints_dir: Path) -> tuple[Path, str]:
+    model = find_model(session, model_id)
+    return checkpoints_dir / model.weights_file, model.weights_sha256
+
+
+def model_out(model: Model, dataset_name: str) -> ModelOut:
+    return ModelOut(
+        id=model.id,
+        domain=model.domain,
+        dataset=dataset_name,
+        algorithm=model.algorithm,
+        seed=model.seed,
+        job=model.job_id,
+        config=model.config,
+        metrics=model.metrics,
+        weights_sha256=model.weights_sha256,
+        created=model.created,
+    )
