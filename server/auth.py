@@ -1,4 +1,5 @@
-"""Bearer-token authentication: a global FastAPI dependency and its OpenAPI description.
+"""Bearer-token authentication: a global FastAPI dependency (its OpenAPI description is
+server/openapi.py's `secure_schema`).
 
 With `PANDR_TOKEN` set, every request that is not a read (any method but GET, HEAD and
 OPTIONS: datasets, episodes, policies, jobs, /infer-context, /adapt, outcomes) needs
@@ -11,17 +12,14 @@ the token nor what a client sent is ever put in a log line or an error message.
 from __future__ import annotations
 
 import hmac
-from typing import Any
 
 from fastapi import HTTPException, Request
 from starlette.requests import ClientDisconnect
 
-from server.api.errors import ERROR_SCHEMA
 from server.settings import Settings
 
 READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 OPEN_PATHS = frozenset({"/health", "/ready"})
-SCHEME_NAME = "bearer"
 _CHALLENGE = {"WWW-Authenticate": "Bearer"}
 
 
@@ -65,21 +63,3 @@ async def _drain(request: Request) -> None:
             pass
     except (RuntimeError, ClientDisconnect):  # read already (parsed JSON), or client gone
         pass
-
-
-def secure_schema(schema: dict[str, Any], settings: Settings) -> None:
-    """Declare the bearer scheme, and a 401 answer, on each operation that checks it."""
-    if settings.token is None:
-        return
-    schema.setdefault("components", {}).setdefault("securitySchemes", {})[SCHEME_NAME] = {
-        "type": "http",
-        "scheme": "bearer",
-    }
-    for path, operations in schema.get("paths", {}).items():
-        for method, operation in operations.items():
-            if requires_token(settings, method, path):
-                operation["security"] = [{SCHEME_NAME: []}]
-                operation.setdefault("responses", {})["401"] = {
-                    "description": "a bearer token is required (PANDR_TOKEN is set)",
-                    "content": {"application/json": {"schema": ERROR_SCHEMA}},
-                }

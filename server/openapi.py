@@ -3,9 +3,10 @@
 FastAPI documents its own 422 body (a list of error objects); pandr answers every error
 as `{"detail": "<field>: <problem>"}` (server/api/errors.py), so the schema says that,
 for 422 and, as the `default` answer, for every other error status an operation may give
-(401, 404, 409, 413, 415, 503). Operations that check the token say so (server/auth.py).
-A body schema given by hand (`openapi_extra`, from pydantic) brings its own `$defs`,
-which the document's `#/$defs/...` cannot reach: they move to the components.
+(401, 404, 409, 413, 415, 503). Operations that check the token (server/auth.py's rule)
+say so (`secure_schema`). A body schema given by hand (`openapi_extra`, from pydantic)
+brings its own `$defs`, which the document's `#/$defs/...` cannot reach: they move to the
+components.
 
 Links (LINKS) say where an answer's ids go next: the dataset a POST /datasets created to
 its GET, an episode's id to GET /episodes/{episode_id}, a job's model to GET /models/...,
@@ -22,12 +23,13 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from server.api.errors import ERROR_SCHEMA
-from server.auth import secure_schema
+from server.auth import requires_token
 from server.settings import Settings
 
 VALIDATION_ERROR = "HTTPValidationError"
 COMPONENTS_REF = "#/components/schemas/"
 LOCAL_REF = "#/$defs/"
+SCHEME_NAME = "bearer"
 
 
 def document_errors(schema: dict[str, Any]) -> None:
@@ -166,6 +168,24 @@ def add_links(schema: dict[str, Any], links: list[Link]) -> None:
         if name in named:
             raise ValueError(f"OpenAPI: two links named {name!r} on {link.source} {link.status}")
         named[name] = definition
+
+
+def secure_schema(schema: dict[str, Any], settings: Settings) -> None:
+    """Declare the bearer scheme, and a 401 answer, on each operation that checks it."""
+    if settings.token is None:
+        return
+    schema.setdefault("components", {}).setdefault("securitySchemes", {})[SCHEME_NAME] = {
+        "type": "http",
+        "scheme": "bearer",
+    }
+    for path, operations in schema.get("paths", {}).items():
+        for method, operation in operations.items():
+            if requires_token(settings, method, path):
+                operation["security"] = [{SCHEME_NAME: []}]
+                operation.setdefault("responses", {})["401"] = {
+                    "description": "a bearer token is required (PANDR_TOKEN is set)",
+                    "content": {"application/json": {"schema": ERROR_SCHEMA}},
+                }
 
 
 def install_openapi(app: FastAPI, settings: Settings) -> None:

@@ -24,8 +24,16 @@ FORBIDDEN = (
     ("shared", "server"),
     ("shared", "client"),
     ("client", "server"),
+    # the server's floors: api/ -> services/ (and the worker) -> store/ and learning/;
+    # nothing below reaches up, and the store and learning do not import each other
     ("server.store", "server.learning"),
     ("server.store", "server.api"),
+    ("server.store", "server.services"),
+    ("server.learning", "server.store"),
+    ("server.learning", "server.services"),
+    ("server.learning", "server.api"),
+    ("server.services", "server.api"),
+    ("server.auth", "server.api"),
 )
 
 
@@ -152,6 +160,7 @@ def test_no_import_cycles_among_the_project_modules(project_imports: list[Import
 
 def test_the_checker_reads_the_real_imports(project_imports: list[Import]) -> None:
     assert Import("server.api.jobs", "server.store.jobs", True) in project_imports
+    assert Import("server.services.adaptation", "server.store.adaptations", True) in project_imports
     assert Import("client.commands.run", "client.adaptation", False) in project_imports
 
 
