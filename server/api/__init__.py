@@ -1,1 +1,1 @@
-"""HTTP routers, one per resource. Routes parse, call one store function, answer."""
+"""HTTP routers, one per resource. Routes parse, call one store query or one service, answer."""
