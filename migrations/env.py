@@ -1,4 +1,4 @@
-"""Alembic environment: run by server.migrations (and by `alembic` with alembic.ini).
+"""Alembic environment: run by server.schema (and by `alembic` with alembic.ini).
 
 Notes for writing migrations here:
 - SQLite alters tables in batch mode (`with op.batch_alter_table(...)`), which copies
@@ -17,11 +17,10 @@ from alembic import context
 from sqlalchemy import text
 
 from server.db import BEGIN_MODE_OPTION, make_engine
-from server.store.models import Base, import_all_models
+from server.store.tables import Base
 
 config = context.config
 MIGRATION_LOCK_KEY = 0x70616E6472  # "pandr"
-import_all_models()
 target_metadata = Base.metadata
 
 

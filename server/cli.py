@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 import uvicorn
 
-from server.migrations import SchemaTooNewError, upgrade
+from server.schema import SchemaTooNewError, upgrade
 from server.settings import Settings
 
 app = typer.Typer(
@@ -45,7 +45,7 @@ def serve(
     """Apply pending migrations, then serve the API."""
     from server.app import create_app
     from server.entry import EXIT_MISSING_EXTRA
-    from server.jobs import RayNotInstalled
+    from server.services.jobs import RayNotInstalled
 
     settings = Settings()
     if ray_address:

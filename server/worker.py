@@ -1,5 +1,5 @@
 """The training worker: `python -m server.worker JOB_ID PARENT_PID`, one process per job,
-or `run_job(JOB_ID)` inside a Ray task (server/ray_launcher.py).
+or `run_job(JOB_ID)` inside a Ray task (server/services/ray_launcher.py).
 
 It is the only bridge between the store and learning: it records its pid in the job row,
 reads the dataset once into arrays, trains from memory, reports progress into the job row
@@ -21,7 +21,6 @@ from typing import Any
 
 import torch
 
-from server.checkpoints import write_model_files
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.learning.checkpoint import model_to_safetensors
 from server.learning.data import OfflineData
@@ -29,8 +28,8 @@ from server.learning.presets import make_config
 from server.learning.trainer import Cancelled, train
 from server.settings import Settings
 from server.store.arrays import load_dataset_arrays
-from server.store.models import Dataset, utc_now
-from server.store.training import Job, Model
+from server.store.files import write_model_files
+from server.store.tables import Dataset, Job, Model, utc_now
 from shared.training_schemas import HISTORY_POINTS
 
 PROGRESS_EVERY_S = 0.5
@@ -108,7 +107,7 @@ class JobContext:
 
     def current_progress(self) -> dict[str, Any]:
         """The latest report and, under "history", the loss curves (split out as the job's
-        `history` field by server.store.training_queries.job_out)."""
+        `history` field by server.store.jobs.job_out)."""
         return {**self._progress, "history": self.history.to_json()}
 
     def should_stop(self) -> bool:
