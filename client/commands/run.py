@@ -47,6 +47,7 @@ REPORT_KEYS = (
     "gain_confident",
     "baselines",
     "switch_shares",
+    "mixture",
 )
 
 
@@ -97,11 +98,13 @@ def run_command(
     act: Act | None = typer.Option(
         None,
         help="decoded (the adapted z_pi through the "
-        "decoder) or switching (at every state the best by V of "
-        "the V-ranked collectors); default: the model's tuned rule.",
+        "decoder), switching (at every state the best by V of "
+        "the V-ranked collectors), mixture (ascent over the weights of the V-ranked "
+        "collectors, acting with their weighted mean action) or probe; default: the "
+        "model's tuned rule.",
     ),
     pool: int | None = typer.Option(
-        None, min=1, help="Collectors switched among (default: the model's)."
+        None, min=1, help="Collectors switched or mixed among (default: the model's)."
     ),
     server: str = server_option(),
     token: str | None = token_option(),
@@ -110,7 +113,8 @@ def run_command(
     """Probe the variant for 50 steps, infer z_e, adapt z_pi, act with the decoded policy (or
     with the V-ranked collector's own policy where the gain is not predicted with confidence),
     or, for models tuned to switch, with the best by V at every state of the V-ranked
-    collectors' own policies."""
+    collectors' own policies, or, for models tuned to mix, with the weighted mean action of
+    the collectors the mixture ascent chose."""
     from client.adaptation import RunOptions, run
     from shared.domains import variant_params
 

@@ -238,3 +238,30 @@ def test_client_run_without_adaptation_acts_with_the_probe_collector(
     assert report["acted_with"] == "probe" and report["acting_policy"] == report["probe_policy"]
     # the same policy on the same reset seeds
     assert report["adapted_returns"] == report["probe_returns"]
+
+
+def test_client_run_acts_with_the_mixture_the_ascent_chose(live_server, smoke_models) -> None:
+    api = live_server.client()
+    model = smoke_models["pandr-c"]["model"]
+    variant = SPEC.test_variants[3]
+    report = run_report(
+        live_server, model, variant, "--act", "mixture", "--pool", "3", "--steps", "20"
+    )
+    assert report["acted_with"] in {"mixture", "collector"} and report["extra_episodes"] == 0
+    assert (report["acted_with"] == "collector") == (not report["gain_confident"])
+    trained = set(api.get_model(model)["config"]["policy_ids"])
+    if report["acted_with"] == "mixture":
+        mixture = report["mixture"]
+        assert set(mixture["policies"]) <= trained and len(mixture["policies"]) <= 3
+        assert sum(mixture["weights"]) == pytest.approx(1.0)
+    # the answer of /adapt for the same request: every candidate a mixture of the top 3
+    states = np.array([make_env(DOMAIN, variant).reset(seed=s)[0] for s in range(2)])
+    answer = api.adapt(
+        model, states, z_e=[0.0] * 8, steps=20, act="mixture", pool=3, record_every=1
+    )
+    assert all(set(c["mixture"]["policies"]) <= trained for c in answer["candidates"])
+    assert answer["candidates"][0]["step"] == 0
+    assert len(answer["candidates"][0]["mixture"]["policies"]) == 1  # a collector itself
+    assert answer["mixture"] == next(
+        c["mixture"] for c in answer["candidates"] if c["step"] == answer["step"]
+    )
