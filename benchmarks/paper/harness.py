@@ -532,17 +532,14 @@ class Harness:
         tag: str,
     ) -> dict[Any, float]:
         """Mean return of the decoder at each z_pi on `seeds` (cells keyed by z_pi's hash)."""
-        keys = {
-            name: f"ret|{run.key}|v{variant}|z{z_hash(z)}|{tag}{len(seeds)}"
-            for name, z in z_pis.items()
-        }
-        by_key = {k: name for name, k in keys.items()}
-
-        def build(missing):
-            return DecodedSet(decoder, np.array([z_pis[by_key[k]] for k in missing]))
-
-        got = self.returns(variant, list(keys.values()), build, seeds)
-        return {name: float(np.mean(got[key])) for name, key in keys.items()}
+        return self._mean_returns(
+            run,
+            variant,
+            {name: f"z{z_hash(z)}" for name, z in z_pis.items()},
+            lambda names: DecodedSet(decoder, np.array([z_pis[n] for n in names])),
+            seeds,
+            tag,
+        )
 
     def mixture_returns(
         self,
@@ -553,28 +550,34 @@ class Harness:
         tag: str,
     ) -> dict[Any, float]:
         """Mean return of each mixture of train collectors (a model acting "mixture")."""
-        keys = {
-            name: f"ret|{run.key}|v{variant}|mix{z_hash(_flat(mixture))}|{tag}{len(seeds)}"
-            for name, mixture in mixtures.items()
-        }
-        by_key = {k: name for name, k in keys.items()}
         by_id = {p["id"]: p for p in self.api.list_policies(self.plan.domain)}
         space = self.make(variant)().action_space
 
-        def build(missing):
-            return PolicyList(
-                [
-                    mixture_policy(
-                        mixtures[by_key[k]],
-                        lambda p: self.actor(by_id[p]),
-                        space.low,
-                        space.high,
-                    )
-                    for k in missing
-                ]
+        def policy(name: Any):
+            return mixture_policy(
+                mixtures[name], lambda p: self.actor(by_id[p]), space.low, space.high
             )
 
-        got = self.returns(variant, list(keys.values()), build, seeds)
+        return self._mean_returns(
+            run,
+            variant,
+            {name: f"mix{z_hash(_flat(m))}" for name, m in mixtures.items()},
+            lambda names: PolicyList([policy(n) for n in names]),
+            seeds,
+            tag,
+        )
+
+    def _mean_returns(self, run, variant, ids, build_set, seeds, tag) -> dict[Any, float]:
+        """Mean return on `seeds` of each named policy (cells keyed by its id): the
+        policy set of the names whose cells are missing comes from build_set(names)."""
+        keys = {name: f"ret|{run.key}|v{variant}|{i}|{tag}{len(seeds)}" for name, i in ids.items()}
+        by_key = {k: name for name, k in keys.items()}
+        got = self.returns(
+            variant,
+            list(keys.values()),
+            lambda missing: build_set([by_key[k] for k in missing]),
+            seeds,
+        )
         return {name: float(np.mean(got[key])) for name, key in keys.items()}
 
     def evaluate(self, run: ModelRun, variant: int, decoder) -> Evaluated:

@@ -237,17 +237,11 @@ def simplex_projection(w: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass(frozen=True)
-class MixtureTrace:
-    """Mixture ascent: weights (steps + 1, S, M) over the M vertices, the embeddings
-    (steps + 1, S, d) they give, and the objective's values (steps + 1, S)."""
+class MixtureTrace(AscentTrace):
+    """Mixture ascent: the embeddings and values of an AscentTrace, and the weights
+    (steps + 1, S, M) over the M vertices that give them."""
 
-    weights: torch.Tensor
-    iterates: torch.Tensor
-    values: torch.Tensor
-
-    def best(self) -> tuple[int, int]:
-        flat = int(torch.argmax(self.values))
-        return divmod(flat, self.values.shape[1])
+    weights: torch.Tensor = torch.empty(0)
 
 
 def mixture_ascent(
@@ -270,7 +264,9 @@ def mixture_ascent(
         weights.append(w)
         iterates.append(w @ vertices)
     values.append(objective(iterates[-1]))
-    return MixtureTrace(torch.stack(weights), torch.stack(iterates), torch.stack(values))
+    return MixtureTrace(
+        iterates=torch.stack(iterates), values=torch.stack(values), weights=torch.stack(weights)
+    )
 
 
 def quadratic_optimum(

@@ -10,7 +10,9 @@ import torch
 import torch.nn.functional as F
 
 from server.learning.adaptation import (
+    AscentTrace,
     EnsembleObjective,
+    MixtureTrace,
     Objective,
     TrustRegion,
     gradient_ascent,
@@ -160,11 +162,34 @@ def adapt(
         radius = config.adapt_radius if radius is None else radius
         region = TrustRegion.around(z_init, model.policy_centroids, radius)
     trace = gradient_ascent(objective, z_init, steps, lr, region)
+    answer = _ascent_answer(model, objective, trace, record_every, policies, kappa)
+    if region is not None:
+        answer.update(kappa=kappa, radius=region.radius)
+    return answer
+
+
+def _ascent_answer(
+    model: TrainedModel,
+    objective: Objective,
+    trace: AscentTrace,
+    record_every: int,
+    policies: list[dict[str, Any]],
+    kappa: float,
+    members: list[int] | None = None,
+) -> dict[str, Any]:
+    """The answer of an ascent: a candidate (the best start) at step 0, every
+    `record_every` steps and the last, and the best iterate over steps and starts; with
+    `members` (a MixtureTrace over those collectors) each carries its mixture."""
+    steps = trace.values.shape[0] - 1
     recorded = sorted({*range(0, steps + 1, max(record_every, 1)), steps})
     rows = [(step, int(torch.argmax(trace.values[step]))) for step in recorded]
     best_step, best_start = trace.best()
     rows.append((best_step, best_start))
     scored = _score(model, objective, torch.stack([trace.iterates[s, k] for s, k in rows]))
+    if members is not None:
+        weights = cast(MixtureTrace, trace).weights
+        for row, (s, k) in zip(scored, rows, strict=True):
+            row["mixture"] = _mixture_of(members, weights[s, k])
     candidates = [{"step": s, "start": k, **scored[i]} for i, (s, k) in enumerate(rows[:-1])]
     chosen, ranked = scored[-1], _ranked(policies)
     return {
@@ -175,7 +200,6 @@ def adapt(
         "policies": policies,
         "ranked": ranked,
         "gain_confident": _confident(chosen, ranked, kappa),
-        **({"kappa": kappa, "radius": region.radius} if region is not None else {}),
     }
 
 
@@ -197,28 +221,9 @@ def _mixture(
     )[: max(1, min(pool, len(policies)))]
     members = [policies[i]["policy"] for i in order]
     trace = mixture_ascent(objective, model.policy_centroids[order], steps, lr)
-    recorded = sorted({*range(0, steps + 1, max(record_every, 1)), steps})
-    rows = [(step, int(torch.argmax(trace.values[step]))) for step in recorded]
-    best_step, best_start = trace.best()
-    rows.append((best_step, best_start))
-    scored = _score(model, objective, torch.stack([trace.iterates[s, k] for s, k in rows]))
-    mixtures = [_mixture_of(members, trace.weights[s, k]) for s, k in rows]
-    candidates = [
-        {"step": s, "start": k, **scored[i], "mixture": mixtures[i]}
-        for i, (s, k) in enumerate(rows[:-1])
-    ]
-    chosen, ranked = scored[-1], _ranked(policies)
-    return {
-        "method": "gradient_ascent",
-        **chosen,
-        "step": best_step,
-        "candidates": candidates,
-        "policies": policies,
-        "ranked": ranked,
-        "gain_confident": _confident(chosen, ranked, kappa),
-        "mixture": mixtures[-1],
-        "kappa": kappa,
-    }
+    answer = _ascent_answer(model, objective, trace, record_every, policies, kappa, members)
+    answer["kappa"] = kappa
+    return answer
 
 
 def _mixture_of(members: list[int], weights: torch.Tensor) -> dict[str, Any]:
