@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 from server.db import begin_write
 from server.store.direct import DirectStatement, write_transaction
 from server.store.errors import NotFound
-from server.store.tables import Adaptation, Model, utc_now
+from server.store.tables import Adaptation, Model, as_resource, utc_now
 from shared.training_schemas import AdaptationOut, Candidate, OutcomeIn
 
 # DeclarativeBase types __table__ as a FromClause; a mapped class's is a Table
@@ -125,16 +125,10 @@ def list_adaptations(session: Session, model_id: int | None) -> list[AdaptationO
 
 def adaptation_out(adaptation: Adaptation) -> AdaptationOut:
     returns = adaptation.returns
-    return AdaptationOut(
-        id=adaptation.id,
+    return as_resource(
+        AdaptationOut,
+        adaptation,
         model=adaptation.model_id,
-        z_e=adaptation.z_e,
-        z_pi=adaptation.z_pi,
-        predicted_value=adaptation.predicted_value,
         candidates=[Candidate(**c) for c in adaptation.candidates],
-        returns=returns,
-        selection=adaptation.selection,
         return_mean=float(np.mean(returns)) if returns else None,
-        created=adaptation.created,
-        outcome_recorded=adaptation.outcome_recorded,
     )

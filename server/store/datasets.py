@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 from server.db import begin_write
 from server.store.checks import check_text, domain_spec, has_nul
 from server.store.errors import Conflict, NotFound
-from server.store.tables import Dataset, Episode, utc_now
+from server.store.tables import Dataset, Episode, as_resource, utc_now
 from shared.schemas import DatasetIn, DatasetOut, DatasetSummary, PairSummary
 
 
@@ -71,15 +71,7 @@ def list_datasets(session: Session) -> list[DatasetOut]:
 
 
 def _dataset_out(dataset: Dataset, episodes: int, transitions: int) -> DatasetOut:
-    return DatasetOut(
-        id=dataset.id,
-        name=dataset.name,
-        domain=dataset.domain,
-        description=dataset.description,
-        created=dataset.created,
-        episodes=episodes,
-        transitions=transitions,
-    )
+    return as_resource(DatasetOut, dataset, episodes=episodes, transitions=transitions)
 
 
 def dataset_summary(session: Session, name: str) -> DatasetSummary:

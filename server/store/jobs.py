@@ -12,7 +12,7 @@ from server.db import begin_write
 from server.store.datasets import find_dataset
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.idempotency import Answer, Claim, find_answer, write_once
-from server.store.tables import UNFINISHED_STATES, Dataset, Episode, Job, utc_now
+from server.store.tables import UNFINISHED_STATES, Dataset, Episode, Job, as_resource, utc_now
 from shared.training_schemas import JobIn, JobOut
 
 
@@ -98,20 +98,12 @@ def job_out(job: Job, dataset_name: str, history: bool = True) -> JobOut:
     field, and only for one job (the list would carry up to 600 points per job)."""
     progress = dict(job.progress or {})
     curves = progress.pop("history", None) or {}
-    return JobOut(
-        id=job.id,
-        state=job.state,
+    return as_resource(
+        JobOut,
+        job,
         dataset=dataset_name,
-        algorithm=job.algorithm,
-        seed=job.seed,
-        preset=job.preset,
-        config=job.config,
         progress=progress,
         losses=job.losses or {},
         model=job.model_id,
         history=curves if history else None,
-        error=job.error,
-        created=job.created,
-        started=job.started,
-        finished=job.finished,
     )

@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 
 from server.store.checks import has_nul
 from server.store.errors import NotFound
-from server.store.tables import Dataset, Model
+from server.store.tables import Dataset, Model, as_resource
 from shared.training_schemas import ModelOut
 
 
@@ -53,15 +53,4 @@ def model_weights_path(session: Session, model_id: int, checkpoints_dir: Path) -
 
 
 def model_out(model: Model, dataset_name: str) -> ModelOut:
-    return ModelOut(
-        id=model.id,
-        domain=model.domain,
-        dataset=dataset_name,
-        algorithm=model.algorithm,
-        seed=model.seed,
-        job=model.job_id,
-        config=model.config,
-        metrics=model.metrics,
-        weights_sha256=model.weights_sha256,
-        created=model.created,
-    )
+    return as_resource(ModelOut, model, dataset=dataset_name, job=model.job_id)

@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 from server.db import begin_write
 from server.store.checks import check_text, check_variant, domain_spec
 from server.store.errors import Invalid, NotFound
-from server.store.tables import Policy, utc_now
+from server.store.tables import Policy, as_resource, utc_now
 from shared.schemas import PolicyIn, PolicyOut
 
 
@@ -80,14 +80,4 @@ def get_policy_weights(session: Session, policy_id: int) -> bytes:
 
 
 def _policy_out(policy: Policy) -> PolicyOut:
-    return PolicyOut(
-        id=policy.id,
-        domain=policy.domain,
-        variant=policy.variant,
-        name=policy.name,
-        architecture=policy.architecture,
-        stats=policy.stats,
-        weights_bytes=policy.weights_bytes,
-        weights_sha256=policy.weights_sha256,
-        created=policy.created,
-    )
+    return as_resource(PolicyOut, policy)

@@ -13,8 +13,9 @@ columns stay in a row's local page and do not walk blob overflow pages.
 from __future__ import annotations
 
 from datetime import UTC, datetime
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
+from pydantic import BaseModel
 from sqlalchemy import (
     JSON,
     BigInteger,
@@ -213,3 +214,13 @@ class IdempotencyKey(Base):
 
 
 idempotency_keys_table = cast(Table, IdempotencyKey.__table__)  # typed a FromClause
+
+
+R = TypeVar("R", bound=BaseModel)
+
+
+def as_resource(schema: type[R], row: Base, **fields: Any) -> R:
+    """The response model `schema` of an ORM row: each of its fields the row's column of
+    that name, unless given here (renamed, derived or joined fields)."""
+    columns = {name: getattr(row, name) for name in schema.model_fields if name not in fields}
+    return schema(**columns, **fields)
