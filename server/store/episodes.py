@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from server.store.datasets import find_dataset
 from server.store.errors import NotFound
-from server.store.tables import Dataset, Episode
+from server.store.tables import Dataset, Episode, as_resource
 from shared.domains import get_domain
 from shared.schemas import EpisodeMeta, EpisodePage
 
@@ -96,16 +96,10 @@ def get_episode(session: Session, episode_id: int) -> StoredEpisode:
 
 
 def _episode_meta(episode: Episode, dataset_name: str) -> EpisodeMeta:
-    return EpisodeMeta(
-        id=episode.id,
+    return as_resource(
+        EpisodeMeta,
+        episode,
         dataset=dataset_name,
-        variant=episode.variant,
-        params=episode.params,
         policy=episode.policy_id,
-        seed=episode.seed,
-        length=episode.length,
         return_=episode.episode_return,
-        terminated=episode.terminated,
-        truncated=episode.truncated,
-        created=episode.created,
     )
