@@ -9,10 +9,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from benchmarks.postgres import PostgresUnavailable, find_bindir
 from tests.postgres import skip_or_fail
 
 REPO = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.slow  # benchmark subprocesses (and a Postgres cluster)
 TINY = ("--episodes", "6", "--steps", "20", "--batch", "3", "--repeats", "1")
 
 

@@ -10,9 +10,19 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 DOMAIN = "spaceship-charge"
 SMOKE_DATASET = "e2e-spaceship-smoke"
 FINAL_STATES = {"succeeded", "failed", "cancelled", "interrupted"}
+INTEGRATION = Path(__file__).parent
+
+
+def pytest_collection_modifyitems(items: list) -> None:
+    """Every test here drives real server (or client) processes: `slow`, out of test-fast."""
+    for item in items:
+        if INTEGRATION in Path(item.fspath).parents:
+            item.add_marker(pytest.mark.slow)
 
 
 def run_client(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
