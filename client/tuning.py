@@ -41,6 +41,7 @@ from client.adaptation import (
 from client.api import PandrClient
 from client.mixture import mixture_key
 from client.switching import Member, SwitchingPolicy, pool
+from shared.choices import TUNING_GRIDS
 from shared.domains import get_domain, make_env
 
 VALIDATION_SHARE = 0.2  # of the train variants, held out by each validation model
@@ -100,6 +101,19 @@ GRID: tuple[AdaptSettings, ...] = (
             (2.0, 1.0, 0.5, 0.0), (0.25, 0.5, 1.0, 2.0), (20, 100), (0.01, 0.1)
         )
     ),
+)
+
+# A small grid for `make demo`'s time budget: one setting of each kind, the kinds' settings
+# that validation chose on the `bench` data (docs/learner.md), most conservative first.
+SMALL_GRID: tuple[AdaptSettings, ...] = (
+    PROBE_ONLY,
+    PICK_ONLY,
+    AdaptSettings(1.0, 0.0, 0, 0.01, act="switching", pool=3),
+    AdaptSettings(0.0, 0.0, 20, 0.05, act="mixture", pool=2),
+    AdaptSettings(2.0, 0.25, 100, 0.1),
+)
+GRIDS: dict[str, tuple[AdaptSettings, ...]] = dict(
+    zip(TUNING_GRIDS, (GRID, SMALL_GRID), strict=True)
 )
 
 
@@ -214,24 +228,25 @@ def tune(
     seed: int = 0,
     probes: int = PROBES,
     on_variant: Callable[[int], None] | None = None,
+    grid: Sequence[AdaptSettings] = GRID,
 ) -> TuningResult:
     """Train a validation model per fold with `train(config)` (config: what it leaves out),
-    score GRID on the fold's variants with it, and choose over every fold's cases."""
+    score `grid` on the fold's variants with it, and choose over every fold's cases."""
     done: list[Fold] = []
-    returns: list[list[float]] = [[] for _ in GRID]
+    returns: list[list[float]] = [[] for _ in grid]
     spent = 0
     for block in validation_folds(domain, folds):
         excluded = held_out_collectors(api, domain, dataset, block)
         model = train({"exclude_variants": block, "exclude_policies": excluded})
         rows, used = score_settings(
-            api, model, block, GRID, episodes, seed, on_variant=on_variant, probes=probes
+            api, model, block, grid, episodes, seed, on_variant=on_variant, probes=probes
         )
         done.append(Fold(block, excluded, model["id"]))
         spent += used
         for i, row in enumerate(rows):
             returns[i].extend(row["returns"])
-    scores = score_rows(GRID, returns)
-    return TuningResult(domain, done, choose(scores, GRID), scores, spent)
+    scores = score_rows(grid, returns)
+    return TuningResult(domain, done, choose(scores, grid), scores, spent)
 
 
 def score_rows(

@@ -32,7 +32,8 @@ demo_domain() {
   local domain=$1 dataset="$1-quick" model results
   client collect --domain "${domain}" --preset quick
   client tune --domain "${domain}" --dataset "${dataset}" --algo pandr-c \
-    --preset "${TRAIN_PRESET}" --episodes 2 --probes 2 --folds 2 --json > "${DATA_DIR}/${domain}-tune.json"
+    --preset "${TRAIN_PRESET}" --episodes 2 --probes 2 --folds 1 --grid small \
+    --json > "${DATA_DIR}/${domain}-tune.json"
   model=$(python -c 'import json,sys; print(json.load(open(sys.argv[1]))["final_model"])' \
     "${DATA_DIR}/${domain}-tune.json")
   python -c 'import json,sys; t=json.load(open(sys.argv[1])); print("pandr-c model", t["final_model"], "adaptation settings chosen on train variants", t["validation_variants"], ":", t["chosen"])' \
@@ -40,7 +41,7 @@ demo_domain() {
   results="${DATA_DIR}/${domain}-runs.jsonl"
   : > "${results}"
   for variant in $(client domains --json | python -c 'import json,sys; d={x["name"]: x for x in json.load(sys.stdin)}; print(" ".join(map(str, d[sys.argv[1]]["test_variants"])))' "${domain}"); do
-    client run --domain "${domain}" --variant "${variant}" --model "${model}" --episodes 3 \
+    client run --domain "${domain}" --variant "${variant}" --model "${model}" --episodes 2 \
       --baselines --json >> "${results}"
   done
   python scripts/demo_table.py "${results}" "$(( $(date +%s) - started ))"

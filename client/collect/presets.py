@@ -194,16 +194,19 @@ PRESETS: dict[str, Preset] = {
             eval_episodes=2,
             gate_fraction=0.0,
         ),
+        # The demo's, which must finish within 10 minutes on 2 cores with two domains:
+        # a swimmer-fluid env step costs about 0.34 ms here (RK4), so its 1000-step
+        # episodes are what the budget is spent on.
         Preset(
             "quick",
             "a few minutes on 2 cores (swimmer-fluid): for the demo",
             ppo_steps={
                 "spaceship-charge": 200_000,
-                "swimmer-fluid": 40_000,
-                "halfcheetah-mass": 40_000,
+                "swimmer-fluid": 20_000,
+                "halfcheetah-mass": 20_000,
                 "ant-wind": 20_000,
             },
-            episodes_per_pair=3,
+            episodes_per_pair=2,
             eval_episodes=3,
             gate_fraction=0.0,
         ),

@@ -43,7 +43,11 @@ else:
 def train(
     domain: Domain = typer.Option(..., help="The domain the dataset belongs to."),
     dataset: str = typer.Option(..., help="The dataset to train on."),
-    algo: Algorithm = typer.Option("pandr", "--algo", help="The algorithm."),
+    algo: Algorithm = typer.Option(
+        "pandr-c",
+        "--algo",
+        help="The algorithm; pandr-c (conservative PAnDR) measured best (docs/results.md).",
+    ),
     seed: int = typer.Option(0, min=0, help="Training seed."),
     preset: Preset = typer.Option("bench", help="Training preset."),
     config: str = typer.Option("{}", help="JSON object of training-config overrides."),

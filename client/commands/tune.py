@@ -3,13 +3,26 @@ variants (leave-variants-out validation), then train the final model with them."
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from client.commands.train import Algorithm, Domain, Preset
 from client.errors import Failed, Rejected, cli_errors
-from client.settings import connect, echo_json, json_option, server_option, token_option
+from client.settings import (
+    choices,
+    connect,
+    echo_json,
+    json_option,
+    server_option,
+    token_option,
+)
+from shared.choices import TUNING_GRIDS
+
+if TYPE_CHECKING:  # choices() builds the Enum at run time; the checker sees an Enum
+    from enum import Enum as TuningGrid
+else:
+    TuningGrid = choices("TuningGrid", TUNING_GRIDS)
 
 
 @cli_errors("tune")
@@ -26,6 +39,9 @@ def tune(
     folds: int = typer.Option(
         3, min=1, max=3, help="Validation models: each holds out one block of train variants."
     ),
+    grid: TuningGrid = typer.Option(
+        "full", help="Settings to score: full (every one), small (one per kind, for demos)."
+    ),
     final: bool = typer.Option(True, help="Train the final model with the chosen settings."),
     server: str = server_option(),
     token: str | None = token_option(),
@@ -38,6 +54,7 @@ def tune(
     from rich.console import Console
 
     from client.commands.train import follow_job
+    from client.tuning import GRIDS
     from client.tuning import tune as run_tuning
 
     console = Console(stderr=True, quiet=as_json)
@@ -74,6 +91,7 @@ def tune(
             seed=seed,
             probes=probes,
             on_variant=lambda v: console.print(f"scored variant {v}"),
+            grid=GRIDS[grid.value],
         )
         output = result.to_json()
         if final:
