@@ -34,6 +34,11 @@ def _value_of(key: str) -> Callable[[dict[str, Any]], Any]:
     return lambda row: row.get(key)
 
 
+def _columns(*keys: str) -> tuple[Column, ...]:
+    """A column per key, named by it, showing the row's value under it."""
+    return tuple((key, _value_of(key)) for key in keys)
+
+
 def print_table(title: str, columns: Sequence[Column], rows: Sequence[dict[str, Any]]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -71,6 +76,13 @@ def _when(row: dict[str, Any], key: str = "created") -> str:
     return (row.get(key) or "-")[:19].replace("T", " ")
 
 
+DATASET_COLUMNS = (*_columns("name", "domain", "episodes", "transitions"), ("created", _when))
+MODEL_COLUMNS = (
+    *_columns("id", "domain", "dataset", "algorithm", "seed", "job"),
+    ("created", _when),
+)
+
+
 @cli_errors("datasets")
 def datasets(
     name: str | None = typer.Argument(
@@ -89,24 +101,14 @@ def datasets(
     if as_json:
         echo_json(result)
     elif name is None:
-        print_table(
-            "datasets",
-            (
-                ("name", lambda r: r["name"]),
-                ("domain", lambda r: r["domain"]),
-                ("episodes", lambda r: r["episodes"]),
-                ("transitions", lambda r: r["transitions"]),
-                ("created", _when),
-            ),
-            result,
-        )
+        print_table("datasets", DATASET_COLUMNS, result)
     else:
         pairs = result.pop("summary")["pairs"]
         print_fields(f"dataset {name}", result)
         if pairs:
             print_table(
                 f"{name}: episodes per (variant, policy)",
-                [(key, _value_of(key)) for key in pairs[0]],
+                _columns(*pairs[0]),
                 pairs,
             )
 
@@ -123,39 +125,22 @@ def models(
 ) -> None:
     """List the trained models (newest last), or show one."""
     with connect(server, token) as api:
-        if model_id is not None:
-            result: Any = api.get_model(model_id)
+        if model_id is None:
+            result: Any = api.list_models(domain, dataset, algo.value if algo else None)
         else:
-            result = api.list_models(domain, dataset, algo.value if algo else None)
+            result = api.get_model(model_id)
     if as_json:
         echo_json(result)
     elif model_id is None:
-        print_table(
-            "models",
-            (
-                ("id", lambda r: r["id"]),
-                ("domain", lambda r: r["domain"]),
-                ("dataset", lambda r: r["dataset"]),
-                ("algorithm", lambda r: r["algorithm"]),
-                ("seed", lambda r: r["seed"]),
-                ("job", lambda r: r["job"]),
-                ("created", _when),
-            ),
-            result,
-        )
+        print_table("models", MODEL_COLUMNS, result)
     else:
         print_fields(f"model {model_id}", {k: v for k, v in result.items() if k != "config"})
 
 
 JOB_COLUMNS: tuple[Column, ...] = (
-    ("id", lambda r: r["id"]),
-    ("state", lambda r: r["state"]),
-    ("dataset", lambda r: r["dataset"]),
-    ("algorithm", lambda r: r["algorithm"]),
-    ("seed", lambda r: r["seed"]),
-    ("preset", lambda r: r["preset"]),
+    *_columns("id", "state", "dataset", "algorithm", "seed", "preset"),
     ("progress", lambda r: f"{100 * float((r.get('progress') or {}).get('fraction', 0)):.0f}%"),
-    ("model", lambda r: r["model"]),
+    *_columns("model"),
     ("created", _when),
 )
 
@@ -238,11 +223,10 @@ def adaptations(
     print_table(
         "adaptations",
         (
-            ("id", lambda r: r["id"]),
-            ("model", lambda r: r["model"]),
+            *_columns("id", "model"),
             ("predicted value", lambda r: r["predicted_value"]),
             ("candidates", lambda r: len(r.get("candidates") or [])),
-            ("selection", lambda r: r["selection"]),
+            *_columns("selection"),
             ("return mean", lambda r: r["return_mean"]),
             ("created", _when),
         ),
