@@ -163,24 +163,31 @@ class LiveServer:
         self.stop()
 
 
-def smoke_model(url: str, dataset: str, token: str | None = None, timeout_s: float = 900.0) -> int:
-    """Collect the spaceship-charge smoke dataset into `dataset` (`client collect`) and
-    train a pandr smoke model on it; returns the model id (the benchmarks' own server)."""
-    command = [
+def collect_command(url: str, dataset: str, domain: str, preset: str, *extra: str) -> list[str]:
+    """`client collect --quiet` of `domain` at `preset` into `dataset` on the server at
+    `url`, with `extra` options, as a command line for this interpreter."""
+    return [
         sys.executable,
         "-m",
         "client.cli",
         "collect",
         "--domain",
-        "spaceship-charge",
+        domain,
         "--preset",
-        "smoke",
+        preset,
         "--dataset",
         dataset,
         "--server",
         url,
         "--quiet",
+        *extra,
     ]
+
+
+def smoke_model(url: str, dataset: str, token: str | None = None, timeout_s: float = 900.0) -> int:
+    """Collect the spaceship-charge smoke dataset into `dataset` (`client collect`) and
+    train a pandr smoke model on it; returns the model id (the benchmarks' own server)."""
+    command = collect_command(url, dataset, "spaceship-charge", "smoke")
     env = {**os.environ, **({"PANDR_TOKEN": token} if token else {})}
     subprocess.run(command, cwd=REPO_ROOT, check=True, env=env)
     with PandrClient(url, token=token) as client:

@@ -13,7 +13,6 @@ import json
 import logging
 import os
 import subprocess
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.live_server import collect_command
 from benchmarks.paper import scores
 from benchmarks.paper.evaluation import DecodedSet, PolicyList, RandomPolicy, returns_by_row
 from client import rollout
@@ -248,23 +248,14 @@ class Harness:
             return
         log.info("collecting %s (preset %s)", self.plan.dataset, self.plan.collect_preset)
         start = time.monotonic()
-        command = [
-            sys.executable,
-            "-m",
-            "client.cli",
-            "collect",
-            "--domain",
-            self.plan.domain,
-            "--preset",
-            self.plan.collect_preset,
-            "--dataset",
-            self.plan.dataset,
-            "--server",
+        command = collect_command(
             self.api.base_url,
+            self.plan.dataset,
+            self.plan.domain,
+            self.plan.collect_preset,
             "--workers",
             str(workers),
-            "--quiet",
-        ]
+        )
         done = subprocess.run(command, cwd=REPO, capture_output=True, text=True)
         log.info("collect exited %d:\n%s%s", done.returncode, done.stdout, done.stderr)
         if done.returncode != 0:

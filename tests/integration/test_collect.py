@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
 
+from benchmarks.live_server import collect_command
 from client.api import PandrClient
 from client.collect.presets import get_preset
 from shared.domains import get_domain
@@ -30,22 +30,7 @@ SLOW_DOMAIN = "halfcheetah-mass"
 def run_collect(
     url: str, dataset: str, *extra: str, timeout: float = 600, domain: str = DOMAIN
 ) -> str:
-    command = [
-        sys.executable,
-        "-m",
-        "client.cli",
-        "collect",
-        "--domain",
-        domain,
-        "--preset",
-        "smoke",
-        "--dataset",
-        dataset,
-        "--server",
-        url,
-        "--quiet",
-        *extra,
-    ]
+    command = collect_command(url, dataset, domain, "smoke", *extra)
     done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, done.stdout + done.stderr
     return done.stdout + done.stderr
@@ -116,21 +101,7 @@ def test_a_second_run_adds_nothing(live_server, local_run) -> None:
 
 
 def test_a_rerun_with_another_preset_is_refused(live_server, local_run) -> None:
-    command = [
-        sys.executable,
-        "-m",
-        "client.cli",
-        "collect",
-        "--domain",
-        DOMAIN,
-        "--preset",
-        "quick",
-        "--dataset",
-        local_run["dataset"],
-        "--server",
-        live_server.url,
-        "--quiet",
-    ]
+    command = collect_command(live_server.url, local_run["dataset"], DOMAIN, "quick")
     done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1
     message = " ".join((done.stdout + done.stderr).split())  # rich wraps long lines
@@ -160,21 +131,7 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     client = live_server.client()
     dataset = "collect-interrupted"
     spec = get_domain(SLOW_DOMAIN)
-    command = [
-        sys.executable,
-        "-m",
-        "client.cli",
-        "collect",
-        "--domain",
-        SLOW_DOMAIN,
-        "--preset",
-        "smoke",
-        "--dataset",
-        dataset,
-        "--server",
-        live_server.url,
-        "--quiet",
-    ]
+    command = collect_command(live_server.url, dataset, SLOW_DOMAIN, "smoke")
     # A shell starting a job in the background (`cmd &`) hands it SIGINT ignored, and Python
     # then installs no Ctrl-C handler: give the child the terminal's default, as a user has.
     process = subprocess.Popen(

@@ -19,7 +19,6 @@ import os
 import secrets
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -29,6 +28,7 @@ import httpx
 import numpy as np
 import pytest
 
+from benchmarks.live_server import collect_command
 from client.api import PandrClient
 from client.collect.presets import get_preset
 from shared.codec import CONTENT_TYPE, encode_episodes
@@ -109,24 +109,6 @@ def episode_count(client: PandrClient, dataset: str) -> int:
         return 0
 
 
-def collect_command(server: LiveServer) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "client.cli",
-        "collect",
-        "--domain",
-        DOMAIN,
-        "--preset",
-        "smoke",
-        "--dataset",
-        COLLECTED,
-        "--server",
-        server.url,
-        "--quiet",
-    ]
-
-
 def process_state(pid: int) -> str:
     try:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -162,8 +144,9 @@ def collected(server: LiveServer) -> dict:
     trains a collector and one while it rolls out a pair, then a rerun."""
     client = client_of(server)
     env = {**os.environ, "PANDR_TOKEN": TOKEN}
+    command = collect_command(server.url, COLLECTED, DOMAIN, "smoke")
     first = subprocess.Popen(
-        collect_command(server),
+        command,
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -175,9 +158,7 @@ def collected(server: LiveServer) -> dict:
             killed.append(kill_a_pool_worker(first))
     first_output, _ = first.communicate(timeout=300)
     assert all(wait_until(lambda pid=pid: is_gone(pid), 10) for pid in killed)
-    rerun = subprocess.run(
-        collect_command(server), env=env, capture_output=True, text=True, timeout=300
-    )
+    rerun = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
     return {
         "first": (first.returncode, first_output),
         "killed": killed,
