@@ -23,7 +23,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from types import TracebackType
 
 STARTED = "Ray runtime started"
 STOP_TIMEOUT_S = 30.0
@@ -124,12 +123,7 @@ class RayHead:
     def __enter__(self) -> RayHead:
         return self.start()
 
-    def __exit__(
-        self,
-        kind: type[BaseException] | None,
-        error: BaseException | None,
-        trace: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
 
