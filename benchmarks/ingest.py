@@ -30,10 +30,12 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Mapping
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from sqlalchemy import insert
@@ -53,10 +55,37 @@ from client.api import PandrClient
 from server.db import begin_write, make_engine, make_sessionmaker
 from server.schema import upgrade
 from server.store.tables import Dataset, episodes_table, utc_now
-from shared.domains import get_domain
+from shared.domains import DomainSpec, get_domain
 
 DOMAIN = "swimmer-fluid"
 RESULTS = Path(__file__).resolve().parent / "results" / "ingest.json"
+
+
+def random_episode(
+    rng: np.random.Generator,
+    spec: DomainSpec,
+    steps: int,
+    *,
+    variant: int | None = None,
+    params: Mapping[str, float] | None = None,
+    policy: int | None = None,
+    seed: int | None = None,
+    terminated: bool = False,
+) -> dict[str, Any]:
+    """An episode of `steps` steps with standard-normal observations, actions and rewards
+    of `spec`'s widths, as `client.api.PandrClient.post_episodes` and the store take it;
+    it ends truncated unless `terminated`."""
+    return {
+        "variant": variant,
+        "params": dict(params or {}),
+        "policy": policy,
+        "seed": seed,
+        "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
+        "actions": rng.standard_normal((steps, spec.action_dim)),
+        "rewards": rng.standard_normal(steps),
+        "terminated": terminated,
+        "truncated": not terminated,
+    }
 
 
 def make_episodes(count: int, steps: int, seed: int = 0) -> list[dict]:
@@ -66,17 +95,7 @@ def make_episodes(count: int, steps: int, seed: int = 0) -> list[dict]:
     for i in range(count):
         variant = spec.variants[i % len(spec.train_variants)]
         episodes.append(
-            {
-                "variant": variant.id,
-                "params": dict(variant.params),
-                "policy": None,
-                "seed": i,
-                "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
-                "actions": rng.standard_normal((steps, spec.action_dim)),
-                "rewards": rng.standard_normal(steps),
-                "terminated": False,
-                "truncated": True,
-            }
+            random_episode(rng, spec, steps, variant=variant.id, params=variant.params, seed=i)
         )
     return episodes
 

@@ -28,6 +28,7 @@ import httpx
 import numpy as np
 import pytest
 
+from benchmarks.ingest import random_episode
 from benchmarks.live_server import collect_command
 from client.api import PandrClient
 from client.collect.presets import get_preset
@@ -254,20 +255,7 @@ def big_batch() -> bytes:
     rng = np.random.default_rng(7)
     steps = spec.episode_length
     return encode_episodes(
-        [
-            {
-                "variant": 0,
-                "params": {},
-                "policy": None,
-                "seed": i,
-                "observations": rng.standard_normal((steps + 1, spec.observation_dim)),
-                "actions": rng.standard_normal((steps, spec.action_dim)),
-                "rewards": rng.standard_normal(steps),
-                "terminated": False,
-                "truncated": True,
-            }
-            for i in range(UPLOAD_EPISODES)
-        ]
+        [random_episode(rng, spec, steps, variant=0, seed=i) for i in range(UPLOAD_EPISODES)]
     )
 
 

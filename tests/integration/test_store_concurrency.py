@@ -7,6 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from benchmarks.ingest import random_episode
 from shared.domains import get_domain
 
 pytestmark = pytest.mark.slow
@@ -19,17 +20,7 @@ EPISODES_PER_WRITER = 50
 
 def episode(rng: np.random.Generator, writer: int, index: int) -> dict:
     steps = int(rng.integers(5, SPEC.episode_length + 1))
-    return {
-        "variant": writer,
-        "params": {},
-        "policy": None,
-        "seed": index,
-        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-        "actions": rng.standard_normal((steps, SPEC.action_dim)),
-        "rewards": rng.standard_normal(steps),
-        "terminated": True,
-        "truncated": False,
-    }
+    return random_episode(rng, SPEC, steps, variant=writer, seed=index, terminated=True)
 
 
 def test_eight_concurrent_writers_all_land(backend_factory, unique_name) -> None:

@@ -11,6 +11,7 @@ import safetensors.numpy
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from benchmarks.ingest import random_episode
 from server.db import make_engine, make_sessionmaker
 from server.schema import upgrade
 from server.store.arrays import load_dataset_arrays
@@ -44,17 +45,7 @@ def episode(
     policy: int | None = None,
     terminated: bool = False,
 ) -> dict:
-    return {
-        "variant": variant,
-        "params": {},
-        "policy": policy,
-        "seed": None,
-        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-        "actions": rng.standard_normal((steps, SPEC.action_dim)),
-        "rewards": rng.standard_normal(steps),
-        "terminated": terminated,
-        "truncated": not terminated,
-    }
+    return random_episode(rng, SPEC, steps, variant=variant, policy=policy, terminated=terminated)
 
 
 def add_dataset(sessions: sessionmaker[Session], name: str, domain: str = DOMAIN) -> None:

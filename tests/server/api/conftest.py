@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from benchmarks.ingest import random_episode
 from server.app import create_app
 from server.schema import upgrade
 from server.settings import Settings
@@ -48,17 +49,7 @@ def api(app_factory: AppFactory) -> TestClient:
 
 
 def make_episode(rng: np.random.Generator, steps: int = 5, seed: int | None = None) -> dict:
-    return {
-        "variant": 0,
-        "params": {},
-        "policy": None,
-        "seed": seed,
-        "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-        "actions": rng.standard_normal((steps, SPEC.action_dim)),
-        "rewards": rng.standard_normal(steps),
-        "terminated": False,
-        "truncated": True,
-    }
+    return random_episode(rng, SPEC, steps, variant=0, seed=seed)
 
 
 def episode_json(episode: dict) -> dict:
