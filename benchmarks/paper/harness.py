@@ -42,13 +42,9 @@ from shared.value import beats
 REPO = Path(__file__).resolve().parents[2]
 
 MAIN = ("pandr", "pdvf", "pandr-c")  # the default --main: these get --seeds-main seeds
-ABLATIONS = (
-    "pdvf-cer",
-    "pdvf-naga",
-    "pandr-no-mi",
-    "pandr-qa",
-    "pandr-no-min-mi",
-    "pandr-no-max-mi",
+# The rest of the paper's ablation table (ours, the conservative ones, are not in it).
+ABLATIONS = tuple(
+    name for name, spec in ALGORITHMS.items() if name not in MAIN and not spec.conservative
 )
 # Quadratic values (no GA, no tables); an algorithm not named here is told apart by its
 # /adapt answer's method.
