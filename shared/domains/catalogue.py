@@ -82,6 +82,16 @@ def _angle_grid(param: str) -> tuple[Variant, ...]:
     return tuple(Variant(i, _split(i), {param: round(i * STEP_DEG, 6)}) for i in range(GRID_SIZE))
 
 
+def _angle_param(param: str) -> dict[str, Any]:
+    """A domain's one parameter, a direction in degrees: its bounds, its grid of variants
+    and its default."""
+    return {
+        "param_bounds": {param: (-3600.0, 3600.0)},
+        "variants": _angle_grid(param),
+        "param_defaults": {param: 0.0},
+    }
+
+
 def _charge_grid() -> tuple[Variant, ...]:
     return tuple(
         Variant(
@@ -149,9 +159,7 @@ DOMAINS: dict[str, DomainSpec] = {
             episode_length=256,
             description="Gymnasium Ant-v5 in a viscous medium (0.05) with a wind of 4.0 "
             "blowing in a given direction.",
-            param_bounds={"wind_angle_deg": (-3600.0, 3600.0)},
-            variants=_angle_grid("wind_angle_deg"),
-            param_defaults={"wind_angle_deg": 0.0},
+            **_angle_param("wind_angle_deg"),
             constants={"wind_speed": 4.0, "viscosity": 0.05},
         ),
         DomainSpec(
@@ -162,9 +170,7 @@ DOMAINS: dict[str, DomainSpec] = {
             episode_length=1000,
             description="Gymnasium Swimmer-v5 in a dense viscous fluid (density 4000, "
             "viscosity 0.1) flowing at 0.1 in a given direction.",
-            param_bounds={"fluid_angle_deg": (-3600.0, 3600.0)},
-            variants=_angle_grid("fluid_angle_deg"),
-            param_defaults={"fluid_angle_deg": 0.0},
+            **_angle_param("fluid_angle_deg"),
             constants={"fluid_speed": 0.1, "density": 4000.0, "viscosity": 0.1},
         ),
         DomainSpec(
