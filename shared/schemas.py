@@ -120,7 +120,8 @@ class EpisodeIds(_Response):
     ids: list[int]
 
 
-class EpisodeMeta(_Response):
+class _EpisodeHead(_Response):
+    # What both the metadata and the whole episode begin with.
     id: int
     dataset: str
     variant: int | None
@@ -129,6 +130,9 @@ class EpisodeMeta(_Response):
     seed: int | None
     length: int
     return_: float = Field(alias="return")
+
+
+class EpisodeMeta(_EpisodeHead):
     terminated: bool
     truncated: bool
     created: datetime
@@ -141,17 +145,9 @@ class EpisodePage(_Response):
     episodes: list[EpisodeMeta]
 
 
-class EpisodeOut(_Response):
+class EpisodeOut(_EpisodeHead):
     """EPISODE as served by `GET /episodes/{id}` (JSON), with its id and derived fields."""
 
-    id: int
-    dataset: str
-    variant: int | None
-    params: dict[str, float]
-    policy: int | None
-    seed: int | None
-    length: int
-    return_: float = Field(alias="return")
     observations: list[list[float]]
     actions: list[list[float]]
     rewards: list[float]
