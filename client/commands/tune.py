@@ -48,11 +48,8 @@ def tune(
                 f"--domain: dataset {dataset!r} belongs to {info['domain']!r}, not {domain.value!r}"
             )
 
-        def train(config: dict[str, Any]) -> dict[str, Any]:
-            console.print(
-                f"validation model: train variants {config['exclude_variants']} and their "
-                f"collectors {config['exclude_policies']} held out"
-            )
+        def trained(config: dict[str, Any]) -> dict[str, Any]:
+            """The dataset's model with `config` (algorithm, seed and preset as given)."""
             return _trained(
                 api,
                 follow_job,
@@ -63,6 +60,13 @@ def tune(
                 preset=preset.value,
                 config=config,
             )
+
+        def train(config: dict[str, Any]) -> dict[str, Any]:
+            console.print(
+                f"validation model: train variants {config['exclude_variants']} and their "
+                f"collectors {config['exclude_policies']} held out"
+            )
+            return trained(config)
 
         result = run_tuning(
             api,
@@ -78,16 +82,7 @@ def tune(
         output = result.to_json()
         if final:
             overrides = {**result.chosen.overrides(), "tuned_on": result.validation_variants}
-            output["final_model"] = _trained(
-                api,
-                follow_job,
-                as_json,
-                dataset=dataset,
-                algorithm=algo.value,
-                seed=seed,
-                preset=preset.value,
-                config=overrides,
-            )["id"]
+            output["final_model"] = trained(overrides)["id"]
     if as_json:
         echo_json(output)
         return
