@@ -11,6 +11,7 @@ import pytest
 from safetensors.numpy import load as load_safetensors
 
 from client.api import ApiError, parse_server_timing
+from client.commands.run import REPORT_KEYS
 from server.learning.checkpoint import model_from_safetensors
 from shared.decoder import Decoder
 from shared.domains import get_domain
@@ -20,16 +21,6 @@ from tests.integration.conftest import DOMAIN, run_client
 pytestmark = pytest.mark.slow
 
 SPEC = get_domain(DOMAIN)
-RUN_FIELDS = {
-    "domain",
-    "variant",
-    "params",
-    "model",
-    "probe_return",
-    "adapted_return",
-    "selection",
-    "extra_episodes",
-}
 
 
 def _context(steps: int = 50, obs_dim: int = SPEC.observation_dim) -> dict:
@@ -64,7 +55,7 @@ def test_client_run_adapts_acts_and_records_the_outcome(live_server, smoke_model
     )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
-    assert RUN_FIELDS <= set(report)
+    assert list(report) == list(REPORT_KEYS)
     assert report["variant"] == variant and report["selection"] == select
     assert report["params"] == SPEC.variant(variant).params
     assert 0.0 <= report["adapted_return"] <= 1.0 and 0.0 <= report["probe_return"] <= 1.0
