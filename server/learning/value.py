@@ -35,22 +35,33 @@ class ReturnNormaliser:
         return {"low": self.low, "high": self.high}
 
 
-class NeuralValue(nn.Module):
-    """V_theta(s, z_e, z_pi): MLP [s, z_e, z_pi] -> 128 -> 128 (ReLU) -> 1."""
+class _StateValue(nn.Module):
+    """A value network's dimensions and the observation statistics it standardises s with
+    (buffers, measured on the data before training)."""
 
     obs_mean: torch.Tensor  # buffers
     obs_std: torch.Tensor
 
-    def __init__(self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128):
+    def __init__(self, obs_dim: int, env_dim: int, policy_dim: int):
         super().__init__()
         self.obs_dim, self.env_dim, self.policy_dim = obs_dim, env_dim, policy_dim
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
         self.register_buffer("obs_std", torch.ones(obs_dim))
+
+    def standardise(self, states: torch.Tensor) -> torch.Tensor:
+        return (states - self.obs_mean) / self.obs_std
+
+
+class NeuralValue(_StateValue):
+    """V_theta(s, z_e, z_pi): MLP [s, z_e, z_pi] -> 128 -> 128 (ReLU) -> 1."""
+
+    def __init__(self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128):
+        super().__init__(obs_dim, env_dim, policy_dim)
         self.net = mlp(obs_dim + env_dim + policy_dim, [hidden, hidden], 1)
 
     def forward(self, states: torch.Tensor, z_e: torch.Tensor, z_pi: torch.Tensor) -> torch.Tensor:
         """(N, obs), (N, d_e), (N, d_pi) -> (N,)."""
-        s = (states - self.obs_mean) / self.obs_std
+        s = self.standardise(states)
         values: torch.Tensor = self.net(torch.cat([s, z_e, z_pi], dim=-1)).squeeze(-1)
         return values
 
@@ -59,7 +70,7 @@ class NeuralValue(nn.Module):
         """The first layer's pre-activation from [s, z_e] plus bias, (N, hidden): constant
         during adaptation, so gradient ascent only pays for the z_pi columns."""
         first = self.first_layer()
-        s = (states - self.obs_mean) / self.obs_std
+        s = self.standardise(states)
         context = torch.cat([s, z_e.expand(s.shape[0], -1)], dim=-1)
         return context @ first.weight[:, : self.obs_dim + self.env_dim].T + first.bias
 
@@ -112,18 +123,12 @@ def value_heads(
     return [value]
 
 
-class QuadraticValue(nn.Module):
+class QuadraticValue(_StateValue):
     """PDVF's V = z_pi^T A(s, z_e) z_pi with A = L L^T, L (d x d) from an MLP on [s, z_e]
     (128 ReLU, 128 tanh). V >= 0, matching returns normalised to [0, 1]."""
 
-    obs_mean: torch.Tensor  # buffers
-    obs_std: torch.Tensor
-
     def __init__(self, obs_dim: int, env_dim: int, policy_dim: int, hidden: int = 128):
-        super().__init__()
-        self.obs_dim, self.env_dim, self.policy_dim = obs_dim, env_dim, policy_dim
-        self.register_buffer("obs_mean", torch.zeros(obs_dim))
-        self.register_buffer("obs_std", torch.ones(obs_dim))
+        super().__init__(obs_dim, env_dim, policy_dim)
         self.net = nn.Sequential(
             nn.Linear(obs_dim + env_dim, hidden),
             nn.ReLU(),
@@ -134,7 +139,7 @@ class QuadraticValue(nn.Module):
 
     def factor(self, states: torch.Tensor, z_e: torch.Tensor) -> torch.Tensor:
         """L (N, d, d)."""
-        s = (states - self.obs_mean) / self.obs_std
+        s = self.standardise(states)
         out: torch.Tensor = self.net(torch.cat([s, z_e.expand(s.shape[0], -1)], dim=-1))
         return out.view(-1, self.policy_dim, self.policy_dim)
 
