@@ -19,8 +19,7 @@ from sqlalchemy.orm import Session
 
 from server.db import begin_write
 from server.store.direct import DirectStatement, write_transaction
-from server.store.errors import NotFound
-from server.store.tables import Adaptation, Model, as_resource, utc_now
+from server.store.tables import Adaptation, Model, as_resource, find_row, utc_now
 from shared.training_schemas import AdaptationOut, Candidate, OutcomeIn
 
 # DeclarativeBase types __table__ as a FromClause; a mapped class's is a Table
@@ -106,9 +105,7 @@ class ServingQueries:
 
 def record_outcome(session: Session, adaptation_id: int, outcome: OutcomeIn) -> AdaptationOut:
     begin_write(session)
-    adaptation = session.get(Adaptation, adaptation_id)
-    if adaptation is None:
-        raise NotFound(f"adaptation: no adaptation with id {adaptation_id}")
+    adaptation = find_row(session, Adaptation, adaptation_id, "adaptation")
     adaptation.returns = list(outcome.returns)
     adaptation.selection = outcome.selection
     adaptation.outcome_recorded = utc_now()

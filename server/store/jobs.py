@@ -10,9 +10,17 @@ from sqlalchemy.orm import Session
 
 from server.db import begin_write
 from server.store.datasets import find_dataset
-from server.store.errors import Conflict, Invalid, NotFound
+from server.store.errors import Conflict, Invalid
 from server.store.idempotency import Answer, Claim, find_answer, write_once
-from server.store.tables import UNFINISHED_STATES, Dataset, Episode, Job, as_resource, utc_now
+from server.store.tables import (
+    UNFINISHED_STATES,
+    Dataset,
+    Episode,
+    Job,
+    as_resource,
+    find_row,
+    utc_now,
+)
 from shared.training_schemas import JobIn, JobOut
 
 
@@ -63,9 +71,7 @@ def _episode_count(session: Session, dataset_id: int) -> int:
 
 
 def get_job(session: Session, job_id: int) -> JobOut:
-    job = session.get(Job, job_id)
-    if job is None:
-        raise NotFound(f"job: no job with id {job_id}")
+    job = find_row(session, Job, job_id, "job")
     return job_out(job, session.get_one(Dataset, job.dataset_id).name)
 
 
@@ -79,9 +85,7 @@ def list_jobs(session: Session, state: str | None = None) -> list[JobOut]:
 def cancel_job(session: Session, job_id: int) -> JobOut:
     """A queued job is cancelled at once; a running one is asked to stop (its worker obeys)."""
     begin_write(session)
-    job = session.get(Job, job_id)
-    if job is None:
-        raise NotFound(f"job: no job with id {job_id}")
+    job = find_row(session, Job, job_id, "job")
     if job.state not in UNFINISHED_STATES:
         raise Conflict(f"job: job {job_id} already finished ({job.state})")
     job.cancel_requested = True

@@ -10,20 +10,12 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.store.checks import has_nul
-from server.store.errors import NotFound
-from server.store.tables import Dataset, Model, as_resource
+from server.store.tables import Dataset, Model, as_resource, find_row
 from shared.training_schemas import ModelOut
 
 
-def find_model(session: Session, model_id: int) -> Model:
-    model = session.get(Model, model_id)
-    if model is None:
-        raise NotFound(f"model: no model with id {model_id}")
-    return model
-
-
 def get_model(session: Session, model_id: int) -> ModelOut:
-    model = find_model(session, model_id)
+    model = find_row(session, Model, model_id, "model")
     return model_out(model, session.get_one(Dataset, model.dataset_id).name)
 
 
@@ -48,7 +40,7 @@ def list_models(
 
 
 def model_weights_path(session: Session, model_id: int, checkpoints_dir: Path) -> tuple[Path, str]:
-    model = find_model(session, model_id)
+    model = find_row(session, Model, model_id, "model")
     return checkpoints_dir / model.weights_file, model.weights_sha256
 
 

@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 from server.db import begin_write
 from server.store.checks import check_text, check_variant, domain_spec
 from server.store.errors import Invalid, NotFound
-from server.store.tables import Policy, as_resource, utc_now
+from server.store.tables import Policy, as_resource, find_row, utc_now
 from shared.schemas import PolicyIn, PolicyOut
 
 
@@ -53,15 +53,8 @@ def _decode_weights(encoded: str) -> bytes:
     return weights
 
 
-def find_policy(session: Session, policy_id: int) -> Policy:
-    policy = session.get(Policy, policy_id)
-    if policy is None:
-        raise NotFound(f"policy: no policy with id {policy_id}")
-    return policy
-
-
 def get_policy(session: Session, policy_id: int) -> PolicyOut:
-    return _policy_out(find_policy(session, policy_id))
+    return _policy_out(find_row(session, Policy, policy_id, "policy"))
 
 
 def list_policies(session: Session, domain: str | None = None) -> list[PolicyOut]:

@@ -32,7 +32,9 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column
+
+from server.store.errors import NotFound
 
 NAMING_CONVENTION = {  # stable constraint names, which Alembic's batch mode needs on SQLite
     "ix": "ix_%(column_0_label)s",
@@ -217,6 +219,16 @@ idempotency_keys_table = cast(Table, IdempotencyKey.__table__)  # typed a FromCl
 
 
 R = TypeVar("R", bound=BaseModel)
+T = TypeVar("T", bound=Base)
+
+
+def find_row(session: Session, table: type[T], row_id: int, what: str) -> T:
+    """The row of `table` whose id is `row_id`; NotFound (`<what>: no <what> with id N`)
+    if there is none."""
+    row = session.get(table, row_id)
+    if row is None:
+        raise NotFound(f"{what}: no {what} with id {row_id}")
+    return row
 
 
 def as_resource(schema: type[R], row: Base, **fields: Any) -> R:
