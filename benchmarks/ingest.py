@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -45,6 +44,7 @@ if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the rep
     sys.path.insert(0, str(REPO_ROOT))
 
 from benchmarks.live_server import LiveServer
+from benchmarks.machine import machine
 from benchmarks.postgres import (
     BACKENDS,
     PostgresCluster,
@@ -294,11 +294,7 @@ def main() -> None:
     sqlite = reports.get("sqlite", {})
     report = {
         "measured": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-        },
+        "machine": machine(),
         "episodes": args.episodes,
         "steps": args.steps,
         "batch": args.batch,

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import secrets
 import sys
 import tempfile
@@ -43,6 +42,7 @@ if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the rep
     sys.path.insert(0, str(REPO_ROOT))
 
 from benchmarks.live_server import LiveServer, smoke_model
+from benchmarks.machine import machine
 from client.api import PandrClient
 from shared.domains import get_domain
 
@@ -324,11 +324,7 @@ def main() -> int:
             )
     report.update(
         date=datetime.now(UTC).isoformat(timespec="seconds"),
-        machine={
-            "cpus": os.cpu_count(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-        },
+        machine=machine(),
         books_balance=books_balance(report),
     )
     args.output.parent.mkdir(parents=True, exist_ok=True)

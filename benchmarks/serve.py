@@ -45,7 +45,6 @@ import functools
 import http.client
 import json
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -66,6 +65,7 @@ if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the rep
     sys.path.insert(0, str(REPO_ROOT))
 
 from benchmarks.live_server import LiveServer, smoke_model
+from benchmarks.machine import machine
 from benchmarks.postgres import PostgresCluster, add_backends_argument, backend_clusters
 from client.api import PandrClient, parse_server_timing
 from server.learning import inference
@@ -531,12 +531,7 @@ def write_report(
     every backend's, under `backends`; the plot of the first."""
     report = {
         "measured": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-        },
+        "machine": machine(torch=torch.__version__),
         "domain": DOMAIN,
         "server": args.server or "own, one per backend (smoke collection + training)",
         "steps": args.steps,
