@@ -13,7 +13,6 @@ import json
 import logging
 import os
 import subprocess
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.live_server import collect_command
 from benchmarks.paper import scores
 from benchmarks.paper.evaluation import DecodedSet, PolicyList, RandomPolicy, returns_by_row
 from client import rollout
@@ -42,13 +42,9 @@ from shared.value import beats
 REPO = Path(__file__).resolve().parents[2]
 
 MAIN = ("pandr", "pdvf", "pandr-c")  # the default --main: these get --seeds-main seeds
-ABLATIONS = (
-    "pdvf-cer",
-    "pdvf-naga",
-    "pandr-no-mi",
-    "pandr-qa",
-    "pandr-no-min-mi",
-    "pandr-no-max-mi",
+# The rest of the paper's ablation table (ours, the conservative ones, are not in it).
+ABLATIONS = tuple(
+    name for name, spec in ALGORITHMS.items() if name not in MAIN and not spec.conservative
 )
 # Quadratic values (no GA, no tables); an algorithm not named here is told apart by its
 # /adapt answer's method.
@@ -248,23 +244,14 @@ class Harness:
             return
         log.info("collecting %s (preset %s)", self.plan.dataset, self.plan.collect_preset)
         start = time.monotonic()
-        command = [
-            sys.executable,
-            "-m",
-            "client.cli",
-            "collect",
-            "--domain",
-            self.plan.domain,
-            "--preset",
-            self.plan.collect_preset,
-            "--dataset",
-            self.plan.dataset,
-            "--server",
+        command = collect_command(
             self.api.base_url,
+            self.plan.dataset,
+            self.plan.domain,
+            self.plan.collect_preset,
             "--workers",
             str(workers),
-            "--quiet",
-        ]
+        )
         done = subprocess.run(command, cwd=REPO, capture_output=True, text=True)
         log.info("collect exited %d:\n%s%s", done.returncode, done.stdout, done.stderr)
         if done.returncode != 0:
