@@ -5,8 +5,8 @@ Standard library only.
 tests/shared/test_choices.py holds each tuple equal to the table that defines it:
 shared/domains/catalogue.py (DOMAINS), server/learning/algorithms.py (ALGORITHMS),
 server/learning/presets.py (PRESETS), shared/training_schemas.py (AdaptIn.init,
-OutcomeIn.selection), client/adaptation.py (ACTS), client/tuning.py (TUNING_GRIDS). A new algorithm goes
-into both this tuple and the server's table, or that test fails.
+OutcomeIn.selection), client/adaptation.py (ACTS), client/tuning.py (TUNING_GRIDS). A new
+algorithm goes into both this tuple and the server's table, or that test fails.
 """
 
 from __future__ import annotations
