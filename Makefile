@@ -22,9 +22,11 @@ lint: install
 test: lint
 	$(BIN)/pytest -q
 
-# the inner loop: everything not marked slow (pyproject's pytest markers)
+# the inner loop: everything not marked slow (pyproject's pytest markers). tests/integration
+# is all slow (its conftest marks it), so it is not even imported; compiled test modules
+# are kept between runs (assertion rewriting is a third of the collection otherwise).
 test-fast: install
-	$(BIN)/pytest -q -m "not slow"
+	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -q -p no:schemathesis -m "not slow" --ignore=tests/integration
 
 demo: install
 	DOMAINS="$(DOMAINS)" PATH=$(CURDIR)/$(BIN):$$PATH bash scripts/demo.sh

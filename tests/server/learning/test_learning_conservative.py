@@ -243,6 +243,7 @@ def test_conservative_objective_loss_is_the_gap_it_lowers():
     assert torch.allclose(head.weights.grad, torch.ones(2))
 
 
+@pytest.mark.slow  # two trainings
 def test_pandr_com_trains_its_heads_lower_where_ascent_leads(tiny_data):
     config = make_config("smoke", {"segment_length": 20, "value_heads": 3, "com_weight": 2.0})
     models = {name: train(tiny_data, name, config, seed=0) for name in ("pandr-c", "pandr-com")}
