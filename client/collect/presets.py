@@ -202,12 +202,12 @@ PRESETS: dict[str, Preset] = {
             "a few minutes on 2 cores (swimmer-fluid): for the demo",
             ppo_steps={
                 "spaceship-charge": 200_000,
-                "swimmer-fluid": 20_000,
-                "halfcheetah-mass": 20_000,
-                "ant-wind": 20_000,
+                "swimmer-fluid": 16_384,
+                "halfcheetah-mass": 16_384,
+                "ant-wind": 16_384,
             },
             episodes_per_pair=2,
-            eval_episodes=3,
+            eval_episodes=2,
             gate_fraction=0.0,
         ),
         Preset(
