@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 DOMAINS ?= $(or $(DOMAIN),swimmer-fluid spaceship-charge)
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-fast lint demo clean
+.PHONY: install test test-fast coverage lint demo clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -27,6 +27,11 @@ test: lint
 # are kept between runs (assertion rewriting is a third of the collection otherwise).
 test-fast: install
 	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -q -p no:schemathesis -m "not slow" --ignore=tests/integration
+
+# line coverage of the server package by the in-process tests (every router's TestClient tests)
+coverage: install
+	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -q -p no:schemathesis -m "not slow" --ignore=tests/integration \
+	  --cov=server --cov-report=term --cov-report=json:coverage.json
 
 demo: install
 	DOMAINS="$(DOMAINS)" PATH=$(CURDIR)/$(BIN):$$PATH bash scripts/demo.sh

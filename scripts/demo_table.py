@@ -22,6 +22,19 @@ def _row(run: dict) -> list[float]:
     ]
 
 
+def _acted(run: dict) -> str:
+    """What acted: a collector's own policy, the decoded z_pi, or several collectors."""
+    if run.get("acting_policy") is not None:
+        return f"policy {run['acting_policy']}"
+    if run.get("acted_with") == "switching":
+        return "switching " + "/".join(sorted(run.get("switch_shares") or {}, key=int))
+    if run.get("acted_with") == "mixture":
+        mixture = run.get("mixture") or {}
+        members = zip(mixture.get("policies", []), mixture.get("weights", []), strict=True)
+        return "mixture " + " ".join(f"{p}:{w:.2f}" for p, w in members)
+    return str(run.get("acted_with", "decoded"))
+
+
 def main(path: str, wall_s: str) -> None:
     runs = [json.loads(line) for line in open(path) if line.strip()]
     table = Table(
@@ -31,9 +44,8 @@ def main(path: str, wall_s: str) -> None:
         table.add_column(column)
     rows = [_row(run) for run in runs]
     for run, row in zip(runs, rows, strict=True):
-        acted = "decoded" if run.get("acting_policy") is None else f"policy {run['acting_policy']}"
         table.add_row(
-            str(run["variant"]), *(f"{v:.3f}" for v in row), acted, f"{row[3] - row[0]:+.3f}"
+            str(run["variant"]), *(f"{v:.3f}" for v in row), _acted(run), f"{row[3] - row[0]:+.3f}"
         )
     means = [sum(row[i] for row in rows) / len(rows) for i in range(len(COLUMNS))]
     table.add_row("mean", *(f"{v:.3f}" for v in means), "", f"{means[3] - means[0]:+.3f}")
