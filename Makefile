@@ -24,9 +24,10 @@ test: lint
 
 # the inner loop: everything not marked slow (pyproject's pytest markers). tests/integration
 # is all slow (its conftest marks it), so it is not even imported; compiled test modules
-# are kept between runs (assertion rewriting is a third of the collection otherwise).
+# are kept between runs (assertion rewriting is a third of the collection otherwise); two
+# xdist workers, one per core (these tests share nothing but their read-only inputs).
 test-fast: install
-	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -q -p no:schemathesis -m "not slow" --ignore=tests/integration
+	PYTHONDONTWRITEBYTECODE= $(BIN)/pytest -q -p no:schemathesis -m "not slow" --ignore=tests/integration -n 2
 
 # line coverage of the server package by the in-process tests (every router's TestClient tests)
 coverage: install
