@@ -19,8 +19,9 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
+# the slowest 40 listed at the end: where the suite's time goes, from every CI run
 test: lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q --durations=40
 
 # the inner loop: everything not marked slow (pyproject's pytest markers). tests/integration
 # is all slow (its conftest marks it), so it is not even imported; compiled test modules
