@@ -22,7 +22,7 @@ from client.settings import (
     server_option,
     token_option,
 )
-from shared.choices import ALGORITHMS, TRAIN_PRESETS
+from shared.choices import ALGORITHMS, TRAIN_PRESETS, TUNING_GRIDS
 from shared.domains import DOMAINS
 
 if TYPE_CHECKING:
@@ -33,10 +33,12 @@ if TYPE_CHECKING:  # choices() builds these Enums at run time; the checker sees 
     from enum import Enum as Algorithm
     from enum import Enum as Domain
     from enum import Enum as Preset
+    from enum import Enum as TuningGrid
 else:
     Domain = choices("Domain", list(DOMAINS))
     Algorithm = choices("Algorithm", ALGORITHMS)
     Preset = choices("Preset", TRAIN_PRESETS)
+    TuningGrid = choices("TuningGrid", TUNING_GRIDS)  # client tune --grid
 
 
 @cli_errors("train")

@@ -3,26 +3,13 @@ variants (leave-variants-out validation), then train the final model with them."
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import typer
 
-from client.commands.train import Algorithm, Domain, Preset
+from client.commands.train import Algorithm, Domain, Preset, TuningGrid
 from client.errors import Failed, Rejected, cli_errors
-from client.settings import (
-    choices,
-    connect,
-    echo_json,
-    json_option,
-    server_option,
-    token_option,
-)
-from shared.choices import TUNING_GRIDS
-
-if TYPE_CHECKING:  # choices() builds the Enum at run time; the checker sees an Enum
-    from enum import Enum as TuningGrid
-else:
-    TuningGrid = choices("TuningGrid", TUNING_GRIDS)
+from client.settings import connect, echo_json, json_option, server_option, token_option
 
 
 @cli_errors("tune")
