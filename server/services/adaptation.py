@@ -7,9 +7,10 @@ an environment.
 
 `AdaptationService.infer_context_json` and `.adapt_json` are what the routes call (on
 the event loop or in one worker thread): model lookup, computation, the Adaptation row
-and the JSON answer in one go, their SQL straight on one pooled DBAPI connection
-(server/store/adaptations.py). Everything around the computation is on the
-request's critical path: docs/api.md, "Serving latency", has what each part costs.
+and the JSON answer in one go. The lookup and the write each take an ORM session of their
+own (server/store/adaptations.py), so no transaction or pooled connection is held while
+the model computes. Everything around the computation is on the request's critical
+path: docs/api.md, "Serving latency", has what it costs.
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ import numpy as np
 import safetensors.torch
 from pydantic import BaseModel
 from sqlalchemy import Engine
-from sqlalchemy.engine.interfaces import DBAPIConnection
 
+from server.db import make_sessionmaker
 from server.learning import inference
 from server.learning.checkpoint import (
     decoder_to_safetensors,
@@ -36,8 +37,8 @@ from server.learning.checkpoint import (
     value_to_safetensors,
 )
 from server.learning.model import TrainedModel
-from server.store.adaptations import ModelRef, NewAdaptation, ServingQueries
-from server.store.direct import pooled_connection
+from server.store import adaptations as store
+from server.store.adaptations import ModelRef, NewAdaptation
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.files import read_verified
 from server.store.tables import utc_now
@@ -124,24 +125,23 @@ class AdaptationService:
     def __init__(self, engine: Engine, cache: ModelCache) -> None:
         self.engine = engine
         self.cache = cache
-        self.queries = ServingQueries(engine)
+        self.sessions = make_sessionmaker(engine)
 
-    def _model_for(
-        self, connection: DBAPIConnection, model_id: int, domain: str | None
-    ) -> tuple[ModelRef, TrainedModel]:
-        ref = self.queries.model_ref(connection, model_id)
-        if ref is None:
-            raise NotFound(f"model: no model with id {model_id}")
-        if domain is not None and domain != ref.domain:
-            raise Invalid(
-                f"model: model {model_id} belongs to domain {ref.domain!r}, not {domain!r}"
-            )
-        return ref, self.cache.get(ref, lambda: self.queries.model_config(connection, ref.id))
+    def _lookup(self, model_id: int, domain: str | None) -> tuple[ModelRef, TrainedModel]:
+        """The model row's reference and the loaded model, in a read session of their own."""
+        with self.sessions() as session:
+            ref = store.model_ref(session, model_id)
+            if ref is None:
+                raise NotFound(f"model: no model with id {model_id}")
+            if domain is not None and domain != ref.domain:
+                raise Invalid(
+                    f"model: model {model_id} belongs to domain {ref.domain!r}, not {domain!r}"
+                )
+            return ref, self.cache.get(ref, lambda: store.model_config(session, ref.id))
 
     def infer_context(self, request: InferContextIn) -> tuple[InferContextOut, float]:
         """The answer, and the seconds spent encoding."""
-        with pooled_connection(self.engine) as connection:
-            ref, model = self._model_for(connection, request.model, request.domain)
+        ref, model = self._lookup(request.model, request.domain)
         start = time.perf_counter()
         z_e = _embed_context(model, request.context, "context")
         compute_s = time.perf_counter() - start
@@ -152,50 +152,12 @@ class AdaptationService:
     def adapt(self, request: AdaptIn) -> tuple[AdaptOut, float]:
         """Adapt z_pi, record the Adaptation row (committed before this returns); the
         answer, and the seconds spent adapting."""
-        with pooled_connection(self.engine) as connection:
-            ref, model = self._model_for(connection, request.model, request.domain)
-            z_e = _resolve_z_e(model, request)
-            states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
-            start = time.perf_counter()
-            result = inference.adapt(
-                model,
-                z_e,
-                states,
-                steps=request.steps,
-                lr=request.lr,
-                starts=request.starts,
-                init=request.init,
-                record_every=request.record_every,
-                seed=request.seed,
-                kappa=request.kappa,
-                radius=request.radius,
-                act=request.act,
-                pool=request.pool,
-            )
-            compute_s = time.perf_counter() - start
-            z_e_list = z_e.tolist()
-            candidates = [
-                {
-                    "step": c["step"],
-                    "z_pi": c["z_pi"],
-                    "predicted_value": c["predicted_value"],
-                    "predicted_std": c["predicted_std"],
-                    **({"mixture": c["mixture"]} if "mixture" in c else {}),
-                }
-                for c in result["candidates"]
-            ]
-            adaptation_id = self.queries.insert_adaptation(
-                connection,
-                NewAdaptation(
-                    model_id=ref.id,
-                    request=request.model_dump(exclude={"context", "initial_states"}),
-                    z_e=z_e_list,
-                    z_pi=result["z_pi"],
-                    predicted_value=result["predicted_value"],
-                    candidates=candidates,
-                    created=utc_now(),
-                ),
-            )
+        ref, model = self._lookup(request.model, request.domain)
+        result, compute_s, row = _adapted(ref, model, request)
+        with self.sessions() as session:
+            adaptation_id = store.insert_adaptation(session, row)
+        candidates = row.candidates
+        z_e_list = row.z_e
         answer = AdaptOut(
             adaptation=adaptation_id,
             model=ref.id,
@@ -223,15 +185,13 @@ class AdaptationService:
 
     def decoder_file(self, model_id: int) -> bytes:
         """The policy decoder as safetensors, its JSON config in the header metadata."""
-        with pooled_connection(self.engine) as connection:
-            _, model = self._model_for(connection, model_id, None)
+        _, model = self._lookup(model_id, None)
         return _with_config(*decoder_to_safetensors(model), DECODER_CONFIG_KEY)
 
     def value_file(self, model_id: int) -> bytes:
         """The neural value (every head) as safetensors, its JSON config in the header
         metadata; a model with a quadratic value (pdvf) is a 409."""
-        with pooled_connection(self.engine) as connection:
-            ref, model = self._model_for(connection, model_id, None)
+        ref, model = self._lookup(model_id, None)
         try:
             blob, config = value_to_safetensors(model)
         except ValueError as error:
@@ -239,6 +199,51 @@ class AdaptationService:
                 f"model: model {ref.id} ({model.algorithm}) has no value file: {error}"
             ) from None
         return _with_config(blob, config, VALUE_CONFIG_KEY)
+
+
+def _adapted(
+    ref: ModelRef, model: TrainedModel, request: AdaptIn
+) -> tuple[dict[str, Any], float, NewAdaptation]:
+    """The adaptation's result, the seconds it took, and its row to write."""
+    z_e = _resolve_z_e(model, request)
+    states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
+    start = time.perf_counter()
+    result = inference.adapt(
+        model,
+        z_e,
+        states,
+        steps=request.steps,
+        lr=request.lr,
+        starts=request.starts,
+        init=request.init,
+        record_every=request.record_every,
+        seed=request.seed,
+        kappa=request.kappa,
+        radius=request.radius,
+        act=request.act,
+        pool=request.pool,
+    )
+    compute_s = time.perf_counter() - start
+    candidates = [
+        {
+            "step": c["step"],
+            "z_pi": c["z_pi"],
+            "predicted_value": c["predicted_value"],
+            "predicted_std": c["predicted_std"],
+            **({"mixture": c["mixture"]} if "mixture" in c else {}),
+        }
+        for c in result["candidates"]
+    ]
+    row = NewAdaptation(
+        model_id=ref.id,
+        request=request.model_dump(exclude={"context", "initial_states"}),
+        z_e=z_e.tolist(),
+        z_pi=result["z_pi"],
+        predicted_value=result["predicted_value"],
+        candidates=candidates,
+        created=utc_now(),
+    )
+    return result, compute_s, row
 
 
 def _with_config(blob: bytes, config: dict[str, Any], key: str) -> bytes:

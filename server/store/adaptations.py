@@ -1,29 +1,21 @@
-"""Adaptations: the statements of the adaptation service's path, and the ORM queries of the
-rows it leaves.
-
-`ServingQueries` reads a model row's reference and config and writes the Adaptation row
-`/adapt` answers with, on DBAPI connections (server/store/direct.py): the only SQL on
-`/adapt`'s and `/infer-context`'s path. A client's outcome (`POST
-/adaptations/{id}/outcome`) and the list (`GET /adaptations`) go through the ORM."""
+"""Adaptations: the adaptation service's statements (a model row's reference and config,
+the Adaptation row `/adapt` answers with), a client's outcome (`POST
+/adaptations/{id}/outcome`) and the list (`GET /adaptations`), all on ORM sessions."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, Table, bindparam, select
-from sqlalchemy.engine.interfaces import DBAPIConnection
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.db import begin_write
-from server.store.direct import DirectStatement, write_transaction
 from server.store.tables import Adaptation, Model, as_resource, find_row, utc_now
 from shared.training_schemas import AdaptationOut, Candidate, OutcomeIn
 
-# DeclarativeBase types __table__ as a FromClause; a mapped class's is a Table
-_MODELS, _ADAPTATIONS = cast(Table, Model.__table__), cast(Table, Adaptation.__table__)
 ADAPTATION_COLUMNS = (
     "model_id",
     "request",
@@ -56,51 +48,29 @@ class NewAdaptation:
     created: datetime
 
 
-class ServingQueries:
-    """The statements, compiled once for `engine`'s dialect."""
-
-    def __init__(self, engine: Engine) -> None:
-        self.dialect = engine.dialect
-        ref_columns = [
-            _MODELS.c.id,
-            _MODELS.c.domain,
-            _MODELS.c.weights_file,
-            _MODELS.c.weights_sha256,
-        ]
-        by_id = {"id": _MODELS.c.id}
-        self._model_ref = DirectStatement(
-            select(*ref_columns).where(_MODELS.c.id == bindparam("id")),
-            self.dialect,
-            by_id,
-            ref_columns,
+def model_ref(session: Session, model_id: int) -> ModelRef | None:
+    """The serving fields of model `model_id` (not its config), or None."""
+    row = session.execute(
+        select(Model.id, Model.domain, Model.weights_file, Model.weights_sha256).where(
+            Model.id == model_id
         )
-        self._model_config = DirectStatement(
-            select(_MODELS.c.config).where(_MODELS.c.id == bindparam("id")),
-            self.dialect,
-            by_id,
-            [_MODELS.c.config],
-        )
-        self._insert_adaptation = DirectStatement(
-            _ADAPTATIONS.insert().returning(_ADAPTATIONS.c.id),
-            self.dialect,
-            {name: _ADAPTATIONS.c[name] for name in ADAPTATION_COLUMNS},
-            [_ADAPTATIONS.c.id],
-            column_keys=ADAPTATION_COLUMNS,
-        )
+    ).one_or_none()
+    return None if row is None else ModelRef(*row)
 
-    def model_ref(self, connection: DBAPIConnection, model_id: int) -> ModelRef | None:
-        rows = self._model_ref.rows(connection, {"id": model_id})
-        return ModelRef(*rows[0]) if rows else None
 
-    def model_config(self, connection: DBAPIConnection, model_id: int) -> dict[str, Any]:
-        return self._model_config.rows(connection, {"id": model_id})[0][0]
+def model_config(session: Session, model_id: int) -> dict[str, Any]:
+    return session.execute(select(Model.config).where(Model.id == model_id)).scalar_one()
 
-    def insert_adaptation(self, connection: DBAPIConnection, row: NewAdaptation) -> int:
-        """Write and commit the row; its id."""
-        values = {name: getattr(row, name) for name in ADAPTATION_COLUMNS}
-        with write_transaction(connection, self.dialect):
-            [(adaptation_id,)] = self._insert_adaptation.rows(connection, values)
-        return adaptation_id
+
+def insert_adaptation(session: Session, row: NewAdaptation) -> int:
+    """Write and commit the row (the session must have no transaction open); its id."""
+    begin_write(session)
+    adaptation = Adaptation(**{name: getattr(row, name) for name in ADAPTATION_COLUMNS})
+    session.add(adaptation)
+    session.flush()
+    adaptation_id = adaptation.id  # read before the commit, which may expire the row
+    session.commit()
+    return adaptation_id
 
 
 def record_outcome(session: Session, adaptation_id: int, outcome: OutcomeIn) -> AdaptationOut:

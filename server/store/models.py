@@ -1,6 +1,6 @@
 """Trained models: get, list (by domain, dataset, algorithm), where their weights file is.
-The serving path reads a model's row straight on a DBAPI connection
-(server/store/adaptations.py, `ServingQueries`)."""
+The serving path reads only what it needs of a model's row (server/store/adaptations.py,
+`model_ref` and `model_config`)."""
 
 from __future__ import annotations
 

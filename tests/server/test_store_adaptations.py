@@ -1,29 +1,29 @@
-"""server/store/adaptations.py. The adaptation service's statements on DBAPI connections
-(and server/store/direct.py): rows they write read back through the ORM as the ORM's own,
-and driver errors come out as SQLAlchemy's, with nothing left half-written. The ORM side:
-an outcome recorded on such a row, and the list by model."""
+"""server/store/adaptations.py. The adaptation service's statements: the model row's
+reference and config, the Adaptation row written and committed (read back as written, the
+SQLite write lock taken up front), driver errors as SQLAlchemy's with nothing left
+half-written; an outcome recorded on such a row, and the list by model."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta, timezone
 
-import psycopg
 import pytest
 import sqlalchemy.exc
-from sqlalchemy import Engine, func, select
+from sqlalchemy import Engine, event, func, select
 from sqlalchemy.orm import Session
 
-from server.db import make_engine
+from server.db import begin_write, make_engine
 from server.schema import upgrade
 from server.store.adaptations import (
     ModelRef,
     NewAdaptation,
-    ServingQueries,
+    insert_adaptation,
     list_adaptations,
+    model_config,
+    model_ref,
     record_outcome,
 )
-from server.store.direct import pooled_connection, write_transaction
 from server.store.errors import NotFound
 from server.store.tables import Adaptation, Dataset, Model
 from shared.training_schemas import OutcomeIn
@@ -80,21 +80,21 @@ def count_adaptations(engine: Engine) -> int:
 
 
 def test_model_ref_and_config_read_the_row(engine: Engine, model_id: int) -> None:
-    queries = ServingQueries(engine)
-    with pooled_connection(engine) as connection:
-        assert queries.model_ref(connection, model_id) == ModelRef(
+    with Session(engine) as session:
+        assert model_ref(session, model_id) == ModelRef(
             model_id, "spaceship-charge", "m.safetensors", "ab" * 32
         )
-        assert queries.model_config(connection, model_id) == CONFIG
-        assert queries.model_ref(connection, model_id + 1) is None
+        assert model_config(session, model_id) == CONFIG
+        assert model_ref(session, model_id + 1) is None
 
 
-def test_an_inserted_adaptation_reads_back_through_the_orm(engine: Engine, model_id: int) -> None:
+def test_an_inserted_adaptation_reads_back_as_written(engine: Engine, model_id: int) -> None:
     created = datetime(2026, 12, 12, 18, 30, 5, 123456, tzinfo=timezone(timedelta(hours=2)))
     row = new_adaptation(model_id, created)
-    with pooled_connection(engine) as connection:
-        first = ServingQueries(engine).insert_adaptation(connection, row)
-        second = ServingQueries(engine).insert_adaptation(connection, row)
+    with Session(engine) as session:
+        first = insert_adaptation(session, row)
+        assert not session.in_transaction()  # committed
+        second = insert_adaptation(session, row)
     assert second == first + 1
     with Session(engine) as session:
         stored = session.get(Adaptation, first)
@@ -110,40 +110,34 @@ def test_an_inserted_adaptation_reads_back_through_the_orm(engine: Engine, model
 
 
 def test_a_driver_error_is_sqlalchemys_and_writes_nothing(engine: Engine, model_id: int) -> None:
-    queries = ServingQueries(engine)
-    with pooled_connection(engine) as connection:
+    with Session(engine) as session:
         with pytest.raises(sqlalchemy.exc.IntegrityError, match="(?i)foreign key"):
-            queries.insert_adaptation(connection, new_adaptation(model_id + 7, datetime.now(UTC)))
-        assert not in_transaction(connection)  # rolled back
-        queries.insert_adaptation(connection, new_adaptation(model_id, datetime.now(UTC)))
+            insert_adaptation(session, new_adaptation(model_id + 7, datetime.now(UTC)))
+        session.rollback()
+    with Session(engine) as session:
+        insert_adaptation(session, new_adaptation(model_id, datetime.now(UTC)))
     assert count_adaptations(engine) == 1
 
 
-def in_transaction(connection) -> bool:
-    driver = connection.driver_connection
-    if hasattr(driver, "in_transaction"):  # sqlite3
-        return driver.in_transaction
-    return driver.info.transaction_status != psycopg.pq.TransactionStatus.IDLE
-
-
-def test_a_write_transaction_takes_the_write_lock_up_front(engine: Engine, model_id: int) -> None:
+def test_the_insert_takes_the_write_lock_up_front(engine: Engine, model_id: int) -> None:
     if engine.dialect.name != "sqlite":
         pytest.skip("SQLite only: Postgres writers lock rows, not the database")
-    with pooled_connection(engine) as holder, pooled_connection(engine) as other:
-        with write_transaction(holder, engine.dialect):
-            other.driver_connection.execute("PRAGMA busy_timeout=50")
+    impatient = make_engine(str(engine.url))
+    event.listen(impatient, "connect", lambda dbapi, _: dbapi.execute("PRAGMA busy_timeout=50"))
+    try:
+        with Session(engine) as holder, Session(impatient) as other:
+            begin_write(holder)
             with pytest.raises(sqlalchemy.exc.OperationalError, match="locked"):
-                with write_transaction(other, engine.dialect):
-                    pass
-        assert not in_transaction(other)
+                insert_adaptation(other, new_adaptation(model_id, datetime.now(UTC)))
+    finally:
+        impatient.dispose()
+    assert count_adaptations(engine) == 0
 
 
 def test_an_outcome_is_recorded_on_the_row_and_listed(engine: Engine, model_id: int) -> None:
-    with pooled_connection(engine) as connection:
+    with Session(engine) as session:
         first, second = (
-            ServingQueries(engine).insert_adaptation(
-                connection, new_adaptation(model_id, datetime.now(UTC))
-            )
+            insert_adaptation(session, new_adaptation(model_id, datetime.now(UTC)))
             for _ in range(2)
         )
     with Session(engine) as session:
