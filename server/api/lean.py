@@ -5,10 +5,8 @@ security) whose handler checks the token, reads the body once, validates it with
 body model's own JSON parser and calls the endpoint as `endpoint(body, request)`. It
 skips FastAPI's general request handler: the content-type parsed through
 `email.message`, JSON decoded to Python objects then validated, dependency solving,
-endpoint-context and telemetry hooks. Measured in process on `/adapt` with steps=0 (the
-whole app, service included), 3,000 interleaved calls of each, two runs: 0.94 / 0.81 ms
-at p50 through FastAPI's handler, 0.82 / 0.72 ms through this route, 0.75 / 0.66 ms
-through a bare Starlette route (docs/api.md, "Serving latency").
+endpoint-context and telemetry hooks, which cost a measurable share of a short `/adapt`
+(docs/api.md, "Serving latency").
 
 It serves endpoints `async def f(body: Model, request: Request) -> Response` with no
 dependencies of their own; the app's one global dependency, `authorize`, it runs itself
