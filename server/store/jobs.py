@@ -48,10 +48,7 @@ def submit_job(
     def write() -> Answer:
         job = Job(
             dataset_id=dataset.id,
-            algorithm=request.algorithm,
-            seed=request.seed,
-            preset=request.preset,
-            config=request.config,
+            **request.model_dump(exclude={"dataset"}),
             state="queued",
             progress={},
             losses={},

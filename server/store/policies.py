@@ -24,11 +24,7 @@ def create_policy(session: Session, request: PolicyIn) -> int:
     weights = _decode_weights(request.weights)
     begin_write(session)
     policy = Policy(
-        domain=request.domain,
-        variant=request.variant,
-        name=request.name,
-        architecture=request.architecture,
-        stats=request.stats,
+        **request.model_dump(exclude={"weights"}),
         weights=weights,
         weights_bytes=len(weights),
         weights_sha256=hashlib.sha256(weights).hexdigest(),
