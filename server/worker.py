@@ -231,7 +231,7 @@ def save_model(
 ) -> None:
     weights, model_config = model_to_safetensors(model)
     stem = f"model-{job_id}-{uuid.uuid4().hex[:12]}"
-    sidecar = {
+    sidecar: dict[str, Any] = {
         "domain": domain,
         "algorithm": model.algorithm,
         "config": model_config,
@@ -249,14 +249,11 @@ def save_model(
         row = Model(
             job_id=job_id,
             dataset_id=dataset_id,
-            domain=domain,
-            algorithm=model.algorithm,
             seed=job.seed,
-            config=model_config,
-            metrics=model_config["metrics"],
             weights_file=weights_file,
             weights_sha256=digest,
             created=utc_now(),
+            **sidecar,
         )
         session.add(row)
         session.flush()
