@@ -76,27 +76,28 @@ class Metrics:
             buckets=COMPUTE_BUCKETS,
             registry=self.registry,
         )
-        self.episodes_ingested = Counter(
+        self.episodes_ingested = self._counter(
             "pandr_episodes_ingested",
             "Episodes stored by POST /datasets/{name}/episodes.",
-            ["format"],
-            registry=self.registry,
+            "format",
         )
-        self.bytes_ingested = Counter(
+        self.bytes_ingested = self._counter(
             "pandr_episode_bytes_ingested",
             "Request-body bytes of the stored episode batches, as sent (binary or JSON).",
-            ["format"],
-            registry=self.registry,
+            "format",
         )
-        self.idempotent_replays = Counter(
+        self.idempotent_replays = self._counter(
             "pandr_idempotent_replays",
             "Requests answered with the stored first answer of their Idempotency-Key.",
-            ["route"],
-            registry=self.registry,
+            "route",
         )
         self.registry.register(StoreCollector(sessions))
         self.registry.register(ModelCacheCollector(cache))
         ProcessCollector(registry=self.registry)
+
+    def _counter(self, name: str, documentation: str, label: str) -> Counter:
+        """A counter of this app's registry with one label."""
+        return Counter(name, documentation, [label], registry=self.registry)
 
     def exposition(self, accept: str | None) -> tuple[bytes, str]:
         """The registry's samples in the format `accept` asks for (Prometheus text unless
