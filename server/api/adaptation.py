@@ -14,7 +14,7 @@ for a core on a loaded machine (docs/api.md, "Serving latency").
 from __future__ import annotations
 
 from collections.abc import Awaitable, Callable
-from typing import Any
+from typing import Annotated, Any
 
 import anyio.to_thread
 from fastapi import APIRouter, Depends, Request, status
@@ -45,6 +45,9 @@ Endpoint = Callable[..., Awaitable[Response]]
 
 def adaptation_service(request: Request) -> adaptation.AdaptationService:
     return request.app.state.adaptation_service
+
+
+Service = Annotated[adaptation.AdaptationService, Depends(adaptation_service)]
 
 
 async def _serve(
@@ -113,9 +116,7 @@ async def adapt(body: AdaptIn, request: Request) -> Response:
     response_class=Response,
     responses={200: {"content": {DECODER_MEDIA_TYPE: {}}}},
 )
-def get_decoder(
-    model_id: RowId, service: adaptation.AdaptationService = Depends(adaptation_service)
-) -> Response:
+def get_decoder(model_id: RowId, service: Service) -> Response:
     return Response(service.decoder_file(model_id), media_type=DECODER_MEDIA_TYPE)
 
 
@@ -127,9 +128,7 @@ def get_decoder(
         409: {"description": "the model's value is quadratic (pdvf): no value file"},
     },
 )
-def get_value(
-    model_id: RowId, service: adaptation.AdaptationService = Depends(adaptation_service)
-) -> Response:
+def get_value(model_id: RowId, service: Service) -> Response:
     return Response(service.value_file(model_id), media_type=VALUE_MEDIA_TYPE)
 
 

@@ -3,9 +3,10 @@ header and answers stored under it."""
 
 from __future__ import annotations
 
+from collections.abc import Awaitable, Callable
 from typing import Annotated
 
-from fastapi import Header, HTTPException, Path, Query, Request, Response
+from fastapi import Depends, Header, HTTPException, Path, Query, Request, Response
 
 from server.store import idempotency
 from shared.schemas import INT64_MAX, INT64_MIN
@@ -48,6 +49,23 @@ def idempotency_key(
 ) -> str | None:
     """Dependency: the request's Idempotency-Key, None without one."""
     return key
+
+
+def idempotency_claim(
+    route: str, target_param: str | None = None
+) -> Callable[..., Awaitable[idempotency.Claim | None]]:
+    """Dependency factory: the request's claim on `route` (None without an Idempotency-Key),
+    over its whole body and, where named, the path parameter it targets."""
+
+    async def claim(
+        request: Request,
+        body: bytes = Depends(raw_body),
+        key: str | None = Depends(idempotency_key),
+    ) -> idempotency.Claim | None:
+        target = request.path_params[target_param] if target_param else None
+        return idempotency.Claim.of(key, route, target, body)
+
+    return claim
 
 
 def stored_answer_response(request: Request, answer: idempotency.Answer, route: str) -> Response:

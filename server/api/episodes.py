@@ -13,7 +13,7 @@ from server.api.common import (
     JSON,
     QueryInt64,
     RowId,
-    idempotency_key,
+    idempotency_claim,
     media_type,
     raw_body,
     stored_answer_response,
@@ -27,6 +27,7 @@ from shared.codec import CONTENT_TYPE, EpisodeBatch, decode_batch, encode_episod
 from shared.schemas import INT64_MAX, EpisodeBatchIn, EpisodeIds, EpisodeOut, EpisodePage
 
 router = APIRouter(tags=["episodes"])
+_claim = idempotency_claim(idempotency.EPISODES_ROUTE, "name")
 _BODY_DOC = {
     "requestBody": {
         "required": True,
@@ -52,10 +53,9 @@ def post_episodes(
     name: str,
     request: Request,
     body: bytes = Depends(raw_body),
-    key: str | None = Depends(idempotency_key),
+    claim: idempotency.Claim | None = Depends(_claim),
     session: Session = Depends(get_session),
 ) -> Response:
-    claim = idempotency.Claim.of(key, idempotency.EPISODES_ROUTE, name, body)
     answer = idempotency.find_answer(session, claim) if claim is not None else None
     if answer is None:  # a resend is answered before its body is even parsed
         content_type = media_type(request)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, Query, Request, Response, status
 from sqlalchemy.orm import Session
 
-from server.api.common import RowId, idempotency_key, raw_body, stored_answer_response
+from server.api.common import RowId, idempotency_claim, stored_answer_response
 from server.db import get_session
 from server.store import idempotency
 from server.store import jobs as store
@@ -13,6 +13,8 @@ from server.store.errors import Invalid
 from shared.training_schemas import JobIn, JobOut, JobState
 
 router = APIRouter(tags=["jobs"])
+# over the raw body FastAPI parses into JobIn (read once, kept by the request)
+_claim = idempotency_claim(idempotency.JOBS_ROUTE)
 
 
 def check_training(request: JobIn) -> None:
@@ -37,12 +39,9 @@ def check_training(request: JobIn) -> None:
 def submit_job(
     body: JobIn,
     request: Request,
-    raw: bytes = Depends(raw_body),
-    key: str | None = Depends(idempotency_key),
+    claim: idempotency.Claim | None = Depends(_claim),
     session: Session = Depends(get_session),
 ) -> Response:
-    # `raw` is the body FastAPI parsed into `body` (read once, kept by the request)
-    claim = idempotency.Claim.of(key, idempotency.JOBS_ROUTE, None, raw)
     answer = store.submit_job(session, body, claim, check=check_training)
     if not answer.replayed:
         request.app.state.job_runner.notify()
