@@ -22,10 +22,10 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecNormalize
 
-from client.collect.training import LeanDummyVecEnv
+from client.collect.presets import PPOSettings
+from client.collect.training import LeanDummyVecEnv, build_ppo
 from shared.domains import make_env
 
 
@@ -92,24 +92,18 @@ def main() -> None:
     env = LeanDummyVecEnv([lambda: make_env(args.domain, args.variant) for _ in range(args.n_envs)])
     env.seed(args.seed)
     venv = VecNormalize(env, gamma=args.gamma, clip_obs=10.0, clip_reward=10.0)
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        learning_rate=lambda progress: args.lr * progress,
-        n_steps=args.n_steps,
-        batch_size=args.batch,
-        n_epochs=args.epochs,
+    settings = PPOSettings(
+        args.n_envs,
+        args.n_steps,
+        args.batch,
+        args.epochs,
+        learning_rate=args.lr,
         gamma=args.gamma,
         gae_lambda=args.gae,
-        seed=args.seed,
-        device="cpu",
-        policy_kwargs={
-            "net_arch": {"pi": [64, 64], "vf": [64, 64]},
-            "activation_fn": torch.nn.Tanh,
-            "log_std_init": args.log_std,
-        },
+        log_std_init=args.log_std,
+        normalize=True,
     )
-    model.set_logger(Logger(folder=None, output_formats=[]))
+    model = build_ppo(venv, settings, args.seed)
     start = time.perf_counter()
     model.learn(args.steps, callback=Curve(args, venv, start))
     print(

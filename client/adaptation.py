@@ -52,6 +52,10 @@ class RunOptions:
     pool: int | None = None  # switching members; None: the model's adapt_pool
 
 
+_ASCENT_OPTIONS = ("starts", "lr", "init", "record_every", "seed")
+"""RunOptions fields that /adapt takes under the same name."""
+
+
 @dataclass
 class RunReport:
     domain: str
@@ -196,11 +200,7 @@ def run(
         z_e=inferred["z_e"],
         domain=domain,
         steps=options.ga_steps,
-        starts=options.starts,
-        lr=options.lr,
-        init=options.init,
-        record_every=options.record_every,
-        seed=options.seed,
+        **{name: getattr(options, name) for name in _ASCENT_OPTIONS},
         **server_act(act, size),
     )
     decoder = fetch_decoder(api, model)

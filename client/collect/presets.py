@@ -9,7 +9,7 @@ are in docs/collection.md.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
 from shared.domains import DOMAINS
@@ -82,6 +82,7 @@ _ADDED_FIELDS: dict[str, Any] = {
 # over twice the envs (swimmer 55% of the raw step rate against 43%, halfcheetah 42%
 # against 33%, same run). Wider updates (8192 steps, minibatches of 2048) ran faster but
 # learned less per env step; 64 envs made each MuJoCo step slower (cache).
+_MUJOCO = PPOSettings(n_envs=32, n_steps=128, batch_size=1024, n_epochs=4, normalize=True)
 PPO_SETTINGS: dict[str, PPOSettings] = {
     # The env itself ends the 50-step limit as terminated (it pays the end reward); the
     # shaped end reward is what made PPO learn here at all. The shaped reward is negative,
@@ -109,28 +110,15 @@ PPO_SETTINGS: dict[str, PPOSettings] = {
     # all three robots (docs/collection.md: what it sets, and how these adapt it to 32 envs).
     # Swimmer: RL-Zoo's tuned Swimmer-v4 (gamma 0.9999, gae 0.98, lr 6e-4, 4 x 1024 = 4096
     # samples per update, the same as our 32 x 128).
-    "swimmer-fluid": PPOSettings(
-        n_envs=32,
-        n_steps=128,
-        batch_size=1024,
-        n_epochs=4,
-        learning_rate=6e-4,
-        gamma=0.9999,
-        gae_lambda=0.98,
-        normalize=True,
-    ),
-    "halfcheetah-mass": PPOSettings(
-        n_envs=32, n_steps=128, batch_size=1024, n_epochs=4, normalize=True
-    ),
+    "swimmer-fluid": replace(_MUJOCO, learning_rate=6e-4, gamma=0.9999, gae_lambda=0.98),
+    "halfcheetah-mass": _MUJOCO,
     # Ant: RL-Zoo's Ant-v4 is SB3's defaults with normalisation: 2048 samples per update
     # (here 32 x 64), 10 epochs (minibatches of 256 here, 64 there). Log std -1 at start
     # (std 0.37, as RL-Zoo's AntBulletEnv): under std-1 noise the control cost (0.5 x |a|^2)
     # outweighs the healthy reward and the ant bounces past z = 1.0, which ends the
     # episode: measured here, uniform random actions end episodes after 91-256 steps with
     # -330..218, zero actions survive the 256 steps (215-298).
-    "ant-wind": PPOSettings(
-        n_envs=32, n_steps=64, batch_size=256, n_epochs=10, log_std_init=-1.0, normalize=True
-    ),
+    "ant-wind": replace(_MUJOCO, n_steps=64, batch_size=256, n_epochs=10, log_std_init=-1.0),
 }
 
 

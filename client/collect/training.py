@@ -169,6 +169,12 @@ def make_training_env(domain: str, variant: int, settings: PPOSettings, seed: in
     return env
 
 
+_PPO_ARGUMENTS = tuple(
+    "n_steps batch_size n_epochs gamma gae_lambda clip_range ent_coef vf_coef max_grad_norm".split()
+)
+"""PPOSettings fields that SB3's PPO takes as they are, under the same name."""
+
+
 def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
     base_lr = settings.learning_rate
     learning_rate = (lambda progress: base_lr * progress) if settings.linear_decay else base_lr
@@ -179,15 +185,7 @@ def build_ppo(env: VecEnv, settings: PPOSettings, seed: int) -> PPO:
         "MlpPolicy",
         env,
         learning_rate=learning_rate,
-        n_steps=settings.n_steps,
-        batch_size=settings.batch_size,
-        n_epochs=settings.n_epochs,
-        gamma=settings.gamma,
-        gae_lambda=settings.gae_lambda,
-        clip_range=settings.clip_range,
-        ent_coef=settings.ent_coef,
-        vf_coef=settings.vf_coef,
-        max_grad_norm=settings.max_grad_norm,
+        **{name: getattr(settings, name) for name in _PPO_ARGUMENTS},
         seed=seed,
         device="cpu",
         verbose=0,
