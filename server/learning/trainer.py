@@ -804,15 +804,15 @@ def _train(
         algorithm=spec.name,
         config=config,
         spec=setup.model_spec,
-        env_encoder=modules.env_encoder,
-        policy_encoder=modules.policy_encoder,
-        policy_decoder=modules.policy_decoder,
-        value=modules.value,
         normaliser=normaliser,
         variant_ids=list(data.variant_ids),
         policy_ids=list(data.policy_ids),
         env_centroids=class_means(bank.z_e, bank.variants, data.num_variants),
         policy_centroids=class_means(bank.z_pi, bank.policies, data.num_policies),
+        env_encoder=modules.env_encoder,
+        policy_encoder=modules.policy_encoder,
+        policy_decoder=modules.policy_decoder,
+        value=modules.value,
     ).eval()
 
     mark = time.perf_counter()
