@@ -26,6 +26,7 @@ from client.api import PandrClient
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 HOST = "127.0.0.1"
+SMOKE_DOMAIN = "spaceship-charge"
 READY_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 15.0
 # Settings a server must not inherit from the caller's shell: another database, a token,
@@ -181,7 +182,7 @@ def collect_command(url: str, dataset: str, domain: str, preset: str, *extra: st
 def smoke_model(url: str, dataset: str, token: str | None = None, timeout_s: float = 900.0) -> int:
     """Collect the spaceship-charge smoke dataset into `dataset` (`client collect`) and
     train a pandr smoke model on it; returns the model id (the benchmarks' own server)."""
-    command = collect_command(url, dataset, "spaceship-charge", "smoke")
+    command = collect_command(url, dataset, SMOKE_DOMAIN, "smoke")
     env = {**os.environ, **({"PANDR_TOKEN": token} if token else {})}
     subprocess.run(command, cwd=REPO_ROOT, check=True, env=env)
     with PandrClient(url, token=token) as client:

@@ -41,12 +41,11 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the repository root
     sys.path.insert(0, str(REPO_ROOT))
 
-from benchmarks.live_server import LiveServer, smoke_model
+from benchmarks.live_server import SMOKE_DOMAIN, LiveServer, smoke_model
 from benchmarks.machine import machine
 from client.api import PandrClient
 from shared.domains import get_domain
 
-DOMAIN = "spaceship-charge"
 SMOKE_DATASET = "bench-load-smoke"
 RESULTS = Path(__file__).resolve().parent / "results" / "load.json"
 LONG_JOB_CONFIG = {"representation_steps": 1_000_000}
@@ -94,7 +93,7 @@ class Tally:
 
 
 def spaceship_episodes(rng: np.random.Generator, count: int, writer: int) -> list[dict]:
-    spec = get_domain(DOMAIN)
+    spec = get_domain(SMOKE_DOMAIN)
     steps = spec.episode_length
     return [
         {
@@ -113,7 +112,7 @@ def spaceship_episodes(rng: np.random.Generator, count: int, writer: int) -> lis
 
 
 def probe_z_e(client: PandrClient, model: int, steps: int = 50) -> list[float]:
-    spec = get_domain(DOMAIN)
+    spec = get_domain(SMOKE_DOMAIN)
     rng = np.random.default_rng(0)
     context = {
         "observations": rng.uniform(0, 5, (steps, spec.observation_dim)),
@@ -146,7 +145,7 @@ def run_load(
     """The load run against a server holding `train_dataset` and the trained `model`."""
     admin = PandrClient(url, token=token, timeout=REQUEST_TIMEOUT_S)
     dataset = f"load-{uuid.uuid4().hex[:10]}"
-    admin.create_dataset(dataset, DOMAIN, "benchmarks/load.py writers")
+    admin.create_dataset(dataset, SMOKE_DOMAIN, "benchmarks/load.py writers")
     z_e = probe_z_e(admin, model)
     adaptations_before = len(admin.list_adaptations(model))
     job = admin.submit_job(train_dataset, "pandr", preset="smoke", config=LONG_JOB_CONFIG)
@@ -199,7 +198,7 @@ def run_load(
         "writers": writers,
         "adapters": adapters,
         "episodes_per_request": episodes_per_request,
-        "episode_steps": get_domain(DOMAIN).episode_length,
+        "episode_steps": get_domain(SMOKE_DOMAIN).episode_length,
         "adapt_options": ADAPT_OPTIONS,
         "writes": writes.summary(wall_s),
         "adapt": adapts.summary(wall_s),

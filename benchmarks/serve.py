@@ -64,7 +64,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the repository root
     sys.path.insert(0, str(REPO_ROOT))
 
-from benchmarks.live_server import LiveServer, smoke_model
+from benchmarks.live_server import SMOKE_DOMAIN, LiveServer, smoke_model
 from benchmarks.machine import machine
 from benchmarks.postgres import PostgresCluster, add_backends_argument, backend_clusters
 from client.api import PandrClient, parse_server_timing
@@ -72,7 +72,6 @@ from server.learning import inference
 from server.learning.checkpoint import model_from_safetensors
 from server.learning.model import TrainedModel
 
-DOMAIN = "spaceship-charge"
 DATASET = "bench-serve"
 RESULTS = Path(__file__).resolve().parent / "results" / "serve.json"
 TARGET_RATIO = 1.5
@@ -532,7 +531,7 @@ def write_report(
     report = {
         "measured": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": machine(torch=torch.__version__),
-        "domain": DOMAIN,
+        "domain": SMOKE_DOMAIN,
         "server": args.server or "own, one per backend (smoke collection + training)",
         "steps": args.steps,
         "starts": args.starts,

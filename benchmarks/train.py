@@ -125,15 +125,16 @@ def print_table(rows: list[dict]) -> None:
         f"{'algorithm':<16}{'train s':>9}{'steps in run s':>16}{'in-run ovh':>12}"
         f"{'compute-only s':>16}{'ovh':>8}{'repr ms/step':>14}"
     )
-    print(header)
-    print("-" * len(header))
-    for row in rows:
-        print(
-            f"{row['algorithm']:<16}{row['train_wall_s']:>9.2f}"
-            f"{sum(row['train_step_s'].values()):>16.2f}{100 * row['overhead_in_run']:>11.1f}%"
-            f"{row['compute_stages_s']['total']:>16.2f}{100 * row['overhead']:>7.1f}%"
-            f"{row['ms_per_representation_step']:>14.2f}"
-        )
+    print("\n".join([header, "-" * len(header), *map(_table_row, rows)]))
+
+
+def _table_row(row: dict) -> str:
+    return (
+        f"{row['algorithm']:<16}{row['train_wall_s']:>9.2f}"
+        f"{sum(row['train_step_s'].values()):>16.2f}{100 * row['overhead_in_run']:>11.1f}%"
+        f"{row['compute_stages_s']['total']:>16.2f}{100 * row['overhead']:>7.1f}%"
+        f"{row['ms_per_representation_step']:>14.2f}"
+    )
 
 
 def main() -> None:
