@@ -254,6 +254,17 @@ def _number(value: float | None) -> str:
     return "-" if value is None else f"{value:.4g}"
 
 
+@dataclass(frozen=True)
+class _Run:
+    """What the stages of one `collect` call share."""
+
+    client: PandrClient
+    plan: CollectionPlan
+    executor: Executor
+    progress: CollectProgress
+    report: CollectReport
+
+
 def collect(
     client: PandrClient, plan: CollectionPlan, executor: Executor, progress: CollectProgress
 ) -> CollectReport:
@@ -264,9 +275,10 @@ def collect(
         plan.dataset, plan.domain, f"{plan.domain}, preset {plan.preset.name}, seed {plan.seed}"
     )
     try:
-        train_collectors(client, plan, executor, progress, report)
+        run = _Run(client, plan, executor, progress, report)
+        train_collectors(run)
         upload_mixtures(client, plan, report)
-        collect_pairs(client, plan, executor, progress, report)
+        collect_pairs(run)
     except KeyboardInterrupt:
         executor.cancel()
         report.interrupted = True
@@ -326,26 +338,24 @@ def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]
     return None
 
 
-def train_collectors(
-    client: PandrClient,
-    plan: CollectionPlan,
-    executor: Executor,
-    progress: CollectProgress,
-    report: CollectReport,
-) -> None:
+def train_collectors(run: _Run) -> None:
     """Train what is missing, gate it, then upload it (snapshots before their collector,
     whose presence marks the whole unit as stored)."""
-    stored = existing_policies(client, plan)
-    report.collectors = {v: c for (v, k), c in stored.items() if k == 0}
-    report.snapshots = {key: c for key, c in stored.items() if key[1] > 0}
-    report.collectors_skipped = sorted(report.collectors)
-    jobs = [plan.collector_job(v) for v in plan.collector_variants if v not in report.collectors]
-    progress.collectors(len(plan.collector_variants), len(report.collectors))
-    trained = TrainedCollectors.for_run(client.base_url, plan.dataset)
-    results = _run_collector_jobs(executor, jobs, progress, report, trained)
-    results = apply_gate(plan, executor, progress, report, results, trained)
+    stored = existing_policies(run.client, run.plan)
+    run.report.collectors = {v: c for (v, k), c in stored.items() if k == 0}
+    run.report.snapshots = {key: c for key, c in stored.items() if key[1] > 0}
+    run.report.collectors_skipped = sorted(run.report.collectors)
+    jobs = [
+        run.plan.collector_job(v)
+        for v in run.plan.collector_variants
+        if v not in run.report.collectors
+    ]
+    run.progress.collectors(len(run.plan.collector_variants), len(run.report.collectors))
+    trained = TrainedCollectors.for_run(run.client.base_url, run.plan.dataset)
+    results = _run_collector_jobs(run.executor, jobs, run.progress, run.report, trained)
+    results = apply_gate(run.plan, run.executor, run.progress, run.report, results, trained)
     for variant in sorted(results):
-        _upload(client, plan, report, results[variant], stored)
+        _upload(run.client, run.plan, run.report, results[variant], stored)
     trained.clear()
 
 
@@ -511,40 +521,36 @@ def upload_mixtures(client: PandrClient, plan: CollectionPlan, report: CollectRe
         )
 
 
-def collect_pairs(
-    client: PandrClient,
-    plan: CollectionPlan,
-    executor: Executor,
-    progress: CollectProgress,
-    report: CollectReport,
-) -> None:
-    train = plan.spec.train_variants
-    counts = _pair_counts(client, plan.dataset)
-    wanted = plan.preset.episodes_per_pair
+def collect_pairs(run: _Run) -> None:
+    train = run.plan.spec.train_variants
+    counts = _pair_counts(run.client, run.plan.dataset)
+    wanted = run.plan.preset.episodes_per_pair
     jobs: list[PairJob] = []
-    policies = _rolled_out_policies(plan, report)
+    policies = _rolled_out_policies(run.plan, run.report)
     for variant in train:
         for collector in policies:
             count = counts.get((variant, collector.policy_id), 0)
             if count == wanted:
-                report.pairs_skipped.append((variant, collector.variant))
+                run.report.pairs_skipped.append((variant, collector.variant))
             elif count:
-                report.pairs_partial.append((variant, collector.variant, count))
+                run.report.pairs_partial.append((variant, collector.variant, count))
             else:
-                jobs.append(_pair_job(client, plan, variant, collector))
-    progress.pairs(len(train) * len(policies), len(report.pairs_skipped))
-    for outcome in executor.run(collect_pair, jobs, ordered=True):
-        _note_retry(outcome, report)
+                jobs.append(_pair_job(run.client, run.plan, variant, collector))
+    run.progress.pairs(len(train) * len(policies), len(run.report.pairs_skipped))
+    for outcome in run.executor.run(collect_pair, jobs, ordered=True):
+        _note_retry(outcome, run.report)
         if not outcome.ok:
-            report.failures.append(f"{outcome.job.label()}: {outcome.error}")
+            run.report.failures.append(f"{outcome.job.label()}: {outcome.error}")
             continue
         result: PairResult = outcome.result
         with _sigint_deferred():
             # One request, so a pair is stored whole or not at all.
-            client.post_episodes(plan.dataset, result.episodes, max_request_bytes=sys.maxsize)
-        report.pairs_collected.append((result.variant, result.policy_index))
-        report.rollout_steps += result.steps
-        progress.unit_done("pair", result.steps)
+            run.client.post_episodes(
+                run.plan.dataset, result.episodes, max_request_bytes=sys.maxsize
+            )
+        run.report.pairs_collected.append((result.variant, result.policy_index))
+        run.report.rollout_steps += result.steps
+        run.progress.unit_done("pair", result.steps)
 
 
 def _rolled_out_policies(plan: CollectionPlan, report: CollectReport) -> list[Collector]:
