@@ -56,11 +56,7 @@ def _import_runner() -> ModuleType:
 @cli_errors("collect")
 def collect(
     domain: Domain = typer.Option(..., "--domain", help="The domain."),
-    preset: CollectPreset = typer.Option(
-        "quick",
-        "--preset",
-        help="Scale of the collection.",
-    ),
+    preset: CollectPreset = typer.Option("quick", "--preset", help="Scale of the collection."),
     dataset: str | None = typer.Option(
         None, "--dataset", help="Dataset name (default: <domain>-<preset>)."
     ),

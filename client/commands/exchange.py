@@ -49,7 +49,7 @@ def export(
     dataset: str = typer.Option(..., "--dataset", help="The stored dataset to export."),
     fmt: Format = typer.Option(..., "--format", help="minari or pandr."),
     out: Path = typer.Option(
-        ..., "--out", help="A folder to create (or an empty one): the export, whole or nothing."
+        ..., help="A folder to create (or an empty one): the export, whole or nothing."
     ),
     server: str = server_option(),
     token: str | None = token_option(),

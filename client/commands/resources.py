@@ -118,7 +118,7 @@ def models(
     model_id: int | None = typer.Argument(None, help="A model id: its config and metrics."),
     domain: str | None = typer.Option(None, help="Only this domain's models."),
     dataset: str | None = typer.Option(None, help="Only models trained on this dataset."),
-    algo: Algorithm | None = typer.Option(None, "--algo", help="Only this algorithm."),
+    algo: Algorithm | None = typer.Option(None, help="Only this algorithm."),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option(),
