@@ -45,10 +45,10 @@ class StoredEpisode:
 def list_episodes(
     session: Session,
     name: str,
-    variant: int | None = None,
-    policy: int | None = None,
-    limit: int | None = None,
-    offset: int | None = None,
+    variant: int | None,
+    policy: int | None,
+    limit: int | None,
+    offset: int | None,
 ) -> EpisodePage:
     dataset = find_dataset(session, name)
     limit = DEFAULT_PAGE if limit is None else limit
