@@ -19,7 +19,7 @@ DECODER_FORMAT = "pandr-policy-decoder"
 DECODER_CONFIG_KEY = "pandr_decoder_config"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class DecoderConfig:
     obs_dim: int
     act_dim: int
@@ -35,12 +35,12 @@ class DecoderConfig:
         if data.get("activation", "relu") != "relu" or data.get("output") != "tanh_bounded":
             raise ValueError("decoder: only ReLU networks with tanh-bounded output are known")
         return cls(
-            int(data["obs_dim"]),
-            int(data["act_dim"]),
-            int(data["z_dim"]),
-            tuple(int(h) for h in data["hidden"]),
-            tuple(float(v) for v in data["action_low"]),
-            tuple(float(v) for v in data["action_high"]),
+            obs_dim=int(data["obs_dim"]),
+            act_dim=int(data["act_dim"]),
+            z_dim=int(data["z_dim"]),
+            hidden=tuple(int(h) for h in data["hidden"]),
+            action_low=tuple(float(v) for v in data["action_low"]),
+            action_high=tuple(float(v) for v in data["action_high"]),
         )
 
 

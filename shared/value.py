@@ -37,13 +37,16 @@ def beats(bound: float, ranked_value: float) -> bool:
     return bound > ranked_value + GAIN_TOLERANCE * max(1.0, abs(ranked_value))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ValueConfig:
+    """`heads` networks V(s, z_e, z_pi) over obs_dim + env_dim + policy_dim inputs, each
+    predicting the return normalised to [0, 1] on the training range [return_low, return_high]."""
+
+    heads: int
     obs_dim: int
     env_dim: int
     policy_dim: int
     hidden: tuple[int, ...]
-    heads: int
     return_low: float
     return_high: float
 
@@ -56,13 +59,13 @@ class ValueConfig:
                 f"activation: only ReLU value networks are known, got {data.get('activation')!r}"
             )
         return cls(
-            int(data["obs_dim"]),
-            int(data["env_dim"]),
-            int(data["policy_dim"]),
-            tuple(int(h) for h in data["hidden"]),
-            int(data["heads"]),
-            float(data["return_low"]),
-            float(data["return_high"]),
+            heads=int(data["heads"]),
+            obs_dim=int(data["obs_dim"]),
+            env_dim=int(data["env_dim"]),
+            policy_dim=int(data["policy_dim"]),
+            hidden=tuple(int(h) for h in data["hidden"]),
+            return_low=float(data["return_low"]),
+            return_high=float(data["return_high"]),
         )
 
     def __post_init__(self) -> None:

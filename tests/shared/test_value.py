@@ -143,7 +143,13 @@ def test_the_file_is_documented_safetensors() -> None:
     }
     value = ValueFunction.from_bytes(value_file(model))
     assert value.config == ValueConfig(
-        OBS, model.spec.env_dim, model.spec.policy_dim, (model.spec.value_hidden,) * 2, 3, -2.0, 7.5
+        heads=3,
+        obs_dim=OBS,
+        env_dim=model.spec.env_dim,
+        policy_dim=model.spec.policy_dim,
+        hidden=(model.spec.value_hidden,) * 2,
+        return_low=-2.0,
+        return_high=7.5,
     )
     single = value_to_safetensors(random_model("pandr"))
     assert single[1]["heads"] == 1 and "heads.0.net.4.bias" in safetensors.torch.load(single[0])
