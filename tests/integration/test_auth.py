@@ -234,6 +234,16 @@ def test_the_token_never_reaches_a_log_or_an_answer(token_server, unique_name) -
         (f"Token {TOKEN}", False),
         (f"Bearer {TOKEN} extra", False),
     ],
+    # ids without the token: it is random per process, and xdist's workers must agree
+    ids=[
+        "bearer",
+        "upper-case-and-spaces",
+        "wrong-token",
+        "none",
+        "empty",
+        "other-scheme",
+        "extra",
+    ],
 )
 def test_token_matches(authorization: str | None, expected: bool) -> None:
     assert token_matches(TOKEN, authorization) is expected

@@ -4,6 +4,7 @@ variant, and `client run`'s fallback to the V-ranked collector."""
 from __future__ import annotations
 
 import json
+from dataclasses import fields
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from client.tuning import (
     PICK_ONLY,
     PROBE_ONLY,
     PROBES,
+    SMALL_GRID,
     AdaptSettings,
     choose,
     validation_folds,
@@ -123,6 +125,9 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
         "1",
         "--folds",
         "2",
+        # one setting per acting rule: the full grid runs the same code 15 times longer
+        "--grid",
+        "small",
         "--server",
         live_server.url,
         "--json",
@@ -148,10 +153,11 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
         assert set(train_config["exclude_policies"]) == trained_there
         assert fold["excluded_policies"] == train_config["exclude_policies"]
         assert not set(validation["config"]["policy_ids"]) & trained_there
-    assert len(result["scores"]) == len(GRID)
+    scored = [{f.name: row[f.name] for f in fields(AdaptSettings)} for row in result["scores"]]
+    assert [AdaptSettings(**row) for row in scored] == list(SMALL_GRID)
     assert all(len(row["returns"]) == len(held) * PROBES for row in result["scores"])
     chosen = result["chosen"]
-    assert AdaptSettings(**chosen) == choose(result["scores"], GRID)
+    assert AdaptSettings(**chosen) == choose(result["scores"], SMALL_GRID)
     final = api.get_model(result["final_model"])
     config = final["config"]["train_config"]
     assert config["tuned_on"] == held and config["exclude_variants"] == []
