@@ -29,7 +29,7 @@ from client.adaptation import fetch_decoder, fetch_value, probe_collector
 from client.api import PandrClient
 from client.mixture import mixture_policy
 from client.switching import Member, SwitchingPolicy
-from client.tuning import FOLDS, GRID, AdaptSettings, tune
+from client.tuning import FOLDS, GRID, SMALL_GRID, AdaptSettings, tune
 from server.learning import inference
 from server.learning.algorithms import ALGORITHMS
 from server.learning.checkpoint import model_from_safetensors
@@ -287,10 +287,12 @@ class Harness:
     def tuning(self, algorithm: str) -> dict[str, Any]:
         """`client tune`'s leave-variants-out choice, once per (dataset, algorithm, preset):
         seed-0 models each trained without one block of train variants and their
-        collectors, every setting of tuning.GRID scored by rollouts there. No test variant
-        is used."""
-        grid = z_hash([float(x) for st in GRID for x in _setting_numbers(st)])
-        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds|grid{grid}"
+        collectors, every setting of tuning.GRID (--smoke: SMALL_GRID, one per acting rule)
+        scored by rollouts there. No test variant is used."""
+        smoke = self.plan.mode == "smoke"
+        grid = SMALL_GRID if smoke else GRID
+        digest = z_hash([float(x) for st in grid for x in _setting_numbers(st)])
+        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds|grid{digest}"
         if key in self.cells:
             return self.cells.get(key)
 
@@ -306,7 +308,6 @@ class Harness:
             )
             return self.wait_model(job).model
 
-        smoke = self.plan.mode == "smoke"
         result = tune(
             self.api,
             self.plan.domain,
@@ -315,6 +316,7 @@ class Harness:
             folds=1 if smoke else FOLDS,
             episodes=TUNING_EPISODES,
             probes=1 if smoke else TUNING_PROBES,
+            grid=grid,
         )
         value = {**result.to_json(), "overrides": result.chosen.overrides()}
         log.info("tuning %s chose %s (%d episodes)", algorithm, result.chosen, result.episodes)

@@ -17,7 +17,7 @@ import pytest
 from benchmarks.paper import scores
 from benchmarks.paper.harness import Seeds
 from client import rollout
-from client.tuning import GRID, choose
+from client.tuning import SMALL_GRID, choose
 from shared.domains import get_domain, make_env
 from shared.policy import actor_from_safetensors
 from tests.integration.conftest import DOMAIN
@@ -309,7 +309,7 @@ def test_conservative_models_are_tuned_on_train_variants_and_fall_back(smoke_run
         "adapt_act",
         "adapt_pool",
     }
-    chosen = choose(tuning["scores"], GRID)
+    chosen = choose(tuning["scores"], SMALL_GRID)
     assert chosen.overrides() == tuning["overrides"]
     entry = results["algorithms"]["pandr-c"]
     assert math.isfinite(entry["zero_shot"]["mean"])
