@@ -19,9 +19,12 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-# the slowest 40 listed at the end: where the suite's time goes, from every CI run
+# two xdist workers, one per core, each taking the next test when it is free (worksteal):
+# the subprocess servers' start-ups and waits overlap the other worker's computation; every
+# test's server, port, data directory and database are its own. The slowest 40 are listed
+# at the end: where the suite's time goes, from every CI run.
 test: lint
-	$(BIN)/pytest -q --durations=40
+	$(BIN)/pytest -q -n 2 --dist worksteal --durations=40
 
 # the inner loop: everything not marked slow (pyproject's pytest markers). tests/integration
 # is all slow (its conftest marks it), so it is not even imported; compiled test modules
