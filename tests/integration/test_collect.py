@@ -57,17 +57,13 @@ def pair_returns(
     }
 
 
-@pytest.fixture(scope="module")
-def local_run(live_server) -> dict:
-    dataset = "collect-local-smoke"
-    started = time.monotonic()
-    output = run_collect(live_server.url, dataset)
-    return {"dataset": dataset, "output": output, "wall_s": time.monotonic() - started}
+# The session's smoke dataset (tests/conftest.py) is this module's local collection: the
+# same `client collect --preset smoke` of DOMAIN, collected once for every test that needs it.
 
 
-def test_smoke_fills_every_pair_and_uploads_every_collector(live_server, local_run) -> None:
+def test_smoke_fills_every_pair_and_uploads_every_collector(live_server, smoke_dataset) -> None:
     client = live_server.client()
-    dataset = local_run["dataset"]
+    dataset = smoke_dataset
     policies = collectors(client, dataset)
     assert sorted(policies) == SPEC.train_variants + SPEC.test_variants
     for variant, policy in policies.items():
@@ -83,13 +79,11 @@ def test_smoke_fills_every_pair_and_uploads_every_collector(live_server, local_r
     # Test-variant collectors (the oracle) feed no offline data.
     test_ids = {policies[v]["id"] for v in SPEC.test_variants}
     assert not test_ids & {p["policy"] for p in client.dataset_summary(dataset)["pairs"]}
-    # About 12-20 s on an idle 2-core machine; the bound only catches a preset grown large.
-    assert local_run["wall_s"] < 180
 
 
-def test_a_second_run_adds_nothing(live_server, local_run) -> None:
+def test_a_second_run_adds_nothing(live_server, smoke_dataset) -> None:
     client = live_server.client()
-    dataset = local_run["dataset"]
+    dataset = smoke_dataset
     before_ids = {v: p["id"] for v, p in collectors(client, dataset).items()}
     before = client.dataset_summary(dataset)
     output = run_collect(live_server.url, dataset)
@@ -100,26 +94,26 @@ def test_a_second_run_adds_nothing(live_server, local_run) -> None:
     assert "│ collectors │    0 │                       20 │" in output
 
 
-def test_a_rerun_with_another_preset_is_refused(live_server, local_run) -> None:
-    command = collect_command(live_server.url, local_run["dataset"], DOMAIN, "quick")
+def test_a_rerun_with_another_preset_is_refused(live_server, smoke_dataset) -> None:
+    command = collect_command(live_server.url, smoke_dataset, DOMAIN, "quick")
     done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1
     message = " ".join((done.stdout + done.stderr).split())  # rich wraps long lines
     assert "trained with another preset ('smoke', not 'quick')" in message
 
 
-def test_ray_executor_gives_the_same_returns(live_server, local_run) -> None:
+def test_ray_executor_gives_the_same_returns(live_server, smoke_dataset) -> None:
     pytest.importorskip("ray")
     client = live_server.client()
     run_collect(live_server.url, "collect-ray-smoke", "--executor", "ray", "--workers", "2")
-    local = pair_returns(client, local_run["dataset"])
+    local = pair_returns(client, smoke_dataset)
     ray = pair_returns(client, "collect-ray-smoke")
     assert ray.keys() == local.keys()
     for key, (count, mean) in local.items():
         assert ray[key][0] == count
         assert ray[key][1] == pytest.approx(mean, rel=1e-9, abs=1e-15), key
     local_stats = {
-        v: p["stats"]["return_mean"] for v, p in collectors(client, local_run["dataset"]).items()
+        v: p["stats"]["return_mean"] for v, p in collectors(client, smoke_dataset).items()
     }
     ray_stats = {
         v: p["stats"]["return_mean"] for v, p in collectors(client, "collect-ray-smoke").items()
