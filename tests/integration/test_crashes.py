@@ -2,8 +2,9 @@
 
 - a collector worker process of `client collect`, then a rerun: the dataset is complete,
   every pair once, no episode twice;
-- the server while a job trains (and, apart, the job's worker): the job ends
-  `interrupted` (or `failed`), no model row, no checkpoint file of the job;
+- the server while a job trains (kill -9, and SIGTERM beside it; apart, the job's
+  worker): the job ends `interrupted` (or `failed`), no model row, no checkpoint file of
+  the job;
 - the server in the middle of a large batch upload: after the restart the database
   passes its integrity check (SQLite's `PRAGMA integrity_check`, or amcheck on Postgres)
   and the batch is wholly present or wholly absent; its resend with the same
@@ -224,6 +225,18 @@ def test_kill_9_of_the_server_during_training(server, collected) -> None:
     server.kill()
     # The orphaned worker notices that its server is gone and stops on its own.
     assert wait_until(lambda: is_gone(worker), 30), "the worker outlived its server"
+    server.start()
+    client = client_of(server)
+    after = client.get_job(job["id"])
+    assert after["state"] == "interrupted", after
+    assert after["model"] is None
+    assert client.list_models(dataset=COLLECTED) == []
+    assert job_files(server, job["id"]) == []
+
+
+def test_sigterm_during_training_leaves_the_job_interrupted(server, collected) -> None:
+    job = start_long_job(server)
+    server.stop()  # SIGTERM: the shutdown handler runs, the job cannot finish
     server.start()
     client = client_of(server)
     after = client.get_job(job["id"])

@@ -93,36 +93,3 @@ def test_a_running_job_can_be_cancelled(live_server, smoke_dataset, smoke_models
     final = wait_for_job(client, job["id"], timeout_s=60)
     assert final["state"] == "cancelled"
     assert final["model"] is None
-
-
-def _submit_and_wait_running(client, dataset: str) -> int:
-    job = client.submit_job(dataset, "pandr", preset="smoke", config=LONG_CONFIG)
-    deadline = time.monotonic() + 60
-    while client.get_job(job["id"])["state"] != "running" and time.monotonic() < deadline:
-        time.sleep(0.2)
-    return job["id"]
-
-
-def test_restart_marks_an_unfinished_job_interrupted(server_factory) -> None:
-    server = server_factory()
-    done = run_client(
-        "collect",
-        "--domain",
-        DOMAIN,
-        "--preset",
-        "smoke",
-        "--dataset",
-        "kill",
-        "--server",
-        server.url,
-        "--quiet",
-    )
-    assert done.returncode == 0, done.stderr
-    for stop in (server.kill, server.stop):  # kill -9 (no shutdown handler), then SIGTERM
-        job_id = _submit_and_wait_running(server.client(), "kill")
-        stop()
-        server.start()
-        after = server.client().get_job(job_id)
-        assert after["state"] == "interrupted", (stop.__name__, after)
-        assert after["model"] is None
-    assert server.client().list_models(dataset="kill") == []
