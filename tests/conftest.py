@@ -12,7 +12,8 @@
   where they fail.
 - `smoke_dataset`, `smoke_models` (session): a smoke collection of spaceship-charge on
   `live_server` and one smoke model each of pandr, pdvf and pandr-c (seed 0), shared by every test
-  that asks (helpers in tests/integration/conftest.py).
+  that asks (helpers in tests/integration/conftest.py). Under xdist they are built once per
+  run, in a data dir every worker's `live_server` starts on a copy of (_smoke_template).
 
 LiveServer (benchmarks/live_server.py, shared with the benchmarks) has `.url`, `.data_dir`,
 `.env`, `.client()`, `.stop()`, `.kill()` (SIGKILL), `.start()`, `.restart()` (same port and
@@ -22,6 +23,7 @@ data dir) and `.log()`.
 from __future__ import annotations
 
 import re
+import shutil
 import sqlite3
 import uuid
 from collections.abc import Iterator, Mapping
@@ -29,13 +31,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from filelock import FileLock
 
 from benchmarks.live_server import LiveServer
 from benchmarks.postgres import PostgresCluster, PostgresUnavailable, find_bindir
+from client.api import PandrClient
 from tests.integration.conftest import DOMAIN, SMOKE_DATASET, run_client, wait_for_job
 from tests.postgres import check_integrity as check_postgres_integrity
 from tests.postgres import skip_or_fail
 
+SMOKE_ALGORITHMS = ("pandr", "pdvf", "pandr-c")
 # the Postgres variant starts a cluster (a server process): slow, left out of `make test-fast`
 BACKENDS = ("sqlite", pytest.param("postgres", marks=pytest.mark.slow))
 
@@ -84,12 +89,78 @@ class ServerFactory:
 
 
 @pytest.fixture(scope="session")
-def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def live_server(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[LiveServer]:
     factory = ServerFactory(tmp_path_factory.mktemp("live-server"))
+    server = factory(start=False)
+    if _shares_smoke_data(request):
+        shutil.copytree(_smoke_template(tmp_path_factory), server.data_dir)
     try:
-        yield factory()
+        yield server.start()
     finally:
         factory.stop_all()
+
+
+def _shares_smoke_data(request: pytest.FixtureRequest) -> bool:
+    """Under xdist, where some collected test needs the smoke data: every worker's
+    `live_server` then starts on a copy of one data dir that holds it (_smoke_template)."""
+    return hasattr(request.config, "workerinput") and any(
+        "smoke_dataset" in getattr(item, "fixturenames", ()) for item in request.session.items
+    )
+
+
+def _smoke_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The smoke dataset and models in the data dir of a stopped server, built once per run
+    by whichever xdist worker gets there first (the others wait on the lock), so the PPO
+    collection and the trainings run once, not once per worker."""
+    root = tmp_path_factory.getbasetemp().parent / "smoke-template"
+    data = root / "data"
+    with FileLock(f"{root}.lock"):
+        if not (root / "done").exists():
+            shutil.rmtree(root, ignore_errors=True)
+            server = LiveServer(data).start()
+            try:
+                train_smoke_models(server.client(), collect_smoke_dataset(server.url))
+            finally:
+                server.stop()
+            (root / "done").touch()
+    return data
+
+
+def collect_smoke_dataset(url: str) -> str:
+    done = run_client(
+        "collect",
+        "--domain",
+        DOMAIN,
+        "--preset",
+        "smoke",
+        "--dataset",
+        SMOKE_DATASET,
+        "--server",
+        url,
+        "--quiet",
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    return SMOKE_DATASET
+
+
+def train_smoke_models(client: PandrClient, dataset: str) -> dict[str, dict]:
+    """One finished smoke model (seed 0, default config) per SMOKE_ALGORITHMS, by job:
+    the dataset's succeeded jobs of that kind where there are (training is deterministic),
+    new jobs for the rest."""
+    found = {
+        job["algorithm"]: client.get_job(job["id"])
+        for job in client.list_jobs(state="succeeded")
+        if (job["dataset"], job["seed"], job["preset"], job["config"]) == (dataset, 0, "smoke", {})
+    }
+    submitted = {
+        algo: client.submit_job(dataset, algo, seed=0, preset="smoke")
+        for algo in SMOKE_ALGORITHMS
+        if algo not in found
+    }
+    finished = {algo: wait_for_job(client, job["id"]) for algo, job in submitted.items()}
+    return {algo: found.get(algo) or finished[algo] for algo in SMOKE_ALGORITHMS}
 
 
 @pytest.fixture
@@ -167,28 +238,11 @@ def unique_name(request: pytest.FixtureRequest):
 
 @pytest.fixture(scope="session")
 def smoke_dataset(live_server) -> str:
-    done = run_client(
-        "collect",
-        "--domain",
-        DOMAIN,
-        "--preset",
-        "smoke",
-        "--dataset",
-        SMOKE_DATASET,
-        "--server",
-        live_server.url,
-        "--quiet",
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    return SMOKE_DATASET
+    names = {d["name"] for d in live_server.client().list_datasets()}
+    return SMOKE_DATASET if SMOKE_DATASET in names else collect_smoke_dataset(live_server.url)
 
 
 @pytest.fixture(scope="session")
 def smoke_models(live_server, smoke_dataset) -> dict[str, dict]:
-    """One finished smoke model per algorithm name in ("pandr", "pdvf", "pandr-c"), by job."""
-    client = live_server.client()
-    jobs = {
-        algo: client.submit_job(smoke_dataset, algo, seed=0, preset="smoke")
-        for algo in ("pandr", "pdvf", "pandr-c")
-    }
-    return {algo: wait_for_job(client, job["id"]) for algo, job in jobs.items()}
+    """One finished smoke model per algorithm name in SMOKE_ALGORITHMS, by job."""
+    return train_smoke_models(live_server.client(), smoke_dataset)
