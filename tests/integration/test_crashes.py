@@ -219,24 +219,16 @@ def job_files(server: LiveServer, job_id: int) -> list[str]:
     )
 
 
-def test_kill_9_of_the_server_during_training(server, collected) -> None:
+@pytest.mark.parametrize("stop", ["kill", "stop"])
+def test_the_server_stopped_during_training_leaves_the_job_interrupted(
+    server, collected, stop: str
+) -> None:
+    """kill -9 (no shutdown handler), or SIGTERM (uvicorn's shutdown runs)."""
     job = start_long_job(server)
     worker = worker_of(server, job["id"])
-    server.kill()
+    getattr(server, stop)()
     # The orphaned worker notices that its server is gone and stops on its own.
     assert wait_until(lambda: is_gone(worker), 30), "the worker outlived its server"
-    server.start()
-    client = client_of(server)
-    after = client.get_job(job["id"])
-    assert after["state"] == "interrupted", after
-    assert after["model"] is None
-    assert client.list_models(dataset=COLLECTED) == []
-    assert job_files(server, job["id"]) == []
-
-
-def test_sigterm_during_training_leaves_the_job_interrupted(server, collected) -> None:
-    job = start_long_job(server)
-    server.stop()  # SIGTERM: the shutdown handler runs, the job cannot finish
     server.start()
     client = client_of(server)
     after = client.get_job(job["id"])
