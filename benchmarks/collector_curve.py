@@ -93,10 +93,10 @@ def main() -> None:
     env.seed(args.seed)
     venv = VecNormalize(env, gamma=args.gamma, clip_obs=10.0, clip_reward=10.0)
     settings = PPOSettings(
-        args.n_envs,
-        args.n_steps,
-        args.batch,
-        args.epochs,
+        n_envs=args.n_envs,
+        n_steps=args.n_steps,
+        batch_size=args.batch,
+        n_epochs=args.epochs,
         learning_rate=args.lr,
         gamma=args.gamma,
         gae_lambda=args.gae,
