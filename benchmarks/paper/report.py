@@ -290,6 +290,66 @@ def headline_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
     return [*lines, ""]
 
 
+CONSERVATIVE = "pandr-c"  # the method that adapts conservatively (docs/learner.md)
+
+
+def apart(upper: Mapping[str, Any] | None, lower: Mapping[str, Any] | None) -> str:
+    """Whether the 95% CI of `upper`'s mean lies wholly above `lower`'s."""
+    if not upper or not lower:
+        return "not in this run"
+    return "yes" if upper["mean"]["low"] > lower["mean"]["high"] else "no"
+
+
+def conservative_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Per domain, the conservative method's zero-shot answer against not adapting (its
+    V-ranked collector, which is also its answer at 0 GA steps: the fallback acts with it
+    there), the probe collector, PAnDR as published, and the perfect pick."""
+    lines = [
+        f"## {CONSERVATIVE}: adapting against not adapting",
+        "",
+        f"Per domain, zero-shot {CONSERVATIVE} (after 100 GA steps, zero extra episodes) "
+        "against its own answer at 0 steps, the V-ranked collector (with no ascent the "
+        "fallback acts with that collector's own policy), the probe collector, zero-shot "
+        f"{LEAD} and a perfect pick among the train collectors. Normalised units (oracle - "
+        'random = 1), 95% stratified-bootstrap CIs over (seed x variant); "CIs apart": '
+        f"the CI of {CONSERVATIVE}'s mean lies wholly above the V-ranked collector's.",
+        "",
+        f"| domain | seeds | {CONSERVATIVE} zero-shot | V-ranked collector (0 steps) | "
+        f"{CONSERVATIVE} - V-ranked | CIs apart | probe collector | {LEAD} zero-shot | "
+        f"P({CONSERVATIVE} > {LEAD}) | perfect pick | {CONSERVATIVE} normalised [CI] | "
+        "oracle check |",
+        "|---|" + "---|" * 11,
+    ]
+    for domain in DOMAIN_ORDER:
+        results = all_results.get(domain)
+        entry = (results or {}).get("algorithms", {}).get(CONSERVATIVE)
+        if results is None or entry is None:
+            lines.append(f"| {domain} | not run |" + " |" * 10)
+            continue
+        base = results["baselines"]
+        scale = base["oracle"]["mean"]
+        stats = results.get("statistics", {})
+        own = stats.get("algorithms", {}).get(CONSERVATIVE, {})
+        lead = results["algorithms"].get(LEAD)
+        better = stats.get("probability_of_improvement", {}).get(f"{CONSERVATIVE}>{LEAD}")
+        row = [
+            domain + (" (smoke run: not a result)" if results.get("mode") == "smoke" else ""),
+            str(len(entry["seeds"])),
+            pm(entry["zero_shot"], scale),
+            mean_entry(entry.get("baselines", {}).get("v_ranked"), scale),
+            difference(results, CONSERVATIVE, "zero_shot-v_ranked"),
+            apart(own.get("zero_shot"), own.get("v_ranked")),
+            fmt(base["probe"]["mean"], scale),
+            pm(lead["zero_shot"], scale) if lead else "not run",
+            interval_text(better.get("zero_shot")) if better else "not in this run",
+            fmt(base["train_collectors"]["best"], scale),
+            interval_text(own.get("zero_shot", {}).get("mean")),
+            weak_oracle(results),
+        ]
+        lines.append("| " + " | ".join(row) + " |")
+    return [*lines, ""]
+
+
 def anchor_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
     lines = [
         "## Anchors: the papers' figures and ours",
@@ -720,7 +780,13 @@ def training_total(results: Mapping[str, Any]) -> float | None:
 def render(
     all_results: Mapping[str, Mapping[str, Any]], plots: Mapping[str, Mapping[str, str]]
 ) -> str:
-    lines = title_lines() + headline_lines(all_results) + header_lines() + anchor_lines(all_results)
+    lines = [
+        *title_lines(),
+        *headline_lines(all_results),
+        *conservative_lines(all_results),
+        *header_lines(),
+        *anchor_lines(all_results),
+    ]
     for domain in DOMAIN_ORDER:
         lines += domain_lines(domain, all_results.get(domain), plots.get(domain, {}))
     return "\n".join(lines).rstrip() + "\n"

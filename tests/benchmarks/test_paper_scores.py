@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from client import rollout
 from shared.decoder import Decoder, DecoderConfig
 from shared.domains import make_env
 
+RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results"
 PAPER_TEX = Path(__file__).resolve().parents[3] / "shared" / "reference" / "pandr-paper.tex"
 
 
@@ -198,3 +201,27 @@ def test_fmt_suits_the_scale() -> None:
     assert report.fmt(12.345, scale=150.0) == "12"
     assert report.fmt(2.5e-6) == "2.5e-06"
     assert report.fmt(None) == "n/a" and report.fmt(math.nan) == "n/a"
+
+
+def _interval(point: float, low: float, high: float) -> dict[str, Any]:
+    return {"mean": {"point": point, "low": low, "high": high}}
+
+
+def test_cis_apart_needs_the_whole_interval_above() -> None:
+    assert report.apart(_interval(0.9, 0.85, 0.95), _interval(0.8, 0.75, 0.84)) == "yes"
+    assert report.apart(_interval(0.9, 0.83, 0.95), _interval(0.8, 0.75, 0.84)) == "no"
+    assert report.apart(None, _interval(0.8, 0.75, 0.84)) == "not in this run"
+
+
+def test_the_conservative_table_reads_every_domain_from_its_json() -> None:
+    results = json.loads((RESULTS / "spaceship-charge.json").read_text())
+    lines = report.conservative_lines({"spaceship-charge": results})
+    rows = {line.split(" | ")[0].strip("| "): line for line in lines if line.startswith("| ")}
+    assert "not run" in rows["ant-wind"]
+    entry = results["algorithms"]["pandr-c"]
+    cells = rows["spaceship-charge"].strip("| ").split(" | ")
+    assert cells[1] == str(len(entry["seeds"]))
+    scale = results["baselines"]["oracle"]["mean"]
+    assert cells[2] == report.pm(entry["zero_shot"], scale)
+    own = results["statistics"]["algorithms"]["pandr-c"]
+    assert cells[5] == report.apart(own["zero_shot"], own["v_ranked"])
