@@ -135,10 +135,15 @@ def acting_rule(model: dict[str, Any], options: RunOptions) -> tuple[str, int]:
     return act, size
 
 
-def server_act(act: str, size: int) -> dict[str, Any]:
+def server_act(act: str, size: int, embedding: str | None = None) -> dict[str, Any]:
     """/adapt's `act` and `pool` for a client acting rule: the server ascends in the
-    collectors' mixture weights for "mixture", in z_pi (for the decoder) otherwise."""
-    return {"act": "mixture", "pool": size} if act == "mixture" else {"act": "decoded"}
+    collectors' mixture weights for "mixture", in z_pi (for the decoder) otherwise;
+    `embedding` names where a mixture is embedded (else the model's own setting)."""
+    if act != "mixture":
+        return {"act": "decoded"}
+    return {"act": "mixture", "pool": size} | (
+        {} if embedding is None else {"mixture_embedding": embedding}
+    )
 
 
 def newest_model(api: PandrClient, domain: str) -> dict[str, Any]:

@@ -57,6 +57,7 @@ class AdaptSettings:
     lr: float
     act: str = "decoded"
     pool: int = 3
+    embedding: str = "interpolated"  # act "mixture": where V sees a mixture (presets)
 
     def overrides(self) -> dict[str, float | int | str]:
         return {
@@ -66,6 +67,7 @@ class AdaptSettings:
             "adapt_lr": self.lr,
             "adapt_act": self.act,
             "adapt_pool": self.pool,
+            "adapt_mixture_embedding": self.embedding,
         }
 
 
@@ -86,9 +88,12 @@ SWITCHING: tuple[AdaptSettings, ...] = tuple(
 )
 # Ascent over the mixture weights of the top 2, 3 or 5 collectors (acts with their own
 # networks; lr is the most a step moves a weight): after switching, before the decoder.
+# Each twice: V at the interpolated centroids, then at the mixed actions' encoding.
 MIXTURE: tuple[AdaptSettings, ...] = tuple(
-    AdaptSettings(kappa, 0.0, steps, lr, act="mixture", pool=size)
-    for size, kappa, steps, lr in itertools.product((2, 3, 5), (1.0, 0.0), (20, 100), (0.01, 0.05))
+    AdaptSettings(kappa, 0.0, steps, lr, act="mixture", pool=size, embedding=embedding)
+    for embedding, size, kappa, steps, lr in itertools.product(
+        ("interpolated", "encoded"), (2, 3, 5), (1.0, 0.0), (20, 100), (0.01, 0.05)
+    )
 )
 GRID: tuple[AdaptSettings, ...] = (
     PROBE_ONLY,
@@ -301,7 +306,7 @@ def _score_variant(
             radius=setting.radius,
             init="policies",
             seed=seed,
-            **server_act(setting.act, setting.pool),
+            **server_act(setting.act, setting.pool, setting.embedding),
         )
         switching = (
             _switching(api, model, answer, z_e, setting, actors)

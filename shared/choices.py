@@ -4,7 +4,7 @@ Standard library only.
 
 tests/shared/test_choices.py holds each tuple equal to the table that defines it:
 shared/domains/catalogue.py (DOMAINS), server/learning/algorithms.py (ALGORITHMS),
-server/learning/presets.py (PRESETS), shared/training_schemas.py (AdaptIn.init,
+server/learning/presets.py (PRESETS, MIXTURE_EMBEDDINGS), shared/training_schemas.py (AdaptIn.init,
 OutcomeIn.selection), client/adaptation.py (ACTS), client/tuning.py (TUNING_GRIDS). A new
 algorithm goes into both this tuple and the server's table, or that test fails.
 """
@@ -30,4 +30,5 @@ ADAPT_INITS: tuple[str, ...] = ("random", "policies")
 SELECTIONS: tuple[str, ...] = ("predicted", "online")
 ACTS: tuple[str, ...] = ("decoded", "switching", "probe", "mixture")
 SERVER_ACTS: tuple[str, ...] = ("decoded", "mixture")  # the acting rules /adapt ascends for
+MIXTURE_EMBEDDINGS: tuple[str, ...] = ("interpolated", "encoded")  # /adapt mixture_embedding
 TUNING_GRIDS: tuple[str, ...] = ("full", "small")  # `client tune --grid`

@@ -163,6 +163,13 @@ class AdaptIn(_Strict):
         le=MAX_ADAPT_STARTS,
         description="act 'mixture': how many V-ranked collectors; default: the model's",
     )
+    mixture_embedding: Literal["interpolated", "encoded"] | None = Field(
+        default=None,
+        description="act 'mixture': where a mixture's embedding is taken: 'interpolated' "
+        "(the weighted mean of the members' embeddings) or 'encoded' (the policy encoder's "
+        "embedding of the mixed actions at the members' training states); default: the "
+        "model's adapt_mixture_embedding",
+    )
 
 
 class Mixture(BaseModel):

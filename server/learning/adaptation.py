@@ -12,6 +12,7 @@ from typing import cast
 import torch
 from torch import nn
 
+from server.learning.encoders import PolicyDecoder, SetEncoder
 from server.learning.value import NeuralValue, QuadraticValue, ValueEnsemble
 
 
@@ -244,29 +245,102 @@ class MixtureTrace(AscentTrace):
     weights: torch.Tensor = torch.empty(0)
 
 
+class EncodedMixture:
+    """Where the policy encoder would put the mixture of weights w (S, M) of M collectors
+    (ours). Interpolating the centroids (w @ Z) ignores that phi_pi is not linear in the
+    actions; here the members' decoded actions at a fixed sample of their training states,
+    mixed with w, are encoded, and the encoder's nonlinearity is added to the interpolation:
+
+        z(w) = w @ Z + E(sum_k w_k a_k) - sum_k w_k E(a_k),
+
+    E(a) the mean of phi_pi over the segments (states, a). At a vertex (w = e_k) the two
+    last terms cancel, so z is collector k's centroid exactly. Differentiable in w."""
+
+    def __init__(
+        self,
+        vertices: torch.Tensor,
+        states: torch.Tensor,
+        mask: torch.Tensor,
+        encoder: SetEncoder,
+        decoder: PolicyDecoder,
+    ):
+        """vertices (M, d); states (B, K, obs) and mask (B, K): segments of the members'
+        training episodes; the decoder gives each member's actions there."""
+        self.vertices, self.states, self.mask, self.encoder = vertices, states, mask, encoder
+        with torch.no_grad():
+            self.actions = torch.stack(
+                [decoder(states, vertex.view(1, 1, -1)) for vertex in vertices]
+            )  # (M, B, K, act)
+            self.member_codes = torch.stack([self.encode(a) for a in self.actions])  # (M, d)
+
+    def encode(self, actions: torch.Tensor) -> torch.Tensor:
+        """(..., B, K, act) -> (..., d): phi_pi of (states, actions), mean over the
+        segments weighted by their valid steps."""
+        lead = actions.shape[:-3]
+        batch, steps = self.states.shape[:2]
+        states = self.states.expand(*lead, *self.states.shape)
+        features = torch.cat([states, actions], dim=-1).reshape(
+            -1, steps, states.shape[-1] + actions.shape[-1]
+        )
+        mask = self.mask.expand(*lead, batch, steps).reshape(-1, steps)
+        codes: torch.Tensor = self.encoder(features, mask).view(*lead, batch, -1)
+        weights = self.mask.sum(dim=1).to(codes.dtype)
+        return (codes * weights[:, None]).sum(dim=-2) / weights.sum().clamp_min(1.0)
+
+    def __call__(self, w: torch.Tensor) -> torch.Tensor:
+        mixed = torch.einsum("sm,mbka->sbka", w, self.actions)
+        return w @ self.vertices + self.encode(mixed) - w @ self.member_codes
+
+
 def mixture_ascent(
-    objective: Objective, vertices: torch.Tensor, steps: int, lr: float
+    objective: Objective,
+    vertices: torch.Tensor,
+    steps: int,
+    lr: float,
+    embedding: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> MixtureTrace:
     """Eq. 8 restricted to the convex hull of M collectors' embeddings (vertices (M, d)):
     z = w @ vertices with w on the simplex, one start at each vertex (w = e_k), projected
     gradient ascent on w. The policy at w acts as the w-weighted mean of the collectors'
     own actions (client/mixture.py), so no decoder enters and step 0 is the collector
     itself. Each step moves w by at most lr in its largest coordinate (the gradient is
-    divided by its max-norm), so lr is in weight units whatever the value's scale."""
+    divided by its max-norm), so lr is in weight units whatever the value's scale.
+    `embedding` (e.g. an EncodedMixture) maps w to z instead of w @ vertices; the chain
+    rule through it is autograd's."""
+    embed = embedding if embedding is not None else (lambda weights: weights @ vertices)
     w = torch.eye(vertices.shape[0], dtype=vertices.dtype)
-    weights, iterates, values = [w], [w @ vertices], []
+    weights, iterates, values = [w], [_no_grad(embed, w)], []
     for _ in range(steps):
-        value, gradient = objective.value_and_grad(w @ vertices)
+        value, grad_w = _value_and_weight_grad(objective, embed, w, iterates[-1])
         values.append(value)
-        grad_w = gradient @ vertices.T
         scale = grad_w.abs().amax(dim=-1, keepdim=True).clamp_min(1e-12)
         w = simplex_projection(w + lr * grad_w / scale)
         weights.append(w)
-        iterates.append(w @ vertices)
+        iterates.append(_no_grad(embed, w))
     values.append(objective(iterates[-1]))
     return MixtureTrace(
         iterates=torch.stack(iterates), values=torch.stack(values), weights=torch.stack(weights)
     )
+
+
+def _no_grad(embed: Callable[[torch.Tensor], torch.Tensor], w: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        return embed(w)
+
+
+def _value_and_weight_grad(
+    objective: Objective,
+    embed: Callable[[torch.Tensor], torch.Tensor],
+    w: torch.Tensor,
+    z: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The objective at z = embed(w) and its gradient in w: dV/dz pulled back through
+    embed (a vector-Jacobian product)."""
+    value, grad_z = objective.value_and_grad(z)
+    with torch.enable_grad():
+        w = w.detach().requires_grad_(True)
+        (grad_w,) = torch.autograd.grad(embed(w), w, grad_outputs=grad_z)
+    return value, grad_w
 
 
 def quadratic_optimum(

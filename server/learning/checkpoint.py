@@ -1,7 +1,8 @@
 """Model <-> safetensors bytes + a JSON config. Pure functions; no pickle anywhere.
 
 Tensor names are "<module>.<state-dict key>" for env_encoder, policy_encoder,
-policy_decoder and value, plus "env_centroids" and "policy_centroids". The JSON config
+policy_decoder and value, plus "env_centroids" and "policy_centroids" (and, from models
+trained with them, "policy_states" and "policy_states_mask"). The JSON config
 carries the architecture (spec), the train config, the return normaliser, the id lists,
 metrics (NaN written as null) and info.
 
@@ -27,6 +28,7 @@ DECODER_FORMAT = "pandr-policy-decoder"
 VALUE_FORMAT = "pandr-value"
 FORMAT_VERSION = 1
 CENTROIDS = ("env_centroids", "policy_centroids")
+POLICY_STATES = ("policy_states", "policy_states_mask")  # optional: older checkpoints lack them
 
 
 def _json_number(value: float) -> float | None:
@@ -39,8 +41,10 @@ def model_to_safetensors(model: TrainedModel) -> tuple[bytes, dict[str, Any]]:
         for name, module in model.modules().items()
         for key, tensor in module.state_dict().items()
     }
-    for name in CENTROIDS:
-        tensors[name] = getattr(model, name).detach().contiguous().clone()
+    for name in CENTROIDS + POLICY_STATES:
+        tensor = getattr(model, name)
+        if tensor is not None:
+            tensors[name] = tensor.detach().contiguous().clone()
     config = {
         "format": MODEL_FORMAT,
         "version": FORMAT_VERSION,
@@ -82,6 +86,8 @@ def model_from_safetensors(blob: bytes, config: dict[str, Any]) -> TrainedModel:
         policy_ids=[int(v) for v in config["policy_ids"]],
         env_centroids=tensors["env_centroids"],
         policy_centroids=tensors["policy_centroids"],
+        policy_states=tensors.get("policy_states"),
+        policy_states_mask=tensors.get("policy_states_mask"),
         metrics=metrics,
         info=dict(config.get("info", {})),
         **modules,

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+POLICY_SEGMENT_STREAM = 7  # policy_segments' own random stream, beside the training seed
 ARRAY_KEYS = (
     "observations",
     "actions",
@@ -308,6 +309,34 @@ class SegmentSampler:
         steps = np.arange(k)[None, :]
         local = np.minimum(first[:, None] + steps, lengths[:, None] - 1)
         return self.step_start[episodes][:, None] + local, steps < lengths[:, None]
+
+
+def policy_segments(
+    sampler: SegmentSampler, table: TransitionTable, per_policy: int, seed: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """States (O, n, K, obs_dim) and mask (O, n, K) of `per_policy` K-step windows of
+    distinct episodes of each policy (fewer episodes: repeated), drawn from their own
+    generator so the training's draws stay as they were. A policy without training
+    episodes gets masked-out rows."""
+    rng = np.random.default_rng([seed, POLICY_SEGMENT_STREAM])
+    groups, k = sampler.by_policy, sampler.segment_length
+    chosen, empty = [], []
+    for policy in range(sampler.num_policies):
+        start, count = groups.starts[policy], groups.counts[policy]
+        members = groups.members[start : start + count]
+        empty.append(members.size == 0)
+        pool = members if members.size else sampler.episodes[:1]
+        chosen.append(np.sort(rng.choice(pool, per_policy, replace=pool.size < per_policy)))
+    episodes = np.concatenate(chosen)
+    lengths = sampler.data.lengths[episodes]
+    first = (rng.random(episodes.size) * (np.maximum(lengths - k, 0) + 1)).astype(np.int64)
+    steps = np.arange(k)[None, :]
+    local = np.minimum(first[:, None] + steps, lengths[:, None] - 1)
+    rows, mask = sampler.step_start[episodes][:, None] + local, steps < lengths[:, None]
+    mask &= ~np.repeat(np.array(empty), per_policy)[:, None]
+    segments = table.gather(rows, mask)
+    shape = (sampler.num_policies, per_policy, k)
+    return segments.states.reshape(*shape, -1).contiguous(), segments.mask.reshape(shape)
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@ adapt z_pi (Eq. 8 or the closed form), predict values, decode actions."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
@@ -11,6 +12,7 @@ import torch.nn.functional as F
 
 from server.learning.adaptation import (
     AscentTrace,
+    EncodedMixture,
     EnsembleObjective,
     MixtureTrace,
     Objective,
@@ -117,6 +119,7 @@ def adapt(
     radius: float | None = None,
     act: str | None = None,
     pool: int | None = None,
+    mixture_embedding: str | None = None,
 ) -> dict[str, Any]:
     """Optimise z_pi for the env embedding z_e from the given initial states.
 
@@ -153,7 +156,11 @@ def adapt(
     act = (config.adapt_act if act is None else act) if conservative else "decoded"
     if act == "mixture":
         pool = config.adapt_pool if pool is None else pool
-        return _mixture(model, objective, policies, steps, lr, pool, record_every, kappa)
+        embedding = (
+            config.adapt_mixture_embedding if mixture_embedding is None else mixture_embedding
+        )
+        ascent = MixtureAscent(steps, lr, pool, embedding)
+        return _mixture(model, objective, policies, ascent, record_every, kappa)
     generator = torch.Generator().manual_seed(seed)
     given_tensor = None if given is None else torch.as_tensor(np.asarray(given, np.float32))
     z_init = initial_embeddings(init, starts, generator, model.policy_centroids, given_tensor)
@@ -203,13 +210,19 @@ def _ascent_answer(
     }
 
 
+@dataclass(frozen=True)
+class MixtureAscent:
+    steps: int
+    lr: float
+    pool: int
+    embedding: str  # presets.MIXTURE_EMBEDDINGS
+
+
 def _mixture(
     model: TrainedModel,
     objective: Objective,
     policies: list[dict[str, Any]],
-    steps: int,
-    lr: float,
-    pool: int,
+    ascent: MixtureAscent,
     record_every: int,
     kappa: float,
 ) -> dict[str, Any]:
@@ -218,12 +231,27 @@ def _mixture(
     order = sorted(
         range(len(policies)),
         key=lambda i: (-(policies[i]["predicted_value"] - kappa * policies[i]["predicted_std"]), i),
-    )[: max(1, min(pool, len(policies)))]
+    )[: max(1, min(ascent.pool, len(policies)))]
     members = [policies[i]["policy"] for i in order]
-    trace = mixture_ascent(objective, model.policy_centroids[order], steps, lr)
+    embedding = _mixture_embedding(model, order, ascent.embedding)
+    trace = mixture_ascent(
+        objective, model.policy_centroids[order], ascent.steps, ascent.lr, embedding
+    )
     answer = _ascent_answer(model, objective, trace, record_every, policies, kappa, members)
     answer["kappa"] = kappa
     return answer
+
+
+def _mixture_embedding(model: TrainedModel, order: list[int], kind: str) -> EncodedMixture | None:
+    """The encoded embedding of the pool's mixtures, where asked for and the checkpoint
+    holds the policies' segments (older ones interpolate)."""
+    if kind != "encoded" or model.policy_states is None or model.policy_states_mask is None:
+        return None
+    states = model.policy_states[order].flatten(0, 1)
+    mask = model.policy_states_mask[order].flatten(0, 1)
+    return EncodedMixture(
+        model.policy_centroids[order], states, mask, model.policy_encoder, model.policy_decoder
+    )
 
 
 def _mixture_of(members: list[int], weights: torch.Tensor) -> dict[str, Any]:

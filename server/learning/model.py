@@ -131,6 +131,11 @@ class TrainedModel:
     policy_centroids: torch.Tensor  # (O, policy_dim): mean z_pi per collector policy
     metrics: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    # (O, n, K, obs_dim) states of n K-step segments of each policy's training episodes
+    # and their (O, n, K) mask: what adaptation.EncodedMixture encodes; None in
+    # checkpoints written before it (mixture ascent then interpolates)
+    policy_states: torch.Tensor | None = None
+    policy_states_mask: torch.Tensor | None = None
 
     @property
     def algorithm_spec(self) -> AlgorithmSpec:

@@ -90,6 +90,12 @@ class TrainConfig:
     # of their own actions, client/mixture.py); chosen by client tune
     adapt_act: str = "decoded"
     adapt_pool: int = 3
+    # where mixture ascent puts the mixture of weights w: "interpolated" (w @ the members'
+    # centroids) or "encoded" (the policy encoder's embedding of the mixed actions,
+    # adaptation.EncodedMixture); the states it encodes: `mixture_segments` K-step
+    # segments of each policy's training episodes, stored with the model
+    adapt_mixture_embedding: str = "interpolated"
+    mixture_segments: int = 4
     # leave-variants-out validation: train variants whose episodes training leaves out, and
     # policies (the collectors trained on those variants) whose episodes it leaves out
     exclude_variants: tuple[int, ...] = ()
@@ -114,6 +120,8 @@ def _jsonable(value: Any) -> Any:
 
 ADAPT_ACTS = ("decoded", "switching", "probe", "mixture")
 """How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
+MIXTURE_EMBEDDINGS = ("interpolated", "encoded")
+"""Where mixture ascent embeds a mixture (shared.choices.MIXTURE_EMBEDDINGS)."""
 
 _TUPLE_FIELDS = {f.name for f in fields(TrainConfig) if "tuple" in str(f.type)}
 
@@ -148,6 +156,10 @@ def _validate(config: TrainConfig) -> None:
         "progress_every must be >= 1": config.progress_every >= 1,
         f"adapt_act must be one of {ADAPT_ACTS}": config.adapt_act in ADAPT_ACTS,
         "adapt_pool must be >= 1": config.adapt_pool >= 1,
+        f"adapt_mixture_embedding must be one of {MIXTURE_EMBEDDINGS}": (
+            config.adapt_mixture_embedding in MIXTURE_EMBEDDINGS
+        ),
+        "mixture_segments must be >= 0": config.mixture_segments >= 0,
         "value_heads must be >= 2": config.value_heads >= 2,
         "rank_weight, com_weight, com_step, adapt_kappa and adapt_radius must be >= 0": min(
             config.rank_weight,

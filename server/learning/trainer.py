@@ -28,6 +28,7 @@ from server.learning.data import (
     SegmentSampler,
     TransitionTable,
     heldout_split,
+    policy_segments,
 )
 from server.learning.encoders import DynamicsDecoder, PolicyDecoder, SetEncoder
 from server.learning.metrics import (
@@ -563,6 +564,14 @@ def _value_targets(
     return torch.from_numpy(np.ascontiguousarray(states)), torch.from_numpy(returns).float()
 
 
+def _policy_states(setup: TrainingSetup, config: TrainConfig, seed: int) -> dict[str, Any]:
+    """The segments' states adaptation.EncodedMixture encodes (none with 0 segments)."""
+    if config.mixture_segments == 0:
+        return {}
+    states, mask = policy_segments(setup.sampler, setup.table, config.mixture_segments, seed)
+    return {"policy_states": states, "policy_states_mask": mask}
+
+
 def class_means(embeddings: torch.Tensor, labels: torch.Tensor, classes: int) -> torch.Tensor:
     """(classes, d) mean embedding per label (zeros for a label with no rows)."""
     sums = torch.zeros(classes, embeddings.shape[1]).index_add_(0, labels, embeddings)
@@ -809,6 +818,7 @@ def _train(
         policy_ids=list(data.policy_ids),
         env_centroids=class_means(bank.z_e, bank.variants, data.num_variants),
         policy_centroids=class_means(bank.z_pi, bank.policies, data.num_policies),
+        **_policy_states(setup, config, seed),
         env_encoder=modules.env_encoder,
         policy_encoder=modules.policy_encoder,
         policy_decoder=modules.policy_decoder,

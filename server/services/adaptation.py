@@ -222,6 +222,7 @@ def _adapted(
         radius=request.radius,
         act=request.act,
         pool=request.pool,
+        mixture_embedding=request.mixture_embedding,
     )
     compute_s = time.perf_counter() - start
     candidates = [

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import get_args
 
 from server.learning.algorithms import ALGORITHMS
-from server.learning.presets import ADAPT_ACTS, PRESETS
+from server.learning.presets import ADAPT_ACTS, MIXTURE_EMBEDDINGS, PRESETS
 from shared import choices
 from shared.domains import DOMAINS
 from shared.training_schemas import AdaptIn, JobState, OutcomeIn
@@ -29,6 +29,11 @@ def test_adaptation_choices_are_the_request_schemas() -> None:
     assert choices.ACTS == ADAPT_ACTS
     act = AdaptIn.model_fields["act"].annotation
     assert choices.SERVER_ACTS == get_args(next(a for a in get_args(act) if get_args(a)))
+    assert choices.MIXTURE_EMBEDDINGS == MIXTURE_EMBEDDINGS
+    embedding = AdaptIn.model_fields["mixture_embedding"].annotation
+    assert choices.MIXTURE_EMBEDDINGS == get_args(
+        next(a for a in get_args(embedding) if get_args(a))
+    )
 
 
 def test_the_client_job_states_are_the_schemas() -> None:
