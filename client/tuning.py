@@ -88,12 +88,15 @@ SWITCHING: tuple[AdaptSettings, ...] = tuple(
 )
 # Ascent over the mixture weights of the top 2, 3 or 5 collectors (acts with their own
 # networks; lr is the most a step moves a weight): after switching, before the decoder.
-# Each twice: V at the interpolated centroids, then at the mixed actions' encoding.
+# Then V at the mixed actions' encoding for the pools and lr where it moved on validation
+# (docs/learner.md, "Encoded mixtures"); each such /adapt encodes the pool's segments at
+# every step, seconds where interpolation takes milliseconds, so not the whole product.
 MIXTURE: tuple[AdaptSettings, ...] = tuple(
-    AdaptSettings(kappa, 0.0, steps, lr, act="mixture", pool=size, embedding=embedding)
-    for embedding, size, kappa, steps, lr in itertools.product(
-        ("interpolated", "encoded"), (2, 3, 5), (1.0, 0.0), (20, 100), (0.01, 0.05)
-    )
+    AdaptSettings(kappa, 0.0, steps, lr, act="mixture", pool=size)
+    for size, kappa, steps, lr in itertools.product((2, 3, 5), (1.0, 0.0), (20, 100), (0.01, 0.05))
+) + tuple(
+    AdaptSettings(0.0, 0.0, steps, 0.05, act="mixture", pool=size, embedding="encoded")
+    for size, steps in itertools.product((2, 3), (20, 100))
 )
 GRID: tuple[AdaptSettings, ...] = (
     PROBE_ONLY,

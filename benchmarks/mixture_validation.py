@@ -1,0 +1,102 @@
+"""Mixture ascent with interpolated against encoded embeddings, on held-out train variants.
+
+`client tune`'s protocol (client/tuning.py: three validation models, each trained without
+one block of train variants and the collectors trained there; every setting scored by
+rollouts in the block's variants, probes x episodes cases each) on a grid of no
+adaptation, pick-only and mixture ascent (pools 2, 3, 5; kappa 0, 1; 20 or 100 steps; lr
+0.05) once with each embedding. No test variant is used. Finished validation models of
+the dataset are reused.
+
+    python benchmarks/mixture_validation.py --server URL \\
+        --dataset spaceship-charge-bench-mixtures --domain spaceship-charge
+
+Writes benchmarks/results/mixture-validation-<dataset>.json and prints one line per setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from client.api import PandrClient
+from client.tuning import PICK_ONLY, PROBE_ONLY, AdaptSettings, tune
+
+RESULTS = Path(__file__).resolve().parent / "results"
+FINAL = ("succeeded", "failed", "interrupted", "cancelled")
+
+GRID = (
+    PROBE_ONLY,
+    PICK_ONLY,
+    *(
+        AdaptSettings(kappa, 0.0, steps, 0.05, act="mixture", pool=pool, embedding=embedding)
+        for embedding, pool, kappa, steps in itertools.product(
+            ("interpolated", "encoded"), (2, 3, 5), (0.0, 1.0), (20, 100)
+        )
+    ),
+)
+
+
+def trainer(api: PandrClient, dataset: str, preset: str):
+    def train(config: dict[str, Any]) -> dict[str, Any]:
+        for job in api.list_jobs():
+            if (
+                job["dataset"] == dataset
+                and job["algorithm"] == "pandr-c"
+                and job["state"] == "succeeded"
+                and job["preset"] == preset
+                and job["config"].get("exclude_variants") == list(config["exclude_variants"])
+            ):
+                return api.get_model(job["model"])
+        job = api.submit_job(dataset, "pandr-c", seed=0, preset=preset, config=config)
+        while job["state"] not in FINAL:
+            time.sleep(5)
+            job = api.get_job(job["id"])
+        if job["state"] != "succeeded":
+            raise SystemExit(f"job {job['id']} ended {job['state']}: {job['error']}")
+        return api.get_model(job["model"])
+
+    return train
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--server", required=True)
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--domain", required=True)
+    p.add_argument("--preset", default="bench")
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--probes", type=int, default=3)
+    args = p.parse_args()
+    api = PandrClient(args.server)
+    started = time.time()
+    result = tune(
+        api,
+        args.domain,
+        args.dataset,
+        trainer(api, args.dataset, args.preset),
+        episodes=args.episodes,
+        probes=args.probes,
+        grid=GRID,
+    )
+    out = {**result.to_json(), "wall_s": round(time.time() - started, 1)}
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"mixture-validation-{args.dataset}.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    for row in out["scores"]:
+        print(
+            row["act"],
+            row["embedding"],
+            row["pool"],
+            row["kappa"],
+            row["steps"],
+            f"{row['mean_return']:.4f}",
+        )
+    print("chosen", result.chosen, "episodes", result.episodes, "->", path)
+
+
+if __name__ == "__main__":
+    main()
