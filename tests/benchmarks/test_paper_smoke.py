@@ -308,6 +308,7 @@ def test_conservative_models_are_tuned_on_train_variants_and_fall_back(smoke_run
         "adapt_lr",
         "adapt_act",
         "adapt_pool",
+        "adapt_mixture_embedding",
     }
     chosen = choose(tuning["scores"], SMALL_GRID)
     assert chosen.overrides() == tuning["overrides"]

@@ -267,16 +267,30 @@ def test_weak_oracle_flags() -> None:
     )
 
 
-OLDER_JSON = RESULTS_DIR / "swimmer-fluid.json"  # a run from before the interval estimates
+RESULT_JSON = RESULTS_DIR / "spaceship-charge.json"
+# what a JSON from before the interval estimates, the per-model baselines, the ranking
+# diagnostics and the tuning lacked (ant-wind's of 2026-12-12 was one)
+NEWER_TOP = ("statistics", "tuning")
+NEWER_PER_ALGORITHM = ("acted", "baselines", "ranking")
 
 
-@pytest.mark.skipif(not OLDER_JSON.is_file(), reason="no committed results")
+def older_format(results: dict) -> dict:
+    old = copy.deepcopy(results)
+    for key in NEWER_TOP:
+        old.pop(key, None)
+    for entry in old["algorithms"].values():
+        for key in NEWER_PER_ALGORITHM:
+            entry.pop(key, None)
+    old["algorithms"] = {k: v for k, v in old["algorithms"].items() if k != "pandr-c"}
+    return old
+
+
+@pytest.mark.skipif(not RESULT_JSON.is_file(), reason="no committed results")
 @pytest.mark.slow  # writes the benchmark's whole results doc
 def test_the_report_renders_an_older_json_and_a_new_algorithm(tmp_path: Path) -> None:
-    old = json.loads(OLDER_JSON.read_text())
-    assert "statistics" not in old and "baselines" not in old["algorithms"]["pandr"]
+    old = older_format(json.loads(RESULT_JSON.read_text()))
     old["algorithms"]["pandr-c"] = copy.deepcopy(old["algorithms"]["pandr"])
-    (tmp_path / OLDER_JSON.name).write_text(json.dumps(old))
+    (tmp_path / RESULT_JSON.name).write_text(json.dumps(old))
     text = report.write_doc(tmp_path, tmp_path / "docs" / "results.md")
     headline = text.split("## Headline")[1].split("\n## ")[0]
     lead = report.fmt(

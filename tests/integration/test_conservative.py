@@ -64,6 +64,7 @@ def test_the_grid_offers_no_adaptation_then_picking_then_switching_then_ascent()
         "adapt_lr",
         "adapt_act",
         "adapt_pool",
+        "adapt_mixture_embedding",
     }
 
 
