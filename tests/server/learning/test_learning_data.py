@@ -2,8 +2,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
-from server.learning.data import OfflineData, SegmentSampler, TransitionTable, heldout_split
+from server.learning.data import (
+    OfflineData,
+    SegmentSampler,
+    TransitionTable,
+    heldout_split,
+    policy_segments,
+)
 
 
 def hand_arrays() -> dict[str, np.ndarray]:
@@ -89,3 +96,29 @@ def test_positive_comes_from_same_variant_other_policy(tiny_data):
     recovery = sampler.from_policies_other_episode(pairs, behaviour)
     assert np.all(tiny_data.policy_index[recovery] == sampler.pair_policy[pairs])
     assert np.all(recovery != behaviour)
+
+
+def test_policy_segments_are_each_policys_own_states_and_leave_the_sampler_alone(tiny_data):
+    episodes = tiny_data.usable_episodes()
+    without_last = episodes[tiny_data.policy_index[episodes] != tiny_data.num_policies - 1]
+    sampler = SegmentSampler(tiny_data, without_last, segment_length=20, seed=3)
+    state = sampler.rng.bit_generator.state
+    table = TransitionTable(tiny_data)
+    states, mask = policy_segments(sampler, table, per_policy=3, seed=0)
+    assert sampler.rng.bit_generator.state == state  # training's draws are unchanged
+    assert states.shape == (tiny_data.num_policies, 3, 20, tiny_data.obs_dim)
+    assert mask.shape == (tiny_data.num_policies, 3, 20)
+    assert not mask[-1].any()  # no training episode of that policy: nothing to encode
+    for policy in range(tiny_data.num_policies - 1):
+        own = np.flatnonzero(tiny_data.policy_index == policy)
+        visited = np.concatenate(
+            [
+                tiny_data.observations[tiny_data.offsets[e] + e : tiny_data.offsets[e + 1] + e]
+                for e in own
+            ]
+        )
+        rows = states[policy][mask[policy]].numpy()
+        assert rows.shape[0] > 0
+        assert all(np.isclose(visited, row).all(axis=1).any() for row in rows)
+    again = policy_segments(sampler, table, per_policy=3, seed=0)
+    assert torch.equal(again[0], states) and torch.equal(again[1], mask)
