@@ -300,12 +300,16 @@ class SegmentSampler:
             chosen[clash] = self.by_policy.sample(policies[clash], self.rng)
         return chosen
 
-    def segment_rows(self, episodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B, K) flat step rows of one random K-step window per episode, and its mask."""
+    def segment_rows(
+        self, episodes: np.ndarray, rng: np.random.Generator | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(B, K) flat step rows of one random K-step window per episode, and its mask;
+        the windows drawn from `rng` (default: the sampler's own)."""
         lengths = self.data.lengths[episodes]
         k = self.segment_length
         span = np.maximum(lengths - k, 0)
-        first = (self.rng.random(episodes.shape[0]) * (span + 1)).astype(np.int64)
+        draws = self.rng if rng is None else rng
+        first = (draws.random(episodes.shape[0]) * (span + 1)).astype(np.int64)
         steps = np.arange(k)[None, :]
         local = np.minimum(first[:, None] + steps, lengths[:, None] - 1)
         return self.step_start[episodes][:, None] + local, steps < lengths[:, None]
@@ -327,12 +331,7 @@ def policy_segments(
         empty.append(members.size == 0)
         pool = members if members.size else sampler.episodes[:1]
         chosen.append(np.sort(rng.choice(pool, per_policy, replace=pool.size < per_policy)))
-    episodes = np.concatenate(chosen)
-    lengths = sampler.data.lengths[episodes]
-    first = (rng.random(episodes.size) * (np.maximum(lengths - k, 0) + 1)).astype(np.int64)
-    steps = np.arange(k)[None, :]
-    local = np.minimum(first[:, None] + steps, lengths[:, None] - 1)
-    rows, mask = sampler.step_start[episodes][:, None] + local, steps < lengths[:, None]
+    rows, mask = sampler.segment_rows(np.concatenate(chosen), rng)
     mask &= ~np.repeat(np.array(empty), per_policy)[:, None]
     segments = table.gather(rows, mask)
     shape = (sampler.num_policies, per_policy, k)
