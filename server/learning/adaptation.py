@@ -309,38 +309,33 @@ def mixture_ascent(
     rule through it is autograd's."""
     embed = embedding if embedding is not None else (lambda weights: weights @ vertices)
     w = torch.eye(vertices.shape[0], dtype=vertices.dtype)
-    weights, iterates, values = [w], [_no_grad(embed, w)], []
+    weights, iterates, values = [w], [], []
     for _ in range(steps):
-        value, grad_w = _value_and_weight_grad(objective, embed, w, iterates[-1])
+        z, value, grad_w = _embedded_value_and_weight_grad(objective, embed, w)
+        iterates.append(z)
         values.append(value)
         scale = grad_w.abs().amax(dim=-1, keepdim=True).clamp_min(1e-12)
         w = simplex_projection(w + lr * grad_w / scale)
         weights.append(w)
-        iterates.append(_no_grad(embed, w))
+    with torch.no_grad():
+        iterates.append(embed(w))
     values.append(objective(iterates[-1]))
     return MixtureTrace(
         iterates=torch.stack(iterates), values=torch.stack(values), weights=torch.stack(weights)
     )
 
 
-def _no_grad(embed: Callable[[torch.Tensor], torch.Tensor], w: torch.Tensor) -> torch.Tensor:
-    with torch.no_grad():
-        return embed(w)
-
-
-def _value_and_weight_grad(
-    objective: Objective,
-    embed: Callable[[torch.Tensor], torch.Tensor],
-    w: torch.Tensor,
-    z: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The objective at z = embed(w) and its gradient in w: dV/dz pulled back through
-    embed (a vector-Jacobian product)."""
-    value, grad_z = objective.value_and_grad(z)
+def _embedded_value_and_weight_grad(
+    objective: Objective, embed: Callable[[torch.Tensor], torch.Tensor], w: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """z = embed(w), the objective there and its gradient in w: dV/dz pulled back through
+    embed (a vector-Jacobian product), embed evaluated once."""
     with torch.enable_grad():
         w = w.detach().requires_grad_(True)
-        (grad_w,) = torch.autograd.grad(embed(w), w, grad_outputs=grad_z)
-    return value, grad_w
+        z = embed(w)
+        value, grad_z = objective.value_and_grad(z.detach())
+        (grad_w,) = torch.autograd.grad(z, w, grad_outputs=grad_z)
+    return z.detach(), value, grad_w
 
 
 def quadratic_optimum(

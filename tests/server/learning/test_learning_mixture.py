@@ -11,7 +11,7 @@ import torch
 from server.learning.adaptation import (
     EncodedMixture,
     Objective,
-    _value_and_weight_grad,
+    _embedded_value_and_weight_grad,
     mixture_ascent,
     simplex_projection,
     value_objective,
@@ -159,7 +159,7 @@ def test_the_encoded_ascent_follows_the_chain_rule(conservative):
         model.value, torch.randn(4, model.spec.obs_dim), torch.randn(1, model.spec.env_dim), 0.0
     )
     w = torch.tensor([[0.3, 0.7]], dtype=torch.float32)
-    value, grad = _value_and_weight_grad(objective, embed, w, embed(w).detach())
+    _, value, grad = _embedded_value_and_weight_grad(objective, embed, w)
     eps = 1e-3
     direction = torch.tensor([[1.0, -1.0]])
     numeric = (objective(embed(w + eps * direction)) - objective(embed(w - eps * direction))) / (
