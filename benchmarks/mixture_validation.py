@@ -23,10 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from client.api import PandrClient
+from client.commands.train import follow_job
 from client.tuning import PICK_ONLY, PROBE_ONLY, AdaptSettings, tune
 
 RESULTS = Path(__file__).resolve().parent / "results"
-FINAL = ("succeeded", "failed", "interrupted", "cancelled")
 
 GRID = (
     PROBE_ONLY,
@@ -51,10 +51,8 @@ def trainer(api: PandrClient, dataset: str, preset: str):
                 and job["config"].get("exclude_variants") == list(config["exclude_variants"])
             ):
                 return api.get_model(job["model"])
-        job = api.submit_job(dataset, "pandr-c", seed=0, preset=preset, config=config)
-        while job["state"] not in FINAL:
-            time.sleep(5)
-            job = api.get_job(job["id"])
+        submitted = api.submit_job(dataset, "pandr-c", seed=0, preset=preset, config=config)
+        job = follow_job(api, submitted["id"], quiet=True, poll_s=5.0)
         if job["state"] != "succeeded":
             raise SystemExit(f"job {job['id']} ended {job['state']}: {job['error']}")
         return api.get_model(job["model"])
