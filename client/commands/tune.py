@@ -114,9 +114,10 @@ def _print(result: Any, final_model: int | None) -> None:
     for column in ("act", "pool", "kappa", "radius", "steps", "lr", "mean return"):
         table.add_column(column)
     for row in sorted(result.scores, key=lambda r: -r["mean_return"])[:8]:
-        pool = str(row["pool"]) if row["act"] == "switching" else ""
+        pool = str(row["pool"]) if row["act"] in ("switching", "mixture") else ""
+        encoded = row["act"] == "mixture" and row.get("embedding") == "encoded"
         table.add_row(
-            row["act"],
+            row["act"] + (" (encoded)" if encoded else ""),
             pool,
             str(row["kappa"]),
             str(row["radius"]),
