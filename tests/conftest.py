@@ -15,6 +15,9 @@
   that asks (helpers in tests/integration/conftest.py). Under xdist they are built once per
   run, in a data dir every worker's `live_server` starts on a copy of (_smoke_template).
 
+Under xdist (`-n 2`), tests/scheduling.py hands each worker whole test modules, longest
+first (`pytest_xdist_make_scheduler` below).
+
 LiveServer (benchmarks/live_server.py, shared with the benchmarks) has `.url`, `.data_dir`,
 `.env`, `.client()`, `.stop()`, `.kill()` (SIGKILL), `.start()`, `.restart()` (same port and
 data dir) and `.log()`.
@@ -86,6 +89,17 @@ class ServerFactory:
     def stop_all(self) -> None:
         for server in self.servers:
             server.stop()
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config: pytest.Config, log):
+    """Whole modules to a worker, longest first (tests/scheduling.py), for `--dist load`
+    and `--dist worksteal` (make test's); other modes keep xdist's own."""
+    if config.getvalue("dist") not in ("load", "worksteal"):
+        return None
+    from tests.scheduling import LongestGroupFirst
+
+    return LongestGroupFirst(config, log)
 
 
 @pytest.fixture(scope="session")
