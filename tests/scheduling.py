@@ -19,21 +19,21 @@ tests/conftest.py installs it (`pytest_xdist_make_scheduler`) for `--dist load` 
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 from xdist.scheduler import LoadScopeScheduling
 
 DURATIONS = Path(__file__).with_name("durations.json")
 DEFAULT_S = 0.2  # per test, for a group without a measured time
-_BACKEND = re.compile(r"\[(?:[^\]]*-)?(sqlite|postgres)(?:-[^\]]*)?\]$")
+BACKENDS = ("sqlite", "postgres")
 
 
 def group_of(nodeid: str) -> str:
     """`tests/x.py` or, for a test with a store backend parameter, `tests/x.py[sqlite]`."""
-    module = nodeid.split("::", 1)[0]
-    backend = _BACKEND.search(nodeid)
-    return f"{module}[{backend.group(1)}]" if backend else module
+    module, _, name = nodeid.partition("::")
+    params = name.partition("[")[2].removesuffix("]")  # ids may hold brackets: [sqlite-[1, 2]]
+    backend = next((part for part in params.split("-") if part in BACKENDS), None)
+    return f"{module}[{backend}]" if backend else module
 
 
 def measured_seconds() -> dict[str, float]:
