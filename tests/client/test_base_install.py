@@ -28,10 +28,33 @@ pytestmark = pytest.mark.slow
 def base_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if os.environ.get("PANDR_BASE_VENV"):
         return Path(os.environ["PANDR_BASE_VENV"])
-    venv = tmp_path_factory.mktemp("base") / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+    root = tmp_path_factory.mktemp("base")
+    venv = root / "venv"
+    # The venv gets no pip of its own (ensurepip's copy): this interpreter's pip installs
+    # into it (--python), a wheel of this checkout built once with this environment's
+    # setuptools (no isolated build environment); the packages installed are the same.
     subprocess.run(
-        [str(venv / "bin" / "pip"), "install", "--quiet", str(REPO_ROOT)], check=True, timeout=1800
+        [sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=300
+    )
+    # Run outside the checkout, without PYTHONPATH: pip would otherwise see the checkout's
+    # pandr.egg-info (on sys.path as the working directory) as pandr already installed.
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    pip = [sys.executable, "-m", "pip", "--quiet"]
+    wheels = root / "wheel"
+    subprocess.run(
+        [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", str(wheels), str(REPO_ROOT)],
+        check=True,
+        timeout=600,
+        env=env,
+        cwd=root,
+    )
+    (wheel,) = wheels.glob("pandr-*.whl")
+    subprocess.run(
+        [*pip, "--python", str(venv / "bin" / "python"), "install", str(wheel)],
+        check=True,
+        timeout=1800,
+        env=env,
+        cwd=root,
     )
     return venv
 
