@@ -19,7 +19,8 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-# two xdist workers, one per core, each taking the next test when it is free (worksteal):
+# two xdist workers, one per core; tests/conftest.py replaces worksteal's scheduler with
+# tests/scheduling.py's (whole modules per worker, longest first, by tests/durations.json):
 # the subprocess servers' start-ups and waits overlap the other worker's computation; every
 # test's server, port, data directory and database are its own. The slowest 40 are listed
 # at the end: where the suite's time goes, from every CI run.
