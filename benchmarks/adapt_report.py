@@ -33,7 +33,14 @@ def rows_for(api: PandrClient, domain: str, model: int, probes: int, episodes: i
                     variant,
                     {},
                     model,
-                    RunOptions(episodes=episodes, seed=seed, baselines=True, ga_steps=steps),
+                    # the model's pick against the fallback, so not the incumbent rule
+                    RunOptions(
+                        episodes=episodes,
+                        seed=seed,
+                        baselines=True,
+                        ga_steps=steps,
+                        keep_incumbent=False,
+                    ),
                 )
                 baselines = report.baselines or {}
                 rows.append(

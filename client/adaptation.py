@@ -3,9 +3,12 @@
 Nothing is trained here: the server answers with embeddings, the client acts locally
 with the decoded policy (phi_pi^dec, downloaded once per model and cached on disk), or,
 where the server does not predict the adapted policy to beat the V-ranked training
-collector with confidence (`gain_confident`), with that collector's own policy. Models
-tuned to act by switching (`adapt_act="switching"`) act with client.switching: at every
-state the best, by the downloaded value function, of the V-ranked collectors' own policies.
+collector with confidence (`gain_confident`), with that collector's own policy; and
+where what it would switch to is not predicted to beat the probe collector it acts with
+now with confidence (the incumbent rule, `incumbent.confident`), it keeps that probe
+collector: adapting never switches on a guess. Models tuned to act by switching
+(`adapt_act="switching"`) act with client.switching: at every state the best, by the
+downloaded value function, of the V-ranked collectors' own policies.
 """
 
 from __future__ import annotations
@@ -50,6 +53,9 @@ class RunOptions:
     baselines: bool = False
     act: str | None = None  # None: the model's own (adapt_act of its config)
     pool: int | None = None  # switching members; None: the model's adapt_pool
+    # the incumbent rule: keep the probe collector unless /adapt predicts switching to beat
+    # it with confidence; False: always act with what the model picks
+    keep_incumbent: bool = True
 
 
 _ASCENT_OPTIONS = ("starts", "lr", "init", "record_every", "seed")
@@ -82,6 +88,9 @@ class RunReport:
     ranked_policy: int | None = None
     predicted_std: float = 0.0
     gain_confident: bool = True
+    # the answer's incumbent rule (the probe collector as incumbent): gain, gain_std,
+    # kappa, confident; None where not asked
+    incumbent: dict[str, Any] | None = None
     baselines: dict[str, Any] | None = None
     # switching: each member collector's share of the evaluation steps (policy id -> share)
     switch_shares: dict[str, float] | None = None
@@ -205,13 +214,16 @@ def run(
         z_e=inferred["z_e"],
         domain=domain,
         steps=options.ga_steps,
+        incumbent=incumbent_of(model, policy_row["id"], options),
         **{name: getattr(options, name) for name in _ASCENT_OPTIONS},
         **server_act(act, size),
     )
     decoder = fetch_decoder(api, model)
     switching = switching_policy(api, model, answer, inferred["z_e"], options)
-    probe = (collector, policy_row["id"]) if acting_rule(model, options)[0] == "probe" else None
-    choice = choose_policy(api, make, decoder, answer, options, switching, probe)
+    probe = (collector, policy_row["id"])
+    choice = choose_policy(
+        api, make, decoder, answer, options, switching, probe if act == "probe" else None, probe
+    )
     adapted = rollout.evaluate(make, choice.policy, seeds)
     probe_returns = rollout.evaluate(make, collector, seeds)
     baselines = collector_baselines(api, model, make, seeds) if options.baselines else None
@@ -238,6 +250,7 @@ def run(
         ranked_policy=ranked.get("policy"),
         predicted_std=float(answer.get("predicted_std", 0.0)),
         gain_confident=bool(answer.get("gain_confident", True)),
+        incumbent=_without_embedding(answer.get("incumbent")),
         baselines=baselines,
         switch_shares=(
             choice.policy.shares() if isinstance(choice.policy, SwitchingPolicy) else None
@@ -248,6 +261,17 @@ def run(
             else None
         ),
     )
+
+
+def incumbent_of(model: dict[str, Any], probe_policy: int, options: RunOptions) -> int | None:
+    """/adapt's `incumbent`: the probe collector, where the incumbent rule is on and the
+    model has its embedding (a validation model leaves some collectors out)."""
+    policy_ids = model.get("config", {}).get("policy_ids") or []
+    return probe_policy if options.keep_incumbent and probe_policy in policy_ids else None
+
+
+def _without_embedding(row: dict[str, Any] | None) -> dict[str, Any] | None:
+    return None if row is None else {k: v for k, v in row.items() if k != "z_pi"}
 
 
 def switching_policy(
@@ -337,15 +361,18 @@ def choose_policy(
     options: RunOptions,
     switching: SwitchingPolicy | None = None,
     probe: tuple[Any, int] | None = None,
+    incumbent: tuple[Any, int] | None = None,
 ) -> Choice:
-    """The fallback rule. Predicted selection: the probe collector (actor, policy id)
-    where given (the model acts "probe": validation found no adaptation worth it); the
-    switching policy where the model acts by switching; else the decoded z_pi where the
-    server predicts it beats the V-ranked collector with confidence, else that
-    collector's own policy (no decoder loss). Online: every recorded candidate, that
-    collector and the switching policy rolled out, the best measured kept. An answer with a
-    `mixture` (the model acts "mixture") acts with the collectors' weighted mean action
-    where the decoder would act."""
+    """The fallback rule. Predicted selection: the probe collector (actor, policy id) where
+    given (the model acts "probe": validation found no adaptation worth it); the
+    incumbent (actor, policy id: the probe collector) where given and the answer's
+    incumbent rule is not confident that switching beats it; the switching policy where
+    the model acts by switching; else the decoded z_pi where the server predicts it
+    beats the V-ranked collector with confidence, else that collector's own policy (no
+    decoder loss). Online: every recorded candidate, that collector and the switching
+    policy rolled out, the best measured kept. An answer with a `mixture` (the model
+    acts "mixture") acts with the collectors' weighted mean action where the decoder
+    would act."""
     ranked = answer.get("ranked")
     ranked_id = None if ranked is None else ranked["policy"]
 
@@ -365,6 +392,9 @@ def choose_policy(
         )
     if probe is not None:
         return Choice(probe[0], "probe", probe[1], 0, 0)
+    rule = answer.get("incumbent")
+    if incumbent is not None and rule is not None and not rule["confident"]:
+        return Choice(incumbent[0], "probe", incumbent[1], 0, 0)
     if switching is not None:
         return Choice(switching, "switching", None, 0, 0)
     if ranked_id is not None and not answer.get("gain_confident", True):

@@ -290,6 +290,7 @@ def _score_variant(
     ]
     probe_row = probes[np.random.default_rng([seed + variant, probe]).integers(len(probes))]
     probe_actor = collector_actor(api, probe_row)
+    incumbent = (probe_actor, probe_row["id"])  # the incumbent rule, as `client run` applies it
     context = rollout.probe(make, probe_actor, 50, seed=seed * 1000 + variant + 100 * probe)
     z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
     states = rollout.initial_states(make, seeds[:8])
@@ -309,6 +310,7 @@ def _score_variant(
             radius=setting.radius,
             init="policies",
             seed=seed,
+            incumbent=probe_row["id"],
             **server_act(setting.act, setting.pool, setting.embedding),
         )
         switching = (
@@ -317,7 +319,9 @@ def _score_variant(
             else None
         )
         probe_only = (probe_actor, probe_row["id"]) if setting.act == "probe" else None
-        choice = choose_policy(api, make, decoder, answer, options, switching, probe_only)
+        choice = choose_policy(
+            api, make, decoder, answer, options, switching, probe_only, incumbent
+        )
         key = _acting_key(choice, answer, setting)
         if key not in cache:
             cache[key] = float(np.mean(rollout.evaluate(make, choice.policy, seeds)))

@@ -170,6 +170,12 @@ class AdaptIn(_Strict):
         "embedding of the mixed actions at the members' training states); default: the "
         "model's adapt_mixture_embedding",
     )
+    incumbent: Int64 | None = Field(
+        default=None,
+        description="a policy of the model's data that the client acts with now (its probe "
+        "collector): the answer says whether switching is predicted to beat it with "
+        "confidence (`incumbent.confident`)",
+    )
 
 
 class Mixture(BaseModel):
@@ -199,6 +205,18 @@ class PolicyScore(BaseModel):
     predicted_std: float
 
 
+class IncumbentScore(PolicyScore):
+    """The incumbent rule: the policy a client would switch to (z_pi where gain_confident,
+    else the V-ranked collector) against the incumbent, paired per value head."""
+
+    gain: float = Field(description="the heads' mean of V(switch to) - V(incumbent), return units")
+    gain_std: float = Field(description="the heads' spread of that difference (0 for one head)")
+    kappa: float = Field(description="the model's adapt_incumbent_kappa (0 for one head)")
+    confident: bool = Field(
+        description="gain - kappa * gain_std > 0; if not, keep acting with the incumbent"
+    )
+
+
 class AdaptOut(BaseModel):
     adaptation: int
     model: int
@@ -222,6 +240,9 @@ class AdaptOut(BaseModel):
     )
     mixture: Mixture | None = Field(
         default=None, description="act 'mixture': the collectors and weights to act with"
+    )
+    incumbent: IncumbentScore | None = Field(
+        default=None, description="where the request named an incumbent: the incumbent rule"
     )
 
 

@@ -624,7 +624,49 @@ class Harness:
                 probe = cell["probe_policy"]
                 result.zero_shot = float(np.mean(self.raw["train"][probe][variant]))
                 result.acted = "probe"
+            if result.acted != "probe":
+                self.apply_incumbent(run, variant, cell, result, candidates, chosen)
         return result
+
+    def apply_incumbent(
+        self,
+        run: ModelRun,
+        variant: int,
+        cell: Mapping[str, Any],
+        result: Evaluated,
+        candidates: Sequence[Mapping[str, Any]],
+        chosen: Mapping[str, int],
+    ) -> None:
+        """`client run`'s incumbent rule for a conservative model's zero-shot choices: what
+        it would switch to (the candidate, or the V-ranked collector where the fallback
+        acts) against the probe collector, paired per value head; where the lower bound
+        of the gain is not above 0 the probe collector acts on (its return replaces)."""
+        assert self.raw is not None, "baselines() first"
+        probe, model = cell["probe_policy"], self.trained(run)
+        if probe not in model.policy_ids:
+            return
+        rank = self.ranking_cell(run, variant, cell)
+        ranked_z = rank["z_pi"][rank["policies"].index(result.picks["v_ranked"])]
+        states = rollout.initial_states(self.make(variant), Seeds.starts(variant))
+        kappa = float(_train_config(run).get("adapt_incumbent_kappa", 1.0))
+        probe_return = float(np.mean(self.raw["train"][probe][variant]))
+        probe_value = rank["predicted"][rank["policies"].index(probe)]
+
+        def keeps(index: int) -> bool:
+            candidate = candidates[index]
+            fell_back = not beats(
+                scores.bound(candidate, _kappa(run)), result.predicted["v_ranked"]
+            )
+            z = ranked_z if fell_back else candidate["z_pi"]
+            gain, spread = inference.switch_gain(model, cell["z_e"], states, z, probe)
+            return not beats(probe_value + gain - kappa * spread, probe_value)
+
+        if keeps(chosen["zero_shot"]):
+            result.zero_shot, result.acted = probe_return, "probe"
+        for name, index in chosen.items():
+            kind, _, what = name.partition(":")
+            if kind == "ga_zero_shot" and keeps(index):
+                result.ga_zero_shot[what] = probe_return
 
     def apply_switching(
         self, run: ModelRun, variant: int, cell: Mapping[str, Any], result: Evaluated

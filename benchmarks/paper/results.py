@@ -88,6 +88,7 @@ def algorithm_results(
         "models": {str(s): runs[s].model["id"] for s in sorted(evaluated)},
         "method": method(evaluated),
         "acted": sorted({e.acted for by_v in evaluated.values() for e in by_v.values()}),
+        "acted_shares": acted_shares(evaluated),
         "zero_shot": scores.aggregate(by_seed(lambda e: e.zero_shot), variants),
         "online": online,
         "train_s": {str(s): train_seconds(runs[s].job) for s in sorted(evaluated)},
@@ -115,6 +116,13 @@ def algorithm_results(
             every[k]["extra_episodes"] = first.every_extra[k]
         result["eval_every"] = {"ga_steps": max(TABLE_STEPS), "K": every}
     return result
+
+
+def acted_shares(evaluated: Mapping[int, Mapping[int, Evaluated]]) -> dict[str, float]:
+    """What zero-shot acted with (decoded, switching, probe: the incumbent kept, ...), as
+    shares of the (seed x variant) cells."""
+    acted = [e.acted for by_v in evaluated.values() for e in by_v.values()]
+    return {name: acted.count(name) / len(acted) for name in sorted(set(acted))}
 
 
 STAGE_STEPS = ("joint_pretrain_steps", "representation_steps", "value_steps")

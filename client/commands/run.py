@@ -45,6 +45,7 @@ REPORT_KEYS = (
     "ranked_policy",
     "predicted_std",
     "gain_confident",
+    "incumbent",
     "baselines",
     "switch_shares",
     "mixture",
@@ -106,6 +107,12 @@ def run_command(
     pool: int | None = typer.Option(
         None, min=1, help="Collectors switched or mixed among (default: the model's)."
     ),
+    keep_incumbent: bool = typer.Option(
+        True,
+        "--keep-incumbent/--always-switch",
+        help="Keep the probe collector unless the model predicts switching to beat it with "
+        "confidence (the incumbent rule), or always act with what the model picks.",
+    ),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option("the report"),
@@ -137,6 +144,7 @@ def run_command(
         baselines=baselines,
         act=None if act is None else act.value,
         pool=pool,
+        keep_incumbent=keep_incumbent,
     )
     with connect(server, token) as api:
         try:

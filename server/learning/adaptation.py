@@ -135,6 +135,22 @@ class EnsembleObjective(Objective):
         return mean - self.kappa * std, grads.mean(dim=0) - self.kappa * grad_std
 
 
+def paired_gain(
+    objective: Objective, z: torch.Tensor, baseline: torch.Tensor
+) -> tuple[float, float]:
+    """How much z (d,) is predicted to beat baseline (d,): the mean and population std over
+    the value heads of V_e(z) - V_e(baseline), each the mean over the objective's initial
+    states. Paired per head, a bias the heads share cancels; one value has std 0."""
+    both = torch.stack([z, baseline])
+    with torch.no_grad():
+        if isinstance(objective, EnsembleObjective):
+            values = torch.stack([head(both) for head in objective.heads])  # (E, 2)
+        else:
+            values = objective(both)[None]
+    difference = values[:, 0] - values[:, 1]
+    return float(difference.mean()), float(difference.std(unbiased=False))
+
+
 @dataclass(frozen=True)
 class TrustRegion:
     """||(z - center) / scale|| <= radius for each start's own center: an ellipsoid in the

@@ -20,6 +20,7 @@ from server.learning.adaptation import (
     gradient_ascent,
     initial_embeddings,
     mixture_ascent,
+    paired_gain,
     quadratic_optimum,
     value_objective,
 )
@@ -120,6 +121,7 @@ def adapt(
     act: str | None = None,
     pool: int | None = None,
     mixture_embedding: str | None = None,
+    incumbent: int | None = None,
 ) -> dict[str, Any]:
     """Optimise z_pi for the env embedding z_e from the given initial states.
 
@@ -138,15 +140,65 @@ def adapt(
     collector's centroid, as z_pi), "ranked" is the best of them (the V-ranked collector),
     and "gain_confident" says whether the answer's lower bound beats the V-ranked
     collector's predicted value (else a client should act with that collector's own
-    policy).
+    policy). With `incumbent` (a policy id of the model's data: the collector the client
+    acts with now), "incumbent" scores it and says whether the policy the client would
+    switch to beats it with confidence (see `_incumbent`).
     """
-    config = model.config
+    index = None if incumbent is None else _policy_index(model, incumbent)
     states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
     env = torch.as_tensor(np.asarray(z_e, dtype=np.float32)).view(1, -1)
     conservative = model.algorithm_spec.conservative
-    kappa = (config.adapt_kappa if kappa is None else kappa) if conservative else 0.0
+    kappa = (model.config.adapt_kappa if kappa is None else kappa) if conservative else 0.0
     objective = value_objective(model.value, states, env, kappa)
     policies = _policy_scores(model, objective)
+    answer = _answer(
+        model,
+        states,
+        env,
+        objective,
+        policies,
+        kappa,
+        steps=steps,
+        lr=lr,
+        starts=starts,
+        init=init,
+        record_every=record_every,
+        seed=seed,
+        given=given,
+        radius=radius,
+        act=act,
+        pool=pool,
+        mixture_embedding=mixture_embedding,
+    )
+    if index is not None:
+        incumbent_kappa = model.config.adapt_incumbent_kappa if conservative else 0.0
+        answer["incumbent"] = _incumbent(model, objective, answer, index, incumbent_kappa)
+    return answer
+
+
+def _answer(
+    model: TrainedModel,
+    states: torch.Tensor,
+    env: torch.Tensor,
+    objective: Objective,
+    policies: list[dict[str, Any]],
+    kappa: float,
+    *,
+    steps: int | None,
+    lr: float | None,
+    starts: int | None,
+    init: str,
+    record_every: int | None,
+    seed: int,
+    given: Any,
+    radius: float | None,
+    act: str | None,
+    pool: int | None,
+    mixture_embedding: str | None,
+) -> dict[str, Any]:
+    """adapt()'s answer before the incumbent's test: closed form, mixture or z_pi ascent."""
+    config = model.config
+    conservative = model.algorithm_spec.conservative
     if isinstance(model.value, QuadraticValue):
         return _closed_form(model, states, env, objective, policies)
     steps = config.adapt_steps if steps is None else steps
@@ -292,6 +344,62 @@ def _policy_scores(model: TrainedModel, objective: Objective) -> list[dict[str, 
         }
         for policy, row in zip(model.policy_ids, scored, strict=True)
     ]
+
+
+def _policy_index(model: TrainedModel, policy: int) -> int:
+    if policy not in model.policy_ids:
+        raise ValueError(
+            f"incumbent: policy {policy} has no embedding in this model (its policies: "
+            f"{sorted(model.policy_ids)})"
+        )
+    return model.policy_ids.index(policy)
+
+
+def _incumbent(
+    model: TrainedModel,
+    objective: Objective,
+    answer: dict[str, Any],
+    index: int,
+    kappa: float,
+) -> dict[str, Any]:
+    """The incumbent rule: the policy a client would switch to (the answer's z_pi where
+    gain_confident, else the V-ranked collector's embedding) against the incumbent's
+    embedding, paired per value head (adaptation.paired_gain); "confident" where the
+    gain's lower bound mean - kappa * std is above 0. If not, the client keeps its
+    incumbent: adapting is not predicted to beat not adapting."""
+    ranked = answer["ranked"]
+    switch_to = answer["z_pi"] if answer["gain_confident"] or ranked is None else ranked["z_pi"]
+    gain, spread = _paired(model, objective, switch_to, index)
+    row = answer["policies"][index]
+    value = row["predicted_value"]
+    return {
+        **row,
+        "gain": gain,
+        "gain_std": spread,
+        "kappa": kappa,
+        "confident": beats(value + gain - kappa * spread, value),
+    }
+
+
+def _paired(
+    model: TrainedModel, objective: Objective, switch_to: Any, index: int
+) -> tuple[float, float]:
+    """adaptation.paired_gain of switch_to over the policy at `index`, in return units."""
+    z = torch.as_tensor(np.asarray(switch_to, dtype=np.float32))
+    gain, spread = paired_gain(objective, z, model.policy_centroids[index])
+    scale = float(model.normaliser.high - model.normaliser.low)
+    return gain * scale, spread * scale
+
+
+def switch_gain(
+    model: TrainedModel, z_e: Any, initial_states: Any, switch_to: Any, incumbent: int
+) -> tuple[float, float]:
+    """The incumbent rule's (gain, gain_std) in process: V's heads' paired difference
+    between switch_to (a z_pi) and the incumbent policy's embedding, in return units."""
+    states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
+    env = torch.as_tensor(np.asarray(z_e, dtype=np.float32)).view(1, -1)
+    objective = value_objective(model.value, states, env)
+    return _paired(model, objective, switch_to, _policy_index(model, incumbent))
 
 
 def _ranked(policies: list[dict[str, Any]]) -> dict[str, Any] | None:

@@ -81,6 +81,10 @@ class TrainConfig:
     # embeddings (per-dimension std of their centroids)
     adapt_kappa: float = 1.0
     adapt_radius: float = 1.0
+    # the incumbent rule (pandr-c): a client keeps acting with its incumbent (the probe
+    # collector) unless what it would switch to is predicted to beat it with confidence:
+    # the heads' paired difference, mean - adapt_incumbent_kappa * std, above 0
+    adapt_incumbent_kappa: float = 1.0
     # how a client acts with the answer: "decoded" (phi_pi^dec at the adapted z_pi, or the
     # V-ranked collector where the gain is not confident), "switching" (at every state
     # the best by V(s, z_e, z_pi) of the adapt_pool V-ranked collectors' own policies,
@@ -161,12 +165,14 @@ def _validate(config: TrainConfig) -> None:
         ),
         "mixture_segments must be >= 0": config.mixture_segments >= 0,
         "value_heads must be >= 2": config.value_heads >= 2,
-        "rank_weight, com_weight, com_step, adapt_kappa and adapt_radius must be >= 0": min(
+        "rank_weight, com_weight, com_step, adapt_kappa, adapt_radius and "
+        "adapt_incumbent_kappa must be >= 0": min(
             config.rank_weight,
             config.com_weight,
             config.com_step,
             config.adapt_kappa,
             config.adapt_radius,
+            config.adapt_incumbent_kappa,
         )
         >= 0,
         "com_steps must be >= 1": config.com_steps >= 1,

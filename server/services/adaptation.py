@@ -172,6 +172,7 @@ class AdaptationService:
             ranked=result["ranked"],
             gain_confident=result["gain_confident"],
             mixture=result.get("mixture"),
+            incumbent=result.get("incumbent"),
         )
         return answer, compute_s
 
@@ -207,6 +208,7 @@ def _adapted(
     """The adaptation's result, the seconds it took, and its row to write."""
     z_e = _resolve_z_e(model, request)
     states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
+    _check_incumbent(model, request.incumbent)
     start = time.perf_counter()
     result = inference.adapt(
         model,
@@ -223,6 +225,7 @@ def _adapted(
         act=request.act,
         pool=request.pool,
         mixture_embedding=request.mixture_embedding,
+        incumbent=request.incumbent,
     )
     compute_s = time.perf_counter() - start
     candidates = [
@@ -288,6 +291,14 @@ def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
     return [
         NearestVariant(variant=model.variant_ids[i], distance=float(distances[i])) for i in order
     ]
+
+
+def _check_incumbent(model: TrainedModel, policy: int | None) -> None:
+    if policy is not None and policy not in model.policy_ids:
+        raise Invalid(
+            f"incumbent: policy {policy} has no embedding in model (its episodes are not in "
+            f"the model's data; its policies: {sorted(model.policy_ids)})"
+        )
 
 
 def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:

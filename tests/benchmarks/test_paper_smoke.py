@@ -314,4 +314,7 @@ def test_conservative_models_are_tuned_on_train_variants_and_fall_back(smoke_run
     assert chosen.overrides() == tuning["overrides"]
     entry = results["algorithms"]["pandr-c"]
     assert math.isfinite(entry["zero_shot"]["mean"])
-    assert entry["acted"] == [tuning["overrides"]["adapt_act"]]
+    # the tuned rule, or the probe collector where the incumbent rule kept it
+    assert set(entry["acted"]) - {"probe"} <= {tuning["overrides"]["adapt_act"]}
+    assert set(entry["acted_shares"]) == set(entry["acted"])
+    assert sum(entry["acted_shares"].values()) == pytest.approx(1.0)

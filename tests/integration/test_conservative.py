@@ -1,5 +1,6 @@
 """pandr-c end to end: leave-variants-out tuning (`client tune`) that never touches a test
-variant, and `client run`'s fallback to the V-ranked collector."""
+variant, and `client run`'s fallback to the V-ranked collector and its incumbent rule (the probe
+collector kept unless switching is predicted to beat it with confidence)."""
 
 from __future__ import annotations
 
@@ -208,9 +209,28 @@ def test_fallback_acts_with_the_ranked_collector_unless_the_gain_is_confident(
     assert online.extra_episodes == len(cautious["candidates"]) + 1
 
 
+def test_client_run_keeps_the_probe_collector_unless_switching_is_confident(
+    live_server, smoke_models
+) -> None:
+    model = smoke_models["pandr-c"]["model"]
+    report = run_report(live_server, model, SPEC.test_variants[1])
+    rule = report["incumbent"]
+    assert rule["policy"] == report["probe_policy"] and rule["kappa"] == 1.0
+    bound = rule["gain"] - rule["kappa"] * rule["gain_std"]
+    noise = 1e-6 * max(1.0, abs(rule["predicted_value"]))  # shared.value.GAIN_TOLERANCE
+    assert bound > noise if rule["confident"] else bound <= noise
+    if rule["confident"]:
+        assert report["acted_with"] in {"decoded", "collector"}
+    else:
+        assert report["acted_with"] == "probe"
+        assert report["acting_policy"] == report["probe_policy"]
+        assert report["adapted_returns"] == report["probe_returns"]  # same policy and seeds
+
+
 def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
     model = smoke_models["pandr-c"]["model"]
-    report = run_report(live_server, model, SPEC.test_variants[1], "--baselines")
+    report = run_report(live_server, model, SPEC.test_variants[1], "--baselines", "--always-switch")
+    assert report["incumbent"] is None
     assert report["acted_with"] in {"decoded", "collector"}
     assert (report["acted_with"] == "collector") == (not report["gain_confident"])
     if report["acted_with"] == "collector":
@@ -226,7 +246,14 @@ def test_client_run_switches_among_the_top_collectors(live_server, smoke_models)
     api = live_server.client()
     model = smoke_models["pandr-c"]["model"]
     report = run_report(
-        live_server, model, SPEC.test_variants[0], "--act", "switching", "--pool", "3"
+        live_server,
+        model,
+        SPEC.test_variants[0],
+        "--act",
+        "switching",
+        "--pool",
+        "3",
+        "--always-switch",
     )
     assert report["acted_with"] == "switching" and report["extra_episodes"] == 0
     shares = report["switch_shares"]
@@ -252,7 +279,16 @@ def test_client_run_acts_with_the_mixture_the_ascent_chose(live_server, smoke_mo
     model = smoke_models["pandr-c"]["model"]
     variant = SPEC.test_variants[3]
     report = run_report(
-        live_server, model, variant, "--act", "mixture", "--pool", "3", "--steps", "20"
+        live_server,
+        model,
+        variant,
+        "--act",
+        "mixture",
+        "--pool",
+        "3",
+        "--steps",
+        "20",
+        "--always-switch",
     )
     assert report["acted_with"] in {"mixture", "collector"} and report["extra_episodes"] == 0
     assert (report["acted_with"] == "collector") == (not report["gain_confident"])

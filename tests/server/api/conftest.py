@@ -9,11 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy.orm import Session
 
 from benchmarks.ingest import random_episode
 from server.app import create_app
+from server.learning.checkpoint import model_to_safetensors
+from server.learning.data import OfflineData
+from server.learning.presets import make_config
+from server.learning.synthetic import synthetic_arrays
+from server.learning.trainer import train
 from server.schema import upgrade
 from server.settings import Settings
+from server.store.files import write_model_files
+from server.store.tables import Dataset, Model, utc_now
 from shared.domains import get_domain
 
 DOMAIN = "spaceship-charge"
@@ -63,3 +71,43 @@ def make_dataset(api: TestClient, name: str = "d") -> str:
     response = api.post("/datasets", json={"name": name, "domain": DOMAIN})
     assert response.status_code == 201, response.text
     return name
+
+
+@pytest.fixture(scope="module")
+def trained_model():
+    """A tiny trained pandr model (synthetic data, smoke preset; about a second)."""
+    arrays = synthetic_arrays(
+        num_variants=2, num_policies=2, episodes_per_pair=3, episode_length=20, min_length=12
+    )
+    return train(
+        OfflineData.from_arrays(arrays),
+        "pandr-no-mi",
+        make_config("smoke", {"segment_length": 10}),
+        seed=0,
+    )
+
+
+def store_model(api: TestClient, model) -> int:
+    settings = api.app.state.settings
+    weights, config = model_to_safetensors(model)
+    weights_file, digest = write_model_files(
+        settings.checkpoints_dir, "model-test", weights, {"config": config}
+    )
+    with Session(api.app.state.engine) as session:
+        dataset = Dataset(name="trained", domain=DOMAIN)
+        session.add(dataset)
+        session.flush()
+        row = Model(
+            dataset_id=dataset.id,
+            domain=DOMAIN,
+            algorithm=model.algorithm,
+            seed=0,
+            config=config,
+            metrics=config["metrics"],
+            weights_file=weights_file,
+            weights_sha256=digest,
+            created=utc_now(),
+        )
+        session.add(row)
+        session.commit()
+        return row.id

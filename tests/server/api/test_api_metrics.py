@@ -9,13 +9,7 @@ from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 from sqlalchemy.orm import Session
 
-from server.learning.checkpoint import model_to_safetensors
-from server.learning.data import OfflineData
-from server.learning.presets import make_config
-from server.learning.synthetic import synthetic_arrays
-from server.learning.trainer import train
-from server.store.files import write_model_files
-from server.store.tables import Dataset, Job, Model, utc_now
+from server.store.tables import Dataset, Job, utc_now
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.training_schemas import JobState
 from tests.server.api.conftest import (
@@ -24,6 +18,7 @@ from tests.server.api.conftest import (
     episode_json,
     make_dataset,
     make_episode,
+    store_model,
 )
 
 TOKEN = "metrics-token"
@@ -201,46 +196,6 @@ def test_openmetrics_when_asked(api: TestClient) -> None:
     response = api.get("/metrics", headers={"Accept": "application/openmetrics-text"})
     assert response.headers["content-type"].startswith("application/openmetrics-text")
     assert response.text.rstrip().endswith("# EOF")
-
-
-@pytest.fixture(scope="module")
-def trained_model():
-    """A tiny trained pandr model (synthetic data, smoke preset; about a second)."""
-    arrays = synthetic_arrays(
-        num_variants=2, num_policies=2, episodes_per_pair=3, episode_length=20, min_length=12
-    )
-    return train(
-        OfflineData.from_arrays(arrays),
-        "pandr-no-mi",
-        make_config("smoke", {"segment_length": 10}),
-        seed=0,
-    )
-
-
-def store_model(api: TestClient, model) -> int:
-    settings = api.app.state.settings
-    weights, config = model_to_safetensors(model)
-    weights_file, digest = write_model_files(
-        settings.checkpoints_dir, "model-test", weights, {"config": config}
-    )
-    with Session(api.app.state.engine) as session:
-        dataset = Dataset(name="trained", domain=DOMAIN)
-        session.add(dataset)
-        session.flush()
-        row = Model(
-            dataset_id=dataset.id,
-            domain=DOMAIN,
-            algorithm=model.algorithm,
-            seed=0,
-            config=config,
-            metrics=config["metrics"],
-            weights_file=weights_file,
-            weights_sha256=digest,
-            created=utc_now(),
-        )
-        session.add(row)
-        session.commit()
-        return row.id
 
 
 @pytest.mark.slow  # trains a model

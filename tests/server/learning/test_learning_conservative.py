@@ -12,11 +12,12 @@ from server.learning.adaptation import (
     NeuralObjective,
     TrustRegion,
     gradient_ascent,
+    paired_gain,
     quadratic_optimum,
     value_objective,
 )
 from server.learning.checkpoint import model_from_safetensors, model_to_safetensors
-from server.learning.inference import adapt, encode_context
+from server.learning.inference import adapt, encode_context, switch_gain
 from server.learning.metrics import spearman, within_variant_spearman
 from server.learning.presets import make_config
 from server.learning.trainer import train
@@ -74,6 +75,26 @@ def test_lower_confidence_bound_and_its_gradient_equal_autograd():
     mean, std = objective.spread(z.detach())
     assert torch.allclose(mean - 0.7 * std, values, atol=1e-6)
     assert isinstance(objective.heads[0], NeuralObjective)
+
+
+def test_paired_gain_is_the_heads_mean_and_spread_of_their_differences():
+    value = _ensemble(2)
+    states, z_e = torch.randn(6, 3), torch.randn(1, 2)
+    objective = value_objective(value, states, z_e, kappa=0.7)  # kappa does not enter
+    z, baseline = torch.randn(4), torch.randn(4)
+    per_head = value.forward_heads(
+        states.repeat(2, 1), z_e.expand(12, -1), torch.stack([z] * 6 + [baseline] * 6)
+    )  # (E, 12): the first 6 columns at z, the last 6 at baseline
+    differences = per_head[:, :6].mean(dim=1) - per_head[:, 6:].mean(dim=1)
+    gain, spread = paired_gain(objective, z, baseline)
+    differences = differences.detach()
+    assert gain == pytest.approx(float(differences.mean()), abs=1e-5)
+    assert spread == pytest.approx(float(differences.std(unbiased=False)), abs=1e-5)
+    assert paired_gain(objective, z, z) == (0.0, 0.0)
+    # a bias every head shares cancels in the pair: the spread is the heads' disagreement
+    # about the difference, not about each value
+    _, unpaired = objective.spread(torch.stack([z, baseline]))
+    assert spread != pytest.approx(float(unpaired[0]))
 
 
 def test_ascent_never_leaves_the_trust_region():
@@ -177,6 +198,26 @@ def test_conservative_adapt_reports_spread_ranked_collector_and_fallback(conserv
         atol=1e-6,
     )
     assert still["gain_confident"] is False
+    # the incumbent rule: the V-ranked collector against itself gains nothing; against the
+    # collector V ranks last, the heads' paired gain, confident where its bound is above 0
+    ranked_policy = still["ranked"]["policy"]
+    itself = adapt(
+        conservative, z_e, states, steps=5, kappa=0.0, radius=0.0, incumbent=ranked_policy
+    )
+    assert abs(itself["incumbent"]["gain"]) < 1e-4  # float noise of two paths
+    assert itself["incumbent"]["confident"] is False
+    worst = min(still["policies"], key=lambda row: row["predicted_value"])["policy"]
+    rule = adapt(conservative, z_e, states, steps=5, kappa=0.0, radius=0.0, incumbent=worst)[
+        "incumbent"
+    ]
+    assert rule["kappa"] == conservative.config.adapt_incumbent_kappa == 1.0
+    assert rule["gain"] > 0 and rule["gain_std"] > 0
+    assert rule["confident"] is (rule["gain"] - rule["gain_std"] > 1e-4)
+    assert (rule["gain"], rule["gain_std"]) == pytest.approx(
+        switch_gain(conservative, z_e, states, still["ranked"]["z_pi"], worst)
+    )
+    with pytest.raises(ValueError, match="incumbent: policy 987654"):
+        adapt(conservative, z_e, states, steps=0, incumbent=987654)
 
 
 @pytest.mark.slow  # trains a model
