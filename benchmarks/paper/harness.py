@@ -292,7 +292,12 @@ class Harness:
         smoke = self.plan.mode == "smoke"
         grid = SMALL_GRID if smoke else GRID
         digest = z_hash([float(x) for st in grid for x in _setting_numbers(st)])
-        key = f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds|grid{digest}"
+        # "incumbent": scored under client run's incumbent rule (choices made before it
+        # are not reused)
+        key = (
+            f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds|grid{digest}"
+            "|incumbent"
+        )
         if key in self.cells:
             return self.cells.get(key)
 
