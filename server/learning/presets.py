@@ -62,6 +62,9 @@ class TrainConfig:
     # conservative algorithms only (pandr-c): value ensemble and ranking term
     value_heads: int = 5
     value_bootstrap: bool = True  # each head on its own bootstrap sample of the episodes
+    # what a head's bootstrap sample draws: "episodes", or "variants" (whole train
+    # variants, so heads disagree where the probe's variant lies off the train range)
+    value_bootstrap_unit: str = "episodes"
     rank_weight: float = 1.0  # weight of value.value_ranking_loss beside Eq. 7
     # pandr-com only: value.conservative_objective_loss's weight, and the ascent that finds
     # its embeddings (steps of com_step in the metric of the batch's policy embeddings)
@@ -125,6 +128,8 @@ def _jsonable(value: Any) -> Any:
 ADAPT_ACTS = ("decoded", "switching", "probe", "mixture")
 """How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
 MIXTURE_EMBEDDINGS = ("interpolated", "encoded")
+BOOTSTRAP_UNITS = ("episodes", "variants")
+"""What a value head's bootstrap sample draws with replacement."""
 """Where mixture ascent embeds a mixture (shared.choices.MIXTURE_EMBEDDINGS)."""
 
 _TUPLE_FIELDS = {f.name for f in fields(TrainConfig) if "tuple" in str(f.type)}
@@ -164,6 +169,9 @@ def _validate(config: TrainConfig) -> None:
             config.adapt_mixture_embedding in MIXTURE_EMBEDDINGS
         ),
         "mixture_segments must be >= 0": config.mixture_segments >= 0,
+        f"value_bootstrap_unit must be one of {BOOTSTRAP_UNITS}": (
+            config.value_bootstrap_unit in BOOTSTRAP_UNITS
+        ),
         "value_heads must be >= 2": config.value_heads >= 2,
         "rank_weight, com_weight, com_step, adapt_kappa, adapt_radius and "
         "adapt_incumbent_kappa must be >= 0": min(

@@ -402,6 +402,7 @@ class ValueTrainer:
         self.com_steps, self.com_step = config.com_steps, config.com_step
         self.com_scale = _centroid_scale(bank) if self.com_weight > 0 else None
         self.bootstrap = config.value_bootstrap
+        self.bootstrap_unit = config.value_bootstrap_unit
         self.samples_per_episode = config.value_samples_per_episode
         self.samples: torch.Tensor | None = None
         self.optimiser = torch.optim.Adam(value.parameters(), lr=config.lr_value, fused=True)
@@ -420,13 +421,24 @@ class ValueTrainer:
 
     def _bootstrap_rows(self, generator: torch.Generator) -> torch.Tensor:
         """(E, rows) per head: every row, or the rows of a bootstrap sample of episodes
-        (the bank holds `value_samples_per_episode` consecutive rows per episode)."""
+        (the bank holds `value_samples_per_episode` consecutive rows per episode) or of
+        variants (`value_bootstrap_unit`)."""
         heads, rows = len(self.heads), self.bank.returns.shape[0]
         if not self.bootstrap:
             return torch.arange(rows).expand(heads, rows).clone()
+        if self.bootstrap_unit == "variants":
+            return torch.stack([self._variant_sample(rows, generator) for _ in range(heads)])
         per = self.samples_per_episode
         episodes = torch.randint(0, rows // per, (heads, rows // per), generator=generator)
         return (episodes[:, :, None] * per + torch.arange(per)).reshape(heads, -1)
+
+    def _variant_sample(self, rows: int, generator: torch.Generator) -> torch.Tensor:
+        """`rows` rows drawn uniformly from the rows of a bootstrap sample of the bank's
+        variants (each drawn variant's rows as often as it was drawn)."""
+        variants = torch.unique(self.bank.variants)
+        drawn = variants[torch.randint(0, len(variants), (len(variants),), generator=generator)]
+        pool = torch.cat([torch.nonzero(self.bank.variants == v).flatten() for v in drawn])
+        return pool[torch.randint(0, len(pool), (rows,), generator=generator)]
 
     def step(self, rows: torch.Tensor) -> dict[str, float]:
         loss, losses = self._ensemble_loss(rows) if self.ensemble else self._single_loss(rows)

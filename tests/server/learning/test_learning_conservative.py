@@ -20,7 +20,7 @@ from server.learning.checkpoint import model_from_safetensors, model_to_safetens
 from server.learning.inference import adapt, encode_context, switch_gain
 from server.learning.metrics import spearman, within_variant_spearman
 from server.learning.presets import make_config
-from server.learning.trainer import train
+from server.learning.trainer import EmbeddingBank, ValueTrainer, train
 from server.learning.value import (
     QuadraticValue,
     ValueEnsemble,
@@ -300,3 +300,28 @@ def test_pandr_com_trains_its_heads_lower_where_ascent_leads(tiny_data):
         gaps[name] = answer["predicted_value"] - answer["ranked"]["predicted_value"]
     # ascent off the collectors: COMs' heads promise less of a gain than pandr-c's
     assert 0.0 <= gaps["pandr-com"] < gaps["pandr-c"]
+
+
+def test_variant_bootstrap_gives_each_head_whole_variants_drawn_with_replacement():
+    rows_per_variant, variants = 8, 6
+    n = rows_per_variant * variants
+    bank = EmbeddingBank(
+        states=torch.zeros(n, 3),
+        z_e=torch.zeros(n, 2),
+        z_pi=torch.zeros(n, 4),
+        returns=torch.zeros(n),
+        variants=torch.arange(variants).repeat_interleave(rows_per_variant),
+        policies=torch.zeros(n, dtype=torch.long),
+    )
+    config = make_config("smoke", {"value_bootstrap_unit": "variants"})
+    trainer = ValueTrainer(_ensemble(3), config, bank, torch.zeros(n))
+    samples = trainer._bootstrap_rows(torch.Generator().manual_seed(0))
+    assert samples.shape == (4, n)
+    seen = [set(bank.variants[head].tolist()) for head in samples]
+    # each head sees only some variants (6 draws of 6 leave one out with probability 1 -
+    # 6!/6^6 per head), and the heads' samples differ
+    assert any(len(s) < variants for s in seen)
+    assert len({frozenset(s) for s in seen}) > 1
+    assert make_config("smoke").value_bootstrap_unit == "episodes"
+    with pytest.raises(ValueError, match="value_bootstrap_unit"):
+        make_config("smoke", {"value_bootstrap_unit": "policies"})
