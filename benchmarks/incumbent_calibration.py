@@ -9,7 +9,7 @@ collector) with the probe collector as `incumbent`. The answer's predicted gain 
 paired spread are set against the realised gain (V-ranked minus probe collector, mean
 return over `--episodes` episodes on the same seeds). No test variant is used.
 
-    python benchmarks/incumbent_calibration.py --server URL --domain swimmer-fluid \\
+    python -m benchmarks.incumbent_calibration --server URL --domain swimmer-fluid \\
         --dataset swimmer-fluid-quick --preset quick
 
 Writes benchmarks/results/incumbent-calibration-<dataset>.json and prints one line per
@@ -20,7 +20,6 @@ realised gain lies within 2 spreads of the prediction, and what the incumbent ru
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -28,31 +27,15 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.mixture_validation import trainer, validation_parser
 from client import rollout
 from client.adaptation import collector_actor, training_collectors
 from client.api import PandrClient
-from client.commands.train import follow_job
 from client.tuning import held_out_collectors, validation_folds
 from shared.domains import make_env
 
 RESULTS = Path(__file__).resolve().parent / "results"
 UNITS = ("episodes", "variants")
-
-
-def trained(api: PandrClient, dataset: str, preset: str, config: dict[str, Any]) -> dict:
-    """The pandr-c seed-0 model of exactly this config: a finished job's, or a new one."""
-    for job in api.list_jobs():
-        if (
-            (job["dataset"], job["algorithm"], job["preset"]) == (dataset, "pandr-c", preset)
-            and job["state"] == "succeeded"
-            and job["config"] == config
-        ):
-            return api.get_model(job["model"])
-    submitted = api.submit_job(dataset, "pandr-c", seed=0, preset=preset, config=config)
-    job = follow_job(api, submitted["id"], quiet=True, poll_s=5.0)
-    if job["state"] != "succeeded":
-        raise SystemExit(f"job {job['id']} ended {job['state']}: {job['error']}")
-    return api.get_model(job["model"])
 
 
 def cases(
@@ -126,19 +109,14 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--server", required=True)
-    parser.add_argument("--domain", required=True)
-    parser.add_argument("--dataset", required=True)
-    parser.add_argument("--preset", default="bench")
-    parser.add_argument("--probes", type=int, default=3)
-    parser.add_argument("--episodes", type=int, default=2)
+    parser = validation_parser((__doc__ or "").split("\n\n")[0], episodes=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     started = time.perf_counter()
     api = PandrClient(args.server)
     block = list(validation_folds(args.domain)[0])
     excluded = held_out_collectors(api, args.domain, args.dataset, block)
+    train = trainer(api, args.dataset, args.preset)
     result: dict[str, Any] = {"dataset": args.dataset, "held_out": block, "units": {}}
     for unit in UNITS:
         config = {
@@ -146,7 +124,7 @@ def main() -> None:
             "exclude_policies": excluded,
             "value_bootstrap_unit": unit,
         }
-        model = trained(api, args.dataset, args.preset, config)
+        model = train(config)
         rows = [
             row
             for variant in block

@@ -41,14 +41,16 @@ GRID = (
 
 
 def trainer(api: PandrClient, dataset: str, preset: str):
+    """config -> the pandr-c seed-0 model of exactly that config: a finished job's, or
+    a new job's, followed to its end."""
+
     def train(config: dict[str, Any]) -> dict[str, Any]:
+        wanted = json.loads(json.dumps(config))  # as the job resource holds it
         for job in api.list_jobs():
             if (
-                job["dataset"] == dataset
-                and job["algorithm"] == "pandr-c"
+                (job["dataset"], job["algorithm"], job["preset"]) == (dataset, "pandr-c", preset)
                 and job["state"] == "succeeded"
-                and job["preset"] == preset
-                and job["config"].get("exclude_variants") == list(config["exclude_variants"])
+                and job["config"] == wanted
             ):
                 return api.get_model(job["model"])
         submitted = api.submit_job(dataset, "pandr-c", seed=0, preset=preset, config=config)
@@ -60,15 +62,21 @@ def trainer(api: PandrClient, dataset: str, preset: str):
     return train
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__)
+def validation_parser(description: str, episodes: int = 3) -> argparse.ArgumentParser:
+    """The options of a benchmark on held-out train variants: --server, --dataset,
+    --domain, --preset, --episodes and --probes (per held-out variant)."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("--server", required=True)
     p.add_argument("--dataset", required=True)
     p.add_argument("--domain", required=True)
     p.add_argument("--preset", default="bench")
-    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--episodes", type=int, default=episodes)
     p.add_argument("--probes", type=int, default=3)
-    args = p.parse_args()
+    return p
+
+
+def main() -> None:
+    args = validation_parser(__doc__ or "").parse_args()
     api = PandrClient(args.server)
     started = time.time()
     result = tune(
