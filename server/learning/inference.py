@@ -144,7 +144,7 @@ def adapt(
     acts with now), "incumbent" scores it and says whether the policy the client would
     switch to beats it with confidence (see `_incumbent`).
     """
-    index = None if incumbent is None else _policy_index(model, incumbent)
+    index = None if incumbent is None else policy_index(model, incumbent)
     states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
     env = torch.as_tensor(np.asarray(z_e, dtype=np.float32)).view(1, -1)
     conservative = model.algorithm_spec.conservative
@@ -346,11 +346,13 @@ def _policy_scores(model: TrainedModel, objective: Objective) -> list[dict[str, 
     ]
 
 
-def _policy_index(model: TrainedModel, policy: int) -> int:
+def policy_index(model: TrainedModel, policy: int) -> int:
+    """The row of `policy` in the model's policy embeddings; a ValueError naming the
+    `incumbent` field where the model has none for it (its episodes were left out)."""
     if policy not in model.policy_ids:
         raise ValueError(
-            f"incumbent: policy {policy} has no embedding in this model (its policies: "
-            f"{sorted(model.policy_ids)})"
+            f"incumbent: policy {policy} has no embedding in this model (its episodes are "
+            f"not in the model's data; its policies: {sorted(model.policy_ids)})"
         )
     return model.policy_ids.index(policy)
 
@@ -399,7 +401,7 @@ def switch_gain(
     states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
     env = torch.as_tensor(np.asarray(z_e, dtype=np.float32)).view(1, -1)
     objective = value_objective(model.value, states, env)
-    return _paired(model, objective, switch_to, _policy_index(model, incumbent))
+    return _paired(model, objective, switch_to, policy_index(model, incumbent))
 
 
 def _ranked(policies: list[dict[str, Any]]) -> dict[str, Any] | None:

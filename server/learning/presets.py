@@ -128,9 +128,9 @@ def _jsonable(value: Any) -> Any:
 ADAPT_ACTS = ("decoded", "switching", "probe", "mixture")
 """How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
 MIXTURE_EMBEDDINGS = ("interpolated", "encoded")
+"""Where mixture ascent embeds a mixture (shared.choices.MIXTURE_EMBEDDINGS)."""
 BOOTSTRAP_UNITS = ("episodes", "variants")
 """What a value head's bootstrap sample draws with replacement."""
-"""Where mixture ascent embeds a mixture (shared.choices.MIXTURE_EMBEDDINGS)."""
 
 _TUPLE_FIELDS = {f.name for f in fields(TrainConfig) if "tuple" in str(f.type)}
 

@@ -294,11 +294,12 @@ def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
 
 
 def _check_incumbent(model: TrainedModel, policy: int | None) -> None:
-    if policy is not None and policy not in model.policy_ids:
-        raise Invalid(
-            f"incumbent: policy {policy} has no embedding in model (its episodes are not in "
-            f"the model's data; its policies: {sorted(model.policy_ids)})"
-        )
+    if policy is None:
+        return
+    try:
+        inference.policy_index(model, policy)
+    except ValueError as error:
+        raise Invalid(str(error)) from None
 
 
 def _resolve_z_e(model: TrainedModel, request: AdaptIn) -> np.ndarray:
