@@ -198,7 +198,8 @@ class Evaluated:
     budget: int = 0
     spearman: float | None = None
     predicted: dict[str, float] = field(default_factory=dict)
-    # zero-shot's acting rule: "decoded" (or the fallback collector) or "switching"
+    # zero-shot's acting rule: "decoded" (or the fallback collector), "mixture",
+    # "switching" or "probe" (validation's choice, or the incumbent rule kept it)
     acted: str = "decoded"
     switch_shares: dict[str, float] = field(default_factory=dict)
 
@@ -625,6 +626,8 @@ class Harness:
             act = _train_config(run).get("adapt_act")
             if act == "switching":
                 self.apply_switching(run, variant, cell, result)
+            elif act == "mixture":  # the candidates are mixtures of collectors' own policies
+                result.acted = "mixture"
             elif act == "probe":  # validation chose not to adapt: the probe collector acts
                 probe = cell["probe_policy"]
                 result.zero_shot = float(np.mean(self.raw["train"][probe][variant]))
