@@ -55,13 +55,8 @@ def cases(
     returns: dict[int, float] = {}
 
     def realised(policy: int) -> float:
-        if policy not in collectors:
-            raise SystemExit(
-                f"policy {policy} (V's pick) is not a training collector of "
-                f"{model['dataset']!r}: this benchmark needs data of collectors only"
-            )
-        if policy not in returns:
-            actor = collector_actor(api, collectors[policy])
+        if policy not in returns:  # V's pick may be any policy of the data (a mixture)
+            actor = collector_actor(api, collectors.get(policy) or api.get_policy(policy))
             returns[policy] = float(np.mean(rollout.evaluate(make, actor, seeds)))
         return returns[policy]
 
