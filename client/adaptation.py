@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,10 @@ class RunOptions:
     # the incumbent rule: keep the probe collector unless /adapt predicts switching to beat
     # it with confidence; False: always act with what the model picks
     keep_incumbent: bool = True
+    # the check by rollouts: roll out what the rule chose and the probe collector for this
+    # many episodes each (their own seeds) and switch only if the choice measured higher;
+    # 0: no check (zero extra episodes)
+    verify_episodes: int = 0
 
 
 _ASCENT_OPTIONS = ("starts", "lr", "init", "record_every", "seed")
@@ -96,6 +100,9 @@ class RunReport:
     switch_shares: dict[str, float] | None = None
     # mixture: the collectors acted with and their weights
     mixture: dict[str, Any] | None = None
+    # the check by rollouts (verify_episodes > 0): what the rule chose, the two measured
+    # means, whether it switched; None where no check ran
+    verification: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -224,7 +231,15 @@ def run(
     choice = choose_policy(
         api, make, decoder, answer, options, switching, probe if act == "probe" else None, probe
     )
+    ruled = choice
+    choice, verification = verify_choice(make, ruled, probe, options)
     adapted = rollout.evaluate(make, choice.policy, seeds)
+    if verification is not None and options.baselines:
+        # what acting without the check would have returned on the evaluation seeds
+        unchecked = (
+            adapted if verification["switched"] else rollout.evaluate(make, ruled.policy, seeds)
+        )
+        verification["unchecked_return"] = float(np.mean(unchecked))
     probe_returns = rollout.evaluate(make, collector, seeds)
     baselines = collector_baselines(api, model, make, seeds) if options.baselines else None
     api.record_outcome(answer["adaptation"], adapted, options.select)
@@ -260,7 +275,34 @@ def run(
             if isinstance(choice.policy, ActorMixture)
             else None
         ),
+        verification=verification,
     )
+
+
+def verify_choice(
+    make, choice: Choice, probe: tuple[Any, int], options: RunOptions
+) -> tuple[Choice, dict[str, Any] | None]:
+    """The check by rollouts: where the rule would switch away from the probe collector,
+    roll both out on `verify_episodes` seeds of their own (neither the probe's nor the
+    evaluation's) and switch only if the choice measured strictly higher; the episodes
+    count as extra. Adapting then loses to not adapting only by the noise of those
+    episodes, whatever V predicted."""
+    if options.verify_episodes < 1 or choice.acted_with == "probe":
+        return choice, None
+    seeds = [options.seed * 1000 + 800 + i for i in range(options.verify_episodes)]
+    switched = float(np.mean(rollout.evaluate(make, choice.policy, seeds)))
+    kept = float(np.mean(rollout.evaluate(make, probe[0], seeds)))
+    record = {
+        "episodes": len(seeds),
+        "chosen": choice.acted_with,
+        "chosen_return": switched,
+        "probe_return": kept,
+        "switched": switched > kept,
+    }
+    spent = choice.extra_episodes + 2 * len(seeds)
+    if switched > kept:
+        return replace(choice, extra_episodes=spent), record
+    return Choice(probe[0], "probe", probe[1], 0, spent), record
 
 
 def incumbent_of(model: dict[str, Any], probe_policy: int, options: RunOptions) -> int | None:
@@ -369,10 +411,10 @@ def choose_policy(
     incumbent rule is not confident that switching beats it; the switching policy where
     the model acts by switching; else the decoded z_pi where the server predicts it
     beats the V-ranked collector with confidence, else that collector's own policy (no
-    decoder loss). Online: every recorded candidate, that collector and the switching
-    policy rolled out, the best measured kept. An answer with a `mixture` (the model
-    acts "mixture") acts with the collectors' weighted mean action where the decoder
-    would act."""
+    decoder loss). Online: every recorded candidate, that collector, the switching
+    policy and the incumbent rolled out, the best measured kept. An answer with a
+    `mixture` (the model acts "mixture") acts with the collectors' weighted mean action
+    where the decoder would act."""
     ranked = answer.get("ranked")
     ranked_id = None if ranked is None else ranked["policy"]
 
@@ -389,6 +431,7 @@ def choose_policy(
             ranked_id,
             switching,
             _mixtures(api, make) if answer.get("mixture") else None,
+            incumbent if options.keep_incumbent else None,
         )
     if probe is not None:
         return Choice(probe[0], "probe", probe[1], 0, 0)
@@ -429,10 +472,11 @@ def select_online(
     collector_id: int | None = None,
     switching: SwitchingPolicy | None = None,
     mixtures: Any = None,
+    incumbent: tuple[Any, int] | None = None,
 ) -> Choice:
     """The paper's protocol: roll out every recorded candidate (and the V-ranked collector's
-    own policy and the switching policy, when given), keep the best measured one; extra
-    episodes count them all."""
+    own policy, the switching policy and the incumbent, the probe collector, when given),
+    keep the best measured one; extra episodes count them all."""
     seeds = [options.seed * 1000 + 900 + i for i in range(options.online_episodes)]
     options_list: list[tuple[Any, str, int | None, int]] = [
         (mixtures(c["mixture"]), "mixture", None, c["step"])
@@ -444,6 +488,8 @@ def select_online(
         options_list.append((collector, "collector", collector_id, 0))
     if switching is not None:
         options_list.append((switching, "switching", None, 0))
+    if incumbent is not None:
+        options_list.append((incumbent[0], "probe", incumbent[1], 0))
     scored = [
         (float(np.mean(rollout.evaluate(make, policy, seeds))), i)
         for i, (policy, *_rest) in enumerate(options_list)

@@ -3,13 +3,16 @@
 # Starts a server on loopback; per domain (swimmer-fluid, then spaceship-charge, where the
 # variant decides which policy is right) collects the `quick` preset, tunes pandr-c's
 # adaptation settings on held-out train variants and trains the final model (`client tune`),
-# runs `client run --baselines` on every test variant and prints probe collector, blind and
-# perfect pick among the training collectors and the adapted return; stops the server.
+# runs `client run --baselines --verify 2` on every test variant (the tuned rule's choice is
+# checked against the probe collector by 2 + 2 rollouts) and prints probe collector, blind
+# and perfect pick among the training collectors, the rule's choice unchecked and the
+# adapted return; stops the server.
 set -euo pipefail
 
 DOMAINS=${DOMAINS:-${DOMAIN:-swimmer-fluid spaceship-charge}}
 DATA_DIR=${PANDR_DEMO_DIR:-./pandr-data/demo}
 TRAIN_PRESET=${TRAIN_PRESET:-quick}
+VERIFY_EPISODES=${VERIFY_EPISODES:-2}
 PORT=${PANDR_DEMO_PORT:-$(python -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')}
 export PANDR_TOKEN=${PANDR_TOKEN:-$(python -c 'import secrets; print(secrets.token_hex(16))')}
 export PANDR_SERVER="http://127.0.0.1:${PORT}"
@@ -42,7 +45,7 @@ demo_domain() {
   : > "${results}"
   for variant in $(client domains --json | python -c 'import json,sys; d={x["name"]: x for x in json.load(sys.stdin)}; print(" ".join(map(str, d[sys.argv[1]]["test_variants"])))' "${domain}"); do
     client run --domain "${domain}" --variant "${variant}" --model "${model}" --episodes 2 \
-      --baselines --json >> "${results}"
+      --verify "${VERIFY_EPISODES}" --baselines --json >> "${results}"
   done
   python scripts/demo_table.py "${results}" "$(( $(date +%s) - started ))"
 }

@@ -49,6 +49,7 @@ REPORT_KEYS = (
     "baselines",
     "switch_shares",
     "mixture",
+    "verification",
 )
 
 
@@ -113,6 +114,14 @@ def run_command(
         help="Keep the probe collector unless the model predicts switching to beat it with "
         "confidence (the incumbent rule), or always act with what the model picks.",
     ),
+    verify: int = typer.Option(
+        0,
+        min=0,
+        max=100,
+        help="Check by rollouts: where the model would switch away from the probe collector, "
+        "roll out both for this many episodes and switch only if the choice measured higher "
+        "(2 x N extra episodes; 0: no check).",
+    ),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option("the report"),
@@ -145,6 +154,7 @@ def run_command(
         act=None if act is None else act.value,
         pool=pool,
         keep_incumbent=keep_incumbent,
+        verify_episodes=verify,
     )
     with connect(server, token) as api:
         try:

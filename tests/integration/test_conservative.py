@@ -242,6 +242,32 @@ def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
     assert np.isclose(baselines["blind_mean"], np.mean(returns))
 
 
+def test_client_run_checks_its_choice_against_the_probe_collector(
+    live_server, smoke_models
+) -> None:
+    model = smoke_models["pandr-c"]["model"]
+    report = run_report(
+        live_server,
+        model,
+        SPEC.test_variants[1],
+        "--always-switch",
+        "--verify",
+        "1",
+        "--baselines",
+    )
+    check = report["verification"]
+    assert check is not None and check["chosen"] in {"decoded", "collector"}
+    assert check["episodes"] == 1 and report["extra_episodes"] == 2
+    assert check["switched"] == (check["chosen_return"] > check["probe_return"])
+    if check["switched"]:
+        assert report["acted_with"] == check["chosen"]
+        assert check["unchecked_return"] == report["adapted_return"]
+    else:
+        assert report["acted_with"] == "probe"
+        assert report["acting_policy"] == report["probe_policy"]
+        assert report["adapted_returns"] == report["probe_returns"]
+
+
 def test_client_run_switches_among_the_top_collectors(live_server, smoke_models) -> None:
     api = live_server.client()
     model = smoke_models["pandr-c"]["model"]
