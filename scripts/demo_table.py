@@ -29,6 +29,8 @@ def _row(run: dict) -> list[float]:
 
 def _acted(run: dict) -> str:
     """What acted: a collector's own policy, the decoded z_pi, or several collectors."""
+    if run.get("acted_with") == "probe":
+        return f"probe (policy {run['probe_policy']})"
     if run.get("acting_policy") is not None:
         return f"policy {run['acting_policy']}"
     if run.get("acted_with") == "switching":
@@ -60,7 +62,8 @@ def main(path: str, wall_s: str) -> None:
     gain = means[ADAPTED] - means[0]
     extra = sum(run.get("extra_episodes", 0) for run in runs) / len(runs)
     table.add_row("mean", *(f"{v:.3f}" for v in means), "", f"{extra:g}", f"{gain:+.3f}")
-    console = Console()
+    # a log or pipe gets rich's default 80 columns, too narrow for nine
+    console = Console(width=None if sys.stdout.isatty() else 150)
     console.print(table)
     console.print(
         "probe: the collector that probed, acting unadapted; blind pick: the mean "
