@@ -30,6 +30,7 @@ from client.adaptation import (
     select_online,
     switching_policy,
     training_collectors,
+    verify_choice,
 )
 from client.api import ApiError, PandrClient, ServerUnreachable
 from client.plots import plot_job_history
@@ -71,4 +72,5 @@ __all__ = [
     "switching_policy",
     "training_collectors",
     "variant_params",
+    "verify_choice",
 ]
