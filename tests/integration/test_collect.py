@@ -22,35 +22,28 @@ pytestmark = pytest.mark.slow
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
 SMOKE = get_preset("smoke")
-# Its pairs are 1000-step episodes, so the pair stage lasts long enough (seconds) to be
-# interrupted in; spaceship's smoke pairs can all land between two polls of a busy machine.
-SLOW_DOMAIN = "halfcheetah-mass"
 
 
-def run_collect(
-    url: str, dataset: str, *extra: str, timeout: float = 600, domain: str = DOMAIN
-) -> str:
-    command = collect_command(url, dataset, domain, "smoke", *extra)
+def run_collect(url: str, dataset: str, *extra: str, timeout: float = 600) -> str:
+    command = collect_command(url, dataset, DOMAIN, "smoke", *extra)
     done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, done.stdout + done.stderr
     return done.stdout + done.stderr
 
 
-def collectors(client: PandrClient, dataset: str, domain: str = DOMAIN) -> dict[int, dict]:
+def collectors(client: PandrClient, dataset: str) -> dict[int, dict]:
     """Collector variant -> policy, for the dataset's collectors."""
     prefix = f"{dataset}/collector-v"
     return {
         int(p["name"][len(prefix) :]): p
-        for p in client.list_policies(domain)
+        for p in client.list_policies(DOMAIN)
         if (p["name"] or "").startswith(prefix)
     }
 
 
-def pair_returns(
-    client: PandrClient, dataset: str, domain: str = DOMAIN
-) -> dict[tuple[int, int], tuple[int, float]]:
+def pair_returns(client: PandrClient, dataset: str) -> dict[tuple[int, int], tuple[int, float]]:
     """(variant, collector variant) -> (episodes, mean return)."""
-    variant_of = {p["id"]: v for v, p in collectors(client, dataset, domain).items()}
+    variant_of = {p["id"]: v for v, p in collectors(client, dataset).items()}
     return {
         (pair["variant"], variant_of[pair["policy"]]): (pair["episodes"], pair["return_mean"])
         for pair in client.dataset_summary(dataset)["pairs"]
@@ -122,10 +115,15 @@ def test_ray_executor_gives_the_same_returns(live_server, smoke_dataset) -> None
 
 
 def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
+    """Ctrl-C once the pair stage has begun. spaceship's 225 smoke pairs go up one request
+    each, over seconds (about 9 s here under load), and the loop below polls every 50 ms,
+    so the interrupt lands well inside the stage. (A halfcheetah-mass collection stood in
+    here for a while, 3x dearer, after a CI run whose collection finished before the Ctrl-C:
+    the cause was the SIGINT that a `nohup ... &` shell hands its jobs ignored, which
+    _default_sigint now resets.)"""
     client = live_server.client()
     dataset = "collect-interrupted"
-    spec = get_domain(SLOW_DOMAIN)
-    command = collect_command(live_server.url, dataset, SLOW_DOMAIN, "smoke")
+    command = collect_command(live_server.url, dataset, DOMAIN, "smoke")
     # A shell starting a job in the background (`cmd &`) hands it SIGINT ignored, and Python
     # then installs no Ctrl-C handler: give the child the terminal's default, as a user has.
     process = subprocess.Popen(
@@ -144,13 +142,14 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     output, _ = process.communicate(timeout=60)
     assert process.returncode == 130, output
     assert "interrupted" in output
-    counts = {count for count, _ in pair_returns(client, dataset, SLOW_DOMAIN).values()}
+    counts = {count for count, _ in pair_returns(client, dataset).values()}
     assert counts <= {SMOKE.episodes_per_pair}
     stored = _episodes(client, dataset)
-    assert 0 < stored < len(spec.train_variants) ** 2 * SMOKE.episodes_per_pair
-    run_collect(live_server.url, dataset, domain=SLOW_DOMAIN)
-    pairs = pair_returns(client, dataset, SLOW_DOMAIN)
-    assert len(pairs) == len(spec.train_variants) ** 2
+    print(f"interrupted with {stored} of the pair stage's episodes stored")
+    assert 0 < stored < len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair
+    run_collect(live_server.url, dataset)
+    pairs = pair_returns(client, dataset)
+    assert len(pairs) == len(SPEC.train_variants) ** 2
     assert {count for count, _ in pairs.values()} == {SMOKE.episodes_per_pair}
     # A pair holding another count (not something collect makes) is reported, left alone.
     first = client.list_episodes(dataset, limit=1)["episodes"][0]
@@ -160,7 +159,7 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     message = " ".join((done.stdout + done.stderr).split())
     assert done.returncode == 1, message
     assert f"holds {SMOKE.episodes_per_pair + 1} episodes, not {SMOKE.episodes_per_pair}" in message
-    assert _episodes(client, dataset) == len(spec.train_variants) ** 2 * SMOKE.episodes_per_pair + 1
+    assert _episodes(client, dataset) == len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair + 1
 
 
 def _default_sigint() -> None:
