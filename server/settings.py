@@ -25,6 +25,9 @@ class Settings(BaseSettings):
     """Requests with a larger body are refused with 413."""
     max_jobs: int = 1
     """Training jobs run at the same time (each in its own worker process, or Ray task)."""
+    cancel_grace_s: float = 10.0
+    """A cancelled job's worker that has not stopped this long after the request (a Ray task
+    still waiting for a CPU, a worker still loading its dataset) is stopped by the runner."""
     ray_address: str | None = None
     """Run training jobs as Ray tasks on the cluster at this address (`HOST:PORT`, `auto`,
     `ray://HOST:10001`) instead of local worker processes; needs the [ray] extra. Empty =

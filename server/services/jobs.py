@@ -40,11 +40,13 @@ log = logging.getLogger("pandr.jobs")
 POLL_S = 0.5
 ORPHAN_CHECK_S = 5.0
 JOB_LOCK_SPACE = 0x70616E64  # "pand": the first key of pandr's advisory locks, the job id second
-CANCEL_GRACE_S = 10.0
 STOP_WAIT_S = 10.0
 ORPHAN_ERROR = "the server running the job stopped before the job finished"
 SHUTDOWN_ERROR = "the server stopped before the job finished"
-CANCEL_ERROR = f"stopped {CANCEL_GRACE_S:g} s after the cancel request, which it had not obeyed"
+
+
+def cancel_error(grace_s: float) -> str:
+    return f"stopped {grace_s:g} s after the cancel request, which it had not obeyed"
 
 
 def _engine(sessions: sessionmaker[Session]) -> Engine:
@@ -278,7 +280,7 @@ class _Running:
 class JobRunner:
     """Starts queued jobs through its launcher and reaps them; wakes on `notify()`.
 
-    A running job whose cancel request its worker has not obeyed within `CANCEL_GRACE_S`
+    A running job whose cancel request its worker has not obeyed within `cancel_grace_s`
     (a Ray task still waiting for a CPU, a worker still loading its dataset) is stopped
     and ends `cancelled`."""
 
@@ -370,7 +372,7 @@ class JobRunner:
         interrupt_orphaned_jobs(self.sessions)
 
     def _enforce_cancels(self) -> None:
-        """Stop the workers of jobs cancelled more than CANCEL_GRACE_S ago and still running."""
+        """Stop the workers of jobs cancelled more than `cancel_grace_s` ago and still running."""
         if not self._running:
             return
         with self.sessions() as session:
@@ -383,9 +385,10 @@ class JobRunner:
         for job_id in asked:
             running = self._running[job_id]
             running.cancel_seen = running.cancel_seen or now
-            if running.stopped is None and now - running.cancel_seen >= CANCEL_GRACE_S:
+            grace_s = self.settings.cancel_grace_s
+            if running.stopped is None and now - running.cancel_seen >= grace_s:
                 log.warning("job %s ignored its cancel request: stopping it", job_id)
-                running.stopped = Ended("cancelled", CANCEL_ERROR)
+                running.stopped = Ended("cancelled", cancel_error(grace_s))
                 running.worker.stop()
 
     def _reap_finished(self) -> None:

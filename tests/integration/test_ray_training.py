@@ -20,7 +20,6 @@ from collections.abc import Iterator
 import pytest
 
 from benchmarks.ray_cluster import RayHead, session_members
-from server.services.jobs import CANCEL_GRACE_S
 from tests.conftest import LiveServer, ServerFactory
 from tests.integration.conftest import copy_data_dir, wait_for_job
 from tests.integration.test_crashes import children, command_line, is_gone, job_files, wait_until
@@ -28,6 +27,9 @@ from tests.integration.test_crashes import children, command_line, is_gone, job_
 pytest.importorskip("ray")
 
 LONG_CONFIG = {"representation_steps": 200_000}
+# How long the runner gives a cancelled job to stop (PANDR_CANCEL_GRACE_S, 10 s by default)
+# before it stops the task itself: the waiting task of the cancel test waits that long.
+CANCEL_GRACE_S = 2.0
 READY_S = 180.0  # the server connects to Ray before it answers /ready
 RAY_TASK = "ray::run_training_job"
 
@@ -39,7 +41,9 @@ def ray_head() -> Iterator[RayHead]:
 
 
 @pytest.fixture(scope="module")
-def factory(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerFactory]:
+def factory(tmp_path_factory: pytest.TempPathFactory, ray_head: RayHead) -> Iterator[ServerFactory]:
+    """The module's Ray servers, stopped before the head goes (`ray_head` is set up first,
+    so torn down last): a server whose head has gone took 5 s to stop."""
     servers = ServerFactory(tmp_path_factory.mktemp("ray-training"))
     try:
         yield servers
@@ -48,7 +52,12 @@ def factory(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerFactory]
 
 
 def ray_server(factory: ServerFactory, head: RayHead, source: LiveServer) -> LiveServer:
-    env = {"PANDR_RAY_ADDRESS": head.address, "PANDR_MAX_JOBS": "2", **head.client_env()}
+    env = {
+        "PANDR_RAY_ADDRESS": head.address,
+        "PANDR_MAX_JOBS": "2",
+        "PANDR_CANCEL_GRACE_S": str(CANCEL_GRACE_S),
+        **head.client_env(),
+    }
     server = factory(env=env, start=False)
     copy_data_dir(source.data_dir, server.data_dir)
     return server.start(READY_S)
@@ -142,7 +151,9 @@ def test_cancel_stops_a_running_and_a_waiting_ray_task(server, ray_head, smoke_d
     client.cancel_job(waiting["id"])
     cancelled = wait_for_job(client, waiting["id"], timeout_s=CANCEL_GRACE_S + 30)
     assert cancelled["state"] == "cancelled", cancelled
-    assert "cancel request" in cancelled["error"], cancelled["error"]
+    assert f"stopped {CANCEL_GRACE_S:g} s after the cancel request" in cancelled["error"], (
+        cancelled["error"]
+    )
     client.cancel_job(running["id"])
     obeyed = wait_for_job(client, running["id"], timeout_s=30)
     assert obeyed["state"] == "cancelled" and obeyed["error"] is None, obeyed
@@ -150,10 +161,8 @@ def test_cancel_stops_a_running_and_a_waiting_ray_task(server, ray_head, smoke_d
     assert job_row(server, waiting["id"])[1] is None, "the cancelled waiting task ran"
 
 
-def test_a_stopped_or_killed_server_ends_its_ray_task(
-    factory, ray_head, live_server, smoke_dataset
-) -> None:
-    server = ray_server(factory, ray_head, live_server)
+def test_a_stopped_or_killed_server_ends_its_ray_task(server, ray_head, smoke_dataset) -> None:
+    """On the module's server (the last test here: it ends with the server started again)."""
     job = start_long_job(server, smoke_dataset)
     worker = ray_worker_of(server, ray_head, job["id"])
     server.stop()
