@@ -8,14 +8,18 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
+from tests.conftest import LiveServer, ServerFactory
 from tests.integration.conftest import DOMAIN, run_client, wait_for_job
 
 pytestmark = pytest.mark.slow
 
 LONG_CONFIG = '{"representation_steps": 200000}'
+TOKEN = "s3cret"
 
 
 def one_line(done: subprocess.CompletedProcess[str], code: int, *needles: str) -> str:
@@ -60,35 +64,48 @@ def test_a_field_the_server_refuses_is_exit_4_naming_it(live_server, smoke_datas
     assert len(live_server.client().list_jobs()) == before
 
 
-def test_a_stopped_server_is_exit_3_naming_its_url(server_factory) -> None:
-    server = server_factory()
-    assert run_client("datasets", "--server", server.url).returncode == 0
-    server.stop()
-    for command in (
-        ["datasets"],
-        ["run", "--domain", DOMAIN, "--variant", "3"],
-        ["train", "--domain", DOMAIN, "--dataset", "d"],
-    ):
-        one_line(
-            run_client(*command, "--server", server.url),
-            3,
-            f"cannot reach the server at {server.url}",
-        )
+@pytest.fixture(scope="module")
+def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """A server whose reads need a token, for the token test and then the stopped-server
+    test, which stops it (so it comes last of the two): one server start for both."""
+    factory = ServerFactory(tmp_path_factory.mktemp("cli-token"))
+    try:
+        yield factory(env={"PANDR_TOKEN": TOKEN, "PANDR_READ_REQUIRES_TOKEN": "1"})
+    finally:
+        factory.stop_all()
 
 
-def test_the_token_comes_from_the_option_or_the_environment(server_factory) -> None:
-    server = server_factory(env={"PANDR_TOKEN": "s3cret", "PANDR_READ_REQUIRES_TOKEN": "1"})
+def test_the_token_comes_from_the_option_or_the_environment(token_server) -> None:
+    server = token_server
     one_line(run_client("datasets", "--server", server.url), 4, "401")
-    assert run_client("datasets", "--server", server.url, "--token", "s3cret").returncode == 0
+    assert run_client("datasets", "--server", server.url, "--token", TOKEN).returncode == 0
     done = subprocess.run(
         [sys.executable, "-m", "client.cli", "datasets", "--json"],
         capture_output=True,
         text=True,
         timeout=120,
-        env={**_env(), "PANDR_SERVER": server.url, "PANDR_TOKEN": "s3cret"},
+        env={**_env(), "PANDR_SERVER": server.url, "PANDR_TOKEN": TOKEN},
     )
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout) == []
+
+
+def test_a_stopped_server_is_exit_3_naming_its_url(token_server) -> None:
+    server = token_server
+    assert run_client("datasets", "--server", server.url, "--token", TOKEN).returncode == 0
+    server.stop()
+    commands = (
+        ["datasets"],
+        ["run", "--domain", DOMAIN, "--variant", "3"],
+        ["train", "--domain", DOMAIN, "--dataset", "d"],
+    )
+    # At once: each spends its seconds in the client's retries of the refused connection.
+    with ThreadPoolExecutor(len(commands)) as pool:
+        done = list(
+            pool.map(lambda command: run_client(*command, "--server", server.url), commands)
+        )
+    for answer in done:
+        one_line(answer, 3, f"cannot reach the server at {server.url}")
 
 
 def test_resource_commands_as_tables_and_json(live_server, smoke_dataset, smoke_models) -> None:
