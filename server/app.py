@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-import torch
 from fastapi import APIRouter, Depends, FastAPI
 
 from server.api import (
@@ -58,7 +57,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
-        torch.set_num_threads(1)
         if settings.run_jobs:
             mark_unfinished_interrupted(sessions)
             runner.start()

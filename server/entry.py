@@ -3,7 +3,9 @@ as the client's missing-extra code), instead of an ImportError's traceback."""
 
 from __future__ import annotations
 
+import importlib.util
 import sys
+from typing import NoReturn
 
 # What `pip install 'pandr[server]'` adds and server.cli needs before any command runs.
 SERVER_PACKAGES = (
@@ -20,8 +22,12 @@ EXIT_MISSING_EXTRA = 6
 
 
 def main() -> None:
-    # `serve` imports the app (FastAPI, torch) only when it runs, so the whole call is
-    # guarded, not just this import.
+    # torch loads with the first model, not at start-up, so it is looked for (not
+    # imported) first; `serve` imports the app (FastAPI) only when it runs, so the whole
+    # call is guarded, not just this import.
+    for package in SERVER_PACKAGES:
+        if not _installed(package):
+            _missing_extra(package)
     try:
         from server.cli import app
 
@@ -30,9 +36,19 @@ def main() -> None:
         package = (error.name or "").partition(".")[0]
         if package not in SERVER_PACKAGES:
             raise
-        print(
-            f"server: needs the [server] extra ({package} is not installed): "
-            "pip install 'pandr[server]'",
-            file=sys.stderr,
-        )
-        raise SystemExit(EXIT_MISSING_EXTRA) from None
+        _missing_extra(package)
+
+
+def _installed(package: str) -> bool:
+    if package in sys.modules:  # None there: an import that failed, or was blocked
+        return sys.modules[package] is not None
+    return importlib.util.find_spec(package) is not None
+
+
+def _missing_extra(package: str) -> NoReturn:
+    print(
+        f"server: needs the [server] extra ({package} is not installed): "
+        "pip install 'pandr[server]'",
+        file=sys.stderr,
+    )
+    raise SystemExit(EXIT_MISSING_EXTRA) from None

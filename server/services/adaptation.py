@@ -22,21 +22,14 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import safetensors.torch
+import safetensors.numpy
 from pydantic import BaseModel
 from sqlalchemy import Engine
 
 from server.db import make_sessionmaker
-from server.learning import inference
-from server.learning.checkpoint import (
-    decoder_to_safetensors,
-    model_from_safetensors,
-    value_to_safetensors,
-)
-from server.learning.model import TrainedModel
 from server.store import adaptations as store
 from server.store.adaptations import ModelRef, NewAdaptation
 from server.store.errors import Conflict, Invalid, NotFound
@@ -51,6 +44,12 @@ from shared.training_schemas import (
     InferContextOut,
     NearestVariant,
 )
+
+if TYPE_CHECKING:
+    from server.learning.model import TrainedModel
+
+# server.learning (torch, about 1.4 s to import) is imported at the first model load, not
+# at start-up: the server is ready without it
 
 NEAREST = 5
 DECODER_CONFIG_KEY = "pandr_decoder_config"
@@ -88,6 +87,11 @@ class ModelCache:
                 self._models.move_to_end(key)
                 return self._models[key]
             self._misses += 1
+        import torch
+
+        from server.learning.checkpoint import model_from_safetensors
+
+        torch.set_num_threads(1)  # inference runs in request threads: one intra-op thread
         blob = read_verified(self.checkpoints_dir, ref.weights_file, ref.weights_sha256)
         model = model_from_safetensors(blob, read_config())
         with self._lock:
@@ -186,12 +190,16 @@ class AdaptationService:
 
     def decoder_file(self, model_id: int) -> bytes:
         """The policy decoder as safetensors, its JSON config in the header metadata."""
+        from server.learning.checkpoint import decoder_to_safetensors
+
         _, model = self._lookup(model_id, None)
         return _with_config(*decoder_to_safetensors(model), DECODER_CONFIG_KEY)
 
     def value_file(self, model_id: int) -> bytes:
         """The neural value (every head) as safetensors, its JSON config in the header
         metadata; a model with a quadratic value (pdvf) is a 409."""
+        from server.learning.checkpoint import value_to_safetensors
+
         ref, model = self._lookup(model_id, None)
         try:
             blob, config = value_to_safetensors(model)
@@ -206,6 +214,8 @@ def _adapted(
     ref: ModelRef, model: TrainedModel, request: AdaptIn
 ) -> tuple[dict[str, Any], float, NewAdaptation]:
     """The adaptation's result, the seconds it took, and its row to write."""
+    from server.learning import inference
+
     z_e = _resolve_z_e(model, request)
     states = _matrix(request.initial_states, "initial_states", model.spec.obs_dim)
     _check_incumbent(model, request.incumbent)
@@ -252,7 +262,7 @@ def _adapted(
 
 def _with_config(blob: bytes, config: dict[str, Any], key: str) -> bytes:
     """The safetensors file `blob` with `config` as JSON under `key` in its header metadata."""
-    return safetensors.torch.save(safetensors.torch.load(blob), metadata={key: json.dumps(config)})
+    return safetensors.numpy.save(safetensors.numpy.load(blob), metadata={key: json.dumps(config)})
 
 
 def _matrix(rows: list[list[float]], field: str, columns: int) -> np.ndarray:
@@ -280,6 +290,8 @@ def _context_arrays(model: TrainedModel, context: Context, field: str) -> tuple[
 
 
 def _embed_context(model: TrainedModel, context: Context, field: str) -> np.ndarray:
+    from server.learning import inference
+
     obs, act, next_obs = _context_arrays(model, context, field)
     return inference.encode_context(model, obs, act, next_obs)
 
@@ -294,6 +306,8 @@ def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
 
 
 def _check_incumbent(model: TrainedModel, policy: int | None) -> None:
+    from server.learning import inference
+
     if policy is None:
         return
     try:

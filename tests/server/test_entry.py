@@ -66,3 +66,20 @@ def test_without_a_ray_address_the_server_never_imports_ray(tmp_path) -> None:
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+def test_the_server_starts_and_serves_without_importing_torch(tmp_path) -> None:
+    # torch (about 1.4 s to import) loads with the first model, not at start-up
+    code = (
+        "import sys; from fastapi.testclient import TestClient; "
+        "from server.app import create_app; from server.schema import upgrade; "
+        "from server.settings import Settings; "
+        f"settings = Settings(data_dir={str(tmp_path)!r}, run_jobs=False); "
+        "upgrade(settings.resolved_database_url); "
+        "client = TestClient(create_app(settings)).__enter__(); "
+        "codes = [client.get(p).status_code for p in ('/ready', '/domains', '/datasets')]; "
+        "assert codes == [200, 200, 200], codes; "
+        "assert 'torch' not in sys.modules, 'torch was imported'"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
