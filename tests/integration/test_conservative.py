@@ -245,15 +245,9 @@ def test_client_run_says_what_it_acted_with(live_server, smoke_models) -> None:
 def test_client_run_checks_its_choice_against_the_probe_collector(
     live_server, smoke_models
 ) -> None:
-    model = smoke_models["pandr-c"]["model"]
+    options = ("--always-switch", "--verify", "1", "--baselines")
     report = run_report(
-        live_server,
-        model,
-        SPEC.test_variants[1],
-        "--always-switch",
-        "--verify",
-        "1",
-        "--baselines",
+        live_server, smoke_models["pandr-c"]["model"], SPEC.test_variants[1], *options
     )
     check = report["verification"]
     assert check is not None and check["chosen"] in {"decoded", "collector"}
