@@ -48,8 +48,8 @@ from shared.training_schemas import (
 if TYPE_CHECKING:
     from server.learning.model import TrainedModel
 
-# server.learning (torch, about 1.4 s to import) is imported at the first model load, not
-# at start-up: the server is ready without it
+# server.learning (torch) is imported at the first model load, not at start-up: the
+# server is ready without it
 
 NEAREST = 5
 DECODER_CONFIG_KEY = "pandr_decoder_config"

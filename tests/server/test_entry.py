@@ -69,7 +69,7 @@ def test_without_a_ray_address_the_server_never_imports_ray(tmp_path) -> None:
 
 
 def test_the_server_starts_and_serves_without_importing_torch(tmp_path) -> None:
-    # torch (about 1.4 s to import) loads with the first model, not at start-up
+    # torch loads with the first model, not at start-up
     code = (
         "import sys; from fastapi.testclient import TestClient; "
         "from server.app import create_app; from server.schema import upgrade; "
