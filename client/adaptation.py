@@ -233,14 +233,19 @@ def run(
     )
     ruled = choice
     choice, verification = verify_choice(make, ruled, probe, options)
-    adapted = rollout.evaluate(make, choice.policy, seeds)
+    probe_returns = rollout.evaluate(make, collector, seeds)
+    # the probe collector kept: the same policy on the same seeds, rolled out once
+    adapted = (
+        probe_returns
+        if choice.policy is collector
+        else rollout.evaluate(make, choice.policy, seeds)
+    )
     if verification is not None and options.baselines:
         # what acting without the check would have returned on the evaluation seeds
         unchecked = (
             adapted if verification["switched"] else rollout.evaluate(make, ruled.policy, seeds)
         )
         verification["unchecked_return"] = float(np.mean(unchecked))
-    probe_returns = rollout.evaluate(make, collector, seeds)
     baselines = collector_baselines(api, model, make, seeds) if options.baselines else None
     api.record_outcome(answer["adaptation"], adapted, options.select)
     ranked = answer.get("ranked") or {}
