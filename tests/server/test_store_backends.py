@@ -123,10 +123,16 @@ def queue_jobs(url: str, count: int) -> list[int]:
 
 def test_racing_claimers_claim_each_job_exactly_once(database_url: str) -> None:
     """CLAIMERS threads, each with its own engine (as separate servers would be), claim
-    until the queue is empty; every job is claimed once and ends `running`."""
+    in rounds until the queue is empty; every job is claimed once and ends `running`.
+
+    All claimers start each round together, so every round is a race for the head of the
+    queue. Free-running claimers let one thread drain the queue before the others
+    started (seen on SQLite), and then nothing raced.
+    """
     upgrade(database_url)
     queued = queue_jobs(database_url, JOBS)
-    starting = Barrier(CLAIMERS)
+    rounds = JOBS // CLAIMERS + 1
+    round_start = Barrier(CLAIMERS, timeout=60)
 
     def claim_all(_: int) -> list[int]:
         engine = make_engine(database_url)
@@ -134,9 +140,10 @@ def test_racing_claimers_claim_each_job_exactly_once(database_url: str) -> None:
         locks = JobLocks(engine) if engine.dialect.name == "postgresql" else None
         claimed: list[int] = []
         try:
-            starting.wait()
-            while (job_id := claim_next_job(sessions, locks)) is not None:
-                claimed.append(job_id)
+            for _ in range(rounds):
+                round_start.wait()
+                if (job_id := claim_next_job(sessions, locks)) is not None:
+                    claimed.append(job_id)
             return claimed
         finally:
             if locks is not None:
@@ -147,7 +154,7 @@ def test_racing_claimers_claim_each_job_exactly_once(database_url: str) -> None:
         per_claimer = list(pool.map(claim_all, range(CLAIMERS)))
     claims = Counter(job_id for claimed in per_claimer for job_id in claimed)
     assert sorted(claims) == queued and set(claims.values()) == {1}
-    assert sum(1 for claimed in per_claimer if claimed) > 1, "no race happened"
+    assert all(per_claimer), "a claimer claimed nothing: no race happened"
     engine = make_engine(database_url)
     try:
         with Session(engine) as session:
