@@ -140,6 +140,9 @@ class Preset:
     # The quality gate (client/collect/gate.py): a collector under this fraction of the
     # others' median improvement over random is retrained once. 0 turns the gate off.
     gate_fraction: float = 0.5
+    # How the test-variant collectors (the oracles) train: "scratch", or "best-train":
+    # fine-tuned from the train collector that returns most there (client/collect/oracle.py).
+    oracle_start: str = "scratch"
 
     def steps_for(self, domain: str) -> int:
         return self.ppo_steps[domain]
@@ -153,6 +156,7 @@ class Preset:
             "snapshots": self.snapshots,
             "mixtures": self.mixtures,
             "gate_fraction": self.gate_fraction,
+            "oracle_start": self.oracle_start,
         }
 
 
@@ -204,6 +208,7 @@ PRESETS: dict[str, Preset] = {
             ppo_steps=BENCH_STEPS,
             episodes_per_pair=20,
             eval_episodes=5,
+            oracle_start="best-train",
         ),
         # bench's collectors (the same PPO runs: snapshots only read the weights) plus 3 PPO
         # snapshots of each train collector at 1/4, 1/2 and 3/4 of its steps: 4 policies per
@@ -216,6 +221,7 @@ PRESETS: dict[str, Preset] = {
             episodes_per_pair=5,
             eval_episodes=5,
             snapshots=3,
+            oracle_start="best-train",
         ),
         # bench's collectors plus 45 mixtures of two train collectors each (pairs and
         # weights 0.25 / 0.5 / 0.75 drawn from the seed): policies between the collectors'
@@ -227,6 +233,7 @@ PRESETS: dict[str, Preset] = {
             episodes_per_pair=5,
             eval_episodes=5,
             mixtures=45,
+            oracle_start="best-train",
         ),
         Preset(
             "paper",
@@ -234,6 +241,7 @@ PRESETS: dict[str, Preset] = {
             ppo_steps=_all_domains(3_000_000),
             episodes_per_pair=50,
             eval_episodes=10,
+            oracle_start="best-train",
         ),
     )
 }

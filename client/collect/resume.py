@@ -92,7 +92,14 @@ class TrainedCollectors:
 
 def _job_json(job: CollectorJob) -> dict[str, Any]:
     data = asdict(job)
-    return json.loads(json.dumps(data, sort_keys=True, default=str))
+    # An oracle's start candidates carry weights: a digest stands for them.
+    return json.loads(json.dumps(data, sort_keys=True, default=_digest))
+
+
+def _digest(value: object) -> str:
+    if isinstance(value, bytes):
+        return hashlib.sha256(value).hexdigest()
+    return str(value)
 
 
 def _write(path: Path, data: bytes) -> None:

@@ -5,7 +5,9 @@ Stage 1 trains one PPO collector per variant of the domain, train and test, appl
 quality gate (client/collect/gate.py: a collector far below the others is retrained once
 with the next derived seed, the better kept), and uploads each as
 `<dataset>/collector-v<variant>`; the test-variant collectors are the "PPO trained on the
-test environment" oracle and never feed the offline data. With a preset's `snapshots`,
+test environment" oracle and never feed the offline data (with the preset's
+`oracle_start="best-train"` they train after the train collectors, fine-tuned from the best
+of them on their variant: client/collect/oracle.py). With a preset's `snapshots`,
 each train collector's PPO snapshots go up beside it as `<dataset>/collector-v<variant>-s<k>`
 (stats role "snapshot"); with its `mixtures`, mixtures of two train collectors go up as
 `<dataset>/mixture-<k>` (client/collect/mixtures.py). Stage 2 rolls out every train
@@ -36,6 +38,7 @@ from client.api import PandrClient
 from client.collect.executors import Executor, UnitOutcome
 from client.collect.gate import failing_collectors, gate_threshold
 from client.collect.mixtures import MixtureSpec, mixture_specs
+from client.collect.oracle import StartCandidate
 from client.collect.presets import Preset, ppo_settings
 from client.collect.resume import TrainedCollectors
 from client.collect.rollout import PairJob, PairResult, collect_pair
@@ -80,7 +83,13 @@ class CollectionPlan:
         """Snapshots kept of this variant's collector: train collectors only."""
         return self.preset.snapshots if variant in self.spec.train_variants else 0
 
-    def collector_job(self, variant: int, attempt: int = 0) -> CollectorJob:
+    @property
+    def oracles_start_from_train(self) -> bool:
+        return self.preset.oracle_start == "best-train"
+
+    def collector_job(
+        self, variant: int, attempt: int = 0, starts: tuple[StartCandidate, ...] = ()
+    ) -> CollectorJob:
         return CollectorJob(
             self.domain,
             variant,
@@ -90,6 +99,7 @@ class CollectionPlan:
             self.preset.name,
             snapshots=self.snapshots_of(variant),
             attempt=attempt,
+            starts=starts,
         )
 
 
@@ -170,6 +180,7 @@ class CollectReport:
                     "retrained": bool(gate.get("failed")),
                     "kept_attempt": gate.get("kept_attempt", 0),
                     "snapshots": sum(1 for v, _ in self.snapshots if v == variant),
+                    "start": stats.get("start"),
                 }
             )
         return rows
@@ -226,8 +237,9 @@ def collector_table(plan: CollectionPlan, report: CollectReport) -> Table:
         f"{plan.preset.gate_fraction:g} x the others' median improvement over "
         "random is retrained once)"
     )
-    for column in ("variant", "split", "return", "random", "gate", "snapshots"):
-        table.add_column(column, justify="left" if column in ("split", "gate") else "right")
+    columns = ("variant", "split", "return", "random", "gate", "snapshots", "start")
+    for column in columns:
+        table.add_column(column, justify="right" if column in columns[2:4] else "left")
     decisions = {d.variant: d for d in report.gate}
     for row in report.collector_rows(plan.spec):
         decision = decisions.get(row["variant"])
@@ -246,8 +258,19 @@ def collector_table(plan: CollectionPlan, report: CollectReport) -> Table:
             _number(row["random_return_mean"]),
             gate,
             str(row["snapshots"]),
+            _start_note(row["start"]),
         )
     return table
+
+
+def _start_note(start: dict[str, Any] | None) -> str:
+    """An oracle's start: the train collector, its return there, and what was kept."""
+    if not start:
+        return "-"
+    return (
+        f"v{start['variant']} ({start['return_mean']:.4g}); fine-tuned "
+        f"{start['fine_tuned_return_mean']:.4g}, kept {start['kept']}"
+    )
 
 
 def _number(value: float | None) -> str:
@@ -332,6 +355,8 @@ def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]
         "requested_steps": job.ppo_steps,
         "ppo": ppo_settings(plan.domain).to_json(),
     }
+    if plan.oracles_start_from_train and variant in plan.spec.test_variants:
+        expected["oracle_start"] = plan.preset.oracle_start
     for key, value in expected.items():
         if stats.get(key) != value:
             return f"{key} ({stats.get(key)!r}, not {value!r})"
@@ -340,23 +365,48 @@ def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]
 
 def train_collectors(run: _Run) -> None:
     """Train what is missing, gate it, then upload it (snapshots before their collector,
-    whose presence marks the whole unit as stored)."""
+    whose presence marks the whole unit as stored). Oracles that start from the train
+    collectors train after those are stored, and are not gated (none is below its start)."""
     stored = existing_policies(run.client, run.plan)
     run.report.collectors = {v: c for (v, k), c in stored.items() if k == 0}
     run.report.snapshots = {key: c for key, c in stored.items() if key[1] > 0}
     run.report.collectors_skipped = sorted(run.report.collectors)
-    jobs = [
-        run.plan.collector_job(v)
-        for v in run.plan.collector_variants
-        if v not in run.report.collectors
-    ]
+    later = set(run.plan.spec.test_variants) if run.plan.oracles_start_from_train else set()
+    missing = [v for v in run.plan.collector_variants if v not in run.report.collectors]
+    jobs = [run.plan.collector_job(v) for v in missing if v not in later]
     run.progress.collectors(len(run.plan.collector_variants), len(run.report.collectors))
     trained = TrainedCollectors.for_run(run.client.base_url, run.plan.dataset)
     results = _run_collector_jobs(run.executor, jobs, run.progress, run.report, trained)
     results = apply_gate(run.plan, run.executor, run.progress, run.report, results, trained)
     for variant in sorted(results):
         _upload(run.client, run.plan, run.report, results[variant], stored)
+    oracles = [v for v in missing if v in later]
+    if oracles:
+        starts = _start_candidates(run.client, run.plan, run.report)
+        jobs = [run.plan.collector_job(v, starts=starts) for v in oracles] if starts else []
+        if not starts:
+            for variant in oracles:
+                run.report.failures.append(f"oracle v{variant}: no train collector to start from")
+        results = _run_collector_jobs(run.executor, jobs, run.progress, run.report, trained)
+        for variant in sorted(results):
+            _upload(run.client, run.plan, run.report, results[variant], stored)
     trained.clear()
+
+
+def _start_candidates(
+    client: PandrClient, plan: CollectionPlan, report: CollectReport
+) -> tuple[StartCandidate, ...]:
+    """The stored train collectors, as an oracle's start candidates."""
+    candidates = []
+    for variant in plan.spec.train_variants:
+        collector = report.collectors.get(variant)
+        if collector is None:  # its training failed: reported already
+            continue
+        if collector.weights is None:
+            collector.weights = client.get_policy_weights(collector.policy_id)
+        steps = int(collector.stats.get("training_steps", 0))
+        candidates.append(StartCandidate(variant, collector.weights, collector.architecture, steps))
+    return tuple(candidates)
 
 
 def _run_collector_jobs(

@@ -8,7 +8,9 @@ With `normalize` settings the training env is wrapped in SB3's VecNormalize; the
 then carries the frozen observation statistics and acts on raw observations, so its
 evaluation here, the rollouts and everything downstream stay in raw observation space.
 With `snapshots` > 0 the job also returns PPO snapshots taken along the training (at
-k / (snapshots + 1) of its steps), each an actor of its own with its own evaluation.
+k / (snapshots + 1) of its steps), each an actor of its own with its own evaluation. With
+`starts` (an oracle's job, client/collect/oracle.py) PPO starts from the best of them on
+the job's variant, and the better of the start and the fine-tuned actor is kept.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
+from client.collect.oracle import StartCandidate, best_start, warm_start
 from client.collect.presets import PPOSettings, ppo_settings
 from client.collect.rollout import episode_returns, run_episodes
 from client.collect.seeds import COLLECTOR, EVAL_EPISODE, derive_seed
@@ -48,13 +51,16 @@ class CollectorJob:
     snapshots: int = 0
     # 0: the first training; 1: the quality gate's retraining, with the next derived seed.
     attempt: int = 0
+    # An oracle's: the train collectors it may start from (empty: PPO from scratch).
+    starts: tuple[StartCandidate, ...] = ()
 
     @property
     def key(self) -> tuple[int, int]:
         return (self.variant, self.attempt)
 
     def label(self) -> str:
-        return f"collector v{self.variant}" + (f" (retrain {self.attempt})" if self.attempt else "")
+        kind = "oracle" if self.starts else "collector"
+        return f"{kind} v{self.variant}" + (f" (retrain {self.attempt})" if self.attempt else "")
 
     @property
     def ppo_seed(self) -> int:
@@ -312,8 +318,14 @@ def train_collector(job: CollectorJob) -> CollectorResult:
     torch.set_num_threads(1)
     settings = job.settings or ppo_settings(job.domain)
     seed = job.ppo_seed
+    returns = {c.variant: own_returns(job, c.actor()) for c in job.starts}
     env = make_training_env(job.domain, job.variant, settings, seed)
     model = build_ppo(env, settings, seed)
+    candidate = None
+    if returns:
+        start_variant = best_start({v: float(r.mean()) for v, r in returns.items()})
+        candidate = next(c for c in job.starts if c.variant == start_variant)
+        warm_start(model, env, candidate)
     callback = SnapshotCallback(
         snapshot_thresholds(job.ppo_steps, job.snapshots), env, env.action_space
     )
@@ -324,6 +336,13 @@ def train_collector(job: CollectorJob) -> CollectorResult:
     env.close()
     evaluation = evaluate_actor(job.domain, job.variant, actor, job.seed, job.eval_episodes)
     weights, config = actor_to_safetensors(actor)
+    oracle: dict[str, Any] = {}
+    if candidate is not None:
+        weights, architecture, evaluation, oracle = keep_better(
+            (weights, config.to_json()), candidate, evaluation, returns
+        )
+    else:
+        architecture = config.to_json()
     stats = {
         "role": "collector",
         "preset": job.preset,
@@ -335,6 +354,7 @@ def train_collector(job: CollectorJob) -> CollectorResult:
         "train_steps_per_s": round(model.num_timesteps / wall, 1),
         "ppo": settings.to_json(),
         **evaluation,
+        **oracle,
     }
     if job.attempt:
         stats["attempt"] = job.attempt
@@ -343,7 +363,38 @@ def train_collector(job: CollectorJob) -> CollectorResult:
         _snapshot(job, k, steps, snap, stats)
         for k, (steps, snap) in enumerate(callback.taken, start=1)
     ]
-    return CollectorResult(job.domain, job.variant, weights, config.to_json(), stats, snapshots)
+    return CollectorResult(job.domain, job.variant, weights, architecture, stats, snapshots)
+
+
+def keep_better(
+    fine_tuned: tuple[bytes, dict[str, Any]],
+    candidate: StartCandidate,
+    evaluation: dict[str, Any],
+    returns: dict[int, np.ndarray],
+) -> tuple[bytes, dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """An oracle's result: the fine-tuned actor, or its start where that returned more on
+    the same evaluation episodes; with what it was chosen from (the stats' `oracle_start`
+    and `start`)."""
+    start = returns[candidate.variant]
+    kept_start = float(start.mean()) > evaluation["return_mean"]
+    record = {
+        "oracle_start": "best-train",
+        "start": {
+            "variant": candidate.variant,
+            "return_mean": float(start.mean()),
+            "fine_tuned_return_mean": evaluation["return_mean"],
+            "kept": "start" if kept_start else "fine-tuned",
+            "candidates": {str(v): float(r.mean()) for v, r in sorted(returns.items())},
+        },
+    }
+    if not kept_start:
+        return fine_tuned[0], fine_tuned[1], evaluation, record
+    evaluation = {
+        **evaluation,
+        "return_mean": float(start.mean()),
+        "return_std": float(start.std()),
+    }
+    return candidate.weights, candidate.architecture, evaluation, record
 
 
 def _snapshot(
@@ -367,7 +418,7 @@ def evaluate_actor(
     domain: str, variant: int, actor: Actor, seed: int, episodes: int
 ) -> dict[str, Any]:
     """Mean and std of the paper's return: the deterministic actor, and random actions."""
-    seeds = [derive_seed(seed, EVAL_EPISODE, variant, e) for e in range(episodes)]
+    seeds = evaluation_seeds(seed, variant, episodes)
     own = episode_returns(run_episodes(domain, variant, actor, seeds))
     random = episode_returns(run_episodes(domain, variant, None, seeds))
     return {
@@ -377,3 +428,13 @@ def evaluate_actor(
         "random_return_mean": float(random.mean()),
         "random_return_std": float(random.std()),
     }
+
+
+def evaluation_seeds(seed: int, variant: int, episodes: int) -> list[int]:
+    return [derive_seed(seed, EVAL_EPISODE, variant, e) for e in range(episodes)]
+
+
+def own_returns(job: CollectorJob, actor: Actor) -> np.ndarray:
+    """The actor's returns on the job's variant, on the job's evaluation episodes."""
+    seeds = evaluation_seeds(job.seed, job.variant, job.eval_episodes)
+    return episode_returns(run_episodes(job.domain, job.variant, actor, seeds))

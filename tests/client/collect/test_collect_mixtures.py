@@ -8,12 +8,14 @@ import dataclasses
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from client.collect.executors import LocalExecutor
 from client.collect.mixtures import INDEX_BASE, WEIGHTS, mixture_specs
+from client.collect.oracle import best_start
 from client.collect.presets import get_preset
 from client.collect.rollout import run_episodes
-from client.collect.runner import CollectionPlan, CollectProgress, collect
+from client.collect.runner import CollectionPlan, CollectProgress, collect, collector_table
 from client.collect.seeds import episode_seed
 from client.tuning import held_out_collectors
 from shared.domains import DOMAINS, get_domain
@@ -51,9 +53,15 @@ def test_bench_mixtures_keeps_bench_collectors_and_its_episode_budget() -> None:
 
 
 @pytest.mark.slow
-def test_mixtures_in_a_whole_collection(live_server) -> None:
+def test_mixtures_and_oracles_in_a_whole_collection(live_server) -> None:
+    """Mixtures go up and are rolled out like collectors; the oracles train after the train
+    collectors, from the best of them on their variant (client/collect/oracle.py)."""
     preset = dataclasses.replace(
-        get_preset("smoke"), name="tiny-mixtures", episodes_per_pair=1, mixtures=3
+        get_preset("smoke"),
+        name="tiny-mixtures",
+        episodes_per_pair=1,
+        mixtures=3,
+        oracle_start="best-train",
     )
     plan = CollectionPlan(DOMAIN, preset, "mix-data", seed=0)
     client = live_server.client()
@@ -74,6 +82,16 @@ def test_mixtures_in_a_whole_collection(live_server) -> None:
         (p["variant"], p["policy"]): p["episodes"]
         for p in client.dataset_summary(plan.dataset)["pairs"]
     }
+    for variant in SPEC.test_variants:
+        stats = collectors[variant]["stats"]
+        candidates = {int(v): r for v, r in stats["start"]["candidates"].items()}
+        assert sorted(candidates) == SPEC.train_variants
+        assert stats["start"]["variant"] == best_start(candidates)
+        assert stats["return_mean"] >= max(candidates.values())  # never below its start
+        assert "start" not in collectors[SPEC.train_variants[0]]["stats"]
+    console = Console(record=True, width=220)
+    console.print(collector_table(plan, report))
+    assert console.export_text().count("; fine-tuned") == len(SPEC.test_variants)
     rolled = {collectors[v]["id"] for v in SPEC.train_variants} | {m["id"] for m in mixtures}
     assert set(pairs) == {(v, pid) for v in SPEC.train_variants for pid in rolled}
     # a stored mixture episode is what the mixture of its members' actors does
