@@ -43,6 +43,17 @@ def _gate(stats: dict[str, Any]) -> str:
     )
 
 
+def _start(stats: dict[str, Any]) -> str:
+    """An oracle's start (client/collect/oracle.py), where it had one."""
+    start = stats.get("start")
+    if not start:
+        return ""
+    return (
+        f"from v{start['variant']} ({start['return_mean']:.4g}); fine-tuned "
+        f"{start['fine_tuned_return_mean']:.4g}, kept {start['kept']}"
+    )
+
+
 def table(api: PandrClient, dataset: str) -> str:
     info = api.get_dataset(dataset)
     spec = get_domain(info["domain"])
@@ -54,7 +65,8 @@ def table(api: PandrClient, dataset: str) -> str:
         f"{info['transitions']:,} transitions; {first.get('training_steps', 0):,} PPO steps "
         "per collector)",
         "",
-        "| variant | split | params | collector return | random return | train wall s | gate |",
+        "| variant | split | params | collector return | random return | train wall s "
+        "| gate / oracle start |",
         "|---|---|---|---|---|---|---|",
     ]
     for policy in rows:
@@ -64,7 +76,7 @@ def table(api: PandrClient, dataset: str) -> str:
             f"| {variant.id} | {variant.split} | {params} | "
             f"{stats['return_mean']:.4g} +- {stats['return_std']:.3g} | "
             f"{stats['random_return_mean']:.3g} +- {stats['random_return_std']:.3g} | "
-            f"{stats['train_wall_s']:.0f} | {_gate(stats)} |"
+            f"{stats['train_wall_s']:.0f} | {_gate(stats) or _start(stats)} |"
         )
     lines += ["", *_summary(spec, rows), ""]
     if policies["snapshot"]:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
+from benchmarks.collector_returns import table as returns_table
 from client.collect.executors import LocalExecutor
 from client.collect.mixtures import INDEX_BASE, WEIGHTS, mixture_specs
 from client.collect.oracle import best_start
@@ -92,6 +93,7 @@ def test_mixtures_and_oracles_in_a_whole_collection(live_server) -> None:
     console = Console(record=True, width=220)
     console.print(collector_table(plan, report))
     assert console.export_text().count("; fine-tuned") == len(SPEC.test_variants)
+    assert returns_table(client, plan.dataset).count("; fine-tuned") == len(SPEC.test_variants)
     rolled = {collectors[v]["id"] for v in SPEC.train_variants} | {m["id"] for m in mixtures}
     assert set(pairs) == {(v, pid) for v in SPEC.train_variants for pid in rolled}
     # a stored mixture episode is what the mixture of its members' actors does
