@@ -244,6 +244,8 @@ def collector_table(plan: CollectionPlan, report: CollectReport) -> Table:
     for row in report.collector_rows(plan.spec):
         decision = decisions.get(row["variant"])
         gate = "passed" if plan.preset.gate_fraction > 0 else "off"
+        if row["start"]:
+            gate = "not gated (oracle)"
         if row["retrained"]:
             gate = f"retrained, kept attempt {row['kept_attempt']}"
         if decision is not None:

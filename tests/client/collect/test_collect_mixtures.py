@@ -92,7 +92,8 @@ def test_mixtures_and_oracles_in_a_whole_collection(live_server) -> None:
         assert "start" not in collectors[SPEC.train_variants[0]]["stats"]
     console = Console(record=True, width=220)
     console.print(collector_table(plan, report))
-    assert console.export_text().count("; fine-tuned") == len(SPEC.test_variants)
+    text = console.export_text()
+    assert text.count("; fine-tuned") == text.count("not gated") == len(SPEC.test_variants)
     assert returns_table(client, plan.dataset).count("; fine-tuned") == len(SPEC.test_variants)
     rolled = {collectors[v]["id"] for v in SPEC.train_variants} | {m["id"] for m in mixtures}
     assert set(pairs) == {(v, pid) for v in SPEC.train_variants for pid in rolled}
