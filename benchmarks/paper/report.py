@@ -169,7 +169,10 @@ def header_lines() -> list[str]:
         "Entries are the mean over seeds of the mean over the 5 test variants, +- the "
         "sample std over seeds; for fixed policies (baselines) +- is the std over "
         "evaluation episodes averaged over variants.",
-        "- Baselines: the oracle (the PPO collector trained on that test variant), every "
+        "- Baselines: the oracle (the PPO collector trained on that test variant; where the "
+        "collection's `oracle_start` is best-train, fine-tuned there from the best train "
+        "collector, or that collector where fine-tuning ended below it: docs/collection.md), "
+        "every "
         "train collector on every test variant (mean: a blind pick; best per variant: a "
         "perfect pick among them), the probe collector without adaptation, a random policy.",
         "- Baselines that separate V's ranking from gradient ascent, per model and variant "
