@@ -12,6 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from client.api import PandrClient
+from client.exchange.transfer import fetch
+
 DOMAIN = "spaceship-charge"
 SMOKE_DATASET = "e2e-spaceship-smoke"
 FINAL_STATES = {"succeeded", "failed", "cancelled", "interrupted"}
@@ -50,3 +53,23 @@ def copy_data_dir(source: Path, target: Path) -> None:
     ):
         src.backup(dst)
     shutil.copytree(source / "checkpoints", target / "checkpoints")
+
+
+def copy_dataset(source: PandrClient, name: str, target: PandrClient, copy: str) -> None:
+    """Dataset `name` on `source` as dataset `copy` on `target`: its collector policies
+    (new ids there, same weights and stats), then its episodes pointing at them."""
+    exported = fetch(source, name)
+    new_ids = {}
+    for policy in source.list_policies(exported.domain):
+        if policy["id"] in exported.policy_names:
+            new_ids[policy["id"]] = target.create_policy(
+                exported.domain,
+                policy["variant"],
+                policy["architecture"],
+                source.get_policy_weights(policy["id"]),
+                policy["stats"],
+                name=(policy["name"] or "").replace(f"{name}/", f"{copy}/", 1) or None,
+            )
+    target.create_dataset(copy, exported.domain, exported.description)
+    episodes = [{**e, "policy": new_ids.get(e["policy"])} for e in exported.episodes]
+    target.post_episodes(copy, episodes)

@@ -1,7 +1,5 @@
 """kill -9 at the worst moments, on a real server started with a token:
 
-- a collector worker process of `client collect`, then a rerun: the dataset is complete,
-  every pair once, no episode twice;
 - the server while a job trains (kill -9, and SIGTERM beside it; apart, the job's
   worker): the job ends `interrupted` (or `failed`), no model row, no checkpoint file of
   the job;
@@ -11,7 +9,9 @@
   Idempotency-Key is answered from the stored key where the batch is present and stores
   it where it is absent, so the batch ends stored once.
 
-Every test runs on SQLite and on Postgres (`backend`).
+Every test runs on SQLite and on Postgres (`backend`). The jobs train on a copy of the
+session's smoke dataset. A killed collector worker, a client-side crash, is
+tests/integration/test_collector_crash.py's.
 """
 
 from __future__ import annotations
@@ -19,30 +19,25 @@ from __future__ import annotations
 import os
 import secrets
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 
 from benchmarks.ingest import random_episode
-from benchmarks.live_server import collect_command
 from client.api import PandrClient
-from client.collect.presets import get_preset
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from tests.conftest import Backend, LiveServer, ServerFactory
-from tests.integration.conftest import DOMAIN, wait_for_job
+from tests.integration.conftest import copy_dataset, wait_for_job
+from tests.integration.processes import children, is_gone, wait_until
 
 pytestmark = pytest.mark.slow
 
 TOKEN = f"crash-{secrets.token_hex(16)}"
-SMOKE = get_preset("smoke")
-SPEC = get_domain(DOMAIN)
 COLLECTED = "crash-collect"
 LONG_CONFIG = {"representation_steps": 200_000}
 
@@ -60,136 +55,11 @@ def client_of(server: LiveServer) -> PandrClient:
     return PandrClient(server.url, token=TOKEN)
 
 
-# /proc, so that no psutil is needed
-
-
-def parent_pid(pid: int) -> int | None:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return int(stat.rsplit(")", 1)[1].split()[1])
-
-
-def command_line(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
-def children(pid: int, marker: str) -> list[int]:
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit() and parent_pid(int(entry.name)) == pid:
-            if marker in command_line(int(entry.name)):
-                found.append(int(entry.name))
-    return sorted(found)
-
-
-def is_gone(pid: int) -> bool:
-    stat = Path(f"/proc/{pid}/stat")
-    try:
-        return stat.read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")
-    except OSError:
-        return True
-
-
-def wait_until(condition, timeout_s: float, poll_s: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(poll_s)
-    return False
-
-
-def episode_count(client: PandrClient, dataset: str) -> int:
-    try:
-        return client.dataset_summary(dataset)["episodes"]
-    except Exception:  # no dataset yet
-        return 0
-
-
-def process_state(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return "X"
-
-
-def kill_a_pool_worker(collector: subprocess.Popen) -> int:
-    """SIGKILL one of the client's process-pool workers (not the resource tracker), one
-    that is running (busy with a unit) if one shows up within a few seconds."""
-    workers: list[int] = []
-
-    def find(running_only: bool) -> bool:
-        workers[:] = [
-            pid
-            for pid in children(collector.pid, "multiprocessing.spawn")
-            if not running_only or process_state(pid) == "R"
-        ]
-        return bool(workers) or collector.poll() is not None
-
-    assert wait_until(lambda: find(False), 120), "the collector started no worker"
-    wait_until(lambda: find(True), 10, poll_s=0.002)
-    if not workers:
-        find(False)
-    assert workers, "the collection ended before a worker could be killed"
-    os.kill(workers[-1], signal.SIGKILL)
-    return workers[-1]
-
-
 @pytest.fixture(scope="module")
-def collected(server: LiveServer) -> dict:
-    """`client collect` (token from PANDR_TOKEN) with one pool worker killed while it
-    trains a collector and one while it rolls out a pair, then a rerun."""
-    client = client_of(server)
-    env = {**os.environ, "PANDR_TOKEN": TOKEN}
-    command = collect_command(server.url, COLLECTED, DOMAIN, "smoke")
-    first = subprocess.Popen(
-        command,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    killed = [kill_a_pool_worker(first)]
-    if wait_until(lambda: episode_count(client, COLLECTED) > 0 or first.poll() is not None, 180):
-        if first.poll() is None:
-            killed.append(kill_a_pool_worker(first))
-    first_output, _ = first.communicate(timeout=300)
-    assert all(wait_until(lambda pid=pid: is_gone(pid), 10) for pid in killed)
-    rerun = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
-    return {
-        "first": (first.returncode, first_output),
-        "killed": killed,
-        "rerun": (rerun.returncode, rerun.stdout + rerun.stderr),
-    }
-
-
-def test_a_killed_collector_worker_and_a_rerun_complete_the_dataset(server, collected) -> None:
-    code, output = collected["first"]
-    print(f"killed pool workers {collected['killed']}; first run exit {code}:\n{output}")
-    assert code in (0, 1), output  # 0: the retries succeeded; 1: a unit failed twice
-    assert "retried: collector" in output, output  # the first kill hit a training unit
-    assert "Traceback" not in output, output
-    assert collected["rerun"][0] == 0, collected["rerun"][1]
-    client = client_of(server)
-    pairs = {
-        (p["variant"], p["policy"]): p["episodes"]
-        for p in client.dataset_summary(COLLECTED)["pairs"]
-    }
-    train = SPEC.train_variants
-    assert len(pairs) == len(train) ** 2
-    assert set(pairs.values()) == {SMOKE.episodes_per_pair}
-    episodes = list(client.iter_episodes(COLLECTED))
-    assert len(episodes) == len(train) ** 2 * SMOKE.episodes_per_pair
-    keys = [(e["variant"], e["policy"], e["seed"]) for e in episodes]
-    assert len(set(keys)) == len(keys), "an episode was stored twice"
-    prefix = f"{COLLECTED}/collector-v"
-    names = [p["name"] for p in client.list_policies(DOMAIN) if p["name"].startswith(prefix)]
-    assert sorted(names) == sorted(f"{prefix}{v}" for v in train + SPEC.test_variants)
+def collected(server: LiveServer, live_server: LiveServer, smoke_dataset: str) -> str:
+    """The session's smoke dataset, policies and episodes, copied into COLLECTED."""
+    copy_dataset(live_server.client(), smoke_dataset, client_of(server), COLLECTED)
+    return COLLECTED
 
 
 def worker_of(server: LiveServer, job_id: int) -> int:

@@ -1,0 +1,79 @@
+"""Processes of a test's subprocesses, read from /proc (so that no psutil is needed)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+
+def parent_pid(pid: int) -> int | None:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[1])
+
+
+def command_line(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def children(pid: int, marker: str) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and parent_pid(int(entry.name)) == pid:
+            if marker in command_line(int(entry.name)):
+                found.append(int(entry.name))
+    return sorted(found)
+
+
+def is_gone(pid: int) -> bool:
+    stat = Path(f"/proc/{pid}/stat")
+    try:
+        return stat.read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except OSError:
+        return True
+
+
+def wait_until(condition, timeout_s: float, poll_s: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(poll_s)
+    return False
+
+
+def process_state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "X"
+
+
+def kill_a_pool_worker(collector: subprocess.Popen) -> int:
+    """SIGKILL one of the client's process-pool workers (not the resource tracker), one
+    that is running (busy with a unit) if one shows up within a few seconds."""
+    workers: list[int] = []
+
+    def find(running_only: bool) -> bool:
+        workers[:] = [
+            pid
+            for pid in children(collector.pid, "multiprocessing.spawn")
+            if not running_only or process_state(pid) == "R"
+        ]
+        return bool(workers) or collector.poll() is not None
+
+    assert wait_until(lambda: find(False), 120), "the collector started no worker"
+    wait_until(lambda: find(True), 10, poll_s=0.002)
+    if not workers:
+        find(False)
+    assert workers, "the collection ended before a worker could be killed"
+    os.kill(workers[-1], signal.SIGKILL)
+    return workers[-1]
