@@ -27,8 +27,6 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from shared.policy import OBS_MEAN, OBS_VAR, Actor, actor_from_safetensors
 
-ORACLE_STARTS = ("scratch", "best-train")
-
 
 @dataclass(frozen=True)
 class StartCandidate:
@@ -90,3 +88,34 @@ def _load_statistics(env: VecEnv, actor: Actor, candidate: StartCandidate) -> No
     statistics.count = float(max(candidate.training_steps, 1))
     if actor.config.obs_clip is not None:
         normalizer.clip_obs = actor.config.obs_clip
+
+
+def keep_better(
+    fine_tuned: tuple[bytes, dict[str, Any]],
+    candidate: StartCandidate,
+    evaluation: dict[str, Any],
+    returns: dict[int, np.ndarray],
+) -> tuple[bytes, dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """An oracle's result: the fine-tuned actor, or its start where that returned more on
+    the same evaluation episodes; with what it was chosen from (the stats' `oracle_start`
+    and `start`)."""
+    start = returns[candidate.variant]
+    kept_start = float(start.mean()) > evaluation["return_mean"]
+    record = {
+        "oracle_start": "best-train",
+        "start": {
+            "variant": candidate.variant,
+            "return_mean": float(start.mean()),
+            "fine_tuned_return_mean": evaluation["return_mean"],
+            "kept": "start" if kept_start else "fine-tuned",
+            "candidates": {str(v): float(r.mean()) for v, r in sorted(returns.items())},
+        },
+    }
+    if not kept_start:
+        return fine_tuned[0], fine_tuned[1], evaluation, record
+    evaluation = {
+        **evaluation,
+        "return_mean": float(start.mean()),
+        "return_std": float(start.std()),
+    }
+    return candidate.weights, candidate.architecture, evaluation, record

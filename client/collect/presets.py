@@ -142,7 +142,7 @@ class Preset:
     gate_fraction: float = 0.5
     # How the test-variant collectors (the oracles) train: "scratch", or "best-train":
     # fine-tuned from the train collector that returns most there (client/collect/oracle.py).
-    oracle_start: str = "scratch"
+    oracle_start: Literal["scratch", "best-train"] = "scratch"
 
     def steps_for(self, domain: str) -> int:
         return self.ppo_steps[domain]

@@ -465,9 +465,13 @@ def apply_gate(
     better of the two by improvement over random. Stored collectors count in the yardstick
     but are not judged again (they were gated by the run that stored them)."""
     fraction = plan.preset.gate_fraction
+    # Oracles that start from the train collectors train after the gate: a rerun that finds
+    # them stored leaves them out of the yardstick too.
+    ungated = set(plan.spec.test_variants) if plan.oracles_start_from_train else set()
     improvements = {
         v: c.stats["return_mean"] - c.stats["random_return_mean"]
         for v, c in report.collectors.items()
+        if v not in ungated
     }
     improvements.update({v: r.improvement for v, r in results.items()})
     failing = (

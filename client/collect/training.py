@@ -29,7 +29,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
-from client.collect.oracle import StartCandidate, best_start, warm_start
+from client.collect.oracle import StartCandidate, best_start, keep_better, warm_start
 from client.collect.presets import PPOSettings, ppo_settings
 from client.collect.rollout import episode_returns, run_episodes
 from client.collect.seeds import COLLECTOR, EVAL_EPISODE, derive_seed
@@ -364,37 +364,6 @@ def train_collector(job: CollectorJob) -> CollectorResult:
         for k, (steps, snap) in enumerate(callback.taken, start=1)
     ]
     return CollectorResult(job.domain, job.variant, weights, architecture, stats, snapshots)
-
-
-def keep_better(
-    fine_tuned: tuple[bytes, dict[str, Any]],
-    candidate: StartCandidate,
-    evaluation: dict[str, Any],
-    returns: dict[int, np.ndarray],
-) -> tuple[bytes, dict[str, Any], dict[str, Any], dict[str, Any]]:
-    """An oracle's result: the fine-tuned actor, or its start where that returned more on
-    the same evaluation episodes; with what it was chosen from (the stats' `oracle_start`
-    and `start`)."""
-    start = returns[candidate.variant]
-    kept_start = float(start.mean()) > evaluation["return_mean"]
-    record = {
-        "oracle_start": "best-train",
-        "start": {
-            "variant": candidate.variant,
-            "return_mean": float(start.mean()),
-            "fine_tuned_return_mean": evaluation["return_mean"],
-            "kept": "start" if kept_start else "fine-tuned",
-            "candidates": {str(v): float(r.mean()) for v, r in sorted(returns.items())},
-        },
-    }
-    if not kept_start:
-        return fine_tuned[0], fine_tuned[1], evaluation, record
-    evaluation = {
-        **evaluation,
-        "return_mean": float(start.mean()),
-        "return_std": float(start.std()),
-    }
-    return candidate.weights, candidate.architecture, evaluation, record
 
 
 def _snapshot(

@@ -15,6 +15,7 @@ from client.collect.gate import failing_collectors, gate_threshold
 from client.collect.presets import Preset, get_preset
 from client.collect.runner import (
     CollectionPlan,
+    Collector,
     CollectProgress,
     CollectReport,
     apply_gate,
@@ -51,6 +52,23 @@ def test_the_rule_is_half_the_others_median_improvement() -> None:
 def _result(variant: int, own: float, random: float) -> CollectorResult:
     stats = {"return_mean": own, "random_return_mean": random, "training_steps": 0}
     return CollectorResult(DOMAIN, variant, b"", {}, stats)
+
+
+def test_stored_oracles_that_start_from_train_collectors_are_no_yardstick() -> None:
+    """A rerun that finds such oracles stored judges the train collectors as the first run
+    did, without them (they trained after the gate): here their large improvements would
+    fail every train collector."""
+    plan = CollectionPlan(
+        DOMAIN, dataclasses.replace(TINY, oracle_start="best-train"), "gate-oracles"
+    )
+    report = CollectReport(plan.dataset)
+    for variant in SPEC.test_variants:
+        stats = {"return_mean": 100.0, "random_return_mean": 0.0}
+        report.collectors[variant] = Collector(variant, variant + 100, {}, stats)
+    results = {v: _result(v, 0.9 + 0.01 * v, 0.0) for v in SPEC.train_variants}
+    with LocalExecutor(workers=1) as pool, CollectProgress(enabled=False) as progress:
+        assert apply_gate(plan, pool, progress, report, dict(results)) == results
+    assert report.gate == []
 
 
 @pytest.mark.slow
