@@ -435,10 +435,13 @@ class Harness:
         env.close()
         for v in tests:
             seeds = Seeds.evaluation(v, self.plan.episodes)
-            policies = {
-                f"ret|policy:{p['weights_sha256'][:16]}|v{v}|eval{len(seeds)}": p
+            # An oracle kept at its start is that train collector's weights: one key for
+            # both, rolled out once.
+            entries = [
+                (f"ret|policy:{p['weights_sha256'][:16]}|v{v}|eval{len(seeds)}", p)
                 for p in [collectors[v], *train.values()]
-            }
+            ]
+            policies = dict(entries)
             random_key = f"ret|random|v{v}|eval{len(seeds)}"
 
             def build(missing, policies=policies, v=v, random_key=random_key):
@@ -452,10 +455,9 @@ class Harness:
                 )
 
             got = self.returns(v, [*policies, random_key], build, seeds)
-            keys = list(policies)
-            oracle[v], oracle_ids[str(v)] = got[keys[0]], collectors[v]["id"]
-            for key in keys[1:]:
-                train_returns[policies[key]["id"]][v] = got[key]
+            oracle[v], oracle_ids[str(v)] = got[entries[0][0]], collectors[v]["id"]
+            for key, policy in entries[1:]:
+                train_returns[policy["id"]][v] = got[key]
             random_returns[v] = got[random_key]
             log.info(
                 "baselines v%d: oracle %.4g, train mean %.4g, random %.4g",
