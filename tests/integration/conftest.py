@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from benchmarks.live_server import LiveServer
 from client.api import PandrClient
 from client.exchange.transfer import fetch
 
@@ -73,3 +74,12 @@ def copy_dataset(source: PandrClient, name: str, target: PandrClient, copy: str)
     target.create_dataset(copy, exported.domain, exported.description)
     episodes = [{**e, "policy": new_ids.get(e["policy"])} for e in exported.episodes]
     target.post_episodes(copy, episodes)
+
+
+def job_files(server: LiveServer, job_id: int) -> list[str]:
+    """Checkpoint files (final or temporary) of the job, `model-<job>-*` by name."""
+    return sorted(
+        p.name
+        for p in (server.data_dir / "checkpoints").iterdir()
+        if p.name.lstrip(".").startswith(f"model-{job_id}-")
+    )

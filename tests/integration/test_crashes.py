@@ -32,7 +32,7 @@ from client.api import PandrClient
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from tests.conftest import Backend, LiveServer, ServerFactory
-from tests.integration.conftest import copy_dataset, wait_for_job
+from tests.integration.conftest import copy_dataset, job_files, wait_for_job
 from tests.integration.processes import children, is_gone, wait_until
 
 pytestmark = pytest.mark.slow
@@ -78,15 +78,6 @@ def start_long_job(server: LiveServer) -> dict:
     # Past the data load: the worker has reported training progress.
     assert wait_until(lambda: bool(client.get_job(job["id"])["progress"]), 120, 0.2)
     return job
-
-
-def job_files(server: LiveServer, job_id: int) -> list[str]:
-    """Checkpoint files (final or temporary) of the job, `model-<job>-*` by name."""
-    return sorted(
-        p.name
-        for p in (server.data_dir / "checkpoints").iterdir()
-        if p.name.lstrip(".").startswith(f"model-{job_id}-")
-    )
 
 
 @pytest.mark.parametrize("stop", ["kill", "stop"])

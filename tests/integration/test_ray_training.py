@@ -21,8 +21,8 @@ import pytest
 
 from benchmarks.ray_cluster import RayHead, session_members
 from tests.conftest import LiveServer, ServerFactory
-from tests.integration.conftest import copy_data_dir, wait_for_job
-from tests.integration.test_crashes import children, command_line, is_gone, job_files, wait_until
+from tests.integration.conftest import copy_data_dir, job_files, wait_for_job
+from tests.integration.processes import children, command_line, is_gone, wait_until
 
 pytest.importorskip("ray")
 

@@ -23,7 +23,7 @@ from benchmarks.postgres import PostgresCluster
 from shared.domains import get_domain
 from tests.conftest import LiveServer
 from tests.integration.conftest import FINAL_STATES
-from tests.integration.test_crashes import children
+from tests.integration.processes import children
 
 pytestmark = pytest.mark.slow
 
