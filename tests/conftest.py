@@ -91,6 +91,17 @@ class ServerFactory:
             server.stop()
 
 
+def one_server(
+    root: Path, env: Mapping[str, str], backend: Backend | None = None
+) -> Iterator[LiveServer]:
+    """A module fixture's body: one server with `env` (a token, say), stopped afterwards."""
+    factory = ServerFactory(root, backend)
+    try:
+        yield factory(env=env)
+    finally:
+        factory.stop_all()
+
+
 @pytest.hookimpl(optionalhook=True)
 def pytest_xdist_make_scheduler(config: pytest.Config, log):
     """Whole modules to a worker, longest first (tests/scheduling.py), for `--dist load`

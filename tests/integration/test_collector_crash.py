@@ -18,7 +18,7 @@ from benchmarks.live_server import collect_command
 from client.api import PandrClient
 from client.collect.presets import get_preset
 from shared.domains import get_domain
-from tests.conftest import LiveServer, ServerFactory
+from tests.conftest import LiveServer, one_server
 from tests.integration.conftest import DOMAIN
 from tests.integration.processes import is_gone, kill_a_pool_worker, wait_until
 
@@ -32,11 +32,7 @@ COLLECTED = "crash-collect"
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    factory = ServerFactory(tmp_path_factory.mktemp("collector-crash"))
-    try:
-        yield factory(env={"PANDR_TOKEN": TOKEN})
-    finally:
-        factory.stop_all()
+    yield from one_server(tmp_path_factory.mktemp("collector-crash"), {"PANDR_TOKEN": TOKEN})
 
 
 def client_of(server: LiveServer) -> PandrClient:

@@ -31,7 +31,7 @@ from benchmarks.ingest import random_episode
 from client.api import PandrClient
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
-from tests.conftest import Backend, LiveServer, ServerFactory
+from tests.conftest import Backend, LiveServer, one_server
 from tests.integration.conftest import copy_dataset, job_files, wait_for_job
 from tests.integration.processes import children, is_gone, wait_until
 
@@ -44,11 +44,7 @@ LONG_CONFIG = {"representation_steps": 200_000}
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory, backend: Backend) -> Iterator[LiveServer]:
-    factory = ServerFactory(tmp_path_factory.mktemp("crashes"), backend)
-    try:
-        yield factory(env={"PANDR_TOKEN": TOKEN})
-    finally:
-        factory.stop_all()
+    yield from one_server(tmp_path_factory.mktemp("crashes"), {"PANDR_TOKEN": TOKEN}, backend)
 
 
 def client_of(server: LiveServer) -> PandrClient:
