@@ -12,6 +12,7 @@ import statistics
 from typing import Any
 
 from client.api import PandrClient
+from client.collect.oracle import describe_start
 from shared.domains import get_domain
 
 
@@ -32,6 +33,11 @@ def dataset_policies(api: PandrClient, dataset: str, domain: str) -> dict[str, l
     return found
 
 
+def _start(stats: dict[str, Any]) -> str:
+    """An oracle's start (client/collect/oracle.py), where it had one."""
+    return describe_start(stats["start"]) if stats.get("start") else ""
+
+
 def _gate(stats: dict[str, Any]) -> str:
     gate = stats.get("gate")
     if not gate:
@@ -40,17 +46,6 @@ def _gate(stats: dict[str, Any]) -> str:
     return (
         f"retrained (first {gate['first_return']:.4g}, retrain "
         f"{'failed' if second is None else f'{second:.4g}'}; kept {gate['kept_attempt']})"
-    )
-
-
-def _start(stats: dict[str, Any]) -> str:
-    """An oracle's start (client/collect/oracle.py), where it had one."""
-    start = stats.get("start")
-    if not start:
-        return ""
-    return (
-        f"from v{start['variant']} ({start['return_mean']:.4g}); fine-tuned "
-        f"{start['fine_tuned_return_mean']:.4g}, kept {start['kept']}"
     )
 
 

@@ -90,6 +90,14 @@ def _load_statistics(env: VecEnv, actor: Actor, candidate: StartCandidate) -> No
         normalizer.clip_obs = actor.config.obs_clip
 
 
+def describe_start(start: dict[str, Any]) -> str:
+    """An oracle's stats `start`, in one line: where it started, what fine-tuning gave."""
+    return (
+        f"from v{start['variant']} ({start['return_mean']:.4g}); fine-tuned "
+        f"{start['fine_tuned_return_mean']:.4g}, kept {start['kept']}"
+    )
+
+
 def keep_better(
     fine_tuned: tuple[bytes, dict[str, Any]],
     candidate: StartCandidate,

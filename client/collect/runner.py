@@ -38,7 +38,7 @@ from client.api import PandrClient
 from client.collect.executors import Executor, UnitOutcome
 from client.collect.gate import failing_collectors, gate_threshold
 from client.collect.mixtures import MixtureSpec, mixture_specs
-from client.collect.oracle import StartCandidate
+from client.collect.oracle import StartCandidate, describe_start
 from client.collect.presets import Preset, ppo_settings
 from client.collect.resume import TrainedCollectors
 from client.collect.rollout import PairJob, PairResult, collect_pair
@@ -84,8 +84,12 @@ class CollectionPlan:
         return self.preset.snapshots if variant in self.spec.train_variants else 0
 
     @property
-    def oracles_start_from_train(self) -> bool:
-        return self.preset.oracle_start == "best-train"
+    def later_oracles(self) -> set[int]:
+        """Test variants whose oracles start from the train collectors: they train after
+        those are stored and gated, and are no yardstick of the gate."""
+        if self.preset.oracle_start == "best-train":
+            return set(self.spec.test_variants)
+        return set()
 
     def collector_job(
         self, variant: int, attempt: int = 0, starts: tuple[StartCandidate, ...] = ()
@@ -260,19 +264,9 @@ def collector_table(plan: CollectionPlan, report: CollectReport) -> Table:
             _number(row["random_return_mean"]),
             gate,
             str(row["snapshots"]),
-            _start_note(row["start"]),
+            describe_start(row["start"]) if row["start"] else "-",
         )
     return table
-
-
-def _start_note(start: dict[str, Any] | None) -> str:
-    """An oracle's start: the train collector, its return there, and what was kept."""
-    if not start:
-        return "-"
-    return (
-        f"v{start['variant']} ({start['return_mean']:.4g}); fine-tuned "
-        f"{start['fine_tuned_return_mean']:.4g}, kept {start['kept']}"
-    )
 
 
 def _number(value: float | None) -> str:
@@ -357,7 +351,7 @@ def _training_mismatch(plan: CollectionPlan, variant: int, stats: dict[str, Any]
         "requested_steps": job.ppo_steps,
         "ppo": ppo_settings(plan.domain).to_json(),
     }
-    if plan.oracles_start_from_train and variant in plan.spec.test_variants:
+    if variant in plan.later_oracles:
         expected["oracle_start"] = plan.preset.oracle_start
     for key, value in expected.items():
         if stats.get(key) != value:
@@ -373,7 +367,7 @@ def train_collectors(run: _Run) -> None:
     run.report.collectors = {v: c for (v, k), c in stored.items() if k == 0}
     run.report.snapshots = {key: c for key, c in stored.items() if key[1] > 0}
     run.report.collectors_skipped = sorted(run.report.collectors)
-    later = set(run.plan.spec.test_variants) if run.plan.oracles_start_from_train else set()
+    later = run.plan.later_oracles
     missing = [v for v in run.plan.collector_variants if v not in run.report.collectors]
     jobs = [run.plan.collector_job(v) for v in missing if v not in later]
     run.progress.collectors(len(run.plan.collector_variants), len(run.report.collectors))
@@ -465,9 +459,8 @@ def apply_gate(
     better of the two by improvement over random. Stored collectors count in the yardstick
     but are not judged again (they were gated by the run that stored them)."""
     fraction = plan.preset.gate_fraction
-    # Oracles that start from the train collectors train after the gate: a rerun that finds
-    # them stored leaves them out of the yardstick too.
-    ungated = set(plan.spec.test_variants) if plan.oracles_start_from_train else set()
+    # A rerun that finds such oracles stored leaves them out, as the first run did.
+    ungated = plan.later_oracles
     improvements = {
         v: c.stats["return_mean"] - c.stats["random_return_mean"]
         for v, c in report.collectors.items()
