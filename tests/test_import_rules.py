@@ -210,3 +210,15 @@ def test_the_checker_finds_a_cycle_that_runs_on_import(tmp_path: Path) -> None:
     # a -> b -> p.d, and importing p.d runs p's __init__, which imports p.c -> a
     cycle = import_cycle(imports_of(modules))
     assert cycle is not None and {"shared.a", "shared.b", "shared.p", "shared.p.c"} <= set(cycle)
+
+
+def test_no_test_module_imports_another() -> None:
+    """Helpers two test modules share live in a helper module (or a conftest), so that
+    importing one test module never runs another's module-level code."""
+    modules = project_modules(ROOT, ("tests",))
+    crossing = [
+        f"{item.source} imports {item.target}"
+        for item in imports_of(modules)
+        if item.target.rsplit(".", 1)[-1].startswith("test_") and item.target != item.source
+    ]
+    assert crossing == []

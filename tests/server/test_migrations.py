@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import inspect
 
 from server.db import make_engine
 from server.schema import (
@@ -22,17 +21,10 @@ from server.schema import (
 )
 from server.settings import DATABASE_FILENAME
 from server.store.tables import Base
+from tests.server.store_helpers import tables
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 STORE_TABLES = {"datasets", "policies", "episodes"}
-
-
-def tables(url: str) -> set[str]:
-    engine = make_engine(url)
-    try:
-        return set(inspect(engine).get_table_names())
-    finally:
-        engine.dispose()
 
 
 def test_upgrade_downgrade_upgrade(tmp_path: Path) -> None:

@@ -11,7 +11,6 @@ import safetensors.numpy
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from benchmarks.ingest import random_episode
 from server.db import make_engine, make_sessionmaker
 from server.schema import upgrade
 from server.store.arrays import load_dataset_arrays
@@ -21,11 +20,8 @@ from server.store.ingest import insert_episodes
 from server.store.policies import create_policy
 from server.store.tables import Episode
 from shared.codec import decode_batch, encode_episodes
-from shared.domains import get_domain
 from shared.schemas import DatasetIn, PolicyIn
-
-DOMAIN = "halfcheetah-mass"
-SPEC = get_domain(DOMAIN)
+from tests.server.store_helpers import DOMAIN, SPEC, episode
 
 
 @pytest.fixture
@@ -36,16 +32,6 @@ def sessions(database_url: str) -> Iterator[sessionmaker[Session]]:
         yield make_sessionmaker(engine)
     finally:
         engine.dispose()
-
-
-def episode(
-    rng: np.random.Generator,
-    steps: int,
-    variant: int | None = None,
-    policy: int | None = None,
-    terminated: bool = False,
-) -> dict:
-    return random_episode(rng, SPEC, steps, variant=variant, policy=policy, terminated=terminated)
 
 
 def add_dataset(sessions: sessionmaker[Session], name: str, domain: str = DOMAIN) -> None:

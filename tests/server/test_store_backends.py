@@ -21,7 +21,7 @@ from server.db import make_engine, make_sessionmaker, normalise_url
 from server.schema import downgrade, head_revision, upgrade
 from server.services.jobs import JobLocks, claim_next_job, interrupt_orphaned_jobs
 from server.store.tables import Base, Dataset, Job, utc_now
-from tests.server.test_migrations import tables
+from tests.server.store_helpers import tables
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 STORE_TABLES = {

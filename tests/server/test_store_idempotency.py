@@ -26,7 +26,7 @@ from server.store.tables import Episode, IdempotencyKey, Job
 from shared.codec import encode_episodes
 from shared.schemas import DatasetIn
 from shared.training_schemas import JobIn
-from tests.server.test_store_arrays import DOMAIN, episode
+from tests.server.store_helpers import DOMAIN, episode
 
 RACERS = 6
 

@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from client.api import PandrClient
 from shared.codec import CONTENT_TYPE, encode_episodes
 from tests.server.api.conftest import episode_json, make_dataset, make_episode
-from tests.server.api.test_api_metrics import scrape, value
+from tests.server.api.metrics_helpers import scrape, value
 
 HEADER = "Idempotency-Key"
 

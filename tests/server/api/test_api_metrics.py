@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from prometheus_client.parser import text_string_to_metric_families
 from sqlalchemy.orm import Session
 
 from server.store.tables import Dataset, Job, utc_now
@@ -20,25 +19,10 @@ from tests.server.api.conftest import (
     make_episode,
     store_model,
 )
+from tests.server.api.metrics_helpers import scrape, value
 
 TOKEN = "metrics-token"
 EPISODES_ROUTE = "/datasets/{name}/episodes"
-
-
-def scrape(api: TestClient, **headers: str) -> dict[tuple[str, tuple], float]:
-    """Every sample of GET /metrics, by (sample name, sorted labels)."""
-    response = api.get("/metrics", headers=headers)
-    assert response.status_code == 200, response.text
-    assert response.headers["content-type"].startswith("text/plain")
-    return {
-        (sample.name, tuple(sorted(sample.labels.items()))): sample.value
-        for family in text_string_to_metric_families(response.text)
-        for sample in family.samples
-    }
-
-
-def value(samples: dict, name: str, **labels: str) -> float:
-    return samples.get((name, tuple(sorted(labels.items()))), 0.0)
 
 
 def requests_of(samples: dict, method: str, route: str, status: int) -> float:
