@@ -4,13 +4,14 @@ train variants? Leave one validation block out of the choice.
 `client tune` (client/tuning.py) scores every setting of its grid on three blocks of train
 variants and chooses over all their cases. Here, for each block in turn, a selection rule
 chooses on the other two blocks' cases only, and the chosen setting is scored on the left-out
-block against pick-only (the V-ranked collector). Only the tuning rows already in a paper
-benchmark's JSON are read: no server, no rollouts, no test variant.
+block against pick-only (the V-ranked collector). Only tuning rows already measured are
+read, a paper benchmark's JSON (its pandr-c tuning) or `client tune --json`'s output: no
+server, no rollouts, no test variant.
 
 Rules: the one-standard-error rule `client tune` uses (`tuning.choose`), the plain best
 mean, and pick-only itself (zero gain by definition).
 
-    python benchmarks/selection_rules.py [benchmarks/results/<domain>.json ...]
+    python benchmarks/selection_rules.py [benchmarks/results/<domain>.json | tune.json ...]
 
 Writes benchmarks/results/selection-rules.json and prints one row per domain and rule.
 """
@@ -48,6 +49,13 @@ RULES: dict[str, Rule] = {"one-se": choose, "best-mean": best_mean, "pick-only":
 
 def settings_of(row: dict[str, Any]) -> AdaptSettings:
     return AdaptSettings(**{f.name: row[f.name] for f in fields(AdaptSettings) if f.name in row})
+
+
+def tuning_of(results: dict[str, Any]) -> dict[str, Any] | None:
+    """The tuning rows of a paper benchmark's JSON, or a `client tune --json` result itself."""
+    if "scores" in results and "folds" in results:
+        return results
+    return results.get("tuning", {}).get(ALGORITHM)
 
 
 def fold_cases(tuning: dict[str, Any]) -> list[np.ndarray]:
@@ -97,18 +105,16 @@ def main() -> None:
     print("|---|---|---|---|")
     for path in args.results:
         results = json.loads(path.read_text())
-        tuning = results.get("tuning", {}).get(ALGORITHM)
+        tuning = tuning_of(results)
         if tuning is None:
             continue
-        report[results["domain"]] = {
-            "source": path.name,
-            "rules": {name: leave_one_block_out(tuning, rule) for name, rule in RULES.items()},
-        }
-        for name, row in report[results["domain"]]["rules"].items():
+        label = path.stem if tuning is results else results["domain"]
+        rules = {name: leave_one_block_out(tuning, rule) for name, rule in RULES.items()}
+        report[label] = {"source": path.name, "rules": rules}
+        for name, row in rules.items():
             blocks = ", ".join(f"{g:.4g}" for g in row["gain_per_block"])
             print(
-                f"| {results['domain']} | {name} | {row['gain_mean']:.4g} +- "
-                f"{row['gain_se']:.2g} | {blocks} |"
+                f"| {label} | {name} | {row['gain_mean']:.4g} +- {row['gain_se']:.2g} | {blocks} |"
             )
     args.output.write_text(json.dumps(report, indent=1) + "\n")
 

@@ -8,8 +8,15 @@ from typing import Any
 import typer
 
 from client.commands.train import Algorithm, Domain, Preset, TuningGrid
-from client.errors import Failed, Rejected, cli_errors
-from client.settings import connect, echo_json, json_option, server_option, token_option
+from client.errors import Failed, Rejected, UsageError, cli_errors
+from client.settings import (
+    connect,
+    echo_json,
+    json_option,
+    parse_json_object,
+    server_option,
+    token_option,
+)
 
 
 @cli_errors("tune")
@@ -30,6 +37,11 @@ def tune(
         "full", help="Settings to score: full (every one), small (one per kind, for demos)."
     ),
     final: bool = typer.Option(True, help="Train the final model with the chosen settings."),
+    config: str = typer.Option(
+        "{}",
+        help="JSON object of training-config overrides for the validation and final models "
+        "(not the held-out variants or the adapt_* settings: tune sets those).",
+    ),
     server: str = server_option(),
     token: str | None = token_option(),
     as_json: bool = json_option("the tuning result"),
@@ -44,6 +56,7 @@ def tune(
     from client.tuning import GRIDS
     from client.tuning import tune as run_tuning
 
+    extra = _extra_config(config)
     console = Console(stderr=True, quiet=as_json)
     with connect(server, token) as api:
         info = api.get_dataset(dataset)
@@ -52,8 +65,9 @@ def tune(
                 f"--domain: dataset {dataset!r} belongs to {info['domain']!r}, not {domain.value!r}"
             )
 
-        def trained(config: dict[str, Any]) -> dict[str, Any]:
-            """The dataset's model with `config` (algorithm, seed and preset as given)."""
+        def trained(own: dict[str, Any]) -> dict[str, Any]:
+            """The dataset's model with --config and tune's `own` keys (algorithm, seed and
+            preset as given)."""
             return _trained(
                 api,
                 follow_job,
@@ -62,15 +76,15 @@ def tune(
                 algorithm=algo.value,
                 seed=seed,
                 preset=preset.value,
-                config=config,
+                config={**extra, **own},
             )
 
-        def train(config: dict[str, Any]) -> dict[str, Any]:
+        def train(held_out: dict[str, Any]) -> dict[str, Any]:
             console.print(
-                f"validation model: train variants {config['exclude_variants']} and their "
-                f"collectors {config['exclude_policies']} held out"
+                f"validation model: train variants {held_out['exclude_variants']} and their "
+                f"collectors {held_out['exclude_policies']} held out"
             )
-            return trained(config)
+            return trained(held_out)
 
         result = run_tuning(
             api,
@@ -86,12 +100,23 @@ def tune(
         )
         output = result.to_json()
         if final:
-            overrides = {**result.chosen.overrides(), "tuned_on": result.validation_variants}
-            output["final_model"] = trained(overrides)["id"]
+            chosen = {**result.chosen.overrides(), "tuned_on": result.validation_variants}
+            output["final_model"] = trained(chosen)["id"]
     if as_json:
         echo_json(output)
         return
     _print(result, output.get("final_model"))
+
+
+def _extra_config(text: str) -> dict[str, Any]:
+    """--config, refused where it names a key tune sets itself."""
+    from client.tuning import PICK_ONLY
+
+    overrides = parse_json_object(text, "--config")
+    own = {"exclude_variants", "exclude_policies", "tuned_on", *PICK_ONLY.overrides()}
+    if taken := sorted(own & set(overrides)):
+        raise UsageError(f"--config: {', '.join(taken)}: set by tune itself")
+    return overrides
 
 
 def _trained(api, follow_job, quiet: bool, **job: Any) -> dict[str, Any]:

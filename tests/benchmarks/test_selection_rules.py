@@ -53,3 +53,11 @@ def test_cases_that_do_not_split_into_blocks_are_refused() -> None:
     broken["scores"] = [r | {"returns": r["returns"][:3]} for r in broken["scores"]]
     with pytest.raises(SystemExit, match="do not split"):
         selection_rules.leave_one_block_out(broken, choose)
+
+
+def test_rows_come_from_a_paper_benchmark_or_from_client_tune() -> None:
+    rows = tuning([1.0, 1.0, 1.0, 1.0])
+    assert selection_rules.tuning_of({"domain": "d", "tuning": {"pandr-c": rows}}) is rows
+    tune_result = {"domain": "d", **rows, "chosen": asdict(PICK_ONLY)}
+    assert selection_rules.tuning_of(tune_result) is tune_result
+    assert selection_rules.tuning_of({"domain": "d", "tuning": {}}) is None

@@ -109,6 +109,14 @@ def test_unknown_names_are_refused_before_any_request(args: list[str], option: s
             "--config: expected a JSON object",
         ),
         (
+            ["tune", "--domain", "ant-wind", "--dataset", "d", "--config", "[1]"],
+            "--config: expected a JSON object",
+        ),
+        (
+            ["tune", "--domain", "ant-wind", "--dataset", "d", "--config", '{"adapt_steps": 5}'],
+            "--config: adapt_steps: set by tune itself",
+        ),
+        (
             ["run", "--domain", "ant-wind", "--param", "wind"],
             "--param: 'wind': expected NAME=VALUE",
         ),

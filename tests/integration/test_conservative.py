@@ -130,6 +130,8 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
         # one setting per acting rule: the full grid runs the same code 15 times longer
         "--grid",
         "small",
+        "--config",
+        '{"value_heads": 3}',
         "--server",
         live_server.url,
         "--json",
@@ -145,6 +147,7 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
         validation = api.get_model(fold["model"])
         train_config = validation["config"]["train_config"]
         assert train_config["exclude_variants"] == fold["variants"]
+        assert train_config["value_heads"] == 3  # --config reaches every model
         assert not set(validation["config"]["variant_ids"]) & set(fold["variants"])
         trained_there = {
             p["id"]
@@ -163,6 +166,7 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
     final = api.get_model(result["final_model"])
     config = final["config"]["train_config"]
     assert config["tuned_on"] == held and config["exclude_variants"] == []
+    assert config["value_heads"] == 3
     assert (
         config["adapt_kappa"],
         config["adapt_radius"],
