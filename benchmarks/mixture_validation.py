@@ -40,20 +40,21 @@ GRID = (
 )
 
 
-def trainer(api: PandrClient, dataset: str, preset: str):
-    """config -> the pandr-c seed-0 model of exactly that config: a finished job's, or
-    a new job's, followed to its end."""
+def trainer(api: PandrClient, dataset: str, preset: str, seed: int = 0):
+    """config -> the pandr-c model of `seed` and exactly that config: a finished job's,
+    or a new job's, followed to its end."""
 
     def train(config: dict[str, Any]) -> dict[str, Any]:
         wanted = json.loads(json.dumps(config))  # as the job resource holds it
+        key = (dataset, "pandr-c", preset, seed)
         for job in api.list_jobs():
             if (
-                (job["dataset"], job["algorithm"], job["preset"]) == (dataset, "pandr-c", preset)
+                (job["dataset"], job["algorithm"], job["preset"], job["seed"]) == key
                 and job["state"] == "succeeded"
                 and job["config"] == wanted
             ):
                 return api.get_model(job["model"])
-        submitted = api.submit_job(dataset, "pandr-c", seed=0, preset=preset, config=config)
+        submitted = api.submit_job(dataset, "pandr-c", seed=seed, preset=preset, config=config)
         job = follow_job(api, submitted["id"], quiet=True, poll_s=5.0)
         if job["state"] != "succeeded":
             raise SystemExit(f"job {job['id']} ended {job['state']}: {job['error']}")

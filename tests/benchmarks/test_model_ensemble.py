@@ -1,0 +1,41 @@
+"""benchmarks/model_ensemble.py: how the members' predictions become one pick, and what
+the summary compares."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks import model_ensemble
+
+
+def test_mean_and_rank_picks_can_differ_when_one_member_has_a_wider_scale() -> None:
+    # Member 0 prefers column 0 by a wide margin, members 1 and 2 prefer column 1 narrowly:
+    # the mean follows the wide member, the mean rank the majority.
+    predicted = np.array([[10.0, 0.0, 1.0], [0.0, 0.2, 0.1], [0.0, 0.2, 0.1]])
+    assert model_ensemble.picks(predicted) == {"mean": 0, "rank": 1}
+
+
+def row(single: float, members: list[float], mean: float, rank: float) -> dict:
+    return {
+        "probe": 0.0,
+        "single": single,
+        "members": members,
+        "mean": mean,
+        "rank": rank,
+        "perfect": 1.0,
+        "spearman": [0.5, float("nan")],
+        "spearman_mean": 0.25,
+    }
+
+
+def test_summary_gives_paired_differences_against_one_model() -> None:
+    rows = [row(0.5, [0.4, 0.6], 0.7, 0.5), row(0.3, [0.2, 0.4], 0.5, 0.3)]
+    out = model_ensemble.summary(rows, members_n=2)
+    assert out["cases"] == 2
+    assert out["single"] == pytest.approx(0.4) and out["perfect"] == 1.0
+    assert out["mean-single"] == {"mean": pytest.approx(0.2), "se": pytest.approx(0.0)}
+    assert out["rank-single"]["mean"] == pytest.approx(0.0)
+    assert out["per_member"] == pytest.approx([0.3, 0.5])
+    assert out["spearman_member"] == pytest.approx(0.5)  # an undefined correlation is skipped
+    assert out["spearman_ensemble"] == pytest.approx(0.25)
