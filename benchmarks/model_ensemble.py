@@ -27,6 +27,7 @@ Writes benchmarks/results/model-ensemble-<dataset>.json and prints one line per 
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from pathlib import Path
@@ -123,6 +124,9 @@ def block_cases(
                 "perfect": float(realised.max()),
                 "spearman": [float(spearmanr(row, realised).statistic) for row in predicted],
                 "spearman_mean": float(spearmanr(predicted.mean(axis=0), realised).statistic),
+                "policies": ids,
+                "predicted": predicted.tolist(),
+                "realised": realised.tolist(),
             }
         )
     return rows
@@ -143,6 +147,20 @@ def member_scores(
     return np.array([scored[i] for i in ids])
 
 
+def by_size(rows: list[dict[str, Any]], members_n: int) -> dict[str, float]:
+    """Ensemble size k -> the mean realised return of the `mean` pick, averaged over
+    every k-subset of the members (k = 1 is one model on its own)."""
+    out = {}
+    for k in range(1, members_n + 1):
+        picked = [
+            row["realised"][int(np.argmax(np.asarray(row["predicted"])[list(subset)].mean(0)))]
+            for row in rows
+            for subset in itertools.combinations(range(members_n), k)
+        ]
+        out[str(k)] = float(np.mean(picked))
+    return out
+
+
 def summary(rows: list[dict[str, Any]], members_n: int) -> dict[str, Any]:
     """Mean realised return per pick; each ensemble pick minus `single`, mean and
     standard error over the cases."""
@@ -158,6 +176,8 @@ def summary(rows: list[dict[str, Any]], members_n: int) -> dict[str, Any]:
     out["per_member"] = [float(np.mean([r["members"][k] for r in rows])) for k in range(members_n)]
     out["spearman_member"] = float(np.nanmean([np.nanmean(r["spearman"]) for r in rows]))
     out["spearman_ensemble"] = float(np.nanmean([r["spearman_mean"] for r in rows]))
+    if all("predicted" in r for r in rows):
+        out["mean_by_size"] = by_size(rows, members_n)
     return out
 
 

@@ -7,16 +7,9 @@ from typing import Any
 
 import typer
 
+from client import settings
 from client.commands.train import Algorithm, Domain, Preset, TuningGrid
 from client.errors import Failed, Rejected, UsageError, cli_errors
-from client.settings import (
-    connect,
-    echo_json,
-    json_option,
-    parse_json_object,
-    server_option,
-    token_option,
-)
 
 
 @cli_errors("tune")
@@ -42,9 +35,9 @@ def tune(
         help="JSON object of training-config overrides for the validation and final models "
         "(not the held-out variants or the adapt_* settings: tune sets those).",
     ),
-    server: str = server_option(),
-    token: str | None = token_option(),
-    as_json: bool = json_option("the tuning result"),
+    server: str = settings.server_option(),
+    token: str | None = settings.token_option(),
+    as_json: bool = settings.json_option("the tuning result"),
 ) -> None:
     """Hold out blocks of train variants (and their collectors), one validation model per
     block; adapt there with every setting of the grid, keep the most conservative within
@@ -58,7 +51,7 @@ def tune(
 
     extra = _extra_config(config)
     console = Console(stderr=True, quiet=as_json)
-    with connect(server, token) as api:
+    with settings.connect(server, token) as api:
         info = api.get_dataset(dataset)
         if info["domain"] != domain.value:
             raise Rejected(
@@ -103,7 +96,7 @@ def tune(
             chosen = {**result.chosen.overrides(), "tuned_on": result.validation_variants}
             output["final_model"] = trained(chosen)["id"]
     if as_json:
-        echo_json(output)
+        settings.echo_json(output)
         return
     _print(result, output.get("final_model"))
 
@@ -112,7 +105,7 @@ def _extra_config(text: str) -> dict[str, Any]:
     """--config, refused where it names a key tune sets itself."""
     from client.tuning import PICK_ONLY
 
-    overrides = parse_json_object(text, "--config")
+    overrides = settings.parse_json_object(text, "--config")
     own = {"exclude_variants", "exclude_policies", "tuned_on", *PICK_ONLY.overrides()}
     if taken := sorted(own & set(overrides)):
         raise UsageError(f"--config: {', '.join(taken)}: set by tune itself")

@@ -39,3 +39,10 @@ def test_summary_gives_paired_differences_against_one_model() -> None:
     assert out["per_member"] == pytest.approx([0.3, 0.5])
     assert out["spearman_member"] == pytest.approx(0.5)  # an undefined correlation is skipped
     assert out["spearman_ensemble"] == pytest.approx(0.25)
+
+
+def test_by_size_averages_the_pick_over_every_subset_of_members() -> None:
+    # Two members: member 0 picks column 0 (return 1), member 1 column 1 (return 0); both
+    # together average to column 0 (0.6 against 0.5).
+    rows = [{"predicted": [[1.0, 0.0], [0.2, 0.5]], "realised": [1.0, 0.0]}]
+    assert model_ensemble.by_size(rows, 2) == {"1": 0.5, "2": 1.0}
