@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,14 +39,16 @@ from scipy.stats import rankdata, spearmanr
 
 from benchmarks.mixture_validation import validation_parser
 from client import rollout
-from client.adaptation import collector_actor, training_collectors
+from client.adaptation import collector_actor, fetch_value, training_collectors
 from client.api import PandrClient
 from client.commands.train import follow_job
 from client.tuning import held_out_collectors, validation_folds
 from shared.domains import make_env
+from shared.policy import ActorMixture
+from shared.value import ValueFunction
 
 RESULTS = Path(__file__).resolve().parent / "results"
-PICKS = ("probe", "single", "mean", "rank", "perfect")
+PICKS = ("probe", "single", "mean", "rank", "single_mixture", "mean_mixture", "perfect")
 
 
 def members(
@@ -81,9 +84,94 @@ def picks(predicted: np.ndarray) -> dict[str, int]:
     }
 
 
+WEIGHTS = np.linspace(1.0, 0.0, 11)  # of the first member; ties go to the higher-ranked
+
+
+@dataclass(frozen=True)
+class Member:
+    """One member's view of a probe: its z_e, V, and every collector's centroid."""
+
+    value: ValueFunction
+    z_e: np.ndarray
+    centroids: dict[int, np.ndarray]
+    predicted: np.ndarray  # predicted value of each collector of the case, in its order
+
+
+def member_view(
+    api: PandrClient,
+    model: dict[str, Any],
+    value: ValueFunction,
+    context: dict[str, np.ndarray],
+    states: np.ndarray,
+    ids: list[int],
+) -> Member:
+    domain = model["domain"]
+    z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
+    answer = api.adapt(model["id"], states, z_e=z_e, domain=domain, steps=0, kappa=0.0)
+    rows = {row["policy"]: row for row in answer["policies"]}
+    return Member(
+        value,
+        np.asarray(z_e),
+        {i: np.asarray(rows[i]["z_pi"]) for i in ids},
+        np.array([rows[i]["predicted_value"] for i in ids]),
+    )
+
+
+def mixture_weight(members: list[Member], pair: tuple[int, int], states: np.ndarray) -> float:
+    """The weight of pair[0] in the two-collector mixture that the members' mean value
+    (at the interpolated centroids, as mixture ascent's objective) rates highest."""
+    a, b = pair
+    total = np.zeros(len(WEIGHTS))
+    for m in members:
+        z = WEIGHTS[:, None] * m.centroids[a] + (1.0 - WEIGHTS[:, None]) * m.centroids[b]
+        total += m.value.bound(states, m.z_e, z).mean(axis=0)
+    return float(WEIGHTS[int(np.argmax(total))])
+
+
+def top_pair(predicted: np.ndarray, ids: list[int]) -> tuple[int, int]:
+    order = np.argsort(-predicted, kind="stable")
+    return ids[int(order[0])], ids[int(order[1])]
+
+
+class Case:
+    """A held-out variant: its collectors, their realised returns, mixtures on demand."""
+
+    def __init__(self, api: PandrClient, models: list[dict[str, Any]], variant: int, seeds):
+        self.api, self.variant, self.seeds = api, variant, list(seeds)
+        domain = models[0]["domain"]
+        self.make = lambda: make_env(domain, variant)
+        env = self.make()
+        self.low, self.high = env.action_space.low, env.action_space.high
+        env.close()
+        known = set(models[0]["config"]["policy_ids"])
+        rows = {row["id"]: row for row in training_collectors(api, models[0])}
+        self.ids = sorted(i for i in rows if i in known)
+        self.actors = {i: collector_actor(api, rows[i]) for i in self.ids}
+        self.realised = np.array([self.evaluate(self.actors[i]) for i in self.ids])
+        self._mixtures: dict[tuple[int, int, float], float] = {}
+
+    def evaluate(self, actor) -> float:
+        return float(np.mean(rollout.evaluate(self.make, actor, self.seeds)))
+
+    def of(self, policy: int) -> float:
+        return float(self.realised[self.ids.index(policy)])
+
+    def mixture(self, pair: tuple[int, int], weight: float) -> float:
+        """Realised return of weight x pair[0] + (1 - weight) x pair[1]'s actions."""
+        if weight in (0.0, 1.0):
+            return self.of(pair[0] if weight == 1.0 else pair[1])
+        key = (*pair, weight)
+        if key not in self._mixtures:
+            members = [self.actors[pair[0]], self.actors[pair[1]]]
+            actor = ActorMixture(members, [weight, 1.0 - weight], self.low, self.high)
+            self._mixtures[key] = self.evaluate(actor)
+        return self._mixtures[key]
+
+
 def block_cases(
     api: PandrClient,
     models: list[dict[str, Any]],
+    values: list[ValueFunction],
     variant: int,
     probes: int,
     episodes: int,
@@ -91,36 +179,40 @@ def block_cases(
 ) -> list[dict[str, Any]]:
     """One row per probe in `variant`: every pick's realised return, each member's
     Spearman correlation of predicted and realised returns over the collectors."""
-    domain = models[0]["domain"]
-
-    def make():
-        return make_env(domain, variant)
-
-    known = set(models[0]["config"]["policy_ids"])
-    collectors = {row["id"]: row for row in training_collectors(api, models[0])}
-    ids = sorted(i for i in collectors if i in known)
-    seeds = [seed * 1000 + 700 + i for i in range(episodes)]
-    realised = np.array(
-        [np.mean(rollout.evaluate(make, collector_actor(api, collectors[i]), seeds)) for i in ids]
-    )
-    states = rollout.initial_states(make, seeds[:8])
+    case = Case(api, models, variant, [seed * 1000 + 700 + i for i in range(episodes)])
+    ids, realised = case.ids, case.realised
+    states = rollout.initial_states(case.make, case.seeds[:8])
     rng = np.random.default_rng([seed, variant])
     rows = []
     for n, probe in enumerate(rng.choice(ids, size=min(probes, len(ids)), replace=False)):
-        actor = collector_actor(api, collectors[int(probe)])
-        context = rollout.probe(make, actor, 50, seed=seed * 1000 + variant * 10 + n)
-        predicted = np.stack([member_scores(api, m, context, states, ids) for m in models])
+        context = rollout.probe(
+            case.make, case.actors[int(probe)], 50, seed=seed * 1000 + variant * 10 + n
+        )
+        views = [
+            member_view(api, m, v, context, states, ids)
+            for m, v in zip(models, values, strict=True)
+        ]
+        predicted = np.stack([view.predicted for view in views])
         chosen = picks(predicted)
         singles = [float(realised[int(np.argmax(row))]) for row in predicted]
+        single_mixtures = []
+        for view in views:
+            pair = top_pair(view.predicted, ids)
+            single_mixtures.append(case.mixture(pair, mixture_weight([view], pair, states)))
+        pair = top_pair(predicted.mean(axis=0), ids)
+        weight = mixture_weight(views, pair, states)
         rows.append(
             {
                 "variant": variant,
                 "probe_policy": int(probe),
-                "probe": float(realised[ids.index(int(probe))]),
+                "probe": case.of(int(probe)),
                 "single": float(np.mean(singles)),
                 "members": singles,
                 "mean": float(realised[chosen["mean"]]),
                 "rank": float(realised[chosen["rank"]]),
+                "single_mixture": float(np.mean(single_mixtures)),
+                "mean_mixture": case.mixture(pair, weight),
+                "mixture": {"pair": list(pair), "weight": weight},
                 "perfect": float(realised.max()),
                 "spearman": [float(spearmanr(row, realised).statistic) for row in predicted],
                 "spearman_mean": float(spearmanr(predicted.mean(axis=0), realised).statistic),
@@ -130,21 +222,6 @@ def block_cases(
             }
         )
     return rows
-
-
-def member_scores(
-    api: PandrClient,
-    model: dict[str, Any],
-    context: dict[str, np.ndarray],
-    states: np.ndarray,
-    ids: list[int],
-) -> np.ndarray:
-    """The member's predicted value of each collector in `ids` for the probe's z_e."""
-    domain = model["domain"]
-    z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
-    answer = api.adapt(model["id"], states, z_e=z_e, domain=domain, steps=0, kappa=0.0)
-    scored = {row["policy"]: row["predicted_value"] for row in answer["policies"]}
-    return np.array([scored[i] for i in ids])
 
 
 def by_size(rows: list[dict[str, Any]], members_n: int) -> dict[str, float]:
@@ -166,10 +243,13 @@ def summary(rows: list[dict[str, Any]], members_n: int) -> dict[str, Any]:
     standard error over the cases."""
     out: dict[str, Any] = {"cases": len(rows)}
     for pick in PICKS:
-        out[pick] = float(np.mean([r[pick] for r in rows]))
-    for pick in ("mean", "rank"):
-        diff = np.array([r[pick] - r["single"] for r in rows])
-        out[f"{pick}-single"] = {
+        if all(pick in r for r in rows):
+            out[pick] = float(np.mean([r[pick] for r in rows]))
+    for pick, base in (("mean", "single"), ("rank", "single"), ("mean_mixture", "mean")):
+        if not all(pick in r for r in rows):
+            continue
+        diff = np.array([r[pick] - r[base] for r in rows])
+        out[f"{pick}-{base}"] = {
             "mean": float(diff.mean()),
             "se": float(diff.std(ddof=1) / np.sqrt(len(diff))),
         }
@@ -195,10 +275,13 @@ def main() -> None:
         excluded = held_out_collectors(api, args.domain, args.dataset, block)
         config = {"exclude_variants": block, "exclude_policies": excluded}
         models = members(api, args.dataset, args.preset, config, seeds)
+        values = [fetch_value(api, m) for m in models]
         block_rows = [
             row
             for variant in block
-            for row in block_cases(api, models, variant, args.probes, args.episodes, args.seed)
+            for row in block_cases(
+                api, models, values, variant, args.probes, args.episodes, args.seed
+            )
         ]
         rows.extend(block_rows)
         result["blocks"].append(
