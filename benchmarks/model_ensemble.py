@@ -51,28 +51,35 @@ RESULTS = Path(__file__).resolve().parent / "results"
 PICKS = ("probe", "single", "mean", "rank", "single_mixture", "mean_mixture", "perfect")
 
 
-def members(
+def member_jobs(
     api: PandrClient, dataset: str, preset: str, config: dict[str, Any], seeds: list[int]
-) -> list[dict[str, Any]]:
-    """The pandr-c models of `config` at each seed: finished jobs' where they exist, the
-    rest queued together (the server runs PANDR_MAX_JOBS at once) and followed."""
+) -> dict[int, int]:
+    """seed -> the pandr-c job of `config` at that seed: a finished, running or queued
+    one where it exists, else a new one (the server runs PANDR_MAX_JOBS at once)."""
     wanted = json.loads(json.dumps(config))  # as the job resource holds it
-    done: dict[int, int] = {}
-    for job in api.list_jobs(state="succeeded"):
+    jobs: dict[int, int] = {}
+    for job in api.list_jobs():
         if (job["dataset"], job["algorithm"], job["preset"]) == (dataset, "pandr-c", preset):
-            if job["config"] == wanted and job["seed"] in seeds:
-                done.setdefault(job["seed"], job["model"])
-    queued = {
-        seed: api.submit_job(dataset, "pandr-c", seed=seed, preset=preset, config=config)["id"]
-        for seed in seeds
-        if seed not in done
-    }
-    for seed, job_id in queued.items():
-        job = follow_job(api, job_id, quiet=True, poll_s=5.0)
+            live = job["state"] in ("succeeded", "running", "queued")
+            if live and job["config"] == wanted and job["seed"] in seeds:
+                jobs.setdefault(job["seed"], job["id"])
+    for seed in seeds:
+        if seed not in jobs:
+            jobs[seed] = api.submit_job(
+                dataset, "pandr-c", seed=seed, preset=preset, config=config
+            )["id"]
+    return jobs
+
+
+def members(api: PandrClient, jobs: dict[int, int]) -> list[dict[str, Any]]:
+    """The models of `jobs` (seed -> job id), each followed to its end."""
+    models = []
+    for seed in sorted(jobs):
+        job = follow_job(api, jobs[seed], quiet=True, poll_s=5.0)
         if job["state"] != "succeeded":
-            raise SystemExit(f"job {job_id} ended {job['state']}: {job['error']}")
-        done[seed] = job["model"]
-    return [api.get_model(done[seed]) for seed in seeds]
+            raise SystemExit(f"job {job['id']} ended {job['state']}: {job['error']}")
+        models.append(api.get_model(job["model"]))
+    return models
 
 
 def picks(predicted: np.ndarray) -> dict[str, int]:
@@ -271,10 +278,14 @@ def main() -> None:
     seeds = list(range(args.members))
     result: dict[str, Any] = {"dataset": args.dataset, "members": seeds, "blocks": []}
     rows: list[dict[str, Any]] = []
-    for block in validation_folds(args.domain):
+    blocks = validation_folds(args.domain)
+    jobs = []  # every block's jobs queued first, so training never waits on evaluation
+    for block in blocks:
         excluded = held_out_collectors(api, args.domain, args.dataset, block)
         config = {"exclude_variants": block, "exclude_policies": excluded}
-        models = members(api, args.dataset, args.preset, config, seeds)
+        jobs.append(member_jobs(api, args.dataset, args.preset, config, seeds))
+    for block, block_jobs in zip(blocks, jobs, strict=True):
+        models = members(api, block_jobs)
         values = [fetch_value(api, m) for m in models]
         block_rows = [
             row
