@@ -279,11 +279,19 @@ def main() -> None:
     result: dict[str, Any] = {"dataset": args.dataset, "members": seeds, "blocks": []}
     rows: list[dict[str, Any]] = []
     blocks = validation_folds(args.domain)
-    jobs = []  # every block's jobs queued first, so training never waits on evaluation
-    for block in blocks:
-        excluded = held_out_collectors(api, args.domain, args.dataset, block)
-        config = {"exclude_variants": block, "exclude_policies": excluded}
-        jobs.append(member_jobs(api, args.dataset, args.preset, config, seeds))
+    # every block's jobs queued first, seed by seed, so training never waits on
+    # evaluation and a run cut short has as many members finished in every block
+    configs = [
+        {
+            "exclude_variants": block,
+            "exclude_policies": held_out_collectors(api, args.domain, args.dataset, block),
+        }
+        for block in blocks
+    ]
+    jobs: list[dict[int, int]] = [{} for _ in blocks]
+    for seed in seeds:
+        for i, config in enumerate(configs):
+            jobs[i].update(member_jobs(api, args.dataset, args.preset, config, [seed]))
     for block, block_jobs in zip(blocks, jobs, strict=True):
         models = members(api, block_jobs)
         values = [fetch_value(api, m) for m in models]
