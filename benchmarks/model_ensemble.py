@@ -91,7 +91,7 @@ def picks(predicted: np.ndarray) -> dict[str, int]:
     }
 
 
-WEIGHTS = np.linspace(1.0, 0.0, 11)  # of the first member; ties go to the higher-ranked
+WEIGHTS = np.linspace(1.0, 0.0, 11)  # of the pair's first (higher-ranked) collector; ties go to it
 
 
 @dataclass(frozen=True)
