@@ -24,6 +24,7 @@ ALGORITHMS: tuple[str, ...] = (
     "pandr-no-max-mi",
     "pandr-c",
     "pandr-com",
+    "pandr-ce",
 )
 TRAIN_PRESETS: tuple[str, ...] = ("smoke", "quick", "bench", "paper")
 ADAPT_INITS: tuple[str, ...] = ("random", "policies")

@@ -12,7 +12,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from server.learning.encoders import PolicyDecoder, SetEncoder
+from server.learning.encoders import Encoder, PolicyDecoder
 from server.learning.value import NeuralValue, QuadraticValue, ValueEnsemble
 
 
@@ -277,7 +277,7 @@ class EncodedMixture:
         vertices: torch.Tensor,
         states: torch.Tensor,
         mask: torch.Tensor,
-        encoder: SetEncoder,
+        encoder: Encoder,
         decoder: PolicyDecoder,
     ):
         """vertices (M, d); states (B, K, obs) and mask (B, K): segments of the members'

@@ -27,6 +27,9 @@ class AlgorithmSpec:
     # Ours ("pandr-com"): beside the above, each head is pushed down at embeddings that
     # gradient ascent on it reaches from the data (value.conservative_objective_loss).
     adversarial_value: bool = False
+    # Ours ("pandr-ce"): one model of `model_members` pandr-c models that differ only by
+    # their seed (server/learning/members.py).
+    model_members: bool = False
 
     def normalizes_env(self, contrastive_unit_env: bool) -> bool:
         """PDVF's dynamics embeddings are always L2-normalised; contrastive ones when the
@@ -78,6 +81,16 @@ _TABLE = (
         "pandr-c whose value heads are conservative objective models (COMs)",
         conservative=True,
         adversarial_value=True,
+    ),
+    AlgorithmSpec(
+        "pandr-ce",
+        "contrastive",
+        "neural",
+        True,
+        True,
+        "pandr-c as one model of several pandr-c models that differ only by their seed",
+        conservative=True,
+        model_members=True,
     ),
 )
 

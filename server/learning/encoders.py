@@ -65,6 +65,34 @@ class SetEncoder(nn.Module):
         self.input_std.copy_(std)
 
 
+class EncoderStack(nn.Module):
+    """M set encoders side by side (pandr-ce's members): the embedding is their outputs
+    concatenated, member m's in columns [m * d, (m + 1) * d)."""
+
+    def __init__(self, members: Sequence[SetEncoder]):
+        super().__init__()
+        if len(members) < 2:
+            raise ValueError(f"members: a stack needs at least 2 encoders, got {len(members)}")
+        self.members = nn.ModuleList(members)
+        self.normalize = members[0].normalize
+
+    @property
+    def parts(self) -> int:
+        return len(self.members)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.cat([member(x, mask) for member in self.members], dim=-1)
+
+
+Encoder = SetEncoder | EncoderStack
+
+
+def renormalise_parts(z: torch.Tensor, parts: int) -> torch.Tensor:
+    """Each member's part of z (..., parts * d) back on its unit sphere."""
+    split = z.reshape(*z.shape[:-1], parts, -1)
+    return F.normalize(split, dim=-1).reshape(z.shape)
+
+
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
     """Linear/ReLU stack; parameters are named 0, 2, 4, ... (ReLUs hold none)."""
     layers: list[nn.Module] = []

@@ -8,7 +8,6 @@ from typing import Any, cast
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from server.learning.adaptation import (
     AscentTrace,
@@ -24,7 +23,7 @@ from server.learning.adaptation import (
     quadratic_optimum,
     value_objective,
 )
-from server.learning.encoders import SetEncoder
+from server.learning.encoders import Encoder, renormalise_parts
 from server.learning.model import TrainedModel
 from server.learning.value import QuadraticValue
 from shared.value import beats
@@ -41,7 +40,7 @@ def _tensor(array: Any, name: str, columns: int) -> torch.Tensor:
 
 @torch.no_grad()
 def _encode_chunks(
-    encoder: SetEncoder, features: torch.Tensor, chunk: int, renormalise: bool
+    encoder: Encoder, features: torch.Tensor, chunk: int, renormalise: bool, parts: int = 1
 ) -> np.ndarray:
     """Encode a long set as K-step chunks (the training segment length) and average the
     chunk embeddings weighted by their valid steps; exact for a set of K steps or fewer."""
@@ -55,7 +54,7 @@ def _encode_chunks(
     z = encoder(padded.view(count, chunk, -1), mask)
     weights = mask.sum(dim=1, keepdim=True).float()
     mean = (z * weights).sum(dim=0) / weights.sum()
-    return (F.normalize(mean, dim=0) if renormalise else mean).numpy()
+    return (renormalise_parts(mean, parts) if renormalise else mean).numpy()
 
 
 def encode_context(model: TrainedModel, obs: Any, act: Any, next_obs: Any) -> np.ndarray:
@@ -68,7 +67,7 @@ def encode_context(model: TrainedModel, obs: Any, act: Any, next_obs: Any) -> np
         raise ValueError("inference: obs, act and next_obs must have the same number of rows")
     features = torch.cat([s, a, s_next - s], dim=-1)
     return _encode_chunks(
-        model.env_encoder, features, model.config.segment_length, spec.normalize_env
+        model.env_encoder, features, model.config.segment_length, spec.normalize_env, spec.members
     )
 
 
@@ -80,7 +79,11 @@ def encode_behaviour(model: TrainedModel, obs: Any, act: Any) -> np.ndarray:
         raise ValueError("inference: obs and act must have the same number of rows")
     features = torch.cat([s, a], dim=-1)
     return _encode_chunks(
-        model.policy_encoder, features, model.config.segment_length, spec.normalize_policy
+        model.policy_encoder,
+        features,
+        model.config.segment_length,
+        spec.normalize_policy,
+        spec.members,
     )
 
 

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from server.learning.algorithms import AlgorithmSpec, get_algorithm
-from server.learning.encoders import PolicyDecoder, SetEncoder
+from server.learning.encoders import Encoder, EncoderStack, PolicyDecoder, SetEncoder
 from server.learning.presets import TrainConfig
 from server.learning.value import NeuralValue, QuadraticValue, ReturnNormaliser, ValueEnsemble
 
@@ -32,6 +32,9 @@ class ModelSpec:
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
     value_heads: int = 1  # > 1: a ValueEnsemble of neural heads (conservative algorithms)
+    # > 1: pandr-ce's combined model of that many members (server/learning/members.py);
+    # env_dim, policy_dim, decoder_hidden and value_heads are then the members' summed
+    members: int = 1
 
     @classmethod
     def build(
@@ -84,10 +87,20 @@ class ModelSpec:
 
 
 class InferenceModules(TypedDict):
-    env_encoder: SetEncoder
-    policy_encoder: SetEncoder
+    env_encoder: Encoder
+    policy_encoder: Encoder
     policy_decoder: PolicyDecoder
     value: NeuralValue | QuadraticValue | ValueEnsemble
+
+
+def _encoder(spec: ModelSpec, in_dim: int, out_dim: int, normalize: bool) -> Encoder:
+    """One set encoder, or for a combined model one per member, each out_dim / members."""
+    if spec.members == 1:
+        return SetEncoder(in_dim, out_dim, spec.encoder_hidden, normalize=normalize)
+    part = out_dim // spec.members
+    return EncoderStack(
+        [SetEncoder(in_dim, part, spec.encoder_hidden, normalize) for _ in range(spec.members)]
+    )
 
 
 def build_inference_modules(spec: ModelSpec) -> InferenceModules:
@@ -102,12 +115,8 @@ def build_inference_modules(spec: ModelSpec) -> InferenceModules:
     else:
         value = NeuralValue(*dims)
     return {
-        "env_encoder": SetEncoder(
-            context_dim, spec.env_dim, spec.encoder_hidden, normalize=spec.normalize_env
-        ),
-        "policy_encoder": SetEncoder(
-            behaviour_dim, spec.policy_dim, spec.encoder_hidden, normalize=spec.normalize_policy
-        ),
+        "env_encoder": _encoder(spec, context_dim, spec.env_dim, spec.normalize_env),
+        "policy_encoder": _encoder(spec, behaviour_dim, spec.policy_dim, spec.normalize_policy),
         "policy_decoder": PolicyDecoder.from_config(spec.decoder_config()),
         "value": value,
     }
@@ -120,8 +129,8 @@ class TrainedModel:
     algorithm: str
     config: TrainConfig
     spec: ModelSpec
-    env_encoder: SetEncoder
-    policy_encoder: SetEncoder
+    env_encoder: Encoder
+    policy_encoder: Encoder
     policy_decoder: PolicyDecoder
     value: NeuralValue | QuadraticValue | ValueEnsemble
     normaliser: ReturnNormaliser

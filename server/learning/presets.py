@@ -71,6 +71,8 @@ class TrainConfig:
     com_weight: float = 0.5
     com_steps: int = 5
     com_step: float = 0.2
+    # pandr-ce only: how many pandr-c models (seeds) the combined model holds
+    model_members: int = 5
     # metrics
     metric_segments_per_episode: int = 2
     metric_club_steps: int = 300
@@ -184,6 +186,7 @@ def _validate(config: TrainConfig) -> None:
         )
         >= 0,
         "com_steps must be >= 1": config.com_steps >= 1,
+        "model_members must be >= 1": config.model_members >= 1,
     }
     failed = [message for message, ok in checks.items() if not ok]
     if failed:

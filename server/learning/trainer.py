@@ -6,6 +6,7 @@ Pure torch on in-memory tensors; one code path configured by the algorithm's swi
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,7 +31,8 @@ from server.learning.data import (
     heldout_split,
     policy_segments,
 )
-from server.learning.encoders import DynamicsDecoder, PolicyDecoder, SetEncoder
+from server.learning.encoders import DynamicsDecoder, Encoder, PolicyDecoder, SetEncoder
+from server.learning.members import combine_members, member_seed
 from server.learning.metrics import (
     club_mi,
     identification_accuracy,
@@ -141,7 +143,16 @@ def _built(part: Built | None, name: str) -> Built:
 def build_training_modules(
     algorithm: AlgorithmSpec, config: TrainConfig, spec: ModelSpec, stats: FeatureStats
 ) -> TrainingModules:
-    modules = TrainingModules(**build_inference_modules(spec))
+    built = build_inference_modules(spec)
+    env_encoder, policy_encoder = built["env_encoder"], built["policy_encoder"]
+    if not (isinstance(env_encoder, SetEncoder) and isinstance(policy_encoder, SetEncoder)):
+        raise ValueError("training: each model trains one encoder of each kind (members: 1)")
+    modules = TrainingModules(
+        env_encoder=env_encoder,
+        policy_encoder=policy_encoder,
+        policy_decoder=built["policy_decoder"],
+        value=built["value"],
+    )
     modules.env_encoder.set_input_stats(*stats.context())
     modules.policy_encoder.set_input_stats(*stats.behaviour())
     for net in (modules.policy_decoder, *value_heads(modules.value)):
@@ -504,7 +515,7 @@ def _centroid_scale(bank: EmbeddingBank) -> torch.Tensor:
 
 
 @torch.no_grad()
-def embed_segments(encoder: SetEncoder, segments: Segments, kind: str) -> torch.Tensor:
+def embed_segments(encoder: Encoder, segments: Segments, kind: str) -> torch.Tensor:
     features = segments.context() if kind == "context" else segments.behaviour()
     embeddings: torch.Tensor = encoder(features, segments.mask)
     return embeddings
@@ -668,11 +679,66 @@ def train(
     threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
     try:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            return _train(data, spec, config, seed, progress, should_stop)
+        if spec.model_members and config.model_members > 1:
+            return _train_members(data, spec, config, seed, progress, should_stop)
+        return _seeded_train(data, spec, config, seed, progress, should_stop)
     finally:
         torch.set_num_threads(threads)
+
+
+def _seeded_train(
+    data: OfflineData,
+    spec: AlgorithmSpec,
+    config: TrainConfig,
+    seed: int,
+    progress: Progress | None,
+    should_stop: ShouldStop | None,
+) -> TrainedModel:
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return _train(data, spec, config, seed, progress, should_stop)
+
+
+def _train_members(
+    data: OfflineData,
+    spec: AlgorithmSpec,
+    config: TrainConfig,
+    seed: int,
+    progress: Progress | None,
+    should_stop: ShouldStop | None,
+) -> TrainedModel:
+    """pandr-ce: config.model_members pandr-c models, one after another, combined."""
+    count = config.model_members
+    member_config = dataclasses.replace(config, model_members=1)
+    models = [
+        _seeded_train(
+            data,
+            spec,
+            member_config,
+            member_seed(seed, m),
+            _member_progress(progress, m, count),
+            should_stop,
+        )
+        for m in range(count)
+    ]
+    return combine_members(models, spec.name, config, seed)
+
+
+def _member_progress(progress: Progress | None, member: int, count: int) -> Progress | None:
+    """Member m's reports: its stages named with the member, fraction over all members."""
+    if progress is None:
+        return None
+
+    def report(event: dict[str, Any]) -> None:
+        progress(
+            {
+                **event,
+                "stage": f"{event['stage']} (member {member + 1}/{count})",
+                "fraction": (member + event["fraction"]) / count,
+            }
+        )
+
+    return report
 
 
 @dataclass

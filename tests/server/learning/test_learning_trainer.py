@@ -23,12 +23,13 @@ def test_every_algorithm_trains_end_to_end(tiny_data, algorithm):
     model = train(tiny_data, algorithm, make_config("smoke", SMOKE), seed=0)
     assert set(model.metrics) == set(METRICS)
     assert all(math.isfinite(model.metrics[name]) for name in METRICS)
-    assert model.env_centroids.shape == (tiny_data.num_variants, 8)
-    assert model.policy_centroids.shape == (tiny_data.num_policies, 8)
+    spec = ALGORITHMS[algorithm]
+    width = 8 * (model.config.model_members if spec.model_members else 1)
+    assert model.env_centroids.shape == (tiny_data.num_variants, width)
+    assert model.policy_centroids.shape == (tiny_data.num_policies, width)
     assert model.policy_ids == [100, 101, 102]
     losses = model.info["final_losses"]["representation"]
     assert all(math.isfinite(v) for v in losses.values())
-    spec = ALGORITHMS[algorithm]
     assert ("decoupling" in losses) == spec.min_mi
     assert ("completeness" in losses) == spec.max_mi
 
