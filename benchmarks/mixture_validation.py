@@ -40,20 +40,33 @@ GRID = (
 )
 
 
+def matching_job(
+    api: PandrClient,
+    dataset: str,
+    preset: str,
+    seed: int,
+    config: dict[str, Any],
+    states: tuple[str, ...] = ("succeeded",),
+) -> dict[str, Any] | None:
+    """The first pandr-c job of this dataset, preset, seed and exactly this config whose
+    state is one of `states` (training is deterministic, so its model can be reused)."""
+    wanted = json.loads(json.dumps(config))  # as the job resource holds it
+    key = (dataset, "pandr-c", preset, seed)
+    for job in api.list_jobs():
+        own = (job["dataset"], job["algorithm"], job["preset"], job["seed"]) == key
+        if own and job["state"] in states and job["config"] == wanted:
+            return job
+    return None
+
+
 def trainer(api: PandrClient, dataset: str, preset: str, seed: int = 0):
     """config -> the pandr-c model of `seed` and exactly that config: a finished job's,
     or a new job's, followed to its end."""
 
     def train(config: dict[str, Any]) -> dict[str, Any]:
-        wanted = json.loads(json.dumps(config))  # as the job resource holds it
-        key = (dataset, "pandr-c", preset, seed)
-        for job in api.list_jobs():
-            if (
-                (job["dataset"], job["algorithm"], job["preset"], job["seed"]) == key
-                and job["state"] == "succeeded"
-                and job["config"] == wanted
-            ):
-                return api.get_model(job["model"])
+        finished = matching_job(api, dataset, preset, seed, config)
+        if finished is not None:
+            return api.get_model(finished["model"])
         submitted = api.submit_job(dataset, "pandr-c", seed=seed, preset=preset, config=config)
         job = follow_job(api, submitted["id"], quiet=True, poll_s=5.0)
         if job["state"] != "succeeded":

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import rankdata, spearmanr
 
-from benchmarks.mixture_validation import validation_parser
+from benchmarks.mixture_validation import matching_job, validation_parser
 from client import rollout
 from client.adaptation import collector_actor, fetch_value, training_collectors
 from client.api import PandrClient
@@ -49,6 +49,7 @@ from shared.value import ValueFunction
 
 RESULTS = Path(__file__).resolve().parent / "results"
 PICKS = ("probe", "single", "mean", "rank", "single_mixture", "mean_mixture", "perfect")
+LIVE = ("succeeded", "running", "queued")  # job states whose model will be there
 
 
 def member_jobs(
@@ -56,18 +57,12 @@ def member_jobs(
 ) -> dict[int, int]:
     """seed -> the pandr-c job of `config` at that seed: a finished, running or queued
     one where it exists, else a new one (the server runs PANDR_MAX_JOBS at once)."""
-    wanted = json.loads(json.dumps(config))  # as the job resource holds it
     jobs: dict[int, int] = {}
-    for job in api.list_jobs():
-        if (job["dataset"], job["algorithm"], job["preset"]) == (dataset, "pandr-c", preset):
-            live = job["state"] in ("succeeded", "running", "queued")
-            if live and job["config"] == wanted and job["seed"] in seeds:
-                jobs.setdefault(job["seed"], job["id"])
     for seed in seeds:
-        if seed not in jobs:
-            jobs[seed] = api.submit_job(
-                dataset, "pandr-c", seed=seed, preset=preset, config=config
-            )["id"]
+        job = matching_job(api, dataset, preset, seed, config, LIVE) or api.submit_job(
+            dataset, "pandr-c", seed=seed, preset=preset, config=config
+        )
+        jobs[seed] = job["id"]
     return jobs
 
 
