@@ -71,8 +71,9 @@ class TrainConfig:
     com_weight: float = 0.5
     com_steps: int = 5
     com_step: float = 0.2
-    # pandr-ce only: how many pandr-c models (seeds) the combined model holds
-    model_members: int = 5
+    # pandr-ce only: how many pandr-c models (seeds) the combined model holds; 3 for cost
+    # (3x pandr-c's training), measured by size on validation in docs/learner.md
+    model_members: int = 3
     # metrics
     metric_segments_per_episode: int = 2
     metric_club_steps: int = 300
