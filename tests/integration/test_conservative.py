@@ -332,3 +332,26 @@ def test_client_run_acts_with_the_mixture_the_ascent_chose(live_server, smoke_mo
     assert answer["mixture"] == next(
         c["mixture"] for c in answer["candidates"] if c["step"] == answer["step"]
     )
+
+
+def test_a_pandr_ce_model_serves_and_acts_like_any_model(live_server, smoke_models) -> None:
+    """pandr-ce's combined model through the real server: its embeddings are the members'
+    concatenated, its value file holds every member's heads, and client run switches and
+    mixes with it as with a pandr-c model."""
+    api = live_server.client()
+    model = smoke_models["pandr-ce"]["model"]
+    config = api.get_model(model)["config"]
+    members = config["train_config"]["model_members"]
+    assert config["spec"]["members"] == members == 3
+    single = api.get_model(smoke_models["pandr-c"]["model"])["config"]["spec"]
+    assert config["spec"]["value_heads"] == members * single["value_heads"]
+    assert config["spec"]["policy_dim"] == members * single["policy_dim"]
+    switching = run_report(
+        live_server, model, SPEC.test_variants[1], "--act", "switching", "--always-switch"
+    )
+    assert switching["acted_with"] == "switching" and switching["extra_episodes"] == 0
+    mixture = run_report(
+        live_server, model, SPEC.test_variants[1], "--act", "mixture", "--steps", "10"
+    )
+    assert mixture["acted_with"] in {"mixture", "collector", "probe"}
+    assert len(mixture["adapted_returns"]) == 2
