@@ -300,6 +300,7 @@ def headline_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
 
 
 CONSERVATIVE = "pandr-c"  # the method that adapts conservatively (docs/learner.md)
+CONSERVATIVES = ("pandr-c", "pandr-ce")  # each gets its table where a run holds it
 
 
 def apart(upper: Mapping[str, Any] | None, lower: Mapping[str, Any] | None) -> str:
@@ -309,44 +310,46 @@ def apart(upper: Mapping[str, Any] | None, lower: Mapping[str, Any] | None) -> s
     return "yes" if upper["mean"]["low"] > lower["mean"]["high"] else "no"
 
 
-def conservative_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
-    """Per domain, the conservative method's zero-shot answer against not adapting (its
+def conservative_lines(
+    all_results: Mapping[str, Mapping[str, Any]], method: str = CONSERVATIVE
+) -> list[str]:
+    """Per domain, a conservative method's zero-shot answer against not adapting (its
     V-ranked collector, which is also its answer at 0 GA steps: the fallback acts with it
     there), the probe collector, PAnDR as published, and the perfect pick."""
     lines = [
-        f"## {CONSERVATIVE}: adapting against not adapting",
+        f"## {method}: adapting against not adapting",
         "",
-        f"Per domain, zero-shot {CONSERVATIVE} (after 100 GA steps, zero extra episodes) "
+        f"Per domain, zero-shot {method} (after 100 GA steps, zero extra episodes) "
         "against its own answer at 0 steps, the V-ranked collector (with no ascent the "
         "fallback acts with that collector's own policy), the probe collector, zero-shot "
         f"{LEAD} and a perfect pick among the train collectors. Normalised units (oracle - "
         'random = 1), 95% stratified-bootstrap CIs over (seed x variant); "CIs apart": '
-        f"the CI of {CONSERVATIVE}'s mean lies wholly above the V-ranked collector's.",
+        f"the CI of {method}'s mean lies wholly above the V-ranked collector's.",
         "",
-        f"| domain | seeds | {CONSERVATIVE} zero-shot | V-ranked collector (0 steps) | "
-        f"{CONSERVATIVE} - V-ranked | CIs apart | probe collector | {LEAD} zero-shot | "
-        f"P({CONSERVATIVE} > {LEAD}) | perfect pick | {CONSERVATIVE} normalised [CI] | "
+        f"| domain | seeds | {method} zero-shot | V-ranked collector (0 steps) | "
+        f"{method} - V-ranked | CIs apart | probe collector | {LEAD} zero-shot | "
+        f"P({method} > {LEAD}) | perfect pick | {method} normalised [CI] | "
         "oracle check |",
         "|---|" + "---|" * 11,
     ]
     for domain in DOMAIN_ORDER:
         results = all_results.get(domain)
-        entry = (results or {}).get("algorithms", {}).get(CONSERVATIVE)
+        entry = (results or {}).get("algorithms", {}).get(method)
         if results is None or entry is None:
             lines.append(f"| {domain} | not run |" + " |" * 10)
             continue
         base = results["baselines"]
         scale = base["oracle"]["mean"]
         stats = results.get("statistics", {})
-        own = stats.get("algorithms", {}).get(CONSERVATIVE, {})
+        own = stats.get("algorithms", {}).get(method, {})
         lead = results["algorithms"].get(LEAD)
-        better = stats.get("probability_of_improvement", {}).get(f"{CONSERVATIVE}>{LEAD}")
+        better = stats.get("probability_of_improvement", {}).get(f"{method}>{LEAD}")
         row = [
             domain + (" (smoke run: not a result)" if results.get("mode") == "smoke" else ""),
             str(len(entry["seeds"])),
             pm(entry["zero_shot"], scale),
             mean_entry(entry.get("baselines", {}).get("v_ranked"), scale),
-            difference(results, CONSERVATIVE, "zero_shot-v_ranked"),
+            difference(results, method, "zero_shot-v_ranked"),
             apart(own.get("zero_shot"), own.get("v_ranked")),
             fmt(base["probe"]["mean"], scale),
             pm(lead["zero_shot"], scale) if lead else "not run",
@@ -796,7 +799,12 @@ def render(
     lines = [
         *title_lines(*source),
         *headline_lines(all_results),
-        *conservative_lines(all_results),
+        *(
+            line
+            for method in CONSERVATIVES
+            if any(method in r.get("algorithms", {}) for r in all_results.values())
+            for line in conservative_lines(all_results, method)
+        ),
         *header_lines(),
         *anchor_lines(all_results),
     ]

@@ -233,7 +233,8 @@ def score_rows(entry: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
 
 
 PAIRED = (("zero_shot", "v_ranked"), ("zero_shot", "decoded_0"), ("online", "equal_budget"))
-REFERENCES = ("pdvf", "pandr")  # the probability of improvement of every algorithm over these
+# the probability of improvement of every algorithm over these (pandr-c: for pandr-ce)
+REFERENCES = ("pdvf", "pandr", "pandr-c")
 
 
 def statistics(results: Mapping[str, Any], reps: int) -> dict[str, Any]:
