@@ -195,6 +195,8 @@ def test_add_scores_writes_gaps_and_intervals_for_every_algorithm() -> None:
         "pandr-c>pdvf",
         "pdvf>pandr",
         "pandr-c>pandr",
+        "pandr>pandr-c",
+        "pdvf>pandr-c",
     }
     assert found["probability_of_improvement"]["pandr>pdvf"]["zero_shot"]["point"] == 1.0
     data.update({k: v for k, v in _report_fields().items() if k != "baselines"})
