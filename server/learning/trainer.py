@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -679,49 +680,30 @@ def train(
     threads = torch.get_num_threads()
     torch.set_num_threads(config.num_threads)
     try:
-        if spec.model_members and config.model_members > 1:
-            return _train_members(data, spec, config, seed, progress, should_stop)
-        return _seeded_train(data, spec, config, seed, progress, should_stop)
+        if not (spec.model_members and config.model_members > 1):
+            with _seeded(seed):
+                return _train(data, spec, config, seed, progress, should_stop)
+        # pandr-ce: config.model_members pandr-c models, one after another, combined
+        count = config.model_members
+        member_config = dataclasses.replace(config, model_members=1)
+        members = []
+        for m in range(count):
+            report = _member_progress(progress, m, count)
+            with _seeded(member_seed(seed, m)):
+                members.append(
+                    _train(data, spec, member_config, member_seed(seed, m), report, should_stop)
+                )
+        return combine_members(members, spec.name, config, seed)
     finally:
         torch.set_num_threads(threads)
 
 
-def _seeded_train(
-    data: OfflineData,
-    spec: AlgorithmSpec,
-    config: TrainConfig,
-    seed: int,
-    progress: Progress | None,
-    should_stop: ShouldStop | None,
-) -> TrainedModel:
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """torch's global generator seeded for one training, restored after it."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return _train(data, spec, config, seed, progress, should_stop)
-
-
-def _train_members(
-    data: OfflineData,
-    spec: AlgorithmSpec,
-    config: TrainConfig,
-    seed: int,
-    progress: Progress | None,
-    should_stop: ShouldStop | None,
-) -> TrainedModel:
-    """pandr-ce: config.model_members pandr-c models, one after another, combined."""
-    count = config.model_members
-    member_config = dataclasses.replace(config, model_members=1)
-    models = [
-        _seeded_train(
-            data,
-            spec,
-            member_config,
-            member_seed(seed, m),
-            _member_progress(progress, m, count),
-            should_stop,
-        )
-        for m in range(count)
-    ]
-    return combine_members(models, spec.name, config, seed)
+        yield
 
 
 def _member_progress(progress: Progress | None, member: int, count: int) -> Progress | None:
