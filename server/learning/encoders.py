@@ -74,11 +74,6 @@ class EncoderStack(nn.Module):
         if len(members) < 2:
             raise ValueError(f"members: a stack needs at least 2 encoders, got {len(members)}")
         self.members = nn.ModuleList(members)
-        self.normalize = members[0].normalize
-
-    @property
-    def parts(self) -> int:
-        return len(self.members)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         return torch.cat([member(x, mask) for member in self.members], dim=-1)
