@@ -19,7 +19,6 @@ need nothing new:
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 from collections.abc import Sequence
@@ -45,7 +44,8 @@ def member_seed(seed: int, member: int) -> int:
 def combine_members(
     members: Sequence[TrainedModel], algorithm: str, config: TrainConfig, seed: int
 ) -> TrainedModel:
-    """One model whose embeddings, value and decoder are the members' side by side."""
+    """One model whose embeddings, value and decoder are the members' side by side (it
+    takes over the members' encoders; their value heads and decoders are copied)."""
     first = members[0]
     _check_compatible(members)
     count = len(members)
@@ -64,8 +64,8 @@ def combine_members(
         algorithm=algorithm,
         config=config,
         spec=spec,
-        env_encoder=EncoderStack([_encoder(m.env_encoder) for m in members]),
-        policy_encoder=EncoderStack([_encoder(m.policy_encoder) for m in members]),
+        env_encoder=EncoderStack([cast(SetEncoder, m.env_encoder) for m in members]),
+        policy_encoder=EncoderStack([cast(SetEncoder, m.policy_encoder) for m in members]),
         policy_decoder=combined_decoder([m.policy_decoder for m in members], spec),
         value=combined_value(members, normaliser),
         normaliser=normaliser,
@@ -95,10 +95,6 @@ def _check_compatible(members: Sequence[TrainedModel]) -> None:
             raise ValueError(
                 "members: every member must be trained on the same variants and policies"
             )
-
-
-def _encoder(encoder: nn.Module) -> SetEncoder:
-    return cast(SetEncoder, copy.deepcopy(encoder))
 
 
 def _linears(module: nn.Sequential) -> list[nn.Linear]:
