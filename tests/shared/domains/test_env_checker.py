@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import re
 import warnings
 
@@ -29,11 +30,18 @@ OFF_GRID_CASES = [
 ]
 
 
+def _is_foreign_socket(w: warnings.WarningMessage) -> bool:
+    """An unclosed-socket warning: the envs open no socket, so it is another test's garbage
+    finalised by a collection that happened to run inside this one (seen once in CI)."""
+    return issubclass(w.category, ResourceWarning) and "unclosed <socket" in str(w.message)
+
+
 @pytest.mark.parametrize(("domain_name", "variant", "params"), GRID_CASES + OFF_GRID_CASES)
 def test_env_passes_gymnasium_checker(
     domain_name: str, variant: int | None, params: dict[str, float]
 ) -> None:
     env = make_env(domain_name, variant, **params)
+    gc.collect()  # finalise earlier tests' garbage now, not inside the recording
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped, skip_render_check=True)
@@ -41,6 +49,7 @@ def test_env_passes_gymnasium_checker(
         str(w.message)
         for w in caught
         if not any(p.search(str(w.message)) for p in EXPECTED_WARNINGS)
+        and not _is_foreign_socket(w)
     ]
     assert unexpected == []
     env.close()
