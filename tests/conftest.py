@@ -113,6 +113,28 @@ def pytest_xdist_make_scheduler(config: pytest.Config, log):
     return LongestGroupFirst(config, log)
 
 
+def pytest_collection_modifyitems(session: pytest.Session, items: list[pytest.Item]) -> None:
+    """Under xdist, name the groups that wait for the smoke template (tests/scheduling.py)."""
+    if not hasattr(session.config, "workerinput") or not any(
+        "smoke_dataset" in getattr(item, "fixturenames", ()) for item in items
+    ):
+        return
+    from tests.scheduling import group_of, write_smoke_groups
+
+    root = session.config._tmp_path_factory.getbasetemp().parent  # type: ignore[attr-defined]
+    groups = [group_of(item.nodeid) for item in items]
+    write_smoke_groups(
+        root, (group for group, item in zip(groups, items, strict=True) if _waits(item, group))
+    )
+
+
+def _waits(item: pytest.Item, group: str) -> bool:
+    """Whether the test's server starts on the smoke data: `live_server`, also as the
+    SQLite `store_server` (which asks for it at run time)."""
+    names = getattr(item, "fixturenames", ())
+    return "live_server" in names or ("store_server" in names and group.endswith("[sqlite]"))
+
+
 @pytest.fixture(scope="session")
 def live_server(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
@@ -144,6 +166,7 @@ def _smoke_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with FileLock(f"{root}.lock"):
         if not (root / "done").exists():
             shutil.rmtree(root, ignore_errors=True)
+            # one training at a time: the models' ids follow SMOKE_ALGORITHMS' order
             server = LiveServer(data).start()
             try:
                 train_smoke_models(server.client(), collect_smoke_dataset(server.url))
