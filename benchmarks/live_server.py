@@ -65,6 +65,7 @@ class LiveServer:
         self.args = list(args)
         self.log_path = log_path or data_dir.parent / f"{data_dir.name}-server.log"
         self.process: subprocess.Popen[bytes] | None = None
+        self._clients: list[PandrClient] = []
 
     @property
     def url(self) -> str:
@@ -75,7 +76,16 @@ class LiveServer:
         return None if self.process is None else self.process.pid
 
     def client(self, **kwargs) -> PandrClient:
-        return PandrClient(self.url, **kwargs)
+        """A client of this server; `close_clients` closes every one handed out (they
+        outlive restarts, so stop and kill leave them open)."""
+        client = PandrClient(self.url, **kwargs)
+        self._clients.append(client)
+        return client
+
+    def close_clients(self) -> None:
+        for client in self._clients:
+            client.close()
+        self._clients.clear()
 
     def command(self) -> list[str]:
         return [
@@ -156,6 +166,7 @@ class LiveServer:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+        self.close_clients()
 
 
 def collect_command(url: str, dataset: str, domain: str, preset: str, *extra: str) -> list[str]:

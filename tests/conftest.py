@@ -89,6 +89,7 @@ class ServerFactory:
     def stop_all(self) -> None:
         for server in self.servers:
             server.stop()
+            server.close_clients()
 
 
 def one_server(
@@ -172,6 +173,7 @@ def _smoke_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
                 train_smoke_models(server.client(), collect_smoke_dataset(server.url))
             finally:
                 server.stop()
+                server.close_clients()
             (root / "done").touch()
     return data
 

@@ -66,6 +66,7 @@ def replicas(postgres: PostgresCluster, tmp_path: Path) -> Iterator[list[LiveSer
     finally:
         for server in servers:
             server.stop()
+            server.close_clients()
 
 
 def tiny_dataset(server: LiveServer) -> None:
