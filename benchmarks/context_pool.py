@@ -32,12 +32,11 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks.mixture_validation import validation_parser
+from benchmarks.mixture_validation import validation_parser, write_result
 from benchmarks.model_ensemble import (
     WEIGHTS,
     Case,
@@ -53,7 +52,6 @@ from client.api import PandrClient
 from client.tuning import held_out_collectors, validation_folds
 from shared.domains import make_env
 
-RESULTS = Path(__file__).resolve().parent / "results"
 PICKS = (
     "probe",
     "v_ranked",
@@ -171,7 +169,6 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def main() -> None:
     parser = validation_parser((__doc__ or "").split("\n\n")[0], episodes=5)
-    parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     started = time.perf_counter()
     api = PandrClient(args.server)
@@ -199,11 +196,7 @@ def main() -> None:
         )
         print(block, json.dumps(result["blocks"][-1]["summary"]))
     result["summary"] = summary(rows)
-    result["wall_s"] = round(time.perf_counter() - started, 1)
-    out = RESULTS / f"context-pool-{args.dataset}-seed{args.seed}.json"
-    out.write_text(json.dumps(result, indent=1) + "\n")
-    print("all", json.dumps(result["summary"]))
-    print(f"wrote {out} ({result['wall_s']:.0f} s)")
+    write_result(f"context-pool-{args.dataset}-seed{args.seed}", result, started)
 
 
 if __name__ == "__main__":

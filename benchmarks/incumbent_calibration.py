@@ -110,7 +110,6 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, float]:
 
 def main() -> None:
     parser = validation_parser((__doc__ or "").split("\n\n")[0], episodes=2)
-    parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     started = time.perf_counter()
     api = PandrClient(args.server)

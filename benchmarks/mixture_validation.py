@@ -78,7 +78,7 @@ def trainer(api: PandrClient, dataset: str, preset: str, seed: int = 0):
 
 def validation_parser(description: str, episodes: int = 3) -> argparse.ArgumentParser:
     """The options of a benchmark on held-out train variants: --server, --dataset,
-    --domain, --preset, --episodes and --probes (per held-out variant)."""
+    --domain, --preset, --episodes and --probes (per held-out variant), --seed."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--server", required=True)
     p.add_argument("--dataset", required=True)
@@ -86,7 +86,20 @@ def validation_parser(description: str, episodes: int = 3) -> argparse.ArgumentP
     p.add_argument("--preset", default="bench")
     p.add_argument("--episodes", type=int, default=episodes)
     p.add_argument("--probes", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
     return p
+
+
+def write_result(name: str, result: dict[str, Any], started: float) -> Path:
+    """benchmarks/results/<name>.json with the run's `wall_s` (since perf_counter()
+    `started`); prints the whole summary and where it went."""
+    result["wall_s"] = round(time.perf_counter() - started, 1)
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / f"{name}.json"
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print("all", json.dumps(result["summary"]))
+    print(f"wrote {out} ({result['wall_s']:.0f} s)")
+    return out
 
 
 def main() -> None:
@@ -100,6 +113,7 @@ def main() -> None:
         trainer(api, args.dataset, args.preset),
         episodes=args.episodes,
         probes=args.probes,
+        seed=args.seed,
         grid=GRID,
     )
     out = {**result.to_json(), "wall_s": round(time.time() - started, 1)}

@@ -31,13 +31,12 @@ import itertools
 import json
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.stats import rankdata, spearmanr
 
-from benchmarks.mixture_validation import matching_job, validation_parser
+from benchmarks.mixture_validation import matching_job, validation_parser, write_result
 from client import rollout
 from client.adaptation import collector_actor, fetch_value, training_collectors
 from client.api import PandrClient
@@ -47,7 +46,6 @@ from shared.domains import make_env
 from shared.policy import ActorMixture
 from shared.value import ValueFunction
 
-RESULTS = Path(__file__).resolve().parent / "results"
 PICKS = ("probe", "single", "mean", "rank", "single_mixture", "mean_mixture", "perfect")
 LIVE = ("succeeded", "running", "queued")  # job states whose model will be there
 
@@ -266,7 +264,6 @@ def summary(rows: list[dict[str, Any]], members_n: int) -> dict[str, Any]:
 def main() -> None:
     parser = validation_parser((__doc__ or "").split("\n\n")[0], episodes=5)
     parser.add_argument("--members", type=int, default=5)
-    parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     started = time.perf_counter()
     api = PandrClient(args.server)
@@ -308,12 +305,7 @@ def main() -> None:
         )
         print(block, json.dumps(result["blocks"][-1]["summary"]))
     result["summary"] = summary(rows, args.members)
-    result["wall_s"] = round(time.perf_counter() - started, 1)
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / f"model-ensemble-{args.dataset}.json"
-    out.write_text(json.dumps(result, indent=1) + "\n")
-    print("all", json.dumps(result["summary"]))
-    print(f"wrote {out} ({result['wall_s']:.0f} s)")
+    write_result(f"model-ensemble-{args.dataset}", result, started)
 
 
 if __name__ == "__main__":
