@@ -17,6 +17,9 @@ over `--episodes` episodes on fixed seeds:
 - `context_projection`: the same pair, the weight where the probe's z_e projects onto the
   segment between the two variants' z_e (each the mean of `CENTROID_PROBES` probes there);
 - `context_v_pick`: the one of the pair V rates higher;
+- `snapped_v_pick`: V's pick with the nearest variant's z_e (the mean of
+  `CENTROID_PROBES` probes there) in place of the probe's: V where it was trained;
+- `projected_v_pick`: V's pick at the probe's z_e projected onto the pair's segment;
 - `context_best`: the same pair at its best weight (by the rollouts: what the pair holds);
 - `probe` (not adapting) and `perfect` (the best collector by the same rollouts).
 
@@ -62,6 +65,8 @@ PICKS = (
     "context_half",
     "context_projection",
     "context_v_pick",
+    "snapped_v_pick",
+    "projected_v_pick",
     "context_best",
     "perfect",
 )
@@ -109,6 +114,15 @@ def projection_weight(z: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return round(min(max(w, 0.0), 1.0), 1)
 
 
+def v_pick_at(api, model, states: np.ndarray, z_e: np.ndarray, ids: list[int]) -> int:
+    """The collector of `ids` that V scores highest with `z_e` as the environment."""
+    answer = api.adapt(
+        model["id"], states, z_e=z_e.tolist(), domain=model["domain"], steps=0, kappa=0.0
+    )
+    rows = [row for row in answer["policies"] if row["policy"] in ids]
+    return int(max(rows, key=lambda row: row["predicted_value"])["policy"])
+
+
 def block_rows(api, model, variant: int, probes: int, episodes: int, seed: int) -> list[dict]:
     value = fetch_value(api, model)
     case = Case(api, [model], variant, [seed * 1000 + 700 + i for i in range(episodes)])
@@ -131,6 +145,7 @@ def block_rows(api, model, variant: int, probes: int, episodes: int, seed: int) 
                 )
         ends = [centroids[row["variant"]] for row in near]
         projected = projection_weight(np.asarray(inferred["z_e"]), *ends)
+        on_segment = projected * ends[0] + (1.0 - projected) * ends[1]
         v_pair = top_pair(view.predicted, case.ids)
         row = {
             "variant": variant,
@@ -145,6 +160,8 @@ def block_rows(api, model, variant: int, probes: int, episodes: int, seed: int) 
             "context_projection": case.mixture(pair, projected),
             "projected_weight": projected,
             "context_v_pick": case.of(max(pair, key=lambda i: view.predicted[case.ids.index(i)])),
+            "snapped_v_pick": case.of(v_pick_at(api, model, states, ends[0], case.ids)),
+            "projected_v_pick": case.of(v_pick_at(api, model, states, on_segment, case.ids)),
             "context_best": max(case.mixture(pair, float(w)) for w in WEIGHTS),
             "perfect": float(case.realised.max()),
             "nearest": near,
