@@ -13,7 +13,7 @@ The groups are handed out longest first (LPT), by the seconds they took in a who
 the workers end together on short ones; a group not in the file counts DEFAULT_S per test.
 
 The groups whose servers start on the session's smoke data (`live_server`) wait for it
-until one worker has built it (tests/conftest.py, `_smoke_template`, about 50 s). While it
+until one worker has built it (tests/conftest.py, `_smoke_template`). While it
 is not built and a worker already runs such a group, the others get the longest group that
 does not wait; the workers name those groups in SMOKE_GROUPS (`write_smoke_groups`) as they
 collect, before the controller schedules anything.
