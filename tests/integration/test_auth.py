@@ -155,7 +155,8 @@ def test_a_large_unauthorised_upload_gets_its_401(token_server, unique_name) -> 
     reset in the middle of its upload."""
     url = token_server.url
     name = unique_name("big")
-    PandrClient(url, token=TOKEN).create_dataset(name, DOMAIN)
+    with PandrClient(url, token=TOKEN) as client:
+        client.create_dataset(name, DOMAIN)
     rng = np.random.default_rng(1)
     body = encode_episodes([episode(rng, steps=50) for _ in range(2000)])
     assert len(body) > 4_000_000

@@ -36,7 +36,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
 
 
 def client_of(server: LiveServer) -> PandrClient:
-    return PandrClient(server.url, token=TOKEN)
+    return server.client(token=TOKEN)
 
 
 def episode_count(client: PandrClient, dataset: str) -> int:

@@ -48,7 +48,7 @@ def server(tmp_path_factory: pytest.TempPathFactory, backend: Backend) -> Iterat
 
 
 def client_of(server: LiveServer) -> PandrClient:
-    return PandrClient(server.url, token=TOKEN)
+    return server.client(token=TOKEN)
 
 
 @pytest.fixture(scope="module")
