@@ -50,7 +50,7 @@ from benchmarks.model_ensemble import (
     top_pair,
 )
 from client import rollout
-from client.adaptation import fetch_value, training_collectors
+from client.adaptation import fetch_value
 from client.api import PandrClient
 from client.tuning import held_out_collectors, validation_folds
 from shared.domains import make_env
@@ -70,12 +70,6 @@ PICKS = (
     "context_best",
     "perfect",
 )
-
-
-def home_collectors(api: PandrClient, model: dict[str, Any]) -> dict[int, int]:
-    """train variant -> the id of the collector trained there (the model's own only)."""
-    known = set(model["config"]["policy_ids"])
-    return {p["variant"]: p["id"] for p in training_collectors(api, model) if p["id"] in known}
 
 
 def context_pair(
@@ -126,7 +120,7 @@ def v_pick_at(api, model, states: np.ndarray, z_e: np.ndarray, ids: list[int]) -
 def block_rows(api, model, variant: int, probes: int, episodes: int, seed: int) -> list[dict]:
     value = fetch_value(api, model)
     case = Case(api, [model], variant, [seed * 1000 + 700 + i for i in range(episodes)])
-    home = home_collectors(api, model)
+    home = {row["variant"]: i for i, row in case.rows.items()}  # train variant -> its collector
     states = rollout.initial_states(case.make, case.seeds[:8])
     rng = np.random.default_rng([seed, variant])
     rows = []
@@ -136,15 +130,14 @@ def block_rows(api, model, variant: int, probes: int, episodes: int, seed: int) 
             case.make, case.actors[int(probe)], 50, seed=seed * 1000 + variant * 10 + n
         )
         view = member_view(api, model, value, context, states, case.ids)
-        inferred = api.infer_context(model["id"], context, domain=model["domain"])
-        pair, inverse, near = context_pair(inferred["nearest"], home)
+        pair, inverse, near = context_pair(list(view.nearest), home)
         for row in near:
             if row["variant"] not in centroids:
                 centroids[row["variant"]] = variant_centroid(
                     api, model, row["variant"], case.actors, seed
                 )
         ends = [centroids[row["variant"]] for row in near]
-        projected = projection_weight(np.asarray(inferred["z_e"]), *ends)
+        projected = projection_weight(view.z_e, *ends)
         on_segment = projected * ends[0] + (1.0 - projected) * ends[1]
         v_pair = top_pair(view.predicted, case.ids)
         row = {

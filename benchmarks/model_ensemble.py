@@ -95,6 +95,7 @@ class Member:
     z_e: np.ndarray
     centroids: dict[int, np.ndarray]
     predicted: np.ndarray  # predicted value of each collector of the case, in its order
+    nearest: tuple[dict[str, Any], ...] = ()  # /infer-context's nearest train variants
 
 
 def member_view(
@@ -106,7 +107,8 @@ def member_view(
     ids: list[int],
 ) -> Member:
     domain = model["domain"]
-    z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
+    inferred = api.infer_context(model["id"], context, domain=domain)
+    z_e = inferred["z_e"]
     answer = api.adapt(model["id"], states, z_e=z_e, domain=domain, steps=0, kappa=0.0)
     rows = {row["policy"]: row for row in answer["policies"]}
     return Member(
@@ -114,6 +116,7 @@ def member_view(
         np.asarray(z_e),
         {i: np.asarray(rows[i]["z_pi"]) for i in ids},
         np.array([rows[i]["predicted_value"] for i in ids]),
+        tuple(inferred["nearest"]),
     )
 
 
@@ -146,6 +149,7 @@ class Case:
         known = set(models[0]["config"]["policy_ids"])
         rows = {row["id"]: row for row in training_collectors(api, models[0])}
         self.ids = sorted(i for i in rows if i in known)
+        self.rows = {i: rows[i] for i in self.ids}  # the collectors' policy rows
         self.actors = {i: collector_actor(api, rows[i]) for i in self.ids}
         self.realised = np.array([self.evaluate(self.actors[i]) for i in self.ids])
         self._mixtures: dict[tuple[int, int, float], float] = {}

@@ -98,15 +98,10 @@ class LongestGroupFirst(LoadScopeScheduling):
     def _estimate(self, scope: str) -> float:
         return self.seconds.get(scope, DEFAULT_S * len(self.workqueue[scope]))
 
-    def _waits(self, scope: str) -> bool:
-        return (
-            self.smoke_started
-            and scope in self.smoke_groups
-            and not (self.root / TEMPLATE_DONE).exists()
-        )
-
     def _assign_work_unit(self, node) -> None:
-        chosen = next_group(self.workqueue, self._estimate, self._waits)
+        building = self.smoke_started and not (self.root / TEMPLATE_DONE).exists()
+        smoke = self.smoke_groups if building else set()
+        chosen = next_group(self.workqueue, self._estimate, smoke.__contains__)
         self.smoke_started |= chosen in self.smoke_groups
         self.workqueue.move_to_end(chosen, last=False)
         super()._assign_work_unit(node)
