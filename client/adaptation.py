@@ -8,7 +8,9 @@ where what it would switch to is not predicted to beat the probe collector it ac
 now with confidence (the incumbent rule, `incumbent.confident`), it keeps that probe
 collector: adapting never switches on a guess. Models tuned to act by switching
 (`adapt_act="switching"`) act with client.switching: at every state the best, by the
-downloaded value function, of the V-ranked collectors' own policies.
+downloaded value function, of the V-ranked collectors' own policies; models tuned to act
+"nearest" act with the own policy of the collector of the train variant whose z_e centroid
+lies nearest the probe's (the server's answer names it; V is not asked which is best).
 """
 
 from __future__ import annotations
@@ -84,7 +86,8 @@ class RunReport:
     adapted_returns: list[float] = field(default_factory=list)
     chosen_step: int = 0
     # "decoded": the adapted z_pi through the decoder; "collector": the V-ranked training
-    # collector's own policy (the fallback); "switching": the best by V at every state of
+    # collector's own policy (the fallback); "nearest": the own policy of the collector of
+    # the train variant nearest the probe's z_e; "switching": the best by V at every state of
     # the pool's collectors; "probe": the probe collector, not adapted; chosen by
     # prediction or, online, by rollouts
     acted_with: str = "decoded"
@@ -153,8 +156,11 @@ def acting_rule(model: dict[str, Any], options: RunOptions) -> tuple[str, int]:
 
 def server_act(act: str, size: int, embedding: str | None = None) -> dict[str, Any]:
     """/adapt's `act` and `pool` for a client acting rule: the server ascends in the
-    collectors' mixture weights for "mixture", in z_pi (for the decoder) otherwise;
-    `embedding` names where a mixture is embedded (else the model's own setting)."""
+    collectors' mixture weights for "mixture", in z_pi (for the decoder) otherwise, and
+    answers the nearest variant's collector for "nearest"; `embedding` names where a
+    mixture is embedded (else the model's own setting)."""
+    if act == "nearest":
+        return {"act": "nearest"}
     if act != "mixture":
         return {"act": "decoded"}
     return {"act": "mixture", "pool": size} | (
@@ -394,8 +400,8 @@ class Choice:
     """What `client run` acts with, and what choosing it cost."""
 
     policy: Any
-    acted_with: str  # "decoded", "collector", "mixture", "switching" or "probe"
-    acting_policy: int | None  # the collector's policy id when acted_with == "collector"
+    acted_with: str  # "decoded", "collector", "nearest", "mixture", "switching" or "probe"
+    acting_policy: int | None  # the collector's policy id (acted_with collector, nearest, probe)
     step: int
     extra_episodes: int
 
@@ -414,7 +420,8 @@ def choose_policy(
     given (the model acts "probe": validation found no adaptation worth it); the
     incumbent (actor, policy id: the probe collector) where given and the answer's
     incumbent rule is not confident that switching beats it; the switching policy where
-    the model acts by switching; else the decoded z_pi where the server predicts it
+    the model acts by switching; the nearest variant's collector where the server
+    answered method "nearest"; else the decoded z_pi where the server predicts it
     beats the V-ranked collector with confidence, else that collector's own policy (no
     decoder loss). Online: every recorded candidate, that collector, the switching
     policy and the incumbent rolled out, the best measured kept. An answer with a
@@ -445,6 +452,9 @@ def choose_policy(
         return Choice(incumbent[0], "probe", incumbent[1], 0, 0)
     if switching is not None:
         return Choice(switching, "switching", None, 0, 0)
+    if answer.get("method") == "nearest":
+        (nearest_id,) = answer["mixture"]["policies"]
+        return Choice(collector_actor(api, api.get_policy(nearest_id)), "nearest", nearest_id, 0, 0)
     if ranked_id is not None and not answer.get("gain_confident", True):
         return Choice(ranked_actor(), "collector", ranked_id, 0, 0)
     if answer.get("mixture"):

@@ -74,13 +74,17 @@ class AdaptSettings:
 # Ordered from the most to the least conservative: the one-standard-error rule (choose)
 # prefers the earlier. The first is no adaptation at all: the probe collector acts on.
 # Then picking without ascent (0 steps: the answer is a collector's embedding, whose
-# bound never beats the V-ranked collector, so `client run` acts with that collector).
-# Then switching among the top 2, 3, 5 and all collectors (kappa the lower bound's
-# weight at each state: 1, 0), which acts with collectors' own networks only; then ascent
+# bound never beats the V-ranked collector, so `client run` acts with that collector),
+# by V, then by z_e (the nearest train variant's collector). Then switching among the top
+# 2, 3, 5 and all collectors (kappa the lower bound's weight at each state: 1, 0), which
+# acts with collectors' own networks only; then ascent
 # over mixtures of the top collectors (their own networks too); then ascent through the
 # decoder. So validation can choose not to adapt, or only to pick.
 PROBE_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01, act="probe")
 PICK_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01)
+# Picking by z_e instead of V: the own collector of the nearest train variant
+# (docs/learner.md, pandr-c item 9); one collector's own network, as pick-only.
+NEAREST = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01, act="nearest")
 ALL_COLLECTORS = 1000  # a pool larger than any dataset's collectors: all of them
 SWITCHING: tuple[AdaptSettings, ...] = tuple(
     AdaptSettings(kappa, 0.0, 0, 0.01, act="switching", pool=size)
@@ -101,6 +105,7 @@ MIXTURE: tuple[AdaptSettings, ...] = tuple(
 GRID: tuple[AdaptSettings, ...] = (
     PROBE_ONLY,
     PICK_ONLY,
+    NEAREST,
     *SWITCHING,
     *MIXTURE,
     *(
@@ -116,6 +121,7 @@ GRID: tuple[AdaptSettings, ...] = (
 SMALL_GRID: tuple[AdaptSettings, ...] = (
     PROBE_ONLY,
     PICK_ONLY,
+    NEAREST,
     AdaptSettings(1.0, 0.0, 0, 0.01, act="switching", pool=3),
     AdaptSettings(0.0, 0.0, 20, 0.05, act="mixture", pool=2),
     AdaptSettings(2.0, 0.25, 100, 0.1),
@@ -347,7 +353,7 @@ def _switching(
 
 def _acting_key(choice, answer: dict[str, Any], setting: AdaptSettings) -> tuple:
     """Settings that act identically share one set of rollouts."""
-    if choice.acted_with in ("collector", "probe"):  # one collector's own policy
+    if choice.acted_with in ("collector", "nearest", "probe"):  # one collector's own policy
         return (choice.acting_policy,)
     if choice.acted_with == "switching":
         members = tuple(m.policy_id for m in choice.policy.members)

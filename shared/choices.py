@@ -29,7 +29,11 @@ ALGORITHMS: tuple[str, ...] = (
 TRAIN_PRESETS: tuple[str, ...] = ("smoke", "quick", "bench", "paper")
 ADAPT_INITS: tuple[str, ...] = ("random", "policies")
 SELECTIONS: tuple[str, ...] = ("predicted", "online")
-ACTS: tuple[str, ...] = ("decoded", "switching", "probe", "mixture")
-SERVER_ACTS: tuple[str, ...] = ("decoded", "mixture")  # the acting rules /adapt ascends for
+ACTS: tuple[str, ...] = ("decoded", "switching", "probe", "mixture", "nearest")
+SERVER_ACTS: tuple[str, ...] = (
+    "decoded",
+    "mixture",
+    "nearest",
+)  # the acting rules /adapt answers for
 MIXTURE_EMBEDDINGS: tuple[str, ...] = ("interpolated", "encoded")  # /adapt mixture_embedding
 TUNING_GRIDS: tuple[str, ...] = ("full", "small")  # `client tune --grid`

@@ -151,11 +151,13 @@ class AdaptIn(_Strict):
         le=100,
         description="conservative models: trust radius; default: the model's",
     )
-    act: Literal["decoded", "mixture"] | None = Field(
+    act: Literal["decoded", "mixture", "nearest"] | None = Field(
         default=None,
         description="conservative models: where the ascent runs: 'decoded' (z_pi, for the "
-        "decoder) or 'mixture' (weights of the pool V-ranked collectors); default: the "
-        "model's adapt_act ('mixture' if it is, else 'decoded')",
+        "decoder) or 'mixture' (weights of the pool V-ranked collectors); or 'nearest': no "
+        "ascent, the own collector of the train variant whose z_e centroid is nearest "
+        "z_e; default: the model's adapt_act ('mixture' or 'nearest' if it is, else "
+        "'decoded')",
     )
     pool: int | None = Field(
         default=None,
@@ -190,7 +192,7 @@ class Candidate(BaseModel):
     z_pi: list[float]
     predicted_value: float
     predicted_std: float = 0.0
-    mixture: Mixture | None = Field(default=None, description="act 'mixture' only")
+    mixture: Mixture | None = Field(default=None, description="act 'mixture' or 'nearest' only")
 
 
 class PolicyScore(BaseModel):
@@ -220,7 +222,7 @@ class IncumbentScore(PolicyScore):
 class AdaptOut(BaseModel):
     adaptation: int
     model: int
-    method: Literal["gradient_ascent", "closed_form"]
+    method: Literal["gradient_ascent", "closed_form", "nearest"]
     z_e: list[float]
     z_pi: list[float]
     predicted_value: float
@@ -236,10 +238,15 @@ class AdaptOut(BaseModel):
     gain_confident: bool = Field(
         description="z_pi's lower bound beats the V-ranked "
         "collector's predicted value; if not, act with that "
-        "collector's own policy"
+        "collector's own policy (method 'nearest' does not ask V: always true)"
     )
     mixture: Mixture | None = Field(
-        default=None, description="act 'mixture': the collectors and weights to act with"
+        default=None,
+        description="act 'mixture': the collectors and weights to act with; method "
+        "'nearest': the nearest variant's collector, weight 1",
+    )
+    nearest_variant: int | None = Field(
+        default=None, description="method 'nearest': the train variant whose collector it is"
     )
     incumbent: IncumbentScore | None = Field(
         default=None, description="where the request named an incumbent: the incumbent rule"

@@ -199,7 +199,7 @@ class Evaluated:
     spearman: float | None = None
     predicted: dict[str, float] = field(default_factory=dict)
     # zero-shot's acting rule: "decoded" (or the fallback collector), "mixture",
-    # "switching" or "probe" (validation's choice, or the incumbent rule kept it)
+    # "nearest", "switching" or "probe" (validation's choice, or the incumbent rule kept it)
     acted: str = "decoded"
     switch_shares: dict[str, float] = field(default_factory=dict)
 
@@ -580,6 +580,9 @@ class Harness:
     def evaluate(self, run: ModelRun, variant: int, decoder) -> Evaluated:
         cell = self.adapt_cell(run, variant)
         candidates = cell["candidates"]
+        if cell["method"] == "nearest":  # no ascent: the same collector at every step
+            steps = range(self.plan.ga_steps_for(run.algorithm) + 1)
+            candidates = [dict(candidates[0], step=s) for s in steps]
         closed = cell["method"] == "closed_form"
         plan = self.plan
 
@@ -624,8 +627,11 @@ class Harness:
                 result.every_extra[what] = extra[name]
         self.add_ranking(run, variant, cell, decoder, result)
         if _conservative(run.algorithm):
-            self.apply_fallback(result, candidates, chosen, _kappa(run))
             act = _train_config(run).get("adapt_act")
+            if act == "nearest":  # a collector V did not pick: no fallback to V's
+                result.acted = "nearest"
+            else:
+                self.apply_fallback(result, candidates, chosen, _kappa(run))
             if act == "switching":
                 self.apply_switching(run, variant, cell, result)
             elif act == "mixture":  # the candidates are mixtures of collectors' own policies
@@ -664,7 +670,7 @@ class Harness:
 
         def keeps(index: int) -> bool:
             candidate = candidates[index]
-            fell_back = not beats(
+            fell_back = result.acted != "nearest" and not beats(
                 scores.bound(candidate, _kappa(run)), result.predicted["v_ranked"]
             )
             z = ranked_z if fell_back else candidate["z_pi"]

@@ -3,6 +3,7 @@ adapt z_pi (Eq. 8 or the closed form), predict values, decode actions."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -125,6 +126,7 @@ def adapt(
     pool: int | None = None,
     mixture_embedding: str | None = None,
     incumbent: int | None = None,
+    homes: Mapping[int, int] | None = None,
 ) -> dict[str, Any]:
     """Optimise z_pi for the env embedding z_e from the given initial states.
 
@@ -145,7 +147,9 @@ def adapt(
     collector's predicted value (else a client should act with that collector's own
     policy). With `incumbent` (a policy id of the model's data: the collector the client
     acts with now), "incumbent" scores it and says whether the policy the client would
-    switch to beats it with confidence (see `_incumbent`).
+    switch to beats it with confidence (see `_incumbent`). A conservative model acting
+    "nearest" does not ascend: it answers the own collector (`homes`: train variant ->
+    policy id) of the train variant whose z_e centroid lies nearest z_e (`_nearest`).
     """
     index = None if incumbent is None else policy_index(model, incumbent)
     states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
@@ -172,6 +176,7 @@ def adapt(
         act=act,
         pool=pool,
         mixture_embedding=mixture_embedding,
+        homes=homes,
     )
     if index is not None:
         incumbent_kappa = model.config.adapt_incumbent_kappa if conservative else 0.0
@@ -198,8 +203,10 @@ def _answer(
     act: str | None,
     pool: int | None,
     mixture_embedding: str | None,
+    homes: Mapping[int, int] | None,
 ) -> dict[str, Any]:
-    """adapt()'s answer before the incumbent's test: closed form, mixture or z_pi ascent."""
+    """adapt()'s answer before the incumbent's test: closed form, nearest variant's
+    collector, mixture or z_pi ascent."""
     config = model.config
     conservative = model.algorithm_spec.conservative
     if isinstance(model.value, QuadraticValue):
@@ -209,6 +216,8 @@ def _answer(
     starts = config.adapt_starts if starts is None else starts
     record_every = config.adapt_record_every if record_every is None else record_every
     act = (config.adapt_act if act is None else act) if conservative else "decoded"
+    if act == "nearest":
+        return _nearest(model, env, policies, homes or {})
     if act == "mixture":
         pool = config.adapt_pool if pool is None else pool
         embedding = (
@@ -262,6 +271,49 @@ def _ascent_answer(
         "policies": policies,
         "ranked": ranked,
         "gain_confident": _confident(chosen, ranked, kappa),
+    }
+
+
+def variant_distances(model: TrainedModel, z_e: Any) -> np.ndarray:
+    """(M,) Euclidean distance from z_e to each train variant's z_e centroid."""
+    z = np.asarray(z_e, dtype=np.float32).reshape(1, -1)
+    distances: np.ndarray = np.linalg.norm(model.env_centroids.numpy() - z, axis=1)
+    return distances
+
+
+def _nearest(
+    model: TrainedModel,
+    env: torch.Tensor,
+    policies: list[dict[str, Any]],
+    homes: Mapping[int, int],
+) -> dict[str, Any]:
+    """adapt() for a model acting "nearest": the own collector of the train variant whose
+    z_e centroid lies nearest z_e, the first in order of distance that has one in `homes`.
+    V is not asked which policy is best (gain_confident is true), only, by the caller's
+    incumbent rule, whether switching to it beats the incumbent."""
+    distances = variant_distances(model, env.numpy())
+    known = set(model.policy_ids)
+    for i in np.argsort(distances, kind="stable").tolist():
+        variant = model.variant_ids[i]
+        policy = homes.get(variant)
+        if policy is not None and policy in known:
+            break
+    else:
+        raise ValueError("act: no train variant of the model has its own collector in homes")
+    index = model.policy_ids.index(policy)
+    row = policies[index]
+    mixture = {"policies": [policy], "weights": [1.0]}
+    scored = {key: row[key] for key in ("z_pi", "predicted_value", "predicted_std")}
+    return {
+        "method": "nearest",
+        **scored,
+        "step": 0,
+        "candidates": [{"step": 0, "start": index, **scored, "mixture": mixture}],
+        "policies": policies,
+        "ranked": _ranked(policies),
+        "gain_confident": True,
+        "mixture": mixture,
+        "nearest_variant": variant,
     }
 
 

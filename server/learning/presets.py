@@ -97,7 +97,8 @@ class TrainConfig:
     # client/switching.py) or "probe" (no adaptation: the probe collector acts on, where
     # validation found that nothing the model picks beats it) or "mixture" (ascent over the
     # weights of the adapt_pool V-ranked collectors; the client acts with the weighted mean
-    # of their own actions, client/mixture.py); chosen by client tune
+    # of their own actions, client/mixture.py) or "nearest" (the own collector of the train
+    # variant whose z_e centroid lies nearest the probe's; V not asked); chosen by client tune
     adapt_act: str = "decoded"
     adapt_pool: int = 3
     # where mixture ascent puts the mixture of weights w: "interpolated" (w @ the members'
@@ -128,7 +129,7 @@ def _jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
-ADAPT_ACTS = ("decoded", "switching", "probe", "mixture")
+ADAPT_ACTS = ("decoded", "switching", "probe", "mixture", "nearest")
 """How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
 MIXTURE_EMBEDDINGS = ("interpolated", "encoded")
 """Where mixture ascent embeds a mixture (shared.choices.MIXTURE_EMBEDDINGS)."""

@@ -157,7 +157,8 @@ class AdaptationService:
         """Adapt z_pi, record the Adaptation row (committed before this returns); the
         answer, and the seconds spent adapting."""
         ref, model = self._lookup(request.model, request.domain)
-        result, compute_s, row = _adapted(ref, model, request)
+        homes = self._homes(model) if _acts_nearest(model, request) else None
+        result, compute_s, row = _adapted(ref, model, request, homes)
         with self.sessions() as session:
             adaptation_id = store.insert_adaptation(session, row)
         candidates = row.candidates
@@ -176,9 +177,24 @@ class AdaptationService:
             ranked=result["ranked"],
             gain_confident=result["gain_confident"],
             mixture=result.get("mixture"),
+            nearest_variant=result.get("nearest_variant"),
             incumbent=result.get("incumbent"),
         )
         return answer, compute_s
+
+    def _homes(self, model: TrainedModel) -> dict[int, int]:
+        """The model's train variants that have their own collector among its policies
+        (variant -> policy id): what act "nearest" chooses from."""
+        with self.sessions() as session:
+            homes = store.collector_homes(session, model.policy_ids)
+        trained = set(model.variant_ids)
+        homes = {variant: policy for variant, policy in homes.items() if variant in trained}
+        if not homes:
+            raise Conflict(
+                "act: 'nearest' needs a train variant of the model with its own collector "
+                "among the model's policies; this model has none"
+            )
+        return homes
 
     def infer_context_json(self, request: InferContextIn) -> Served:
         """infer_context answered as JSON bytes."""
@@ -210,8 +226,15 @@ class AdaptationService:
         return _with_config(blob, config, VALUE_CONFIG_KEY)
 
 
+def _acts_nearest(model: TrainedModel, request: AdaptIn) -> bool:
+    """Whether the answer is the nearest variant's collector (a conservative model's act,
+    asked for or its config's)."""
+    act = request.act or model.config.adapt_act
+    return model.algorithm_spec.conservative and act == "nearest"
+
+
 def _adapted(
-    ref: ModelRef, model: TrainedModel, request: AdaptIn
+    ref: ModelRef, model: TrainedModel, request: AdaptIn, homes: dict[int, int] | None
 ) -> tuple[dict[str, Any], float, NewAdaptation]:
     """The adaptation's result, the seconds it took, and its row to write."""
     from server.learning import inference
@@ -236,6 +259,7 @@ def _adapted(
         pool=request.pool,
         mixture_embedding=request.mixture_embedding,
         incumbent=request.incumbent,
+        homes=homes,
     )
     compute_s = time.perf_counter() - start
     candidates = [
@@ -297,9 +321,10 @@ def _embed_context(model: TrainedModel, context: Context, field: str) -> np.ndar
 
 
 def _nearest(model: TrainedModel, z_e: np.ndarray) -> list[NearestVariant]:
-    centroids = model.env_centroids.numpy()
-    distances = np.linalg.norm(centroids - z_e[None, :], axis=1)
-    order = np.argsort(distances)[:NEAREST]
+    from server.learning import inference
+
+    distances = inference.variant_distances(model, z_e)
+    order = np.argsort(distances, kind="stable")[:NEAREST]
     return [
         NearestVariant(variant=model.variant_ids[i], distance=float(distances[i])) for i in order
     ]

@@ -4,6 +4,7 @@ the Adaptation row `/adapt` answers with), a client's outcome (`POST
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -13,7 +14,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.db import begin_write
-from server.store.tables import Adaptation, Model, as_resource, find_row, utc_now
+from server.store.tables import Adaptation, Model, Policy, as_resource, find_row, utc_now
 from shared.training_schemas import AdaptationOut, Candidate, OutcomeIn
 
 ADAPTATION_COLUMNS = (
@@ -60,6 +61,22 @@ def model_ref(session: Session, model_id: int) -> ModelRef | None:
 
 def model_config(session: Session, model_id: int) -> dict[str, Any]:
     return session.execute(select(Model.config).where(Model.id == model_id)).scalar_one()
+
+
+def collector_homes(session: Session, policy_ids: Sequence[int]) -> dict[int, int]:
+    """variant -> the lowest id among `policy_ids` of a collector trained on that variant
+    (stats role "collector", or no role: imported data); snapshots, mixtures and policies
+    without a variant have no home."""
+    rows = session.execute(
+        select(Policy.id, Policy.variant, Policy.stats)
+        .where(Policy.id.in_(list(policy_ids)), Policy.variant.is_not(None))
+        .order_by(Policy.id)
+    )
+    homes: dict[int, int] = {}
+    for policy_id, variant, stats in rows:
+        if (stats or {}).get("role", "collector") == "collector":
+            homes.setdefault(variant, policy_id)
+    return homes
 
 
 def insert_adaptation(session: Session, row: NewAdaptation) -> int:

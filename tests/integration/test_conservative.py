@@ -13,6 +13,7 @@ import pytest
 from client.adaptation import RunOptions, choose_policy, fetch_decoder
 from client.tuning import (
     GRID,
+    NEAREST,
     PICK_ONLY,
     PROBE_ONLY,
     PROBES,
@@ -54,8 +55,9 @@ def run_report(live_server, model: int, variant: int, *options: str) -> dict:
 def test_the_grid_offers_no_adaptation_then_picking_then_switching_then_ascent() -> None:
     assert GRID[0] == PROBE_ONLY and GRID[0].act == "probe"
     assert GRID[1] == PICK_ONLY and GRID[1].steps == 0 and GRID[1].act == "decoded"
+    assert GRID[2] == NEAREST and GRID[2].steps == 0 and GRID[2].act == "nearest"
     switching = [s for s in GRID if s.act == "switching"]
-    assert switching == list(GRID[2 : 2 + len(switching)])
+    assert switching == list(GRID[3 : 3 + len(switching)])
     assert {s.pool for s in switching} >= {2, 3} and all(s.steps == 0 for s in switching)
     assert len(set(GRID)) == len(GRID)
     assert set(GRID[-1].overrides()) == {
@@ -296,6 +298,24 @@ def test_client_run_without_adaptation_acts_with_the_probe_collector(
     assert report["acted_with"] == "probe" and report["acting_policy"] == report["probe_policy"]
     # the same policy on the same reset seeds
     assert report["adapted_returns"] == report["probe_returns"]
+
+
+def test_client_run_acts_with_the_nearest_variants_collector(live_server, smoke_models) -> None:
+    api = live_server.client()
+    model = smoke_models["pandr-c"]["model"]
+    report = run_report(
+        live_server, model, SPEC.test_variants[1], "--act", "nearest", "--always-switch"
+    )
+    assert report["acted_with"] == "nearest" and report["extra_episodes"] == 0
+    # the collector trained on the first of /infer-context's nearest variants that has one
+    homes = {
+        row["variant"]: row["id"]
+        for row in api.list_policies(DOMAIN)
+        if row["id"] in set(api.get_model(model)["config"]["policy_ids"])
+        and (row.get("stats") or {}).get("role") == "collector"
+    }
+    nearest = next(row["variant"] for row in report["nearest"] if row["variant"] in homes)
+    assert report["acting_policy"] == homes[nearest]
 
 
 def test_client_run_acts_with_the_mixture_the_ascent_chose(live_server, smoke_models) -> None:
