@@ -368,10 +368,17 @@ def choose(rows: Sequence[dict[str, Any]], grid: Sequence[AdaptSettings]) -> Ada
     setting whose mean return is within one standard error of the best's, the error that
     of the paired differences over the validation cases. The best of 70-odd noisy means is
     biased upwards; a less conservative setting must beat the others by more than the
-    noise to be chosen."""
+    noise to be chosen. A setting whose mean is below an earlier (more conservative) one's
+    is never chosen: its paired gap to the best may be noisy enough to pass where the
+    earlier, better one's does not (swimmer-fluid's validation: the nearest collector at
+    126 passed, pick-only at 136 did not)."""
     best = max(range(len(rows)), key=lambda i: (rows[i]["mean_return"], -i))
     top = np.asarray(rows[best]["returns"], dtype=np.float64)
+    earlier = -np.inf
     for i, row in enumerate(rows):
+        if row["mean_return"] < earlier:
+            continue
+        earlier = row["mean_return"]
         gap = top - np.asarray(row["returns"], dtype=np.float64)
         error = gap.std(ddof=1) / np.sqrt(gap.size) if gap.size > 1 else 0.0
         if gap.mean() <= error:

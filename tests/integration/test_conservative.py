@@ -89,6 +89,11 @@ def test_choose_keeps_the_most_conservative_setting_within_one_standard_error() 
     assert choose(middle, grid) == grid[1]
     # one case: no spread to judge by, the best mean wins (the earliest among ties)
     assert choose(rows([0.2], [0.4], [0.4]), grid) == grid[1]
+    # the second's gap to the best is noisy enough to pass, but its mean is below the
+    # first's, whose steady gap does not pass: neither is chosen, the best is
+    dominated = rows([0.5, 0.5, 0.5, 0.5], [0.8, 0.1, 0.8, 0.1], [0.6, 0.6, 0.6, 0.6])
+    assert choose(dominated[1:], grid[1:]) == grid[1]  # alone, the noisy one passes
+    assert choose(dominated, grid) == grid[2]
 
 
 def test_validation_variants_are_train_variants_only() -> None:
