@@ -370,8 +370,7 @@ def choose(rows: Sequence[dict[str, Any]], grid: Sequence[AdaptSettings]) -> Ada
     biased upwards; a less conservative setting must beat the others by more than the
     noise to be chosen. A setting whose mean is below an earlier (more conservative) one's
     is never chosen: its paired gap to the best may be noisy enough to pass where the
-    earlier, better one's does not (swimmer-fluid's validation: the nearest collector at
-    126 passed, pick-only at 136 did not)."""
+    earlier, better one's does not (docs/learner.md, pandr-c item 4)."""
     best = max(range(len(rows)), key=lambda i: (rows[i]["mean_return"], -i))
     top = np.asarray(rows[best]["returns"], dtype=np.float64)
     earlier = -np.inf
