@@ -15,7 +15,7 @@ import os
 import subprocess
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from client.adaptation import fetch_decoder, fetch_value, probe_collector
 from client.api import PandrClient
 from client.mixture import mixture_policy
 from client.switching import Member, SwitchingPolicy
-from client.tuning import FOLDS, GRID, SMALL_GRID, AdaptSettings, tune
+from client.tuning import FOLDS, GRID, SMALL_GRID, AdaptSettings, choose, tune
 from server.learning import inference
 from server.learning.algorithms import ALGORITHMS
 from server.learning.checkpoint import model_from_safetensors
@@ -285,22 +285,28 @@ class Harness:
         tuned = self.tuning(algorithm)
         return {**tuned["overrides"], "tuned_on": tuned["validation_variants"]}
 
+    def tuning_grid(self) -> Sequence[AdaptSettings]:
+        return SMALL_GRID if self.plan.mode == "smoke" else GRID
+
+    def tuning_key(self, algorithm: str) -> str:
+        digest = z_hash([float(x) for st in self.tuning_grid() for x in _setting_numbers(st)])
+        # "incumbent": scored under client run's incumbent rule (choices made before it
+        # are not reused)
+        return (
+            f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds|grid{digest}"
+            "|incumbent"
+        )
+
     def tuning(self, algorithm: str) -> dict[str, Any]:
         """`client tune`'s leave-variants-out choice, once per (dataset, algorithm, preset):
         seed-0 models each trained without one block of train variants and their
         collectors, every setting of tuning.GRID (--smoke: SMALL_GRID, one per acting rule)
         scored by rollouts there. No test variant is used."""
         smoke = self.plan.mode == "smoke"
-        grid = SMALL_GRID if smoke else GRID
-        digest = z_hash([float(x) for st in grid for x in _setting_numbers(st)])
-        # "incumbent": scored under client run's incumbent rule (choices made before it
-        # are not reused)
-        key = (
-            f"tune|{self.plan.dataset}|{algorithm}|{self.plan.train_preset}|folds|grid{digest}"
-            "|incumbent"
-        )
+        grid = self.tuning_grid()
+        key = self.tuning_key(algorithm)
         if key in self.cells:
-            return self.cells.get(key)
+            return _rechosen(self.cells.get(key), grid)
 
         def train(config: dict[str, Any]) -> dict[str, Any]:
             job = self._finished_job(algorithm, 0, config) or self.api.submit_job(
@@ -932,6 +938,14 @@ class Harness:
                     }
                 )
         return points
+
+
+def _rechosen(cell: dict[str, Any], grid: Sequence[AdaptSettings]) -> dict[str, Any]:
+    """A cached tuning with its choice re-derived from its validation scores by today's
+    `choose` (the scores are rollouts and stay valid; a rule changed since they were
+    recorded would otherwise keep its old choice)."""
+    chosen = choose(cell["scores"], grid)
+    return {**cell, "chosen": asdict(chosen), "overrides": chosen.overrides()}
 
 
 def _setting_numbers(setting: AdaptSettings) -> list[float]:
