@@ -1,12 +1,14 @@
-"""The training worker: `python -m server.worker JOB_ID PARENT_PID`, one process per job,
-or `run_job(JOB_ID)` inside a Ray task (server/services/ray_launcher.py).
+"""The training worker: `run_job(JOB_ID, PARENT_PID)` in one process per job, forked from
+the server's forkserver (server/services/jobs.py, LocalLauncher) or run by hand as
+`python -m server.worker JOB_ID PARENT_PID`, or `run_job(JOB_ID)` inside a Ray task
+(server/services/ray_launcher.py).
 
 It is the only bridge between the store and learning: it records its pid in the job row,
 reads the dataset once into arrays, trains from memory, reports progress into the job row
 (throttled), and on success writes the checkpoint atomically before inserting the model
 row. It stops by itself when the job is cancelled, when the row says the job is no longer
 running (settled by a restarted server or an orphan check), or, as a local process, when
-the server that started it has died.
+its parent has changed: the forkserver exits when its server does.
 """
 
 from __future__ import annotations
@@ -79,9 +81,10 @@ class LossHistory:
 class JobContext:
     """Progress reporting and cancellation checks for one job, throttled to the database.
 
-    `parent_pid`: the server that started this process (None in a Ray task, whose owner's
-    death Ray handles). After `should_stop()` said yes, `stop_state` is the state to settle
-    the job with, or None where the row was settled by someone else already."""
+    `parent_pid`: the process this one was started by, which lives as long as the server
+    (its forkserver; None in a Ray task, whose owner's death Ray handles). After
+    `should_stop()` said yes, `stop_state` is the state to settle the job with, or None
+    where the row was settled by someone else already."""
 
     def __init__(self, sessions, job_id: int, parent_pid: int | None) -> None:
         self.sessions = sessions

@@ -10,6 +10,7 @@ server, so a killed worker cannot leave anything on the server.
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.forkserver
 import os
 import secrets
 import signal
@@ -25,7 +26,15 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
+from shared.processes import set_process_name
+
 MAX_ATTEMPTS = 2  # the first try and one retry
+# What the units import (torch, stable-baselines3, MuJoCo) and torch._dynamo, which
+# torch.optim imports at an optimiser's first step. The pool's workers fork from a
+# forkserver that has imported them once (a fresh pool, after a worker died, forks from
+# the same one), instead of each importing them anew.
+WORKER_PRELOAD = ["client.collect.training", "client.collect.rollout", "torch._dynamo"]
+POOL_WORKER_NAME = "pandr-collect"  # what ps shows for a pool worker (shared.processes)
 # One BLAS/torch thread per worker: the workers are the parallelism, and threads would
 # also make floating-point sums depend on the machine's core count.
 _SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -121,25 +130,33 @@ class Executor(ABC):
         self.close()
 
 
-def _init_worker(driver_pid: int) -> None:
+def _init_worker() -> None:
     # Ctrl-C reaches the whole process group; the driver alone decides what stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_exit_with_driver, args=(driver_pid,), daemon=True).start()
+    set_process_name(POOL_WORKER_NAME)
+    # Every forked child inherits the write end of the forkserver's "alive" pipe; held
+    # here, it would keep the forkserver, this worker's parent, alive after the driver's
+    # death for as long as this worker runs. The worker forks nothing: let it go.
+    alive = getattr(multiprocessing.forkserver._forkserver, "_forkserver_alive_fd", None)
+    if alive is not None:
+        os.close(alive)
+    threading.Thread(target=_exit_with_driver, args=(os.getppid(),), daemon=True).start()
     import torch
 
     torch.set_num_threads(1)
 
 
-def _exit_with_driver(driver_pid: int, every_s: float = 1.0) -> None:
+def _exit_with_driver(parent_pid: int, every_s: float = 1.0) -> None:
     """A worker whose driver died (kill -9, OOM) would finish its unit for nobody: the
-    pool only notices between units. Exit as soon as the worker is re-parented."""
-    while os.getppid() == driver_pid:
+    pool only notices between units. Its parent is the forkserver, which exits with the
+    driver: exit as soon as the worker is re-parented."""
+    while os.getppid() == parent_pid:
         time.sleep(every_s)
     os._exit(1)
 
 
 class LocalExecutor(Executor):
-    """A pool of `workers` spawned processes on this machine."""
+    """A pool of `workers` processes on this machine, forked from a forkserver."""
 
     name = "local"
 
@@ -153,11 +170,10 @@ class LocalExecutor(Executor):
         self._owner: dict[Future, ProcessPoolExecutor] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(WORKER_PRELOAD)
         return ProcessPoolExecutor(
-            max_workers=self.capacity,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(os.getpid(),),
+            max_workers=self.capacity, mp_context=context, initializer=_init_worker
         )
 
     def _submit(self, fn: Callable[[Any], Any], job: Any) -> Future:

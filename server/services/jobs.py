@@ -2,7 +2,7 @@
 
 The server process never trains. `JobRunner` (a thread inside the server) starts one
 worker per job through its launcher, at most `max_jobs` at a time: a local process
-(`python -m server.worker JOB_ID PARENT_PID`, the default), or with `ray_address` set a
+(forked from the server's forkserver, the default: LocalLauncher), or with `ray_address` set a
 Ray task that runs the same entry on the cluster (server/services/ray_launcher.py). The worker
 reads the dataset once, trains from memory, reports progress into the job row, writes the
 checkpoint atomically and only then inserts the model row, in the same transaction that
@@ -21,12 +21,14 @@ every unfinished job, queued or running, was interrupted.
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import multiprocessing.forkserver
 import os
-import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from multiprocessing.process import BaseProcess
 from typing import Any, Protocol, cast
 
 from sqlalchemy import Connection, CursorResult, Engine, func, select, update
@@ -35,6 +37,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from server.db import begin_write, is_postgres
 from server.settings import Settings
 from server.store.tables import UNFINISHED_STATES, Job, utc_now
+from shared.processes import set_process_name
 
 log = logging.getLogger("pandr.jobs")
 POLL_S = 0.5
@@ -199,25 +202,40 @@ class RayNotInstalled(RuntimeError):
     """PANDR_RAY_ADDRESS is set, but ray is not importable."""
 
 
+# What a job's worker imports before it trains: the learner (torch) and torch._dynamo, which
+# torch.optim imports at an optimiser's first step even where nothing is compiled. The
+# forkserver pays for it once per server and forks every job's worker from there
+# (benchmarks/job_start.py measures the first job against the later ones).
+WORKER_PRELOAD = ["server.services.jobs", "server.worker", "torch._dynamo"]
+
+
 @dataclass
 class LocalWorker:
-    process: subprocess.Popen[bytes]
+    process: BaseProcess
     stderr_path: str
+    _code: int | None = None
 
     def ended(self) -> Ended | None:
-        code = self.process.poll()
-        return None if code is None else self._exited(code)
+        if self._code is None and self.process.exitcode is not None:
+            self._settle()
+        return None if self._code is None else self._exited(self._code)
 
     def stop(self) -> None:
-        self.process.terminate()
+        if self._code is None:
+            self.process.terminate()
 
     def wait_ended(self, timeout_s: float) -> Ended:
-        try:
-            code = self.process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            code = self.process.wait()
-        return self._exited(code)
+        if self._code is None:
+            self.process.join(timeout_s)
+            if self.process.exitcode is None:
+                self.process.kill()
+                self.process.join()
+            self._settle()
+        return self._exited(cast(int, self._code))
+
+    def _settle(self) -> None:
+        self._code = self.process.exitcode
+        self.process.close()  # its sentinel's file descriptor
 
     def _exited(self, code: int) -> Ended:
         return Ended("failed", f"worker exited with code {code}: {_tail(self.stderr_path)}")
@@ -225,7 +243,9 @@ class LocalWorker:
 
 @dataclass
 class LocalLauncher:
-    """`python -m server.worker JOB_ID PARENT_PID`, its stderr in `<data dir>/logs`."""
+    """One process per job, forked from this server's forkserver (WORKER_PRELOAD), running
+    `server.worker.run_job`, named `pandr-job-N`; its stdout and stderr go to
+    `<data dir>/logs/job-N.log`."""
 
     settings: Settings
 
@@ -237,19 +257,40 @@ class LocalLauncher:
         logs = self.settings.data_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         stderr_path = str(logs / f"job-{job_id}.log")
-        env = {**os.environ, **worker_environment(self.settings)}
-        with open(stderr_path, "wb") as stderr:
-            process = subprocess.Popen(
-                [sys.executable, "-m", "server.worker", str(job_id), str(os.getpid())],
-                stdout=subprocess.DEVNULL,
-                stderr=stderr,
-                env=env,
-            )
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(WORKER_PRELOAD)
+        process = context.Process(
+            target=run_forked_worker,
+            args=(job_id, stderr_path, worker_environment(self.settings)),
+            name=f"pandr-job-{job_id}",
+        )
+        process.start()
         log.info("job %s started in worker pid %s", job_id, process.pid)
         return LocalWorker(process, stderr_path)
 
     def close(self) -> None:
         pass
+
+
+def run_forked_worker(job_id: int, stderr_path: str, environment: dict[str, str]) -> None:
+    """A job's worker, in a process forked from the forkserver: the job's environment and
+    log, then `run_job`. Its parent is the forkserver, which exits when the server does;
+    the worker stops when its parent changes (JobContext.should_stop)."""
+    parent = os.getppid()
+    # Every forked child inherits the write end of the forkserver's "alive" pipe, so the
+    # forkserver would outlive a killed server for as long as this worker runs, and the
+    # worker would never see its parent change. This worker forks nothing: let it go.
+    alive = getattr(multiprocessing.forkserver._forkserver, "_forkserver_alive_fd", None)
+    if alive is not None:
+        os.close(alive)
+    os.environ.update(environment)
+    with open(stderr_path, "wb") as log_file, open(os.devnull, "wb") as devnull:
+        os.dup2(log_file.fileno(), 2)
+        os.dup2(devnull.fileno(), 1)
+    set_process_name(f"pandr-job-{job_id}")
+    from server.worker import run_job
+
+    sys.exit(run_job(job_id, parent))
 
 
 def make_launcher(settings: Settings) -> Launcher:

@@ -8,6 +8,8 @@ import subprocess
 import time
 from pathlib import Path
 
+from client.collect.executors import POOL_WORKER_NAME
+
 
 def parent_pid(pid: int) -> int | None:
     try:
@@ -24,12 +26,26 @@ def command_line(pid: int) -> str:
         return ""
 
 
-def children(pid: int, marker: str) -> list[int]:
-    found = []
+def process_name(pid: int) -> str:
+    """/proc/PID/comm: what shared.processes.set_process_name set, else the executable's."""
+    try:
+        return Path(f"/proc/{pid}/comm").read_text().strip()
+    except OSError:
+        return ""
+
+
+def descendants(pid: int, name: str) -> list[int]:
+    """The processes below `pid` (children, theirs, ...) named `name` (process_name)."""
+    below: dict[int, list[int]] = {}
     for entry in Path("/proc").iterdir():
-        if entry.name.isdigit() and parent_pid(int(entry.name)) == pid:
-            if marker in command_line(int(entry.name)):
-                found.append(int(entry.name))
+        if entry.name.isdigit():
+            below.setdefault(parent_pid(int(entry.name)) or 0, []).append(int(entry.name))
+    found, stack = [], list(below.get(pid, []))
+    while stack:
+        child = stack.pop()
+        stack.extend(below.get(child, []))
+        if process_name(child) == name:
+            found.append(child)
     return sorted(found)
 
 
@@ -58,14 +74,15 @@ def process_state(pid: int) -> str:
 
 
 def kill_a_pool_worker(collector: subprocess.Popen) -> int:
-    """SIGKILL one of the client's process-pool workers (not the resource tracker), one
-    that is running (busy with a unit) if one shows up within a few seconds."""
+    """SIGKILL one of the client's process-pool workers (not the forkserver they fork from,
+    nor the resource tracker), one that is running (busy with a unit) if one shows up
+    within a few seconds."""
     workers: list[int] = []
 
     def find(running_only: bool) -> bool:
         workers[:] = [
             pid
-            for pid in children(collector.pid, "multiprocessing.spawn")
+            for pid in descendants(collector.pid, POOL_WORKER_NAME)
             if not running_only or process_state(pid) == "R"
         ]
         return bool(workers) or collector.poll() is not None

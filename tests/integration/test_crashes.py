@@ -33,7 +33,7 @@ from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from tests.conftest import Backend, LiveServer, one_server
 from tests.integration.conftest import copy_dataset, job_files, wait_for_job
-from tests.integration.processes import children, is_gone, wait_until
+from tests.integration.processes import descendants, is_gone, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -61,7 +61,7 @@ def collected(server: LiveServer, live_server: LiveServer, smoke_dataset: str) -
 def worker_of(server: LiveServer, job_id: int) -> int:
     pids: list[int] = []
     assert wait_until(
-        lambda: bool(pids.extend(children(server.process.pid, f"server.worker {job_id} ")) or pids),
+        lambda: bool(pids.extend(descendants(server.process.pid, f"pandr-job-{job_id}")) or pids),
         30,
     )
     return pids[0]

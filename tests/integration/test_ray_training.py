@@ -22,7 +22,7 @@ import pytest
 from benchmarks.ray_cluster import RayHead, session_members
 from tests.conftest import LiveServer, ServerFactory
 from tests.integration.conftest import copy_data_dir, job_files, wait_for_job
-from tests.integration.processes import children, command_line, is_gone, wait_until
+from tests.integration.processes import command_line, descendants, is_gone, wait_until
 
 pytest.importorskip("ray")
 
@@ -89,7 +89,7 @@ def ray_worker_of(server: LiveServer, head: RayHead, job_id: int, not_pid: int =
     pid = found[0]
     assert pid in session_members(head.process.pid), "the worker is not one of the head's"
     assert command_line(pid).startswith(RAY_TASK), command_line(pid)
-    assert children(server.pid, "server.worker") == []
+    assert descendants(server.pid, f"pandr-job-{job_id}") == []  # no local worker
     return pid
 
 

@@ -23,7 +23,7 @@ from benchmarks.postgres import PostgresCluster
 from shared.domains import get_domain
 from tests.conftest import LiveServer
 from tests.integration.conftest import FINAL_STATES
-from tests.integration.processes import children
+from tests.integration.processes import descendants
 
 pytestmark = pytest.mark.slow
 
@@ -114,7 +114,7 @@ def run_jobs_watching_workers(
         while time.monotonic() < deadline:
             for index, server in enumerate(servers):
                 for job_id in ids:
-                    if children(server.process.pid, f"server.worker {job_id} "):
+                    if descendants(server.process.pid, f"pandr-job-{job_id}"):
                         ran_in[job_id].add(index)
             jobs = [http.get(f"{servers[0].url}/jobs/{job_id}").json() for job_id in ids]
             if all(job["state"] in FINAL_STATES for job in jobs):
