@@ -36,12 +36,19 @@ def _is_foreign_socket(w: warnings.WarningMessage) -> bool:
     return issubclass(w.category, ResourceWarning) and "unclosed <socket" in str(w.message)
 
 
+@pytest.fixture(scope="module")
+def no_foreign_garbage() -> None:
+    """Earlier modules' garbage finalised once, before the first recording (a full
+    collection per test cost most of this module's time in a long-lived xdist worker)."""
+    gc.collect()
+
+
 @pytest.mark.parametrize(("domain_name", "variant", "params"), GRID_CASES + OFF_GRID_CASES)
+@pytest.mark.usefixtures("no_foreign_garbage")
 def test_env_passes_gymnasium_checker(
     domain_name: str, variant: int | None, params: dict[str, float]
 ) -> None:
     env = make_env(domain_name, variant, **params)
-    gc.collect()  # finalise earlier tests' garbage now, not inside the recording
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped, skip_render_check=True)
