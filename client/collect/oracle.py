@@ -12,6 +12,7 @@ pay at once), and then the oracle is no upper bound. With a preset's
 4. keeps the fine-tuned actor, or the start where fine-tuning ended below it.
 
 So an oracle is never below the best train collector on its variant's evaluation episodes.
+Loading a start into PPO (2.) is `training.warm_start`, beside its inverse `actor_from_sb3`.
 """
 
 from __future__ import annotations
@@ -20,12 +21,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
-from stable_baselines3 import PPO
-from stable_baselines3.common.running_mean_std import RunningMeanStd
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from shared.policy import OBS_MEAN, OBS_VAR, Actor, actor_from_safetensors
+from shared.policy import Actor, actor_from_safetensors
 
 
 @dataclass(frozen=True)
@@ -47,47 +44,6 @@ class StartCandidate:
 def best_start(returns: dict[int, float]) -> int:
     """The candidate with the highest return (the lowest variant among equals)."""
     return max(sorted(returns), key=lambda variant: returns[variant])
-
-
-def warm_start(model: PPO, env: VecEnv, candidate: StartCandidate) -> None:
-    """Load the candidate's actor into the PPO policy, and its frozen observation statistics
-    into the env's VecNormalize (weighted by the steps they came from, so they move as
-    slowly as they would have in the candidate's own training)."""
-    actor = candidate.actor()
-    policy = model.policy
-    linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
-    action_net = policy.action_net
-    assert isinstance(action_net, torch.nn.Linear)  # SB3's for a Box action space
-    if [layer.out_features for layer in linears] != list(actor.config.hidden):
-        raise ValueError(
-            f"collector v{candidate.variant}: hidden layers {actor.config.hidden} do not "
-            f"match the PPO policy's {[layer.out_features for layer in linears]}"
-        )
-    with torch.no_grad():
-        for i, layer in enumerate(linears):
-            layer.weight.copy_(torch.from_numpy(actor.tensors[f"hidden.{i}.weight"]))
-            layer.bias.copy_(torch.from_numpy(actor.tensors[f"hidden.{i}.bias"]))
-        action_net.weight.copy_(torch.from_numpy(actor.tensors["mean.weight"]))
-        action_net.bias.copy_(torch.from_numpy(actor.tensors["mean.bias"]))
-    _load_statistics(env, actor, candidate)
-
-
-def _load_statistics(env: VecEnv, actor: Actor, candidate: StartCandidate) -> None:
-    normalizer = env if isinstance(env, VecNormalize) else None
-    if (normalizer is not None and normalizer.norm_obs) != actor.config.normalises:
-        raise ValueError(
-            f"collector v{candidate.variant}: observation normalisation differs between "
-            "the collector and the oracle's training env"
-        )
-    if normalizer is None or not normalizer.norm_obs:
-        return
-    statistics = normalizer.obs_rms
-    assert isinstance(statistics, RunningMeanStd)  # one, for a Box space
-    statistics.mean = np.array(actor.tensors[OBS_MEAN], dtype=np.float64)
-    statistics.var = np.array(actor.tensors[OBS_VAR], dtype=np.float64)
-    statistics.count = float(max(candidate.training_steps, 1))
-    if actor.config.obs_clip is not None:
-        normalizer.clip_obs = actor.config.obs_clip
 
 
 def describe_start(start: dict[str, Any]) -> str:

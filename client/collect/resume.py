@@ -18,7 +18,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from client.collect.training import CollectorJob, CollectorResult, Snapshot
+from client.collect.units import CollectorJob, CollectorResult, Snapshot
 
 
 def cache_root() -> Path:

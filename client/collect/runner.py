@@ -42,7 +42,7 @@ from client.collect.oracle import StartCandidate, describe_start
 from client.collect.presets import Preset, ppo_settings
 from client.collect.resume import TrainedCollectors
 from client.collect.rollout import PairJob, PairResult, collect_pair
-from client.collect.training import CollectorJob, CollectorResult, Snapshot, train_collector
+from client.collect.units import CollectorJob, CollectorResult, Snapshot, train_collector
 from shared.domains import DomainSpec, get_domain
 from shared.policy import actor_from_safetensors, mixture_to_safetensors
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from typing import Any, cast
 
 import numpy as np
@@ -29,73 +28,14 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
-from client.collect.oracle import StartCandidate, best_start, keep_better, warm_start
+from client.collect.oracle import StartCandidate, best_start, keep_better
 from client.collect.presets import PPOSettings, ppo_settings
 from client.collect.rollout import episode_returns, run_episodes
-from client.collect.seeds import COLLECTOR, EVAL_EPISODE, derive_seed
+from client.collect.seeds import EVAL_EPISODE, derive_seed
+from client.collect.units import CollectorJob, CollectorResult, Snapshot
 from client.collect.vec_spaceship import SpaceshipVecEnv
 from shared.domains import make_env
 from shared.policy import OBS_MEAN, OBS_VAR, Actor, ActorConfig, actor_to_safetensors, box_bounds
-
-
-@dataclass(frozen=True)
-class CollectorJob:
-    domain: str
-    variant: int
-    seed: int
-    ppo_steps: int
-    eval_episodes: int
-    preset: str
-    settings: PPOSettings | None = None
-    # PPO snapshots kept along the training, besides the final actor.
-    snapshots: int = 0
-    # 0: the first training; 1: the quality gate's retraining, with the next derived seed.
-    attempt: int = 0
-    # An oracle's: the train collectors it may start from (empty: PPO from scratch).
-    starts: tuple[StartCandidate, ...] = ()
-
-    @property
-    def key(self) -> tuple[int, int]:
-        return (self.variant, self.attempt)
-
-    def label(self) -> str:
-        kind = "oracle" if self.starts else "collector"
-        return f"{kind} v{self.variant}" + (f" (retrain {self.attempt})" if self.attempt else "")
-
-    @property
-    def ppo_seed(self) -> int:
-        # Attempt 0 keeps the derivation collectors were always trained with.
-        parts = (self.variant,) if self.attempt == 0 else (self.variant, self.attempt)
-        return derive_seed(self.seed, COLLECTOR, *parts)
-
-
-@dataclass
-class Snapshot:
-    """A PPO snapshot of a collector's training: an actor of its own."""
-
-    index: int  # 1..snapshots, in training order
-    weights: bytes
-    architecture: dict[str, Any]
-    stats: dict[str, Any]
-
-
-@dataclass
-class CollectorResult:
-    domain: str
-    variant: int
-    weights: bytes
-    architecture: dict[str, Any]
-    stats: dict[str, Any]
-    snapshots: list[Snapshot] = field(default_factory=list)
-
-    @property
-    def steps(self) -> int:
-        return int(self.stats["training_steps"])
-
-    @property
-    def improvement(self) -> float:
-        """Own-variant return minus the random policy's (what the quality gate compares)."""
-        return float(self.stats["return_mean"] - self.stats["random_return_mean"])
 
 
 class LeanDummyVecEnv(DummyVecEnv):
@@ -270,6 +210,47 @@ def actor_from_sb3(policy: Any, action_space: Any, normalizer: VecNormalize | No
     return Actor(config, tensors)
 
 
+def warm_start(model: PPO, env: VecEnv, candidate: StartCandidate) -> None:
+    """Load the candidate's actor into the PPO policy, and its frozen observation statistics
+    into the env's VecNormalize (weighted by the steps they came from, so they move as
+    slowly as they would have in the candidate's own training)."""
+    actor = candidate.actor()
+    policy = model.policy
+    linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    action_net = policy.action_net
+    assert isinstance(action_net, torch.nn.Linear)  # SB3's for a Box action space
+    if [layer.out_features for layer in linears] != list(actor.config.hidden):
+        raise ValueError(
+            f"collector v{candidate.variant}: hidden layers {actor.config.hidden} do not "
+            f"match the PPO policy's {[layer.out_features for layer in linears]}"
+        )
+    with torch.no_grad():
+        for i, layer in enumerate(linears):
+            layer.weight.copy_(torch.from_numpy(actor.tensors[f"hidden.{i}.weight"]))
+            layer.bias.copy_(torch.from_numpy(actor.tensors[f"hidden.{i}.bias"]))
+        action_net.weight.copy_(torch.from_numpy(actor.tensors["mean.weight"]))
+        action_net.bias.copy_(torch.from_numpy(actor.tensors["mean.bias"]))
+    _load_statistics(env, actor, candidate)
+
+
+def _load_statistics(env: VecEnv, actor: Actor, candidate: StartCandidate) -> None:
+    normalizer = env if isinstance(env, VecNormalize) else None
+    if (normalizer is not None and normalizer.norm_obs) != actor.config.normalises:
+        raise ValueError(
+            f"collector v{candidate.variant}: observation normalisation differs between "
+            "the collector and the oracle's training env"
+        )
+    if normalizer is None or not normalizer.norm_obs:
+        return
+    statistics = normalizer.obs_rms
+    assert isinstance(statistics, RunningMeanStd)  # one, for a Box space
+    statistics.mean = np.array(actor.tensors[OBS_MEAN], dtype=np.float64)
+    statistics.var = np.array(actor.tensors[OBS_VAR], dtype=np.float64)
+    statistics.count = float(max(candidate.training_steps, 1))
+    if actor.config.obs_clip is not None:
+        normalizer.clip_obs = actor.config.obs_clip
+
+
 def _normalizer(env: VecEnv) -> VecNormalize | None:
     return env if isinstance(env, VecNormalize) else None
 
@@ -313,8 +294,9 @@ def _numpy(tensor: torch.Tensor) -> np.ndarray:
     return tensor.detach().cpu().numpy().astype(np.float32)
 
 
-def train_collector(job: CollectorJob) -> CollectorResult:
-    """Train, extract the actor, evaluate it on its own variant against a random policy."""
+def train_and_evaluate(job: CollectorJob) -> CollectorResult:
+    """Train, extract the actor, evaluate it on its own variant against a random policy
+    (`units.train_collector`, the unit the executors run, calls this in the worker)."""
     torch.set_num_threads(1)
     settings = job.settings or ppo_settings(job.domain)
     seed = job.ppo_seed

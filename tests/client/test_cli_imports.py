@@ -102,3 +102,25 @@ def test_server_commands_import_nothing_heavy(command: list[str]) -> None:
     )
     assert list(answer["codes"].values()) == [3], answer
     assert answer["heavy"] == []
+
+
+def test_the_collection_driver_imports_no_torch() -> None:
+    """`client collect` schedules, uploads and reports; its workers, forked from a
+    forkserver of their own, import the training stack (client/collect/units.py)."""
+    answer = probe(
+        [
+            [
+                "collect",
+                "--domain",
+                "spaceship-charge",
+                "--preset",
+                "smoke",
+                "--server",
+                "http://127.0.0.1:9",
+            ]
+        ],
+        extra=("client.collect.runner", "client.collect.units", "client.collect.executors"),
+        heavy=("torch", "stable_baselines3", "fastapi", "sqlalchemy", "ray"),
+    )
+    assert list(answer["codes"].values()) == [3], answer
+    assert answer["heavy"] == []

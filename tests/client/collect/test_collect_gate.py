@@ -23,7 +23,7 @@ from client.collect.runner import (
     collector_table,
 )
 from client.collect.seeds import COLLECTOR, derive_seed
-from client.collect.training import CollectorResult
+from client.collect.units import CollectorResult
 from shared.domains import get_domain
 
 DOMAIN = "spaceship-charge"

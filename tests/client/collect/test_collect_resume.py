@@ -11,7 +11,7 @@ from client.collect.executors import LocalExecutor
 from client.collect.presets import PPO_SETTINGS
 from client.collect.resume import TrainedCollectors
 from client.collect.runner import CollectProgress, CollectReport, _run_collector_jobs
-from client.collect.training import CollectorJob, train_collector
+from client.collect.units import CollectorJob, train_collector
 
 pytestmark = pytest.mark.slow
 

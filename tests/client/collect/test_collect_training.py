@@ -11,15 +11,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from client.collect.presets import PPO_SETTINGS
 from client.collect.training import (
-    CollectorJob,
     LeanDummyVecEnv,
     SigmoidTanh,
     actor_from_sb3,
     build_ppo,
     learn,
     make_training_env,
-    train_collector,
 )
+from client.collect.units import CollectorJob, train_collector
 from shared.domains import make_env
 from shared.policy import actor_from_safetensors
 

@@ -7,17 +7,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from client.collect.oracle import StartCandidate, best_start, warm_start
+from client.collect.oracle import StartCandidate, best_start
 from client.collect.presets import PPO_SETTINGS, get_preset
 from client.collect.resume import TrainedCollectors
 from client.collect.training import (
-    CollectorJob,
     actor_from_sb3,
     build_ppo,
     make_training_env,
     own_returns,
-    train_collector,
+    warm_start,
 )
+from client.collect.units import CollectorJob, train_collector
 from shared.domains import get_domain, make_env
 from shared.policy import actor_from_safetensors, actor_to_safetensors
 
