@@ -43,6 +43,11 @@ _EXTRAS = {"torch": "collect", "stable_baselines3": "collect", "ray": "ray"}
 
 
 def _import_runner() -> ModuleType:
+    # The driver itself imports no torch (its workers do): look for the training stack
+    # first, so that a missing extra is named before anything runs.
+    for module in ("torch", "stable_baselines3"):
+        if importlib.util.find_spec(module) is None:
+            raise MissingExtra(_EXTRAS[module], "client collect", module)
     try:
         from client.collect import runner
     except ModuleNotFoundError as error:
