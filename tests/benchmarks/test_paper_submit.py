@@ -24,17 +24,15 @@ class RecordingApi:
         return {"id": len(self.submitted), "algorithm": algorithm, "seed": seed}
 
 
-def test_every_untuned_seed_is_submitted_before_the_tuning_waits(
-    tmp_path: Path, monkeypatch
-) -> None:
-    plan = Plan(
+def smoke_plan(algorithms: tuple[str, ...], seeds_main: int, seeds_ablation: int) -> Plan:
+    return Plan(
         domain="spaceship-charge",
         dataset="d",
         collect_preset="smoke",
         train_preset="smoke",
-        algorithms=("pandr", "pdvf", "pandr-c", "pandr-no-mi"),
-        seeds_main=3,
-        seeds_ablation=2,
+        algorithms=algorithms,
+        seeds_main=seeds_main,
+        seeds_ablation=seeds_ablation,
         tables=(),
         episodes=1,
         online_episodes=1,
@@ -42,6 +40,12 @@ def test_every_untuned_seed_is_submitted_before_the_tuning_waits(
         pca_probes=0,
         mode="smoke",
     )
+
+
+def test_every_untuned_seed_is_submitted_before_the_tuning_waits(
+    tmp_path: Path, monkeypatch
+) -> None:
+    plan = smoke_plan(("pandr", "pdvf", "pandr-c", "pandr-no-mi"), seeds_main=3, seeds_ablation=2)
     api = RecordingApi()
     harness = Harness(api, plan, CellStore(tmp_path / "cells.jsonl"))
     before_tuning: list[list[tuple[str, int]]] = []
@@ -65,21 +69,7 @@ def test_a_cached_tuning_is_rechosen_by_todays_rule(tmp_path: Path) -> None:
 
     from client.tuning import SMALL_GRID, choose
 
-    plan = Plan(
-        domain="spaceship-charge",
-        dataset="d",
-        collect_preset="smoke",
-        train_preset="smoke",
-        algorithms=("pandr-c",),
-        seeds_main=1,
-        seeds_ablation=1,
-        tables=(),
-        episodes=1,
-        online_episodes=1,
-        online_every=1,
-        pca_probes=0,
-        mode="smoke",
-    )
+    plan = smoke_plan(("pandr-c",), seeds_main=1, seeds_ablation=1)
     cells = CellStore(tmp_path / "cells.jsonl")
     harness = Harness(RecordingApi(), plan, cells)
     rng = np.random.default_rng(0)
