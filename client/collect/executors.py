@@ -10,7 +10,6 @@ server, so a killed worker cannot leave anything on the server.
 from __future__ import annotations
 
 import multiprocessing
-import multiprocessing.forkserver
 import os
 import secrets
 import signal
@@ -26,7 +25,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
-from shared.processes import set_process_name
+from shared.processes import become_forked_worker
 
 MAX_ATTEMPTS = 2  # the first try and one retry
 # What the units import (torch, stable-baselines3, MuJoCo) and torch._dynamo, which
@@ -133,13 +132,7 @@ class Executor(ABC):
 def _init_worker() -> None:
     # Ctrl-C reaches the whole process group; the driver alone decides what stops.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    set_process_name(POOL_WORKER_NAME)
-    # Every forked child inherits the write end of the forkserver's "alive" pipe; held
-    # here, it would keep the forkserver, this worker's parent, alive after the driver's
-    # death for as long as this worker runs. The worker forks nothing: let it go.
-    alive = getattr(multiprocessing.forkserver._forkserver, "_forkserver_alive_fd", None)
-    if alive is not None:
-        os.close(alive)
+    become_forked_worker(POOL_WORKER_NAME)
     threading.Thread(target=_exit_with_driver, args=(os.getppid(),), daemon=True).start()
     import torch
 

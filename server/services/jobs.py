@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import multiprocessing.forkserver
 import os
 import sys
 import threading
@@ -37,7 +36,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from server.db import begin_write, is_postgres
 from server.settings import Settings
 from server.store.tables import UNFINISHED_STATES, Job, utc_now
-from shared.processes import set_process_name
+from shared.processes import become_forked_worker
 
 log = logging.getLogger("pandr.jobs")
 POLL_S = 0.5
@@ -277,17 +276,11 @@ def run_forked_worker(job_id: int, stderr_path: str, environment: dict[str, str]
     log, then `run_job`. Its parent is the forkserver, which exits when the server does;
     the worker stops when its parent changes (JobContext.should_stop)."""
     parent = os.getppid()
-    # Every forked child inherits the write end of the forkserver's "alive" pipe, so the
-    # forkserver would outlive a killed server for as long as this worker runs, and the
-    # worker would never see its parent change. This worker forks nothing: let it go.
-    alive = getattr(multiprocessing.forkserver._forkserver, "_forkserver_alive_fd", None)
-    if alive is not None:
-        os.close(alive)
+    become_forked_worker(f"pandr-job-{job_id}")
     os.environ.update(environment)
     with open(stderr_path, "wb") as log_file, open(os.devnull, "wb") as devnull:
         os.dup2(log_file.fileno(), 2)
         os.dup2(devnull.fileno(), 1)
-    set_process_name(f"pandr-job-{job_id}")
     from server.worker import run_job
 
     sys.exit(run_job(job_id, parent))

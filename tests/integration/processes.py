@@ -27,7 +27,7 @@ def command_line(pid: int) -> str:
 
 
 def process_name(pid: int) -> str:
-    """/proc/PID/comm: what shared.processes.set_process_name set, else the executable's."""
+    """/proc/PID/comm: what shared.processes.become_forked_worker set, else the executable's."""
     try:
         return Path(f"/proc/{pid}/comm").read_text().strip()
     except OSError:
