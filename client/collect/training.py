@@ -234,7 +234,7 @@ def warm_start(model: PPO, env: VecEnv, candidate: StartCandidate) -> None:
 
 
 def _load_statistics(env: VecEnv, actor: Actor, candidate: StartCandidate) -> None:
-    normalizer = env if isinstance(env, VecNormalize) else None
+    normalizer = _normalizer(env)
     if (normalizer is not None and normalizer.norm_obs) != actor.config.normalises:
         raise ValueError(
             f"collector v{candidate.variant}: observation normalisation differs between "
