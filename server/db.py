@@ -13,6 +13,8 @@ to upgrade.
 
 from __future__ import annotations
 
+import sqlite3
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -87,7 +89,7 @@ def _install_sqlite_hooks(engine: Engine, foreign_keys: bool) -> None:
     def _on_connect(dbapi_connection, _record) -> None:
         dbapi_connection.isolation_level = None  # SQLAlchemy emits BEGIN (see _on_begin)
         cursor = dbapi_connection.cursor()
-        cursor.execute("PRAGMA journal_mode=WAL")
+        _use_wal(cursor)
         cursor.execute(f"PRAGMA busy_timeout={int(BUSY_TIMEOUT_S * 1000)}")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute(f"PRAGMA foreign_keys={'ON' if foreign_keys else 'OFF'}")
@@ -99,6 +101,23 @@ def _install_sqlite_hooks(engine: Engine, foreign_keys: bool) -> None:
         if mode not in _BEGIN_MODES:
             raise ValueError(f"{BEGIN_MODE_OPTION}: {mode!r} is not one of {_BEGIN_MODES}")
         connection.exec_driver_sql(f"BEGIN {mode}")
+
+
+def _use_wal(cursor: sqlite3.Cursor) -> None:
+    """Switch the file to WAL (it stays so), retrying "database is locked" until
+    BUSY_TIMEOUT_S: the switch reads, then needs the write lock, and where another
+    connection holds that lock in rollback-journal mode (a fresh file that several
+    processes open at once) SQLite answers at once instead of waiting on the busy
+    timeout, as waiting could deadlock."""
+    deadline = time.monotonic() + BUSY_TIMEOUT_S
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as error:
+            if "locked" not in str(error) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.02)
 
 
 def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:

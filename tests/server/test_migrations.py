@@ -5,6 +5,7 @@ from __future__ import annotations
 import sqlite3
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -64,6 +65,28 @@ def test_database_is_in_wal_mode_with_foreign_keys(tmp_path: Path) -> None:
             assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
             assert connection.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 1000
     finally:
+        engine.dispose()
+
+
+def test_the_switch_to_wal_waits_for_a_writer_in_rollback_mode(tmp_path: Path) -> None:
+    """A fresh file another process is writing in rollback-journal mode (as when several
+    servers start on it at once): SQLite refuses the switch at once, without its busy
+    timeout (waiting could deadlock); the engine retries it until the writer is done."""
+    path = tmp_path / "store.sqlite3"
+    writer = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+    writer.execute("CREATE TABLE t (x)")
+    writer.execute("BEGIN IMMEDIATE")
+    writer.execute("INSERT INTO t VALUES (1)")
+    done = threading.Timer(0.3, writer.execute, ("COMMIT",))
+    done.start()
+    engine = make_engine(f"sqlite:///{path}")
+    try:
+        with engine.connect() as connection:
+            assert connection.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+            assert connection.exec_driver_sql("SELECT count(*) FROM t").scalar() == 1
+    finally:
+        done.join()
+        writer.close()
         engine.dispose()
 
 
