@@ -67,7 +67,7 @@ if str(REPO_ROOT) not in sys.path:  # run as a script: `benchmarks` from the rep
 from benchmarks.live_server import SMOKE_DOMAIN, LiveServer, smoke_model
 from benchmarks.machine import machine
 from benchmarks.postgres import PostgresCluster, add_backends_argument, backend_clusters
-from client.api import PandrClient, parse_server_timing
+from client.api import PandrClient, http_client, parse_server_timing
 from server.learning import inference
 from server.learning.checkpoint import model_from_safetensors
 from server.learning.model import TrainedModel
@@ -426,7 +426,7 @@ def run(
     rows = []
     load_before = os.getloadavg()
     stdlib = StdlibClient(url)
-    with httpx.Client(base_url=url, timeout=60.0) as http:
+    with http_client(base_url=url, timeout=60.0) as http:
         clients = {"http.client": stdlib, "httpx": HttpxClient(http)}
         for count in args.states:
             inputs = make_inputs(model, args.context_steps, count)

@@ -20,8 +20,10 @@ dropped connection (docs/client.md).
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import os
+import ssl
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -48,7 +50,20 @@ DEFAULT_REQUEST_BYTES = 16 * 1024 * 1024
 
 Json = dict[str, Any]
 
-__all__ = ["ApiError", "PandrClient", "ServerUnreachable", "parse_server_timing"]
+__all__ = ["ApiError", "PandrClient", "ServerUnreachable", "http_client", "parse_server_timing"]
+
+
+@functools.cache
+def tls_context() -> ssl.SSLContext:
+    """One TLS context per process, built as httpx builds its own (certifi, or
+    SSL_CERT_FILE / SSL_CERT_DIR as they were at the first call). httpx loads the CA bundle
+    afresh for every Client, about 40-50 ms of CPU here, even for plain http:// URLs."""
+    return httpx.create_ssl_context()
+
+
+def http_client(**kwargs: Any) -> httpx.Client:
+    """An httpx.Client on the process's TLS context (`httpx.Client`'s arguments)."""
+    return httpx.Client(verify=tls_context(), **kwargs)
 
 
 class PandrClient:
@@ -64,7 +79,7 @@ class PandrClient:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.base_url = base_url.rstrip("/")
         self.retry_attempts = retry_attempts
-        self._http = httpx.Client(
+        self._http = http_client(
             base_url=self.base_url, headers=headers, timeout=timeout, transport=transport
         )
 

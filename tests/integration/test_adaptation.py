@@ -5,12 +5,11 @@ from __future__ import annotations
 import json
 import math
 
-import httpx
 import numpy as np
 import pytest
 from safetensors.numpy import load as load_safetensors
 
-from client.api import ApiError, parse_server_timing
+from client.api import ApiError, http_client, parse_server_timing
 from client.commands.run import REPORT_KEYS
 from server.learning.checkpoint import model_from_safetensors
 from shared.decoder import Decoder
@@ -152,7 +151,7 @@ def test_the_value_file_is_refused_without_a_neural_value(live_server, smoke_mod
 
 def test_answers_say_where_their_time_went(live_server, smoke_models) -> None:
     model = smoke_models["pandr"]["model"]
-    with httpx.Client(base_url=live_server.url, timeout=60) as http:
+    with http_client(base_url=live_server.url, timeout=60) as http:
         answers = [
             http.post("/infer-context", json={"model": model, "context": _context()}),
             http.post(

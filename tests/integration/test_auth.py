@@ -10,16 +10,16 @@ import re
 import secrets
 from collections.abc import Iterator
 
-import httpx
 import numpy as np
 import pytest
 import safetensors.numpy
 
-from client.api import ApiError, PandrClient
+from client.api import ApiError, PandrClient, http_client
 from server.auth import token_matches
 from server.settings import Settings
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
+from tests import oneshot
 from tests.conftest import LiveServer, ServerFactory
 
 pytestmark = pytest.mark.slow
@@ -50,7 +50,7 @@ def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServe
 
 
 def write_operations(url: str) -> list[tuple[str, str]]:
-    schema = httpx.get(f"{url}/openapi.json").json()
+    schema = oneshot.get(f"{url}/openapi.json").json()
     return [
         (method.upper(), path)
         for path, operations in schema["paths"].items()
@@ -66,13 +66,13 @@ def concrete(path: str) -> str:
 def state(url: str) -> dict[str, int]:
     """Every count an unauthorised write could change."""
     headers = {"Authorization": f"Bearer {TOKEN}"}
-    datasets = httpx.get(f"{url}/datasets", headers=headers).json()
+    datasets = oneshot.get(f"{url}/datasets", headers=headers).json()
     return {
         "datasets": len(datasets),
         "episodes": sum(d["episodes"] for d in datasets),
-        "policies": len(httpx.get(f"{url}/policies", headers=headers).json()),
-        "jobs": len(httpx.get(f"{url}/jobs", headers=headers).json()),
-        "adaptations": len(httpx.get(f"{url}/adaptations", headers=headers).json()),
+        "policies": len(oneshot.get(f"{url}/policies", headers=headers).json()),
+        "jobs": len(oneshot.get(f"{url}/jobs", headers=headers).json()),
+        "adaptations": len(oneshot.get(f"{url}/adaptations", headers=headers).json()),
     }
 
 
@@ -104,9 +104,9 @@ def test_every_write_operation_refuses_a_missing_or_wrong_token(token_server) ->
         "/infer-context",
         "/adaptations/{adaptation_id}/outcome",
     } <= covered
-    schema = httpx.get(f"{url}/openapi.json").json()
+    schema = oneshot.get(f"{url}/openapi.json").json()
     before = state(url)
-    http = httpx.Client(base_url=url)
+    http = http_client(base_url=url)
     for method, path in operations:
         assert schema["paths"][path][method.lower()]["security"] == [{"bearer": []}], path
         for case, authorization in BAD_AUTHORIZATIONS.items():
@@ -127,7 +127,7 @@ def test_the_right_token_writes_and_reads_stay_open(token_server, unique_name) -
         ids = client.post_episodes(name, [episode(rng) for _ in range(3)])
         weights = safetensors.numpy.save({"w": np.ones(2, np.float32)})
         client.create_policy(DOMAIN, 0, {"hidden": [4]}, weights, name=f"{name}/p")
-    lowercase = httpx.post(
+    lowercase = oneshot.post(
         f"{url}/datasets",
         json={"name": f"{name}-b", "domain": DOMAIN},
         headers={"Authorization": f"bearer {TOKEN}"},
@@ -161,7 +161,7 @@ def test_a_large_unauthorised_upload_gets_its_401(token_server, unique_name) -> 
     body = encode_episodes([episode(rng, steps=50) for _ in range(2000)])
     assert len(body) > 4_000_000
     before = state(url)
-    response = httpx.post(
+    response = oneshot.post(
         f"{url}/datasets/{name}/episodes",
         content=body,
         timeout=60,
@@ -184,32 +184,32 @@ def test_reads_can_require_the_token_too(server_factory: ServerFactory) -> None:
         "/datasets/x/summary",
         "/episodes/1",
     ):
-        response = httpx.get(url + path)
+        response = oneshot.get(url + path)
         assert response.status_code == 401, path
-        wrong = httpx.get(url + path, headers={"Authorization": f"Bearer {WRONG}"})
+        wrong = oneshot.get(url + path, headers={"Authorization": f"Bearer {WRONG}"})
         assert wrong.status_code == 401, path
     headers = {"Authorization": f"Bearer {TOKEN}"}
-    assert httpx.get(f"{url}/datasets", headers=headers).json() == []
+    assert oneshot.get(f"{url}/datasets", headers=headers).json() == []
     for path in ("/health", "/ready", "/openapi.json"):
-        assert httpx.get(url + path).status_code == 200, path
-    schema = httpx.get(f"{url}/openapi.json").json()
+        assert oneshot.get(url + path).status_code == 200, path
+    schema = oneshot.get(f"{url}/openapi.json").json()
     assert schema["paths"]["/datasets"]["get"]["security"] == [{"bearer": []}]
     assert "security" not in schema["paths"]["/health"]["get"]
 
 
 def test_without_a_token_nothing_is_checked(live_server, unique_name) -> None:
-    response = httpx.post(
+    response = oneshot.post(
         f"{live_server.url}/datasets", json={"name": unique_name("open"), "domain": DOMAIN}
     )
     assert response.status_code == 201, response.text
-    schema = httpx.get(f"{live_server.url}/openapi.json").json()
+    schema = oneshot.get(f"{live_server.url}/openapi.json").json()
     assert "securitySchemes" not in schema.get("components", {})
 
 
 def test_the_token_never_reaches_a_log_or_an_answer(token_server, unique_name) -> None:
     url = token_server.url
     answers = [
-        httpx.post(
+        oneshot.post(
             f"{url}/datasets",
             json={"name": unique_name("log"), "domain": DOMAIN},
             headers={"Authorization": f"Bearer {token}"},

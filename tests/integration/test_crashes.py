@@ -31,6 +31,7 @@ from benchmarks.ingest import random_episode
 from client.api import PandrClient
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
+from tests import oneshot
 from tests.conftest import Backend, LiveServer, one_server
 from tests.integration.conftest import copy_dataset, job_files, wait_for_job
 from tests.integration.processes import descendants, is_gone, wait_until
@@ -127,7 +128,7 @@ def post_batch(
     headers = {"Content-Type": CONTENT_TYPE, "Authorization": f"Bearer {TOKEN}"}
     if key is not None:
         headers["Idempotency-Key"] = key
-    return httpx.post(
+    return oneshot.post(
         f"{server.url}/datasets/{dataset}/episodes", content=body, timeout=120, headers=headers
     )
 

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import safetensors.numpy
 
+from client.api import http_client
 from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from shared.schemas import MAX_JSON_DEPTH
@@ -52,7 +53,7 @@ def server(tmp_path_factory: pytest.TempPathFactory, backend: Backend) -> Iterat
 
 @pytest.fixture
 def http(server: LiveServer) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, timeout=60) as client:
+    with http_client(base_url=server.url, timeout=60) as client:
         yield client
 
 

@@ -14,13 +14,14 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 import safetensors.numpy
 
 from benchmarks.postgres import PostgresCluster
+from client.api import http_client
 from shared.domains import get_domain
+from tests import oneshot
 from tests.conftest import LiveServer
 from tests.integration.conftest import FINAL_STATES
 from tests.integration.processes import descendants
@@ -110,7 +111,7 @@ def run_jobs_watching_workers(
             ids.append(client.submit_job(DATASET, "pandr", seed=index, preset="smoke")["id"])
     ran_in: dict[int, set[int]] = {job_id: set() for job_id in ids}
     deadline = time.monotonic() + timeout_s
-    with httpx.Client(timeout=30) as http:
+    with http_client(timeout=30) as http:
         while time.monotonic() < deadline:
             for index, server in enumerate(servers):
                 for job_id in ids:
@@ -162,7 +163,9 @@ def assert_adapt_answers_alike(replicas: list[LiveServer], model_ids: list[int])
             "record_every": 5,
             "seed": 3,
         }
-        answers = [httpx.post(f"{server.url}/adapt", json=body, timeout=60) for server in replicas]
+        answers = [
+            oneshot.post(f"{server.url}/adapt", json=body, timeout=60) for server in replicas
+        ]
         assert [a.status_code for a in answers] == [200, 200], [a.text for a in answers]
         first, second = (answer.json() for answer in answers)
         assert first.pop("adaptation") != second.pop("adaptation")
@@ -174,11 +177,11 @@ def assert_adapt_answers_alike(replicas: list[LiveServer], model_ids: list[int])
             "next_observations": [[0.2, 0.1]] * 5,
         }
         inferred = [
-            httpx.post(
+            oneshot.post(
                 f"{server.url}/infer-context", timeout=60, json={"model": model, "context": context}
             ).json()
             for server in replicas
         ]
         assert inferred[0] == inferred[1]
-    listed = [httpx.get(f"{server.url}/adaptations").json() for server in replicas]
+    listed = [oneshot.get(f"{server.url}/adaptations").json() for server in replicas]
     assert listed[0] == listed[1] and len(listed[0]) == 2 * len(model_ids)

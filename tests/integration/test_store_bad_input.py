@@ -18,6 +18,7 @@ import safetensors.numpy
 
 from shared.codec import CONTENT_TYPE, META_FIELDS, METADATA_KEY
 from shared.domains import get_domain
+from tests import oneshot
 
 pytestmark = pytest.mark.slow
 
@@ -28,15 +29,15 @@ JSON = "application/json"
 
 def counts(url: str, dataset: str | None = None) -> dict[str, int]:
     """Every count a bad request could change."""
-    datasets = httpx.get(f"{url}/datasets").json()
+    datasets = oneshot.get(f"{url}/datasets").json()
     result = {
         "datasets": len(datasets),
         "episodes": sum(d["episodes"] for d in datasets),
         "transitions": sum(d["transitions"] for d in datasets),
-        "policies": len(httpx.get(f"{url}/policies").json()),
+        "policies": len(oneshot.get(f"{url}/policies").json()),
     }
     if dataset is not None:
-        summary = httpx.get(f"{url}/datasets/{dataset}/summary").json()
+        summary = oneshot.get(f"{url}/datasets/{dataset}/summary").json()
         result.update(
             dataset_episodes=summary["episodes"], dataset_transitions=summary["transitions"]
         )
@@ -81,7 +82,7 @@ def binary_body(episodes: list[dict]) -> bytes:
 
 def post(url: str, dataset: str, content_type: str | None, body: bytes) -> httpx.Response:
     headers = {"content-type": content_type} if content_type else {}
-    return httpx.post(
+    return oneshot.post(
         f"{url}/datasets/{dataset}/episodes", content=body, headers=headers, timeout=30
     )
 
@@ -93,7 +94,7 @@ def weights_b64() -> str:
 @pytest.fixture
 def dataset(store_server, unique_name) -> str:
     name = unique_name("bad")
-    httpx.post(
+    oneshot.post(
         f"{store_server.url}/datasets", json={"name": name, "domain": DOMAIN}
     ).raise_for_status()
     return name
@@ -102,7 +103,7 @@ def dataset(store_server, unique_name) -> str:
 @pytest.fixture(scope="module")
 def other_domain_policy(store_server) -> int:
     body = {"domain": "ant-wind", "variant": 0, "architecture": {}, "weights": weights_b64()}
-    return httpx.post(f"{store_server.url}/policies", json=body).json()["id"]
+    return oneshot.post(f"{store_server.url}/policies", json=body).json()["id"]
 
 
 def set_array(key: str, value: Callable[[dict], np.ndarray]) -> Callable[[dict, int], None]:
@@ -314,7 +315,7 @@ def test_unknown_dataset_episode_and_bad_paging(store_server, dataset) -> None:
         "/datasets/no-such-dataset/episodes",
         "/episodes/999999999",
     ):
-        response = httpx.get(url + path)
+        response = oneshot.get(url + path)
         assert response.status_code == 404, path
         assert response.json()["detail"].split(":")[0] in {"dataset", "episode"}
     for query, field in (
@@ -323,7 +324,7 @@ def test_unknown_dataset_episode_and_bad_paging(store_server, dataset) -> None:
         ("offset=-3", "offset"),
         ("variant=abc", "variant"),
     ):
-        response = httpx.get(f"{url}/datasets/{dataset}/episodes?{query}")
+        response = oneshot.get(f"{url}/datasets/{dataset}/episodes?{query}")
         assert response.status_code == 422, query
         assert response.json()["detail"].startswith(f"{field}: "), response.text
 
@@ -346,7 +347,7 @@ DATASET_CASES = {
 def test_bad_dataset_is_refused(store_server, case: str) -> None:
     body, content_type, status, detail = DATASET_CASES[case]
     before = counts(store_server.url)
-    response = httpx.post(
+    response = oneshot.post(
         f"{store_server.url}/datasets",
         content=json.dumps(body),
         headers={"content-type": content_type},
@@ -358,7 +359,9 @@ def test_bad_dataset_is_refused(store_server, case: str) -> None:
 
 def test_duplicate_dataset_is_a_conflict(store_server, dataset) -> None:
     before = counts(store_server.url)
-    response = httpx.post(f"{store_server.url}/datasets", json={"name": dataset, "domain": DOMAIN})
+    response = oneshot.post(
+        f"{store_server.url}/datasets", json={"name": dataset, "domain": DOMAIN}
+    )
     assert response.status_code == 409
     assert response.json()["detail"] == f"name: a dataset named {dataset!r} already exists"
     assert counts(store_server.url) == before
@@ -395,7 +398,7 @@ def test_bad_policy_is_refused(store_server, case: str) -> None:
     body.update(changes)
     body = {k: v for k, v in body.items() if v is not None}
     before = counts(store_server.url)
-    response = httpx.post(f"{store_server.url}/policies", json=body)
+    response = oneshot.post(f"{store_server.url}/policies", json=body)
     assert response.status_code == status, response.text
     assert detail in response.json()["detail"]
     assert counts(store_server.url) == before
@@ -405,7 +408,7 @@ def test_oversized_bodies_get_413_and_store_nothing(backend_factory, unique_name
     limit = 100_000
     server = backend_factory(env={"PANDR_MAX_BODY_BYTES": str(limit)})
     name = unique_name()
-    httpx.post(f"{server.url}/datasets", json={"name": name, "domain": DOMAIN}).raise_for_status()
+    oneshot.post(f"{server.url}/datasets", json={"name": name, "domain": DOMAIN}).raise_for_status()
     rng = np.random.default_rng(4)
     small = binary_body([episode(rng, steps=50)])
     large = binary_body([episode(rng, steps=1000) for _ in range(3)])
@@ -414,7 +417,7 @@ def test_oversized_bodies_get_413_and_store_nothing(backend_factory, unique_name
 
     declared = post(server.url, name, CONTENT_TYPE, large)
     chunks = (large[i : i + 16_384] for i in range(0, len(large), 16_384))
-    streamed = httpx.post(
+    streamed = oneshot.post(
         f"{server.url}/datasets/{name}/episodes",
         content=chunks,
         headers={"content-type": CONTENT_TYPE},
@@ -422,7 +425,7 @@ def test_oversized_bodies_get_413_and_store_nothing(backend_factory, unique_name
     as_json = post(server.url, name, JSON, json_body([episode(rng, steps=1000)]))
     policy = json.dumps({"domain": DOMAIN, "architecture": {}, "weights": "A" * limit}).encode()
     policy_chunks = (policy[i : i + 8192] for i in range(0, len(policy), 8192))
-    policy_streamed = httpx.post(
+    policy_streamed = oneshot.post(
         f"{server.url}/policies", headers={"content-type": JSON}, content=policy_chunks
     )
     for response in (declared, streamed, as_json, policy_streamed):

@@ -6,7 +6,6 @@ import json
 import subprocess
 import sys
 
-import httpx
 import numpy as np
 import pytest
 import safetensors.numpy
@@ -14,6 +13,7 @@ import safetensors.numpy
 from client.api import ApiError
 from shared.codec import CONTENT_TYPE
 from shared.domains import catalogue_json, get_domain
+from tests import oneshot
 
 pytestmark = pytest.mark.slow
 
@@ -175,10 +175,10 @@ def test_binary_episode_is_served_only_when_asked(store_server, unique_name) -> 
     with store_server.client() as client:
         client.create_dataset(name, DOMAIN)
         (episode_id,) = client.post_episodes(name, [make_episode(rng, 2)])
-    plain = httpx.get(f"{store_server.url}/episodes/{episode_id}")
+    plain = oneshot.get(f"{store_server.url}/episodes/{episode_id}")
     assert plain.headers["content-type"].startswith("application/json")
     assert plain.json()["length"] == 2
-    binary = httpx.get(
+    binary = oneshot.get(
         f"{store_server.url}/episodes/{episode_id}", headers={"Accept": CONTENT_TYPE}
     )
     assert binary.headers["content-type"] == CONTENT_TYPE
