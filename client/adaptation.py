@@ -10,7 +10,10 @@ collector: adapting never switches on a guess. Models tuned to act by switching
 (`adapt_act="switching"`) act with client.switching: at every state the best, by the
 downloaded value function, of the V-ranked collectors' own policies; models tuned to act
 "nearest" act with the own policy of the collector of the train variant whose z_e centroid
-lies nearest the probe's (the server's answer names it; V is not asked which is best).
+lies nearest the probe's (the server's answer names it; V is not asked which is best);
+pandr-cm models tuned to act "rollout" act with the own policy of the collector whose
+rollouts in the server's world model of the probe's variant predict the highest return
+(the probe's context goes to /adapt instead of z_e).
 """
 
 from __future__ import annotations
@@ -157,15 +160,22 @@ def acting_rule(model: dict[str, Any], options: RunOptions) -> tuple[str, int]:
 def server_act(act: str, size: int, embedding: str | None = None) -> dict[str, Any]:
     """/adapt's `act` and `pool` for a client acting rule: the server ascends in the
     collectors' mixture weights for "mixture", in z_pi (for the decoder) otherwise, and
-    answers the nearest variant's collector for "nearest"; `embedding` names where a
+    answers the nearest variant's collector for "nearest" and the world model's pick for
+    "rollout"; `embedding` names where a
     mixture is embedded (else the model's own setting)."""
-    if act == "nearest":
-        return {"act": "nearest"}
+    if act in ("nearest", "rollout"):
+        return {"act": act}
     if act != "mixture":
         return {"act": "decoded"}
     return {"act": "mixture", "pool": size} | (
         {} if embedding is None else {"mixture_embedding": embedding}
     )
+
+
+def probe_of(act: str, inferred: dict[str, Any], context: dict[str, Any]) -> dict[str, Any]:
+    """/adapt's probe: its z_e, or for act "rollout" the context itself (the world model
+    encodes the probe's transitions, not z_e)."""
+    return {"context": context} if act == "rollout" else {"z_e": inferred["z_e"]}
 
 
 def newest_model(api: PandrClient, domain: str) -> dict[str, Any]:
@@ -224,7 +234,7 @@ def run(
     answer = api.adapt(
         model["id"],
         starts,
-        z_e=inferred["z_e"],
+        **probe_of(act, inferred, context),
         domain=domain,
         steps=options.ga_steps,
         incumbent=incumbent_of(model, policy_row["id"], options),
@@ -400,8 +410,10 @@ class Choice:
     """What `client run` acts with, and what choosing it cost."""
 
     policy: Any
-    acted_with: str  # "decoded", "collector", "nearest", "mixture", "switching" or "probe"
-    acting_policy: int | None  # the collector's policy id (acted_with collector, nearest, probe)
+    # "decoded", "collector", "nearest", "rollout", "mixture", "switching" or "probe"
+    acted_with: str
+    # the collector's policy id (acted_with collector, nearest, rollout, probe)
+    acting_policy: int | None
     step: int
     extra_episodes: int
 
@@ -421,7 +433,8 @@ def choose_policy(
     incumbent (actor, policy id: the probe collector) where given and the answer's
     incumbent rule is not confident that switching beats it; the switching policy where
     the model acts by switching; the nearest variant's collector where the server
-    answered method "nearest"; else the decoded z_pi where the server predicts it
+    answered method "nearest", the world model's pick where it answered "rollout"; else
+    the decoded z_pi where the server predicts it
     beats the V-ranked collector with confidence, else that collector's own policy (no
     decoder loss). Online: every recorded candidate, that collector, the switching
     policy and the incumbent rolled out, the best measured kept. An answer with a
@@ -452,9 +465,10 @@ def choose_policy(
         return Choice(incumbent[0], "probe", incumbent[1], 0, 0)
     if switching is not None:
         return Choice(switching, "switching", None, 0, 0)
-    if answer.get("method") == "nearest":
-        (nearest_id,) = answer["mixture"]["policies"]
-        return Choice(collector_actor(api, api.get_policy(nearest_id)), "nearest", nearest_id, 0, 0)
+    if answer.get("method") in ("nearest", "rollout"):  # one collector, chosen without V
+        (chosen_id,) = answer["mixture"]["policies"]
+        actor = collector_actor(api, api.get_policy(chosen_id))
+        return Choice(actor, answer["method"], chosen_id, 0, 0)
     if ranked_id is not None and not answer.get("gain_confident", True):
         return Choice(ranked_actor(), "collector", ranked_id, 0, 0)
     if answer.get("mixture"):

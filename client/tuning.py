@@ -35,13 +35,14 @@ from client.adaptation import (
     collector_actor,
     fetch_decoder,
     fetch_value,
+    probe_of,
     server_act,
     training_collectors,
 )
 from client.api import PandrClient
 from client.mixture import mixture_key
 from client.switching import Member, SwitchingPolicy, pool
-from shared.choices import TUNING_GRIDS
+from shared.choices import TUNING_GRIDS, WORLD_MODEL_ALGORITHMS
 from shared.domains import get_domain, make_env
 
 VALIDATION_SHARE = 0.2  # of the train variants, held out by each validation model
@@ -85,6 +86,9 @@ PICK_ONLY = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01)
 # Picking by z_e instead of V: the own collector of the nearest train variant
 # (docs/learner.md, pandr-c item 9); one collector's own network, as pick-only.
 NEAREST = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01, act="nearest")
+# Picking by a world model's rollouts (pandr-cm only, `grid_for`): one collector's own
+# network, as pick-only.
+ROLLOUT = AdaptSettings(kappa=0.0, radius=0.0, steps=0, lr=0.01, act="rollout")
 ALL_COLLECTORS = 1000  # a pool larger than any dataset's collectors: all of them
 SWITCHING: tuple[AdaptSettings, ...] = tuple(
     AdaptSettings(kappa, 0.0, 0, 0.01, act="switching", pool=size)
@@ -106,6 +110,7 @@ GRID: tuple[AdaptSettings, ...] = (
     PROBE_ONLY,
     PICK_ONLY,
     NEAREST,
+    ROLLOUT,
     *SWITCHING,
     *MIXTURE,
     *(
@@ -122,6 +127,7 @@ SMALL_GRID: tuple[AdaptSettings, ...] = (
     PROBE_ONLY,
     PICK_ONLY,
     NEAREST,
+    ROLLOUT,
     AdaptSettings(1.0, 0.0, 0, 0.01, act="switching", pool=3),
     AdaptSettings(0.0, 0.0, 20, 0.05, act="mixture", pool=2),
     AdaptSettings(2.0, 0.25, 100, 0.1),
@@ -231,6 +237,13 @@ def score_settings(
     return score_rows(grid, [returns[i] for i in range(len(grid))]), spent
 
 
+def grid_for(grid: Sequence[AdaptSettings], algorithm: str) -> tuple[AdaptSettings, ...]:
+    """`grid` without act "rollout" for an algorithm that trains no world model."""
+    if algorithm in WORLD_MODEL_ALGORITHMS:
+        return tuple(grid)
+    return tuple(setting for setting in grid if setting.act != "rollout")
+
+
 def tune(
     api: PandrClient,
     domain: str,
@@ -298,7 +311,8 @@ def _score_variant(
     probe_actor = collector_actor(api, probe_row)
     incumbent = (probe_actor, probe_row["id"])  # the incumbent rule, as `client run` applies it
     context = rollout.probe(make, probe_actor, 50, seed=seed * 1000 + variant + 100 * probe)
-    z_e = api.infer_context(model["id"], context, domain=domain)["z_e"]
+    inferred = api.infer_context(model["id"], context, domain=domain)
+    z_e = inferred["z_e"]
     states = rollout.initial_states(make, seeds[:8])
     options = RunOptions(select="predicted", seed=seed)
     cache: dict[tuple, float] = {}
@@ -308,7 +322,7 @@ def _score_variant(
         answer = api.adapt(
             model["id"],
             states,
-            z_e=z_e,
+            **probe_of(setting.act, inferred, context),
             domain=domain,
             steps=setting.steps,
             lr=setting.lr,
@@ -353,7 +367,7 @@ def _switching(
 
 def _acting_key(choice, answer: dict[str, Any], setting: AdaptSettings) -> tuple:
     """Settings that act identically share one set of rollouts."""
-    if choice.acted_with in ("collector", "nearest", "probe"):  # one collector's own policy
+    if choice.acted_with in ("collector", "nearest", "rollout", "probe"):  # one collector's own
         return (choice.acting_policy,)
     if choice.acted_with == "switching":
         members = tuple(m.policy_id for m in choice.policy.members)

@@ -25,15 +25,18 @@ ALGORITHMS: tuple[str, ...] = (
     "pandr-c",
     "pandr-com",
     "pandr-ce",
+    "pandr-cm",
 )
+WORLD_MODEL_ALGORITHMS: tuple[str, ...] = ("pandr-cm",)  # those that can act "rollout"
 TRAIN_PRESETS: tuple[str, ...] = ("smoke", "quick", "bench", "paper")
 ADAPT_INITS: tuple[str, ...] = ("random", "policies")
 SELECTIONS: tuple[str, ...] = ("predicted", "online")
-ACTS: tuple[str, ...] = ("decoded", "switching", "probe", "mixture", "nearest")
+ACTS: tuple[str, ...] = ("decoded", "switching", "probe", "mixture", "nearest", "rollout")
 SERVER_ACTS: tuple[str, ...] = (
     "decoded",
     "mixture",
     "nearest",
+    "rollout",
 )  # the acting rules /adapt answers for
 MIXTURE_EMBEDDINGS: tuple[str, ...] = ("interpolated", "encoded")  # /adapt mixture_embedding
 TUNING_GRIDS: tuple[str, ...] = ("full", "small")  # `client tune --grid`

@@ -151,12 +151,14 @@ class AdaptIn(_Strict):
         le=100,
         description="conservative models: trust radius; default: the model's",
     )
-    act: Literal["decoded", "mixture", "nearest"] | None = Field(
+    act: Literal["decoded", "mixture", "nearest", "rollout"] | None = Field(
         default=None,
         description="conservative models: where the ascent runs: 'decoded' (z_pi, for the "
         "decoder) or 'mixture' (weights of the pool V-ranked collectors); or 'nearest': no "
         "ascent, the own collector of the train variant whose z_e centroid is nearest "
-        "z_e; default: the model's adapt_act ('mixture' or 'nearest' if it is, else "
+        "z_e; or 'rollout' (pandr-cm, give context, not z_e): the collector whose "
+        "rollouts in the world model of the context's variant predict the highest return; "
+        "default: the model's adapt_act ('mixture', 'nearest' or 'rollout' if it is, else "
         "'decoded')",
     )
     pool: int | None = Field(
@@ -192,7 +194,9 @@ class Candidate(BaseModel):
     z_pi: list[float]
     predicted_value: float
     predicted_std: float = 0.0
-    mixture: Mixture | None = Field(default=None, description="act 'mixture' or 'nearest' only")
+    mixture: Mixture | None = Field(
+        default=None, description="act 'mixture', 'nearest' or 'rollout' only"
+    )
 
 
 class PolicyScore(BaseModel):
@@ -219,10 +223,17 @@ class IncumbentScore(PolicyScore):
     )
 
 
+class RolloutReturn(BaseModel):
+    """A collector's return as the world model predicts it (act 'rollout')."""
+
+    policy: int
+    predicted_return: float
+
+
 class AdaptOut(BaseModel):
     adaptation: int
     model: int
-    method: Literal["gradient_ascent", "closed_form", "nearest"]
+    method: Literal["gradient_ascent", "closed_form", "nearest", "rollout"]
     z_e: list[float]
     z_pi: list[float]
     predicted_value: float
@@ -238,15 +249,18 @@ class AdaptOut(BaseModel):
     gain_confident: bool = Field(
         description="z_pi's lower bound beats the V-ranked "
         "collector's predicted value; if not, act with that "
-        "collector's own policy (method 'nearest' does not ask V: always true)"
+        "collector's own policy (methods 'nearest' and 'rollout' do not ask V: always true)"
     )
     mixture: Mixture | None = Field(
         default=None,
-        description="act 'mixture': the collectors and weights to act with; method "
-        "'nearest': the nearest variant's collector, weight 1",
+        description="act 'mixture': the collectors and weights to act with; methods "
+        "'nearest' and 'rollout': the collector chosen, weight 1",
     )
     nearest_variant: int | None = Field(
         default=None, description="method 'nearest': the train variant whose collector it is"
+    )
+    rollout_returns: list[RolloutReturn] | None = Field(
+        default=None, description="method 'rollout': every collector's predicted return"
     )
     incumbent: IncumbentScore | None = Field(
         default=None, description="where the request named an incumbent: the incumbent rule"

@@ -43,7 +43,7 @@ from tests.integration.conftest import DOMAIN, SMOKE_DATASET, run_client, wait_f
 from tests.postgres import check_integrity as check_postgres_integrity
 from tests.postgres import skip_or_fail
 
-SMOKE_ALGORITHMS = ("pandr", "pdvf", "pandr-c", "pandr-ce")
+SMOKE_ALGORITHMS = ("pandr", "pdvf", "pandr-c", "pandr-ce", "pandr-cm")
 # the Postgres variant starts a cluster (a server process): slow, left out of `make test-fast`
 BACKENDS = ("sqlite", pytest.param("postgres", marks=pytest.mark.slow))
 

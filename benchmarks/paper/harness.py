@@ -25,11 +25,11 @@ from benchmarks.live_server import collect_command
 from benchmarks.paper import scores
 from benchmarks.paper.evaluation import DecodedSet, PolicyList, RandomPolicy, returns_by_row
 from client import rollout
-from client.adaptation import fetch_decoder, fetch_value, probe_collector
+from client.adaptation import fetch_decoder, fetch_value, probe_collector, probe_of
 from client.api import PandrClient
 from client.mixture import mixture_policy
 from client.switching import Member, SwitchingPolicy
-from client.tuning import FOLDS, GRID, SMALL_GRID, AdaptSettings, choose, tune
+from client.tuning import FOLDS, GRID, SMALL_GRID, AdaptSettings, choose, grid_for, tune
 from server.learning import inference
 from server.learning.algorithms import ALGORITHMS
 from server.learning.checkpoint import model_from_safetensors
@@ -285,11 +285,12 @@ class Harness:
         tuned = self.tuning(algorithm)
         return {**tuned["overrides"], "tuned_on": tuned["validation_variants"]}
 
-    def tuning_grid(self) -> Sequence[AdaptSettings]:
-        return SMALL_GRID if self.plan.mode == "smoke" else GRID
+    def tuning_grid(self, algorithm: str) -> Sequence[AdaptSettings]:
+        return grid_for(SMALL_GRID if self.plan.mode == "smoke" else GRID, algorithm)
 
     def tuning_key(self, algorithm: str) -> str:
-        digest = z_hash([float(x) for st in self.tuning_grid() for x in _setting_numbers(st)])
+        grid = self.tuning_grid(algorithm)
+        digest = z_hash([float(x) for st in grid for x in _setting_numbers(st)])
         # "incumbent": scored under client run's incumbent rule (choices made before it
         # are not reused)
         return (
@@ -303,7 +304,7 @@ class Harness:
         collectors, every setting of tuning.GRID (--smoke: SMALL_GRID, one per acting rule)
         scored by rollouts there. No test variant is used."""
         smoke = self.plan.mode == "smoke"
-        grid = self.tuning_grid()
+        grid = self.tuning_grid(algorithm)
         key = self.tuning_key(algorithm)
         if key in self.cells:
             return _rechosen(self.cells.get(key), grid)
@@ -496,10 +497,11 @@ class Harness:
         )
         inferred = self.api.infer_context(run.model["id"], context, domain=self.plan.domain)
         starts = rollout.initial_states(make, Seeds.starts(variant))
+        act = _train_config(run).get("adapt_act", "decoded")
         answer = self.api.adapt(
             run.model["id"],
             starts,
-            z_e=inferred["z_e"],
+            **probe_of(act, inferred, context),
             domain=self.plan.domain,
             steps=steps,
             record_every=1,
@@ -522,6 +524,8 @@ class Harness:
                 for c in answer["candidates"]
             ],
         }
+        if answer["method"] == "rollout":
+            value["rollout_returns"] = answer["rollout_returns"]
         self.cells.put(key, value)
         return value
 
@@ -586,7 +590,7 @@ class Harness:
     def evaluate(self, run: ModelRun, variant: int, decoder) -> Evaluated:
         cell = self.adapt_cell(run, variant)
         candidates = cell["candidates"]
-        if cell["method"] == "nearest":  # no ascent: the same collector at every step
+        if cell["method"] in ("nearest", "rollout"):  # no ascent: one collector at every step
             steps = range(self.plan.ga_steps_for(run.algorithm) + 1)
             candidates = [dict(candidates[0], step=s) for s in steps]
         closed = cell["method"] == "closed_form"
@@ -634,8 +638,8 @@ class Harness:
         self.add_ranking(run, variant, cell, decoder, result)
         if _conservative(run.algorithm):
             act = _train_config(run).get("adapt_act")
-            if act == "nearest":  # a collector V did not pick: no fallback to V's
-                result.acted = "nearest"
+            if act in ("nearest", "rollout"):  # a collector V did not pick: no fallback to V's
+                result.acted = act
             else:
                 self.apply_fallback(result, candidates, chosen, _kappa(run))
             if act == "switching":
@@ -667,6 +671,12 @@ class Harness:
         probe, model = cell["probe_policy"], self.trained(run)
         if probe not in model.policy_ids:
             return
+        if result.acted == "rollout":
+            if _rollout_keeps_probe(cell, candidates[0], probe):
+                probe_return = float(np.mean(self.raw["train"][probe][variant]))
+                result.zero_shot, result.acted = probe_return, "probe"
+                result.ga_zero_shot = dict.fromkeys(result.ga_zero_shot, probe_return)
+            return
         rank = self.ranking_cell(run, variant, cell)
         ranked_z = rank["z_pi"][rank["policies"].index(result.picks["v_ranked"])]
         states = rollout.initial_states(self.make(variant), Seeds.starts(variant))
@@ -676,7 +686,7 @@ class Harness:
 
         def keeps(index: int) -> bool:
             candidate = candidates[index]
-            fell_back = result.acted != "nearest" and not beats(
+            fell_back = result.acted not in ("nearest", "rollout") and not beats(
                 scores.bound(candidate, _kappa(run)), result.predicted["v_ranked"]
             )
             z = ranked_z if fell_back else candidate["z_pi"]
@@ -946,6 +956,14 @@ def _rechosen(cell: dict[str, Any], grid: Sequence[AdaptSettings]) -> dict[str, 
     recorded would otherwise keep its old choice)."""
     chosen = choose(cell["scores"], grid)
     return {**cell, "chosen": asdict(chosen), "overrides": chosen.overrides()}
+
+
+def _rollout_keeps_probe(cell: Mapping[str, Any], candidate: Mapping[str, Any], probe: int) -> bool:
+    """The incumbent rule of act "rollout", as the server applies it: the world model, not
+    V, judges whether its pick is predicted to beat the probe collector."""
+    predicted = {row["policy"]: row["predicted_return"] for row in cell["rollout_returns"]}
+    (chosen,) = candidate["mixture"]["policies"]
+    return probe in predicted and not beats(predicted[chosen] - predicted[probe], 0.0)
 
 
 def _setting_numbers(setting: AdaptSettings) -> list[float]:

@@ -300,7 +300,7 @@ def headline_lines(all_results: Mapping[str, Mapping[str, Any]]) -> list[str]:
 
 
 CONSERVATIVE = "pandr-c"  # the method that adapts conservatively (docs/learner.md)
-CONSERVATIVES = ("pandr-c", "pandr-ce")  # each gets its table where a run holds it
+CONSERVATIVES = ("pandr-c", "pandr-ce", "pandr-cm")  # each gets its table where a run holds it
 
 
 def apart(upper: Mapping[str, Any] | None, lower: Mapping[str, Any] | None) -> str:

@@ -46,7 +46,7 @@ def tune(
     from rich.console import Console
 
     from client.commands.train import follow_job
-    from client.tuning import GRIDS
+    from client.tuning import GRIDS, grid_for
     from client.tuning import tune as run_tuning
 
     extra = _extra_config(config)
@@ -89,7 +89,7 @@ def tune(
             seed=seed,
             probes=probes,
             on_variant=lambda v: console.print(f"scored variant {v}"),
-            grid=GRIDS[grid.value],
+            grid=grid_for(GRIDS[grid.value], algo.value),
         )
         output = result.to_json()
         if final:

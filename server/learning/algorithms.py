@@ -30,6 +30,9 @@ class AlgorithmSpec:
     # Ours ("pandr-ce"): one model of `model_members` pandr-c models that differ only by
     # their seed (server/learning/members.py).
     model_members: bool = False
+    # Ours ("pandr-cm"): beside pandr-c's, a world model of the probe's variant
+    # (server/learning/world_model.py) that ranks the collectors by rollouts (act "rollout").
+    world_model: bool = False
 
     def normalizes_env(self, contrastive_unit_env: bool) -> bool:
         """PDVF's dynamics embeddings are always L2-normalised; contrastive ones when the
@@ -91,6 +94,16 @@ _TABLE = (
         "pandr-c as one model of several pandr-c models that differ only by their seed",
         conservative=True,
         model_members=True,
+    ),
+    AlgorithmSpec(
+        "pandr-cm",
+        "contrastive",
+        "neural",
+        True,
+        True,
+        "pandr-c with a world model of the probe's variant that ranks the collectors",
+        conservative=True,
+        world_model=True,
     ),
 )
 

@@ -27,7 +27,10 @@ from server.learning.adaptation import (
 from server.learning.encoders import Encoder, renormalise_parts
 from server.learning.model import TrainedModel
 from server.learning.value import QuadraticValue
+from server.learning.world_model import Actor, predicted_returns
 from shared.value import beats
+
+MAX_ROLLOUT_STARTS = 8  # act "rollout" rolls every collector out from at most this many
 
 
 def _tensor(array: Any, name: str, columns: int) -> torch.Tensor:
@@ -127,6 +130,7 @@ def adapt(
     mixture_embedding: str | None = None,
     incumbent: int | None = None,
     homes: Mapping[int, int] | None = None,
+    rollouts: Rollouts | None = None,
 ) -> dict[str, Any]:
     """Optimise z_pi for the env embedding z_e from the given initial states.
 
@@ -150,6 +154,8 @@ def adapt(
     switch to beats it with confidence (see `_incumbent`). A conservative model acting
     "nearest" does not ascend: it answers the own collector (`homes`: train variant ->
     policy id) of the train variant whose z_e centroid lies nearest z_e (`_nearest`).
+    A pandr-cm model acting "rollout" answers the collector whose rollouts in its world
+    model of the probe's variant predict the highest return (`rollouts`, `_rollout`).
     """
     index = None if incumbent is None else policy_index(model, incumbent)
     states = _tensor(initial_states, "initial_states", model.spec.obs_dim)
@@ -177,8 +183,11 @@ def adapt(
         pool=pool,
         mixture_embedding=mixture_embedding,
         homes=homes,
+        rollouts=rollouts,
     )
-    if index is not None:
+    if index is not None and answer["method"] == "rollout":
+        answer["incumbent"] = _rollout_incumbent(answer, index, model.policy_ids[index])
+    elif index is not None:
         incumbent_kappa = model.config.adapt_incumbent_kappa if conservative else 0.0
         answer["incumbent"] = _incumbent(model, objective, answer, index, incumbent_kappa)
     return answer
@@ -204,9 +213,10 @@ def _answer(
     pool: int | None,
     mixture_embedding: str | None,
     homes: Mapping[int, int] | None,
+    rollouts: Rollouts | None = None,
 ) -> dict[str, Any]:
     """adapt()'s answer before the incumbent's test: closed form, nearest variant's
-    collector, mixture or z_pi ascent."""
+    collector, the world model's pick, mixture or z_pi ascent."""
     config = model.config
     conservative = model.algorithm_spec.conservative
     if isinstance(model.value, QuadraticValue):
@@ -218,6 +228,8 @@ def _answer(
     act = (config.adapt_act if act is None else act) if conservative else "decoded"
     if act == "nearest":
         return _nearest(model, env, policies, homes or {})
+    if act == "rollout":
+        return _rollout(model, policies, rollouts)
     if act == "mixture":
         pool = config.adapt_pool if pool is None else pool
         embedding = (
@@ -300,12 +312,20 @@ def _nearest(
             break
     else:
         raise ValueError("act: no train variant of the model has its own collector in homes")
+    return _collector_answer("nearest", model, policies, policy, nearest_variant=variant)
+
+
+def _collector_answer(
+    method: str, model: TrainedModel, policies: list[dict[str, Any]], policy: int, **extra: Any
+) -> dict[str, Any]:
+    """An answer that acts with one collector's own policy, chosen without V (so
+    gain_confident is true); its z_pi and values are V's scores of that collector."""
     index = model.policy_ids.index(policy)
     row = policies[index]
     mixture = {"policies": [policy], "weights": [1.0]}
     scored = {key: row[key] for key in ("z_pi", "predicted_value", "predicted_std")}
     return {
-        "method": "nearest",
+        "method": method,
         **scored,
         "step": 0,
         "candidates": [{"step": 0, "start": index, **scored, "mixture": mixture}],
@@ -313,8 +333,49 @@ def _nearest(
         "ranked": _ranked(policies),
         "gain_confident": True,
         "mixture": mixture,
-        "nearest_variant": variant,
+        **extra,
     }
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """What act "rollout" needs beside the model: the probe's (T, 2 obs + act) rows of
+    (s, a, s' - s), the collectors' own policies by policy id, the (S, obs) states to
+    start from and the domain's episode length."""
+
+    context: np.ndarray
+    actors: Mapping[int, Actor]
+    starts: np.ndarray
+    horizon: int
+
+
+def _rollout(
+    model: TrainedModel, policies: list[dict[str, Any]], rollouts: Rollouts | None
+) -> dict[str, Any]:
+    """adapt() for a pandr-cm model acting "rollout": every collector of the model's data
+    with a policy in `rollouts.actors` rolls out in the world model of the probe's
+    variant; the one predicted highest is the answer (V is not asked which is best:
+    gain_confident is true). "rollout_returns" lists every predicted return."""
+    world = model.world_model
+    if world is None:
+        raise ValueError(f"act: 'rollout' needs a world model; {model.algorithm} has none")
+    if rollouts is None:
+        raise ValueError("act: 'rollout' needs the probe's context and the collectors")
+    ids = [policy for policy in model.policy_ids if policy in rollouts.actors]
+    if not ids:
+        raise ValueError("act: 'rollout' needs the own policy of a collector of the model")
+    returns = predicted_returns(
+        world,
+        world.encode(rollouts.context),
+        [rollouts.actors[policy] for policy in ids],
+        rollouts.starts[:MAX_ROLLOUT_STARTS],
+        rollouts.horizon,
+    )
+    predicted = [
+        {"policy": p, "predicted_return": float(r)} for p, r in zip(ids, returns, strict=True)
+    ]
+    best = ids[int(np.argmax(returns))]
+    return _collector_answer("rollout", model, policies, best, rollout_returns=predicted)
 
 
 @dataclass(frozen=True)
@@ -435,6 +496,23 @@ def _incumbent(
         "gain_std": spread,
         "kappa": kappa,
         "confident": beats(value + gain - kappa * spread, value),
+    }
+
+
+def _rollout_incumbent(answer: dict[str, Any], index: int, policy: int) -> dict[str, Any]:
+    """The incumbent rule of act "rollout", judged by the world model, not by V: switch
+    where the answer's collector is predicted to return more than the incumbent (where
+    the incumbent's own policy was not rolled out, switch)."""
+    predicted = {row["policy"]: row["predicted_return"] for row in answer["rollout_returns"]}
+    (chosen,) = answer["mixture"]["policies"]
+    known = policy in predicted
+    gain = predicted[chosen] - predicted[policy] if known else 0.0
+    return {
+        **answer["policies"][index],
+        "gain": gain,
+        "gain_std": 0.0,
+        "kappa": 0.0,
+        "confident": beats(gain, 0.0) or not known,
     }
 
 

@@ -4,7 +4,7 @@ domain-free metadata the adaptation service needs."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any, TypedDict
+from typing import Any, NotRequired, TypedDict
 
 import torch
 from torch import nn
@@ -13,6 +13,7 @@ from server.learning.algorithms import AlgorithmSpec, get_algorithm
 from server.learning.encoders import Encoder, EncoderStack, PolicyDecoder, SetEncoder
 from server.learning.presets import TrainConfig
 from server.learning.value import NeuralValue, QuadraticValue, ReturnNormaliser, ValueEnsemble
+from server.learning.world_model import WorldModelEnsemble
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,10 @@ class ModelSpec:
     # > 1: pandr-ce's combined model of that many members (server/learning/members.py);
     # env_dim, policy_dim, decoder_hidden and value_heads are then the members' summed
     members: int = 1
+    # > 0: pandr-cm's world model (server/learning/world_model.py) of that many members
+    world_model_members: int = 0
+    world_model_z_dim: int = 0
+    world_model_hidden: int = 0
 
     @classmethod
     def build(
@@ -60,6 +65,7 @@ class ModelSpec:
             action_low=tuple(action_low),
             action_high=tuple(action_high),
             value_heads=config.value_heads if algorithm.conservative else 1,
+            **_world_model_spec(algorithm, config),
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -86,11 +92,22 @@ class ModelSpec:
         }
 
 
+def _world_model_spec(algorithm: AlgorithmSpec, config: TrainConfig) -> dict[str, int]:
+    if not algorithm.world_model:
+        return {}
+    return {
+        "world_model_members": config.world_model_members,
+        "world_model_z_dim": config.world_model_z_dim,
+        "world_model_hidden": config.world_model_hidden,
+    }
+
+
 class InferenceModules(TypedDict):
     env_encoder: Encoder
     policy_encoder: Encoder
     policy_decoder: PolicyDecoder
     value: NeuralValue | QuadraticValue | ValueEnsemble
+    world_model: NotRequired[WorldModelEnsemble]
 
 
 def _encoder(spec: ModelSpec, in_dim: int, out_dim: int, normalize: bool) -> Encoder:
@@ -114,12 +131,21 @@ def build_inference_modules(spec: ModelSpec) -> InferenceModules:
         value = ValueEnsemble(*dims, heads=spec.value_heads)
     else:
         value = NeuralValue(*dims)
-    return {
+    modules: InferenceModules = {
         "env_encoder": _encoder(spec, context_dim, spec.env_dim, spec.normalize_env),
         "policy_encoder": _encoder(spec, behaviour_dim, spec.policy_dim, spec.normalize_policy),
         "policy_decoder": PolicyDecoder.from_config(spec.decoder_config()),
         "value": value,
     }
+    if spec.world_model_members > 0:
+        modules["world_model"] = WorldModelEnsemble.build(
+            spec.world_model_members,
+            spec.obs_dim,
+            spec.act_dim,
+            spec.world_model_z_dim,
+            spec.world_model_hidden,
+        )
+    return modules
 
 
 @dataclass
@@ -145,18 +171,23 @@ class TrainedModel:
     # checkpoints written before it (mixture ascent then interpolates)
     policy_states: torch.Tensor | None = None
     policy_states_mask: torch.Tensor | None = None
+    # pandr-cm: the world model that ranks the collectors (act "rollout")
+    world_model: WorldModelEnsemble | None = None
 
     @property
     def algorithm_spec(self) -> AlgorithmSpec:
         return get_algorithm(self.algorithm)
 
     def modules(self) -> dict[str, nn.Module]:
-        return {
+        modules: dict[str, nn.Module] = {
             "env_encoder": self.env_encoder,
             "policy_encoder": self.policy_encoder,
             "policy_decoder": self.policy_decoder,
             "value": self.value,
         }
+        if self.world_model is not None:
+            modules["world_model"] = self.world_model
+        return modules
 
     def eval(self) -> TrainedModel:
         for module in self.modules().values():

@@ -74,6 +74,12 @@ class TrainConfig:
     # pandr-ce only: how many pandr-c models (seeds) the combined model holds; 3 for cost
     # (3x pandr-c's training), measured by size on validation in docs/learner.md
     model_members: int = 3
+    # pandr-cm only: the world model of a variant that ranks the collectors by their
+    # rollouts (world_model.py): its members, each one's Adam steps, z_m's size, its width
+    world_model_members: int = 3
+    world_model_steps: int = 4000
+    world_model_z_dim: int = 8
+    world_model_hidden: int = 128
     # metrics
     metric_segments_per_episode: int = 2
     metric_club_steps: int = 300
@@ -98,7 +104,9 @@ class TrainConfig:
     # validation found that nothing the model picks beats it) or "mixture" (ascent over the
     # weights of the adapt_pool V-ranked collectors; the client acts with the weighted mean
     # of their own actions, client/mixture.py) or "nearest" (the own collector of the train
-    # variant whose z_e centroid lies nearest the probe's; V not asked); chosen by client tune
+    # variant whose z_e centroid lies nearest the probe's; V not asked) or "rollout"
+    # (pandr-cm: the collector whose rollouts in the world model of the probe's variant
+    # predict the highest return; V not asked); chosen by client tune
     adapt_act: str = "decoded"
     adapt_pool: int = 3
     # where mixture ascent puts the mixture of weights w: "interpolated" (w @ the members'
@@ -129,7 +137,7 @@ def _jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
-ADAPT_ACTS = ("decoded", "switching", "probe", "mixture", "nearest")
+ADAPT_ACTS = ("decoded", "switching", "probe", "mixture", "nearest", "rollout")
 """How a client acts with an adaptation (shared.choices.ACTS; client/switching.py)."""
 MIXTURE_EMBEDDINGS = ("interpolated", "encoded")
 """Where mixture ascent embeds a mixture (shared.choices.MIXTURE_EMBEDDINGS)."""
@@ -189,6 +197,15 @@ def _validate(config: TrainConfig) -> None:
         >= 0,
         "com_steps must be >= 1": config.com_steps >= 1,
         "model_members must be >= 1": config.model_members >= 1,
+        "world_model_members, world_model_z_dim and world_model_hidden must be >= 1": all(
+            size >= 1
+            for size in (
+                config.world_model_members,
+                config.world_model_z_dim,
+                config.world_model_hidden,
+            )
+        ),
+        "world_model_steps must be >= 0": config.world_model_steps >= 0,
     }
     failed = [message for message, ok in checks.items() if not ok]
     if failed:
@@ -212,6 +229,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "encoder_hidden": 32,
         "value_samples_per_episode": 2,
         "metric_club_steps": 30,
+        "world_model_members": 2,
+        "world_model_steps": 20,
+        "world_model_hidden": 32,
         **_MI_WEIGHTS,
         **_UNIT_ENV,
         "progress_every": 5,
@@ -221,6 +241,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "representation_steps": 400,
         "value_steps": 400,
         "batch_pairs": 32,
+        "world_model_steps": 1000,
         **_MI_WEIGHTS,
         **_UNIT_ENV,
         "progress_every": 10,

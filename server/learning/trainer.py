@@ -63,6 +63,7 @@ from server.learning.value import (
     value_mse_loss,
     value_ranking_loss,
 )
+from server.learning.world_model import WorldModelConfig, WorldModelEnsemble, fit_world_model
 
 Progress = Callable[[dict[str, Any]], None]
 ShouldStop = Callable[[], bool]
@@ -743,6 +744,9 @@ class TrainingSetup:
             "joint_pretraining": self.config.joint_pretrain_steps if self.algorithm.max_mi else 0,
             "representation": self.config.representation_steps,
             "value": self.config.value_steps,
+            "world_model": self.config.world_model_steps * self.config.world_model_members
+            if self.algorithm.world_model
+            else 0,
         }
 
 
@@ -839,6 +843,28 @@ def run_value(setup: TrainingSetup, trainer: ValueTrainer, reporter: Reporter) -
     return losses
 
 
+def run_world_model(
+    setup: TrainingSetup, reporter: Reporter
+) -> tuple[WorldModelEnsemble, dict[str, float]]:
+    """pandr-cm's world model, on the training episodes (not the held-out ones), and its
+    last step's losses."""
+    config = setup.config
+    last: dict[str, float] = {}
+
+    def tick(step: int, losses: dict[str, float]) -> None:
+        last.update(losses)
+        reporter.tick("world_model", step, losses)
+
+    world_config = WorldModelConfig(
+        z_dim=config.world_model_z_dim,
+        hidden=config.world_model_hidden,
+        members=config.world_model_members,
+        steps=config.world_model_steps,
+    )
+    world = fit_world_model(setup.data, world_config, setup.seed, setup.train_episodes, tick)
+    return world, last
+
+
 def _train(
     data: OfflineData,
     spec: AlgorithmSpec,
@@ -868,6 +894,12 @@ def _train(
     last["value"] = run_value(setup, trainer, reporter)
     timings["value"] = time.perf_counter() - mark
 
+    mark = time.perf_counter()
+    world_model = None
+    if spec.world_model:
+        world_model, last["world_model"] = run_world_model(setup, reporter)
+    timings["world_model"] = time.perf_counter() - mark
+
     modules = setup.modules
     model = TrainedModel(
         algorithm=spec.name,
@@ -883,6 +915,7 @@ def _train(
         policy_encoder=modules.policy_encoder,
         policy_decoder=modules.policy_decoder,
         value=modules.value,
+        world_model=world_model,
     ).eval()
 
     mark = time.perf_counter()

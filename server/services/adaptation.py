@@ -35,6 +35,8 @@ from server.store.adaptations import ModelRef, NewAdaptation
 from server.store.errors import Conflict, Invalid, NotFound
 from server.store.files import read_verified
 from server.store.tables import utc_now
+from shared.domains import get_domain
+from shared.policy import actor_from_safetensors
 from shared.training_schemas import (
     AdaptIn,
     AdaptOut,
@@ -46,7 +48,9 @@ from shared.training_schemas import (
 )
 
 if TYPE_CHECKING:
+    from server.learning.inference import Rollouts
     from server.learning.model import TrainedModel
+    from server.learning.world_model import Actor
 
 # server.learning (torch) is imported at the first model load, not at start-up: the
 # server is ready without it
@@ -130,6 +134,8 @@ class AdaptationService:
         self.engine = engine
         self.cache = cache
         self.sessions = make_sessionmaker(engine)
+        self._actor_cache: dict[tuple[int, str], dict[int, Actor]] = {}
+        self._actors_lock = threading.Lock()
 
     def _lookup(self, model_id: int, domain: str | None) -> tuple[ModelRef, TrainedModel]:
         """The model row's reference and the loaded model, in a read session of their own."""
@@ -157,8 +163,9 @@ class AdaptationService:
         """Adapt z_pi, record the Adaptation row (committed before this returns); the
         answer, and the seconds spent adapting."""
         ref, model = self._lookup(request.model, request.domain)
-        homes = self._homes(model) if _acts_nearest(model, request) else None
-        result, compute_s, row = _adapted(ref, model, request, homes)
+        homes = self._homes(model) if _acts(model, request, "nearest") else None
+        rollouts = self._rollouts(ref, model, request) if _acts(model, request, "rollout") else None
+        result, compute_s, row = _adapted(ref, model, request, homes, rollouts)
         with self.sessions() as session:
             adaptation_id = store.insert_adaptation(session, row)
         candidates = row.candidates
@@ -178,6 +185,7 @@ class AdaptationService:
             gain_confident=result["gain_confident"],
             mixture=result.get("mixture"),
             nearest_variant=result.get("nearest_variant"),
+            rollout_returns=result.get("rollout_returns"),
             incumbent=result.get("incumbent"),
         )
         return answer, compute_s
@@ -195,6 +203,46 @@ class AdaptationService:
                 "among the model's policies; this model has none"
             )
         return homes
+
+    def _rollouts(self, ref: ModelRef, model: TrainedModel, request: AdaptIn) -> Rollouts:
+        """What act "rollout" needs: the probe's context, the collectors' own policies,
+        the start states, the domain's episode length."""
+        from server.learning.inference import Rollouts
+
+        if model.world_model is None:
+            raise Conflict(
+                f"act: 'rollout' needs a world model (pandr-cm); model {ref.id} "
+                f"({model.algorithm}) has none"
+            )
+        if request.context is None:
+            raise Invalid(
+                "context: act 'rollout' needs the probe's context (give it instead of z_e)"
+            )
+        obs, act, next_obs = _context_arrays(model, request.context, "context")
+        return Rollouts(
+            context=np.concatenate([obs, act, next_obs - obs], axis=1),
+            actors=self._actors(ref, model),
+            starts=_matrix(request.initial_states, "initial_states", model.spec.obs_dim),
+            horizon=get_domain(ref.domain).episode_length,
+        )
+
+    def _actors(self, ref: ModelRef, model: TrainedModel) -> dict[int, Actor]:
+        """The model's collectors' own policies (policy id -> act), loaded once per model."""
+        key = (ref.id, ref.weights_sha256)
+        with self._actors_lock:
+            if key in self._actor_cache:
+                return self._actor_cache[key]
+        with self.sessions() as session:
+            files = store.policy_files(session, model.policy_ids)
+        actors: dict[int, Actor] = {
+            policy: actor_from_safetensors(weights, architecture).act
+            for policy, (architecture, weights) in files.items()
+        }
+        with self._actors_lock:
+            self._actor_cache[key] = actors
+            while len(self._actor_cache) > self.cache.capacity:
+                self._actor_cache.pop(next(iter(self._actor_cache)))
+        return actors
 
     def infer_context_json(self, request: InferContextIn) -> Served:
         """infer_context answered as JSON bytes."""
@@ -226,15 +274,18 @@ class AdaptationService:
         return _with_config(blob, config, VALUE_CONFIG_KEY)
 
 
-def _acts_nearest(model: TrainedModel, request: AdaptIn) -> bool:
-    """Whether the answer is the nearest variant's collector (a conservative model's act,
-    asked for or its config's)."""
-    act = request.act or model.config.adapt_act
-    return model.algorithm_spec.conservative and act == "nearest"
+def _acts(model: TrainedModel, request: AdaptIn, act: str) -> bool:
+    """Whether a conservative model acts `act` ("nearest", "rollout"), asked for or its
+    config's."""
+    return model.algorithm_spec.conservative and (request.act or model.config.adapt_act) == act
 
 
 def _adapted(
-    ref: ModelRef, model: TrainedModel, request: AdaptIn, homes: dict[int, int] | None
+    ref: ModelRef,
+    model: TrainedModel,
+    request: AdaptIn,
+    homes: dict[int, int] | None,
+    rollouts: Rollouts | None = None,
 ) -> tuple[dict[str, Any], float, NewAdaptation]:
     """The adaptation's result, the seconds it took, and its row to write."""
     from server.learning import inference
@@ -260,6 +311,7 @@ def _adapted(
         mixture_embedding=request.mixture_embedding,
         incumbent=request.incumbent,
         homes=homes,
+        rollouts=rollouts,
     )
     compute_s = time.perf_counter() - start
     candidates = [

@@ -79,6 +79,18 @@ def collector_homes(session: Session, policy_ids: Sequence[int]) -> dict[int, in
     return homes
 
 
+def policy_files(
+    session: Session, policy_ids: Sequence[int]
+) -> dict[int, tuple[dict[str, Any], bytes]]:
+    """policy id -> (architecture, safetensors weights) of those of `policy_ids` stored."""
+    rows = session.execute(
+        select(Policy.id, Policy.architecture, Policy.weights).where(
+            Policy.id.in_(list(policy_ids))
+        )
+    )
+    return {policy_id: (architecture, weights) for policy_id, architecture, weights in rows}
+
+
 def insert_adaptation(session: Session, row: NewAdaptation) -> int:
     """Write and commit the row (the session must have no transaction open); its id."""
     begin_write(session)

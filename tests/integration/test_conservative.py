@@ -17,9 +17,11 @@ from client.tuning import (
     PICK_ONLY,
     PROBE_ONLY,
     PROBES,
+    ROLLOUT,
     SMALL_GRID,
     AdaptSettings,
     choose,
+    grid_for,
     validation_folds,
     validation_variants,
 )
@@ -56,8 +58,9 @@ def test_the_grid_offers_no_adaptation_then_picking_then_switching_then_ascent()
     assert GRID[0] == PROBE_ONLY and GRID[0].act == "probe"
     assert GRID[1] == PICK_ONLY and GRID[1].steps == 0 and GRID[1].act == "decoded"
     assert GRID[2] == NEAREST and GRID[2].steps == 0 and GRID[2].act == "nearest"
+    assert GRID[3] == ROLLOUT and GRID[3].steps == 0 and GRID[3].act == "rollout"
     switching = [s for s in GRID if s.act == "switching"]
-    assert switching == list(GRID[3 : 3 + len(switching)])
+    assert switching == list(GRID[4 : 4 + len(switching)])
     assert {s.pool for s in switching} >= {2, 3} and all(s.steps == 0 for s in switching)
     assert len(set(GRID)) == len(GRID)
     assert set(GRID[-1].overrides()) == {
@@ -69,6 +72,14 @@ def test_the_grid_offers_no_adaptation_then_picking_then_switching_then_ascent()
         "adapt_pool",
         "adapt_mixture_embedding",
     }
+
+
+def test_only_a_world_model_algorithm_is_tuned_on_rollouts() -> None:
+    assert ROLLOUT in grid_for(GRID, "pandr-cm") and grid_for(GRID, "pandr-cm") == GRID
+    for grid in (GRID, SMALL_GRID):
+        without = grid_for(grid, "pandr-c")
+        assert ROLLOUT not in without and len(without) == len(grid) - 1
+        assert [s for s in grid if s != ROLLOUT] == list(without)
 
 
 def rows(*returns: list[float]) -> list[dict]:
@@ -166,10 +177,10 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
         assert fold["excluded_policies"] == train_config["exclude_policies"]
         assert not set(validation["config"]["policy_ids"]) & trained_there
     scored = [{f.name: row[f.name] for f in fields(AdaptSettings)} for row in result["scores"]]
-    assert [AdaptSettings(**row) for row in scored] == list(SMALL_GRID)
+    assert [AdaptSettings(**row) for row in scored] == list(grid_for(SMALL_GRID, "pandr-c"))
     assert all(len(row["returns"]) == len(held) * PROBES for row in result["scores"])
     chosen = result["chosen"]
-    assert AdaptSettings(**chosen) == choose(result["scores"], SMALL_GRID)
+    assert AdaptSettings(**chosen) == choose(result["scores"], grid_for(SMALL_GRID, "pandr-c"))
     final = api.get_model(result["final_model"])
     config = final["config"]["train_config"]
     assert config["tuned_on"] == held and config["exclude_variants"] == []
@@ -380,3 +391,36 @@ def test_a_pandr_ce_model_serves_and_acts_like_any_model(live_server, smoke_mode
     )
     assert mixture["acted_with"] in {"mixture", "collector", "probe"}
     assert len(mixture["adapted_returns"]) == 2
+
+
+def test_a_pandr_cm_model_acts_with_the_collector_its_world_model_picks(
+    live_server, smoke_models
+) -> None:
+    """pandr-cm through the real server: client run sends the probe's context to /adapt,
+    the world model of the probe's variant ranks the collectors, and the client acts with
+    the own policy of the one it predicts best."""
+    api = live_server.client()
+    model = smoke_models["pandr-cm"]["model"]
+    config = api.get_model(model)["config"]
+    assert config["spec"]["world_model_members"] == config["train_config"]["world_model_members"]
+    report = run_report(
+        live_server, model, SPEC.test_variants[1], "--act", "rollout", "--always-switch"
+    )
+    assert report["acted_with"] == "rollout" and report["extra_episodes"] == 0
+    assert report["acting_policy"] in set(config["policy_ids"])
+    assert len(report["adapted_returns"]) == 2
+    # a pandr-c model has no world model to roll out in: the server refuses, naming it
+    plain = run_client(
+        "run",
+        "--domain",
+        DOMAIN,
+        "--variant",
+        str(SPEC.test_variants[1]),
+        "--model",
+        str(smoke_models["pandr-c"]["model"]),
+        "--act",
+        "rollout",
+        "--server",
+        live_server.url,
+    )
+    assert plain.returncode != 0 and "world model" in plain.stdout + plain.stderr

@@ -13,6 +13,8 @@ from shared.training_schemas import AdaptIn, JobState, OutcomeIn
 
 def test_algorithm_names_are_the_servers_table() -> None:
     assert choices.ALGORITHMS == tuple(ALGORITHMS)
+    trains_world_model = tuple(name for name, spec in ALGORITHMS.items() if spec.world_model)
+    assert choices.WORLD_MODEL_ALGORITHMS == trains_world_model
 
 
 def test_domain_names_are_the_catalogues() -> None:

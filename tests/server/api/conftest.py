@@ -87,14 +87,14 @@ def trained_model():
     )
 
 
-def store_model(api: TestClient, model) -> int:
+def store_model(api: TestClient, model, dataset_name: str = "trained") -> int:
     settings = api.app.state.settings
     weights, config = model_to_safetensors(model)
     weights_file, digest = write_model_files(
         settings.checkpoints_dir, "model-test", weights, {"config": config}
     )
     with Session(api.app.state.engine) as session:
-        dataset = Dataset(name="trained", domain=DOMAIN)
+        dataset = Dataset(name=dataset_name, domain=DOMAIN)
         session.add(dataset)
         session.flush()
         row = Model(

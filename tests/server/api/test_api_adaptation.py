@@ -1,6 +1,6 @@
 """Which /adapt requests run on the event loop (short) and which in a worker thread; the
-incumbent rule's answer and its bad input; act "nearest" (in process, on a real SQLite
-file)."""
+incumbent rule's answer and its bad input; acts "nearest" and "rollout" (in process, on a
+real SQLite file)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,11 @@ from server.learning.data import OfflineData
 from server.learning.presets import make_config
 from server.learning.synthetic import synthetic_arrays
 from server.learning.trainer import train
+from server.learning.world_model import predicted_returns
 from server.settings import Settings
 from server.store.tables import Policy
+from shared.domains import get_domain
+from shared.policy import Actor, ActorConfig, actor_to_safetensors
 from shared.training_schemas import AdaptIn
 from tests.server.api.conftest import DOMAIN, store_model
 
@@ -146,3 +149,83 @@ def test_act_nearest_answers_the_nearest_variants_own_collector(
     assert rule["gain"] == pytest.approx(0.0, abs=1e-4) and rule["confident"] is False
     # the default act of the model is its config's: decoded ascent here
     assert api.post("/adapt", json={**body, "act": None}).json()["method"] == "gradient_ascent"
+
+
+@pytest.fixture(scope="module")
+def world_model_model():
+    """A tiny pandr-cm model (synthetic data: 3 variants, 3 policies; 2-d states)."""
+    arrays = synthetic_arrays(
+        num_variants=3, num_policies=3, episodes_per_pair=3, episode_length=20, obs_dim=2
+    )
+    config = make_config("smoke", {"segment_length": 10, "value_heads": 2})
+    return train(OfflineData.from_arrays(arrays), "pandr-cm", config, seed=0)
+
+
+def _store_actor(api: TestClient, policy_id: int, action: float) -> Actor:
+    """A collector whose own policy always takes `action` in both action dimensions."""
+    config = ActorConfig(obs_dim=2, act_dim=2, action_low=(-1.0, -1.0), action_high=(1.0, 1.0))
+    tensors = {name: np.zeros(shape, np.float32) for name, shape in config.layer_shapes().items()}
+    tensors["mean.bias"][:] = action
+    actor = Actor(config, tensors)
+    weights, _ = actor_to_safetensors(actor)
+    with Session(api.app.state.engine) as session:
+        session.add(
+            Policy(
+                id=policy_id,
+                domain=DOMAIN,
+                variant=None,
+                name=f"p{policy_id}",
+                architecture=config.to_json(),
+                stats={"role": "collector"},
+                weights_bytes=len(weights),
+                weights_sha256="0" * 64,
+                weights=weights,
+            )
+        )
+        session.commit()
+    return actor
+
+
+@pytest.mark.slow  # trains a model
+def test_act_rollout_answers_the_collector_the_world_model_predicts_best(
+    api: TestClient, world_model_model, conservative_model
+) -> None:
+    model = world_model_model
+    model_id = store_model(api, model)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(20, 2))
+    context = {
+        "observations": obs.tolist(),
+        "actions": rng.uniform(-1, 1, size=(20, 2)).tolist(),
+        "rewards": [0.0] * 20,
+        "next_observations": (obs + rng.normal(0, 0.1, size=(20, 2))).tolist(),
+    }
+    starts = [[0.1, -0.2], [0.3, 0.0]]
+    body = {"model": model_id, "context": context, "initial_states": starts, "act": "rollout"}
+    actions = zip(model.policy_ids, (-0.8, 0.1, 0.9), strict=True)
+    actors = {p: _store_actor(api, p, a) for p, a in actions}
+    answer = api.post("/adapt", json=body).json()
+    assert answer["method"] == "rollout" and answer["gain_confident"] is True
+    predicted = {row["policy"]: row["predicted_return"] for row in answer["rollout_returns"]}
+    assert set(predicted) == set(model.policy_ids)
+    best = max(predicted, key=predicted.__getitem__)
+    assert answer["mixture"] == {"policies": [best], "weights": [1.0]}
+    rows = np.concatenate(
+        [obs, np.asarray(context["actions"]), np.asarray(context["next_observations"]) - obs], 1
+    )
+    world = model.world_model
+    expected = predicted_returns(
+        world,
+        world.encode(rows),
+        [actors[p].act for p in model.policy_ids],
+        np.asarray(starts),
+        get_domain(DOMAIN).episode_length,
+    )
+    assert [predicted[p] for p in model.policy_ids] == pytest.approx(expected.tolist(), rel=1e-5)
+    before = len(api.get("/adaptations").json())
+    by_z_e = api.post("/adapt", json={**body, "context": None, "z_e": [0.0] * model.spec.env_dim})
+    assert by_z_e.status_code == 422 and "context" in by_z_e.text
+    plain = store_model(api, conservative_model, "plain")  # pandr-c: no world model
+    other = api.post("/adapt", json={**body, "model": plain, "initial_states": [[0.0] * 4]})
+    assert other.status_code == 409 and "rollout" in other.text and "world model" in other.text
+    assert len(api.get("/adaptations").json()) == before

@@ -10,7 +10,7 @@ from server.learning.presets import PRESETS, TrainConfig, make_config
 NAMES = (
     "pandr", "pdvf", "pdvf-cer", "pdvf-naga",
     "pandr-no-mi", "pandr-qa", "pandr-no-min-mi", "pandr-no-max-mi", "pandr-c", "pandr-com",
-    "pandr-ce",
+    "pandr-ce", "pandr-cm",
 )  # fmt: skip
 
 
@@ -30,9 +30,11 @@ def test_switches_follow_the_ablation_table():
     assert rows["pandr-qa"] == ("contrastive", "quadratic", True, True)
     assert rows["pandr-no-min-mi"] == ("contrastive", "neural", False, True)
     assert rows["pandr-no-max-mi"] == ("contrastive", "neural", True, False)
-    assert rows["pandr-ce"] == rows["pandr-com"] == rows["pandr-c"] == rows["pandr"]
+    assert rows["pandr-cm"] == rows["pandr-ce"] == rows["pandr-com"] == rows["pandr-c"]
+    assert rows["pandr-c"] == rows["pandr"]
     conservative = [n for n, s in ALGORITHMS.items() if s.conservative]
-    assert conservative == ["pandr-c", "pandr-com", "pandr-ce"]
+    assert conservative == ["pandr-c", "pandr-com", "pandr-ce", "pandr-cm"]
+    assert [n for n, s in ALGORITHMS.items() if s.world_model] == ["pandr-cm"]
     assert [n for n, s in ALGORITHMS.items() if s.adversarial_value] == ["pandr-com"]
     assert [n for n, s in ALGORITHMS.items() if s.model_members] == ["pandr-ce"]
     assert get_algorithm("pdvf").adaptation == "closed_form"
