@@ -58,7 +58,8 @@ class WorldModelConfig:
     lr: float = 1e-3
 
 
-def _mlp(sizes: Sequence[int]) -> nn.Sequential:
+def mlp(sizes: Sequence[int]) -> nn.Sequential:
+    """Linear layers of these widths with SiLU between them."""
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
@@ -85,10 +86,10 @@ class WorldModel(nn.Module):
         super().__init__()
         self.obs_dim = obs_dim
         inputs = obs_dim + act_dim + z_dim
-        self.encoder = _mlp([2 * obs_dim + act_dim, hidden, hidden])
+        self.encoder = mlp([2 * obs_dim + act_dim, hidden, hidden])
         self.to_z = nn.Linear(hidden, z_dim)
-        self.dynamics = _mlp([inputs, hidden, hidden, hidden, obs_dim])
-        self.ends = _mlp([inputs, hidden // 2, hidden // 2, 3])  # end logit, rewards: on, last
+        self.dynamics = mlp([inputs, hidden, hidden, hidden, obs_dim])
+        self.ends = mlp([inputs, hidden // 2, hidden // 2, 3])  # end logit, rewards: on, last
         for name, size in (("state", obs_dim), ("action", act_dim), ("delta", obs_dim)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))

@@ -93,7 +93,14 @@ def conservative_model():
     return train(OfflineData.from_arrays(arrays), "pandr-c", config, seed=0)
 
 
-def _store_policy(api: TestClient, policy_id: int, variant: int | None, role: str) -> None:
+def _store_policy(
+    api: TestClient,
+    policy_id: int,
+    variant: int | None,
+    role: str,
+    architecture: dict | None = None,
+    weights: bytes = b"0",
+) -> None:
     with Session(api.app.state.engine) as session:
         session.add(
             Policy(
@@ -101,11 +108,11 @@ def _store_policy(api: TestClient, policy_id: int, variant: int | None, role: st
                 domain=DOMAIN,
                 variant=variant,
                 name=f"p{policy_id}",
-                architecture={},
+                architecture=architecture or {},
                 stats={"role": role},
-                weights_bytes=1,
+                weights_bytes=len(weights),
                 weights_sha256="0" * 64,
-                weights=b"0",
+                weights=weights,
             )
         )
         session.commit()
@@ -168,21 +175,7 @@ def _store_actor(api: TestClient, policy_id: int, action: float) -> Actor:
     tensors["mean.bias"][:] = action
     actor = Actor(config, tensors)
     weights, _ = actor_to_safetensors(actor)
-    with Session(api.app.state.engine) as session:
-        session.add(
-            Policy(
-                id=policy_id,
-                domain=DOMAIN,
-                variant=None,
-                name=f"p{policy_id}",
-                architecture=config.to_json(),
-                stats={"role": "collector"},
-                weights_bytes=len(weights),
-                weights_sha256="0" * 64,
-                weights=weights,
-            )
-        )
-        session.commit()
+    _store_policy(api, policy_id, None, "collector", config.to_json(), weights)
     return actor
 
 
