@@ -83,14 +83,19 @@ def test_adapt_scores_the_incumbent_and_rejects_one_the_model_lacks(
     assert len(api.get("/adaptations").json()) == before  # nothing recorded
 
 
-@pytest.fixture(scope="module")
-def conservative_model():
-    """A tiny pandr-c model (synthetic data: 3 variants, 3 policies)."""
+def tiny_model(algorithm: str, **shape: int):
+    """A tiny conservative model (synthetic data: 3 variants, 3 policies), smoke preset."""
     arrays = synthetic_arrays(
-        num_variants=3, num_policies=3, episodes_per_pair=3, episode_length=20, min_length=12
+        num_variants=3, num_policies=3, episodes_per_pair=3, episode_length=20, **shape
     )
     config = make_config("smoke", {"segment_length": 10, "value_heads": 2})
-    return train(OfflineData.from_arrays(arrays), "pandr-c", config, seed=0)
+    return train(OfflineData.from_arrays(arrays), algorithm, config, seed=0)
+
+
+@pytest.fixture(scope="module")
+def conservative_model():
+    """A tiny pandr-c model."""
+    return tiny_model("pandr-c", min_length=12)
 
 
 def _store_policy(
@@ -160,12 +165,8 @@ def test_act_nearest_answers_the_nearest_variants_own_collector(
 
 @pytest.fixture(scope="module")
 def world_model_model():
-    """A tiny pandr-cm model (synthetic data: 3 variants, 3 policies; 2-d states)."""
-    arrays = synthetic_arrays(
-        num_variants=3, num_policies=3, episodes_per_pair=3, episode_length=20, obs_dim=2
-    )
-    config = make_config("smoke", {"segment_length": 10, "value_heads": 2})
-    return train(OfflineData.from_arrays(arrays), "pandr-cm", config, seed=0)
+    """A tiny pandr-cm model of 2-d states."""
+    return tiny_model("pandr-cm", obs_dim=2)
 
 
 def _store_actor(api: TestClient, policy_id: int, action: float) -> Actor:
@@ -215,6 +216,13 @@ def test_act_rollout_answers_the_collector_the_world_model_predicts_best(
         get_domain(DOMAIN).episode_length,
     )
     assert [predicted[p] for p in model.policy_ids] == pytest.approx(expected.tolist(), rel=1e-5)
+    # the incumbent rule asks the world model: switch only to what it predicts higher
+    worst = min(predicted, key=predicted.__getitem__)
+    keep = api.post("/adapt", json={**body, "incumbent": best}).json()["incumbent"]
+    assert keep["gain"] == 0.0 and keep["confident"] is False
+    switch = api.post("/adapt", json={**body, "incumbent": worst}).json()["incumbent"]
+    assert switch["gain"] == pytest.approx(predicted[best] - predicted[worst])
+    assert switch["confident"] is (predicted[best] > predicted[worst])
     before = len(api.get("/adaptations").json())
     by_z_e = api.post("/adapt", json={**body, "context": None, "z_e": [0.0] * model.spec.env_dim})
     assert by_z_e.status_code == 422 and "context" in by_z_e.text
