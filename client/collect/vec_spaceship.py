@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from shared.domains import spaceship as ship
 from shared.domains import variant_params
+from shared.domains.rules import CHARGE_POSITIONS, spaceship_ended
 
 
 class SpaceshipVecEnv(VecEnv):
@@ -114,18 +115,14 @@ class SpaceshipVecEnv(VecEnv):
         return ended, distance
 
     def _ended(self) -> np.ndarray:
-        x, y = self.positions[:, 0], self.positions[:, 1]
-        ended = (y > ship.ROOM_SIZE) | (x < 0.0) | (x > ship.ROOM_SIZE) | (y < 0.0)
-        for cx, cy in ship.CHARGE_POSITIONS:
-            ended |= np.hypot(x - cx, y - cy) < ship.CHARGE_RADIUS
-        return ended | (self.steps >= ship.EPISODE_LENGTH)
+        return spaceship_ended(self.positions, self.steps)
 
 
 def charge_field(positions: np.ndarray, thetas: np.ndarray) -> np.ndarray:
     """`shared.domains.spaceship.charge_field` for a batch: positions (N, 2), thetas (N,)."""
     strengths = (ship.CHARGE_STRENGTH * np.cos(thetas), ship.CHARGE_STRENGTH * np.sin(thetas))
     field = np.zeros_like(positions)
-    for q, (cx, cy) in zip(strengths, ship.CHARGE_POSITIONS, strict=True):
+    for q, (cx, cy) in zip(strengths, CHARGE_POSITIONS, strict=True):
         dx, dy = positions[:, 0] - cx, positions[:, 1] - cy
         scale = q / (np.hypot(dx, dy) ** 3 + ship.FIELD_SOFTENING)
         field[:, 0] += scale * dx

@@ -28,6 +28,7 @@ from server.learning.encoders import Encoder, renormalise_parts
 from server.learning.model import TrainedModel
 from server.learning.value import QuadraticValue
 from server.learning.world_model import Actor, predicted_returns
+from shared.domains.rules import EpisodeRules
 from shared.value import beats
 
 MAX_ROLLOUT_STARTS = 8  # act "rollout" rolls every collector out from at most this many
@@ -341,12 +342,13 @@ def _collector_answer(
 class Rollouts:
     """What act "rollout" needs beside the model: the probe's (T, 2 obs + act) rows of
     (s, a, s' - s), the collectors' own policies by policy id, the (S, obs) states to
-    start from and the domain's episode length."""
+    start from, the domain's episode length and its end and reward rules if it has any."""
 
     context: np.ndarray
     actors: Mapping[int, Actor]
     starts: np.ndarray
     horizon: int
+    rules: EpisodeRules | None = None  # the domain's, where it states them
 
 
 def _rollout(
@@ -370,6 +372,7 @@ def _rollout(
         [rollouts.actors[policy] for policy in ids],
         rollouts.starts[:MAX_ROLLOUT_STARTS],
         rollouts.horizon,
+        rollouts.rules,
     )
     predicted = [
         {"policy": p, "predicted_return": float(r)} for p, r in zip(ids, returns, strict=True)

@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from server.learning.data import OfflineData, Segments, SegmentSampler, TransitionTable
+from shared.domains.rules import EpisodeRules
 
 Actor = Callable[[np.ndarray], np.ndarray]
 """A policy as the rollouts use it: (n, obs_dim) observations -> (n, act_dim) actions."""
@@ -327,11 +328,14 @@ def predicted_returns(
     actors: Sequence[Actor],
     starts: np.ndarray,
     horizon: int,
+    rules: EpisodeRules | None = None,
 ) -> np.ndarray:
     """(P,) each actor's expected return in the model, mean over the (S, obs) `starts`.
     At each of the `horizon` steps an episode still alive ends with the predicted end
     probability p (1 at the last step: the time limit), earning the last-step reward
-    where it ends and the going-on reward where it does not."""
+    where it ends and the going-on reward where it does not. With the domain's `rules`
+    (shared/domains/rules.py), they say instead when the predicted states end an episode
+    and what each step pays."""
     count, width = len(actors), starts.shape[0]
     states = np.tile(np.asarray(starts, dtype=np.float32), (count, 1))  # (P * S, obs)
     alive = torch.ones(count * width)
@@ -343,9 +347,14 @@ def predicted_returns(
         step = model.step(
             z, torch.as_tensor(states)[None], torch.as_tensor(actions, dtype=torch.float32)[None]
         )
-        end = torch.ones_like(step.end[0]) if t == horizon - 1 else step.end[0]
-        total += alive * (end * step.reward_last[0] + (1.0 - end) * step.reward_on[0])
-        alive = alive * (1.0 - end)
         states = step.delta[0].numpy()
+        if rules is not None:
+            ended, paid = rules(states, t + 1)
+            end, reward = torch.as_tensor(ended, dtype=torch.float32), torch.as_tensor(paid)
+        else:
+            end = torch.ones_like(step.end[0]) if t == horizon - 1 else step.end[0]
+            reward = end * step.reward_last[0] + (1.0 - end) * step.reward_on[0]
+        total += alive * reward.to(total.dtype)
+        alive = alive * (1.0 - end)
     returns: np.ndarray = total.reshape(count, width).mean(dim=1).numpy().astype(np.float64)
     return returns

@@ -36,6 +36,7 @@ from server.store.errors import Conflict, Invalid, NotFound
 from server.store.files import read_verified
 from server.store.tables import utc_now
 from shared.domains import get_domain
+from shared.domains.rules import RULES
 from shared.policy import actor_from_safetensors
 from shared.training_schemas import (
     AdaptIn,
@@ -206,7 +207,7 @@ class AdaptationService:
 
     def _rollouts(self, ref: ModelRef, model: TrainedModel, request: AdaptIn) -> Rollouts:
         """What act "rollout" needs: the probe's context, the collectors' own policies,
-        the start states, the domain's episode length."""
+        the start states, the domain's episode length and rules."""
         from server.learning.inference import Rollouts
 
         if model.world_model is None:
@@ -224,6 +225,7 @@ class AdaptationService:
             actors=self._actors(ref, model),
             starts=_matrix(request.initial_states, "initial_states", model.spec.obs_dim),
             horizon=get_domain(ref.domain).episode_length,
+            rules=RULES.get(ref.domain),
         )
 
     def _actors(self, ref: ModelRef, model: TrainedModel) -> dict[int, Actor]:

@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from shared.domains.catalogue import get_domain
+from shared.domains.rules import CHARGE_POSITIONS
 
 _SPEC = get_domain("spaceship-charge")
 _C = _SPEC.constants
@@ -28,7 +29,6 @@ FIELD_GAIN = _C["field_gain"]
 STEP_SCALE = _C["step_scale"]
 CHARGE_RADIUS = _C["charge_radius"]
 REWARD_DECAY = _C["reward_decay"]
-CHARGE_POSITIONS = ((0.0, 0.0), (0.0, ROOM_SIZE))
 EPISODE_LENGTH = _SPEC.episode_length
 
 # The last step starts inside the room, at least CHARGE_RADIUS from both charges.

@@ -18,8 +18,10 @@ from server.learning.world_model import predicted_returns
 from server.settings import Settings
 from server.store.tables import Policy
 from shared.domains import get_domain
+from shared.domains.rules import RULES
 from shared.policy import Actor, ActorConfig, actor_to_safetensors
 from shared.training_schemas import AdaptIn
+from shared.value import beats
 from tests.server.api.conftest import DOMAIN, store_model
 
 
@@ -214,6 +216,7 @@ def test_act_rollout_answers_the_collector_the_world_model_predicts_best(
         [actors[p].act for p in model.policy_ids],
         np.asarray(starts),
         get_domain(DOMAIN).episode_length,
+        RULES[DOMAIN],  # spaceship-charge states its ends and rewards: the server uses them
     )
     assert [predicted[p] for p in model.policy_ids] == pytest.approx(expected.tolist(), rel=1e-5)
     # the incumbent rule asks the world model: switch only to what it predicts higher
@@ -222,7 +225,7 @@ def test_act_rollout_answers_the_collector_the_world_model_predicts_best(
     assert keep["gain"] == 0.0 and keep["confident"] is False
     switch = api.post("/adapt", json={**body, "incumbent": worst}).json()["incumbent"]
     assert switch["gain"] == pytest.approx(predicted[best] - predicted[worst])
-    assert switch["confident"] is (predicted[best] > predicted[worst])
+    assert switch["confident"] is beats(predicted[best] - predicted[worst], 0.0)
     before = len(api.get("/adaptations").json())
     by_z_e = api.post("/adapt", json={**body, "context": None, "z_e": [0.0] * model.spec.env_dim})
     assert by_z_e.status_code == 422 and "context" in by_z_e.text

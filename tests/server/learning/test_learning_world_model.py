@@ -19,6 +19,7 @@ from server.learning.world_model import (
     fit_world_model,
     predicted_returns,
 )
+from shared.domains.rules import spaceship_rules
 
 SMALL = WorldModelConfig(z_dim=4, hidden=32, members=1, steps=400, batch=16, context_length=20)
 
@@ -92,6 +93,22 @@ def test_returns_count_rewards_while_the_episode_lasts() -> None:
     halves = returns(constant_model(0.0, 1.0, 3.0), 1, 4)
     expected = sum(0.5**t * (0.5 * 3.0 + 0.5 * 1.0) for t in range(3)) + 0.5**3 * 3.0
     np.testing.assert_allclose(halves, [expected], rtol=1e-5)
+
+
+def test_a_domains_rules_end_the_rollouts_and_pay_for_them() -> None:
+    """A model that predicts no state change, with spaceship-charge's rules: a ship inside
+    the room waits out the time limit and is paid by its distance to the door; one
+    through the door ends at the first step; the learned heads are not asked."""
+    ensemble = WorldModelEnsemble([constant_model(30.0, 1.0, 0.5)])  # would end at once
+    inside, beyond = np.array([[2.5, 4.0]]), np.array([[2.5, 5.5]])
+
+    def still(states: np.ndarray) -> np.ndarray:
+        return np.zeros((states.shape[0], 1))
+
+    z = ensemble.encode(np.zeros((5, 5)))
+    for starts in (inside, beyond):
+        returns = predicted_returns(ensemble, z, [still], starts, 50, spaceship_rules)
+        np.testing.assert_allclose(returns, [np.exp(-3.0 * abs(starts[0, 1] - 5.0))], rtol=1e-6)
 
 
 def test_the_same_seed_trains_the_same_model(tiny_data: OfflineData) -> None:
