@@ -39,9 +39,19 @@ Tick = Callable[[int, dict[str, float]], None]
 
 
 class Heads(NamedTuple):
-    """What the model predicts per step; `delta` holds the next states where raw."""
+    """What the model predicts per step, in training units."""
 
     delta: torch.Tensor
+    end: torch.Tensor
+    reward_on: torch.Tensor
+    reward_last: torch.Tensor
+
+
+class Step(NamedTuple):
+    """One predicted step in raw units: the next states, the end probability, the two
+    rewards."""
+
+    next_states: torch.Tensor
     end: torch.Tensor
     reward_on: torch.Tensor
     reward_last: torch.Tensor
@@ -122,10 +132,9 @@ class WorldModel(nn.Module):
         ends = self.ends(inputs)
         return Heads(self.dynamics(inputs), ends[..., 0], ends[..., 1], ends[..., 2])
 
-    def step(self, states: torch.Tensor, actions: torch.Tensor, z: torch.Tensor) -> Heads:
-        """In raw units: next states, the end probability, the two rewards."""
+    def step(self, states: torch.Tensor, actions: torch.Tensor, z: torch.Tensor) -> Step:
         heads = self(states, actions, z)
-        return Heads(
+        return Step(
             states + heads.delta * self.delta_std + self.delta_mean,
             torch.sigmoid(heads.end),
             heads.reward_on * self.reward_scale,
@@ -288,11 +297,11 @@ class WorldModelEnsemble(nn.Module):
         with torch.no_grad():
             return [member.encode(rows, mask) for member in self._members()]
 
-    def step(self, z: list[torch.Tensor], states: torch.Tensor, actions: torch.Tensor) -> Heads:
-        """states, actions (1, N, .) -> the members' mean of each head, in raw units."""
+    def step(self, z: list[torch.Tensor], states: torch.Tensor, actions: torch.Tensor) -> Step:
+        """states, actions (1, N, .) -> the members' mean of each, in raw units."""
         with torch.no_grad():
             steps = [m.step(states, actions, zm) for m, zm in zip(self._members(), z, strict=True)]
-        return Heads(*(torch.stack(parts).mean(dim=0) for parts in zip(*steps, strict=True)))
+        return Step(*(torch.stack(parts).mean(dim=0) for parts in zip(*steps, strict=True)))
 
 
 def _member_seed(seed: int, member: int) -> int:
@@ -347,7 +356,7 @@ def predicted_returns(
         step = model.step(
             z, torch.as_tensor(states)[None], torch.as_tensor(actions, dtype=torch.float32)[None]
         )
-        states = step.delta[0].numpy()
+        states = step.next_states[0].numpy()
         if rules is not None:
             ended, paid = rules(states, t + 1)
             end, reward = torch.as_tensor(ended, dtype=torch.float32), torch.as_tensor(paid)

@@ -35,7 +35,7 @@ def one_step_error(
     z = model.encode(context)
     states = torch.as_tensor(rows[None, :, :obs])
     actions = torch.as_tensor(rows[None, :, obs:-obs])
-    predicted = model.step(z, states, actions).delta  # the next states, in raw units
+    predicted = model.step(z, states, actions).next_states
     return float(((predicted[0].numpy() - rows[:, :obs] - rows[:, -obs:]) ** 2).mean())
 
 
