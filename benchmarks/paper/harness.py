@@ -959,11 +959,12 @@ def _rechosen(cell: dict[str, Any], grid: Sequence[AdaptSettings]) -> dict[str, 
 
 
 def _rollout_keeps_probe(cell: Mapping[str, Any], candidate: Mapping[str, Any], probe: int) -> bool:
-    """The incumbent rule of act "rollout", as the server applies it: the world model, not
-    V, judges whether its pick is predicted to beat the probe collector."""
-    predicted = {row["policy"]: row["predicted_return"] for row in cell["rollout_returns"]}
+    """The incumbent rule of act "rollout", as the server applies it
+    (inference.rollout_gain): the world model, not V, judges whether its pick is
+    predicted to beat the probe collector."""
     (chosen,) = candidate["mixture"]["policies"]
-    return probe in predicted and not beats(predicted[chosen] - predicted[probe], 0.0)
+    gain = inference.rollout_gain(cell["rollout_returns"], chosen, probe)
+    return gain is not None and not beats(gain, 0.0)
 
 
 def _setting_numbers(setting: AdaptSettings) -> list[float]:

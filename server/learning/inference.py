@@ -502,20 +502,28 @@ def _incumbent(
     }
 
 
+def rollout_gain(
+    rollout_returns: list[dict[str, Any]], chosen: int, incumbent: int
+) -> float | None:
+    """The world model's predicted return of `chosen` minus the incumbent's (act
+    "rollout"'s incumbent rule: switch where this beats 0); None where the incumbent's
+    own policy was not rolled out."""
+    predicted = {row["policy"]: row["predicted_return"] for row in rollout_returns}
+    return predicted[chosen] - predicted[incumbent] if incumbent in predicted else None
+
+
 def _rollout_incumbent(answer: dict[str, Any], index: int, policy: int) -> dict[str, Any]:
     """The incumbent rule of act "rollout", judged by the world model, not by V: switch
     where the answer's collector is predicted to return more than the incumbent (where
     the incumbent's own policy was not rolled out, switch)."""
-    predicted = {row["policy"]: row["predicted_return"] for row in answer["rollout_returns"]}
     (chosen,) = answer["mixture"]["policies"]
-    known = policy in predicted
-    gain = predicted[chosen] - predicted[policy] if known else 0.0
+    gain = rollout_gain(answer["rollout_returns"], chosen, policy)
     return {
         **answer["policies"][index],
-        "gain": gain,
+        "gain": 0.0 if gain is None else gain,
         "gain_std": 0.0,
         "kappa": 0.0,
-        "confident": beats(gain, 0.0) or not known,
+        "confident": gain is None or beats(gain, 0.0),
     }
 
 
