@@ -84,7 +84,7 @@ from torch import nn
 from client.api import PandrClient
 from client.rollout import initial_states
 from server.learning.world_model import mlp
-from server.store.arrays import _floats as decode_floats  # how the server reads the blobs
+from server.store.arrays import decode_floats
 from shared.domains import get_domain, make_env
 from shared.domains.spaceship import (
     EPISODE_LENGTH,

@@ -53,11 +53,13 @@ def load_dataset_arrays(session: Session, dataset_name: str) -> dict[str, np.nda
         arrays["variant"][i] = -1 if row.variant is None else row.variant
         arrays["policy"][i] = -1 if row.policy_id is None else row.policy_id
         arrays["terminated"][i] = row.terminated
-        arrays["observations"][step + i : step + i + length + 1] = _floats(
+        arrays["observations"][step + i : step + i + length + 1] = decode_floats(
             row.observations, length + 1, spec.observation_dim
         )
-        arrays["actions"][step : step + length] = _floats(row.actions, length, spec.action_dim)
-        arrays["rewards"][step : step + length] = _floats(row.rewards, length, None)
+        arrays["actions"][step : step + length] = decode_floats(
+            row.actions, length, spec.action_dim
+        )
+        arrays["rewards"][step : step + length] = decode_floats(row.rewards, length, None)
         step += length
     return arrays
 
@@ -75,7 +77,8 @@ def _empty_arrays(episodes: int, steps: int, obs_dim: int, act_dim: int) -> dict
     }
 
 
-def _floats(blob: bytes, rows: int, width: int | None) -> np.ndarray:
+def decode_floats(blob: bytes, rows: int, width: int | None) -> np.ndarray:
+    """A stored episode array (little-endian float64) as `rows` x `width` (or `rows`)."""
     values = np.frombuffer(blob, "<f8")
     shape = (rows,) if width is None else (rows, width)
     if values.size != int(np.prod(shape)):
