@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 DOMAINS ?= $(or $(DOMAIN),swimmer-fluid spaceship-charge)
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-fast coverage lint demo clean
+.PHONY: install test suite test-fast coverage lint demo clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -19,12 +19,17 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
+# lint and the suite side by side (make -j2): mypy's half minute overlaps the suite's
+# collection instead of preceding it; either failing fails `make test`.
+test: install
+	$(MAKE) --no-print-directory -j2 lint suite
+
 # two xdist workers, one per core; tests/conftest.py replaces worksteal's scheduler with
 # tests/scheduling.py's (whole modules per worker, longest first, by tests/durations.json):
 # the subprocess servers' start-ups and waits overlap the other worker's computation; every
 # test's server, port, data directory and database are its own. The slowest 40 are listed
 # at the end: where the suite's time goes, from every CI run.
-test: lint
+suite: install
 	$(BIN)/pytest -q -n 2 --dist worksteal --durations=40
 
 # the inner loop: everything not marked slow (pyproject's pytest markers). tests/integration

@@ -8,12 +8,16 @@ import sqlite3
 import subprocess
 import sys
 import time
+import traceback
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
 from benchmarks.live_server import LiveServer
 from client.api import PandrClient
+from client.cli import app as cli_app
 from client.exchange.transfer import fetch
 
 DOMAIN = "spaceship-charge"
@@ -30,9 +34,24 @@ def pytest_collection_modifyitems(items: list) -> None:
 
 
 def run_client(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """`python -m client.cli ARGS` in a process of its own: for what only a process shows
+    (signals, a fresh interpreter's imports, several commands at once, worker pools)."""
     return subprocess.run(
         [sys.executable, "-m", "client.cli", *args], capture_output=True, text=True, timeout=timeout
     )
+
+
+def invoke_client(
+    *args: str, env: Mapping[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """The same command in this process (Typer's CliRunner), answered as `run_client` does:
+    its exit code, stdout and stderr, without an interpreter's start and imports per call.
+    An exception the command did not handle is exit 1, its traceback in stderr."""
+    result = CliRunner().invoke(cli_app, list(args), env=env)
+    stderr = result.stderr
+    if result.exception is not None and not isinstance(result.exception, SystemExit):
+        stderr += "".join(traceback.format_exception(result.exception))
+    return subprocess.CompletedProcess(list(args), result.exit_code, result.stdout, stderr)
 
 
 def wait_for_job(client, job_id: int, timeout_s: float = 240) -> dict:

@@ -15,7 +15,7 @@ from server.learning.checkpoint import model_from_safetensors
 from shared.decoder import Decoder
 from shared.domains import get_domain
 from shared.value import ValueFunction
-from tests.integration.conftest import DOMAIN, run_client
+from tests.integration.conftest import DOMAIN, invoke_client
 
 pytestmark = pytest.mark.slow
 
@@ -36,7 +36,7 @@ def _context(steps: int = 50, obs_dim: int = SPEC.observation_dim) -> dict:
 def test_client_run_adapts_acts_and_records_the_outcome(live_server, smoke_models, select) -> None:
     model = smoke_models["pandr"]["model"]
     variant = SPEC.test_variants[0]
-    done = run_client(
+    done = invoke_client(
         "run",
         "--domain",
         DOMAIN,
@@ -67,7 +67,7 @@ def test_client_run_adapts_acts_and_records_the_outcome(live_server, smoke_model
 
 
 def test_client_run_accepts_an_off_grid_variant(live_server, smoke_models) -> None:
-    done = run_client(
+    done = invoke_client(
         "run",
         "--domain",
         DOMAIN,

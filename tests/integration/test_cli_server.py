@@ -1,5 +1,7 @@
 """The CLI against a real server: refusals as one line with their exit codes, the resource
-commands (tables and --json), and Ctrl-C during `client train`."""
+commands (tables and --json), and Ctrl-C during `client train`. The commands run in this
+process (`invoke_client`) except where the process is what is tested: a stopped server
+refusing three commands at once, and the signal."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 
 from tests.conftest import LiveServer, ServerFactory
-from tests.integration.conftest import DOMAIN, run_client, wait_for_job
+from tests.integration.conftest import DOMAIN, invoke_client, run_client, wait_for_job
 
 pytestmark = pytest.mark.slow
 
@@ -32,18 +34,18 @@ def one_line(done: subprocess.CompletedProcess[str], code: int, *needles: str) -
 
 
 def test_an_unknown_dataset_is_exit_4_naming_it(live_server) -> None:
-    done = run_client(
+    done = invoke_client(
         "train", "--domain", DOMAIN, "--dataset", "no-such-dataset", "--server", live_server.url
     )
     one_line(done, 4, "404", "GET /datasets/no-such-dataset", "dataset")
-    one_line(run_client("datasets", "no-such-dataset", "--server", live_server.url), 4, "404")
-    one_line(run_client("models", "999999", "--server", live_server.url), 4, "404", "model")
-    one_line(run_client("jobs", "999999", "--server", live_server.url), 4, "404", "job")
+    one_line(invoke_client("datasets", "no-such-dataset", "--server", live_server.url), 4, "404")
+    one_line(invoke_client("models", "999999", "--server", live_server.url), 4, "404", "model")
+    one_line(invoke_client("jobs", "999999", "--server", live_server.url), 4, "404", "job")
 
 
 def test_a_field_the_server_refuses_is_exit_4_naming_it(live_server, smoke_dataset) -> None:
     before = len(live_server.client().list_jobs())
-    done = run_client(
+    done = invoke_client(
         "train",
         "--domain",
         DOMAIN,
@@ -57,7 +59,7 @@ def test_a_field_the_server_refuses_is_exit_4_naming_it(live_server, smoke_datas
         live_server.url,
     )
     one_line(done, 4, "422", "POST /jobs", "learning_speed")
-    done = run_client(
+    done = invoke_client(
         "train", "--domain", "ant-wind", "--dataset", smoke_dataset, "--server", live_server.url
     )
     one_line(done, 4, "--domain", f"belongs to {DOMAIN!r}")
@@ -77,14 +79,10 @@ def token_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServe
 
 def test_the_token_comes_from_the_option_or_the_environment(token_server) -> None:
     server = token_server
-    one_line(run_client("datasets", "--server", server.url), 4, "401")
-    assert run_client("datasets", "--server", server.url, "--token", TOKEN).returncode == 0
-    done = subprocess.run(
-        [sys.executable, "-m", "client.cli", "datasets", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={**_env(), "PANDR_SERVER": server.url, "PANDR_TOKEN": TOKEN},
+    one_line(invoke_client("datasets", "--server", server.url), 4, "401")
+    assert invoke_client("datasets", "--server", server.url, "--token", TOKEN).returncode == 0
+    done = invoke_client(
+        "datasets", "--json", env={"PANDR_SERVER": server.url, "PANDR_TOKEN": TOKEN}
     )
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout) == []
@@ -92,7 +90,7 @@ def test_the_token_comes_from_the_option_or_the_environment(token_server) -> Non
 
 def test_a_stopped_server_is_exit_3_naming_its_url(token_server) -> None:
     server = token_server
-    assert run_client("datasets", "--server", server.url, "--token", TOKEN).returncode == 0
+    assert invoke_client("datasets", "--server", server.url, "--token", TOKEN).returncode == 0
     server.stop()
     commands = (
         ["datasets"],
@@ -112,7 +110,7 @@ def test_resource_commands_as_tables_and_json(live_server, smoke_dataset, smoke_
     url = ["--server", live_server.url]
     job = smoke_models["pandr"]
     as_json = {
-        name: json.loads(run_client(*name.split(), *url, "--json").stdout)
+        name: json.loads(invoke_client(*name.split(), *url, "--json").stdout)
         for name in (
             "datasets",
             f"datasets {smoke_dataset}",
@@ -139,10 +137,10 @@ def test_resource_commands_as_tables_and_json(live_server, smoke_dataset, smoke_
         f"jobs {job['id']}",
         "adaptations",
     ):
-        done = run_client(*command.split(), *url)
+        done = invoke_client(*command.split(), *url)
         assert done.returncode == 0, done.stderr
         assert "┃" in done.stdout, done.stdout  # a rich table
-    followed = run_client("jobs", str(job["id"]), "--follow", "--json", *url)
+    followed = invoke_client("jobs", str(job["id"]), "--follow", "--json", *url)
     assert followed.returncode == 0 and json.loads(followed.stdout)["state"] == "succeeded"
 
 
@@ -211,9 +209,3 @@ def _wait_new_job(client, before: set[int], timeout_s: float = 60) -> int:
 
 def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-def _env() -> dict[str, str]:
-    import os
-
-    return {k: v for k, v in os.environ.items() if k not in ("PANDR_SERVER", "PANDR_TOKEN")}

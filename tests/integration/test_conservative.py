@@ -26,7 +26,7 @@ from client.tuning import (
     validation_variants,
 )
 from shared.domains import get_domain, make_env
-from tests.integration.conftest import DOMAIN, run_client
+from tests.integration.conftest import DOMAIN, invoke_client
 
 pytestmark = pytest.mark.slow
 
@@ -35,7 +35,7 @@ SPEC = get_domain(DOMAIN)
 
 def run_report(live_server, model: int, variant: int, *options: str) -> dict:
     """`client run --json` on a test variant with 2 episodes; its report."""
-    done = run_client(
+    done = invoke_client(
         "run",
         "--domain",
         DOMAIN,
@@ -133,7 +133,7 @@ def test_validation_folds_are_disjoint_blocks_from_the_grids_ends() -> None:
 
 
 def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smoke_dataset) -> None:
-    done = run_client(
+    done = invoke_client(
         "tune",
         "--domain",
         DOMAIN,
@@ -153,7 +153,6 @@ def test_tune_chooses_on_held_out_train_variants_and_records_it(live_server, smo
         "--server",
         live_server.url,
         "--json",
-        timeout=600,
     )
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
@@ -410,7 +409,7 @@ def test_a_pandr_cm_model_acts_with_the_collector_its_world_model_picks(
     assert report["acting_policy"] in set(config["policy_ids"])
     assert len(report["adapted_returns"]) == 2
     # a pandr-c model has no world model to roll out in: the server refuses, naming it
-    plain = run_client(
+    plain = invoke_client(
         "run",
         "--domain",
         DOMAIN,

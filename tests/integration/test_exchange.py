@@ -15,7 +15,7 @@ import safetensors.numpy
 
 from client.exchange.transfer import kept_policies
 from shared.domains import get_domain, make_env
-from tests.integration.conftest import run_client
+from tests.integration.conftest import invoke_client
 
 DOMAIN = "spaceship-charge"
 SPEC = get_domain(DOMAIN)
@@ -89,7 +89,7 @@ def stored(live_server) -> dict:
 
 
 def cli(server, *args: str) -> tuple[int, dict | str]:
-    done = run_client(*args, "--server", server.url, "--json")
+    done = invoke_client(*args, "--server", server.url, "--json")
     if done.returncode != 0:
         return done.returncode, done.stderr
     return 0, json.loads(done.stdout)
@@ -245,7 +245,7 @@ def assert_refused(done, code: int, needle: str) -> None:
 
 
 def import_into(server, path: Path, fmt: str, dataset: str):
-    return run_client(
+    return invoke_client(
         "import", str(path), "--format", fmt, "--dataset", dataset, "--server", server.url
     )
 
@@ -288,7 +288,7 @@ def test_import_into_a_dataset_of_another_domain_stores_nothing(
 
 def test_export_of_an_unknown_dataset_writes_nothing(live_server, tmp_path) -> None:
     out = tmp_path / "out"
-    done = run_client(
+    done = invoke_client(
         "export",
         "--dataset",
         "no-such-dataset",
@@ -305,7 +305,7 @@ def test_export_of_an_unknown_dataset_writes_nothing(live_server, tmp_path) -> N
 
 def test_export_refuses_a_folder_that_holds_something(live_server, stored, tmp_path) -> None:
     (tmp_path / "kept.txt").write_text("mine")
-    done = run_client(
+    done = invoke_client(
         "export",
         "--dataset",
         stored["name"],

@@ -10,7 +10,7 @@ import safetensors
 from safetensors.numpy import load as load_safetensors
 
 from client.api import ApiError
-from tests.integration.conftest import DOMAIN, run_client, wait_for_job
+from tests.integration.conftest import DOMAIN, invoke_client, wait_for_job
 
 pytestmark = pytest.mark.slow
 
@@ -39,7 +39,7 @@ def test_smoke_training_yields_a_downloadable_model(live_server, smoke_models, a
 
 
 def test_client_train_prints_the_model_resource(live_server, smoke_dataset) -> None:
-    done = run_client(
+    done = invoke_client(
         "train",
         "--domain",
         DOMAIN,

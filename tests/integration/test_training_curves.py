@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from shared.training_schemas import HISTORY_POINTS
-from tests.integration.conftest import run_client
+from tests.integration.conftest import invoke_client
 
 pytestmark = pytest.mark.slow
 
@@ -32,7 +32,7 @@ def test_a_finished_job_keeps_its_loss_history(live_server, smoke_models) -> Non
 def test_client_jobs_plot_writes_a_png(live_server, smoke_models, tmp_path) -> None:
     job_id = smoke_models["pandr-c"]["id"]
     png = tmp_path / "plots" / "curves.png"
-    done = run_client(
+    done = invoke_client(
         "jobs", str(job_id), "--plot", str(png), "--json", "--server", live_server.url
     )
     assert done.returncode == 0, done.stderr
