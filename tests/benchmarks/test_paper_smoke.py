@@ -28,6 +28,9 @@ REPO = Path(__file__).resolve().parents[2]
 SPEC = get_domain(DOMAIN)
 VARIANTS = [str(v) for v in SPEC.test_variants]
 ALGORITHMS = {"pandr", "pdvf", "pandr-no-mi", "pandr-c"}
+BOOTSTRAP_REPS = (
+    50  # the intervals' structure, not their precision: each run's statistics 4x faster
+)
 
 
 def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[str]:
@@ -45,7 +48,7 @@ def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[st
         "--state-dir",
         str(root / "state"),
         "--bootstrap-reps",
-        "200",
+        str(BOOTSTRAP_REPS),
         "--results-dir",
         str(root / "results"),
         "--doc",
@@ -272,7 +275,7 @@ def test_ranking_diagnostics(smoke_run) -> None:
 
 def test_interval_estimates(smoke_run) -> None:
     found = smoke_run["first"]["statistics"]
-    assert found["reps"] == 200 and set(found["algorithms"]) == ALGORITHMS
+    assert found["reps"] == BOOTSTRAP_REPS and set(found["algorithms"]) == ALGORITHMS
     for per in found["algorithms"].values():
         for selection in ("zero_shot", "online", "v_ranked", "decoded_0", "equal_budget"):
             row = per[selection]

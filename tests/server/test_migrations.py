@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import os
 import sqlite3
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
+from click.testing import Result
+from typer.testing import CliRunner
 
+from server.cli import app as server_app
 from server.db import make_engine
 from server.schema import (
     SchemaTooNewError,
@@ -24,7 +26,6 @@ from server.settings import DATABASE_FILENAME
 from server.store.tables import Base
 from tests.server.store_helpers import tables
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 STORE_TABLES = {"datasets", "policies", "episodes"}
 
 
@@ -109,56 +110,36 @@ def test_newer_schema_is_refused_in_code(tmp_path: Path) -> None:
         engine.dispose()
 
 
-@pytest.mark.slow
+def server_command(*args: str, **env: str | None) -> Result:
+    """`server ARGS` in this process with PANDR_* from `env` only (others unset)."""
+    unset: dict[str, str | None] = {key: None for key in os.environ if key.startswith("PANDR_")}
+    return CliRunner().invoke(server_app, list(args), env={**unset, **env})
+
+
 @pytest.mark.parametrize("command", [["migrate"], ["serve", "--port", "1"]])
 def test_server_commands_refuse_a_newer_schema(tmp_path: Path, command: list[str]) -> None:
     data_dir = tmp_path / "data"
     data_dir.mkdir()
     upgrade(f"sqlite:///{data_dir / DATABASE_FILENAME}")
     stamp_future_revision(data_dir / DATABASE_FILENAME)
-    result = subprocess.run(
-        [sys.executable, "-m", "server.cli", *command],
-        cwd=REPO_ROOT,
-        env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert result.returncode != 0
+    result = server_command(*command, PANDR_DATA_DIR=str(data_dir))
+    assert result.exit_code == 3
     assert "refusing to start" in result.stderr
     assert "ffff_from_the_future" in result.stderr and "newer pandr" in result.stderr
 
 
-@pytest.mark.slow
 def test_migrate_command_creates_the_schema(tmp_path: Path) -> None:
     data_dir = tmp_path / "fresh"
-    result = subprocess.run(
-        [sys.executable, "-m", "server.cli", "migrate"],
-        cwd=REPO_ROOT,
-        env={"PATH": "/usr/bin:/bin", "PANDR_DATA_DIR": str(data_dir)},
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert result.returncode == 0, result.stderr
+    result = server_command("migrate", PANDR_DATA_DIR=str(data_dir))
+    assert result.exit_code == 0, result.stderr
     assert STORE_TABLES <= tables(f"sqlite:///{data_dir / DATABASE_FILENAME}")
 
 
-@pytest.mark.slow
 def test_database_url_overrides_the_data_dir(tmp_path: Path) -> None:
     data_dir, elsewhere = tmp_path / "data", tmp_path / "elsewhere.sqlite3"
-    result = subprocess.run(
-        [sys.executable, "-m", "server.cli", "migrate"],
-        cwd=REPO_ROOT,
-        env={
-            "PATH": "/usr/bin:/bin",
-            "PANDR_DATA_DIR": str(data_dir),
-            "PANDR_DATABASE_URL": f"sqlite:///{elsewhere}",
-        },
-        capture_output=True,
-        text=True,
-        timeout=60,
+    result = server_command(
+        "migrate", PANDR_DATA_DIR=str(data_dir), PANDR_DATABASE_URL=f"sqlite:///{elsewhere}"
     )
-    assert result.returncode == 0, result.stderr
+    assert result.exit_code == 0, result.stderr
     assert STORE_TABLES <= tables(f"sqlite:///{elsewhere}")
     assert not (data_dir / DATABASE_FILENAME).exists()
