@@ -49,8 +49,10 @@ def base_venv(tmp_path_factory: pytest.TempPathFactory) -> Path:
         cwd=root,
     )
     (wheel,) = wheels.glob("pandr-*.whl")
+    # --no-compile: no .pyc files for every installed module (two thirds of the install's
+    # time); the few modules the tests import compile on first use. The same packages.
     subprocess.run(
-        [*pip, "--python", str(venv / "bin" / "python"), "install", str(wheel)],
+        [*pip, "--python", str(venv / "bin" / "python"), "install", "--no-compile", str(wheel)],
         check=True,
         timeout=1800,
         env=env,

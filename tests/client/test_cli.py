@@ -1,17 +1,21 @@
 """The CLI without a server: choices, usage errors, exit codes, --debug, missing extras.
 
 Commands that would talk get `--server http://127.0.0.1:9` (nothing listens there): exit 2
-proves a check ran before any request, exit 3 that the request was tried.
+proves a check ran before any request, exit 3 that the request was tried (all of the
+client's RETRY_ATTEMPTS attempts, without the backoff between them: `no_backoff`).
 """
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Iterator
 
 import pytest
+import stamina
 from typer.testing import CliRunner
 
+from client.api import RETRY_ATTEMPTS
 from client.cli import app
 from client.collect.executors import make_executor
 from client.collect.presets import PRESETS as COLLECT_PRESETS
@@ -22,6 +26,15 @@ from shared.domains import DOMAINS
 
 DOWN = ["--server", "http://127.0.0.1:9"]
 runner = CliRunner()
+
+
+@pytest.fixture(autouse=True)
+def no_backoff() -> Iterator[None]:
+    """stamina's test mode for the in-process commands: a refused connection is still tried
+    RETRY_ATTEMPTS times (capped at the client's own count), but without the ~1 s of
+    backoff sleeps between the attempts; the previous mode is restored afterwards."""
+    with stamina.set_testing(True, attempts=RETRY_ATTEMPTS, cap=True):
+        yield
 
 
 def invoke(*args: str, env: dict[str, str] | None = None):
@@ -150,18 +163,15 @@ def test_bad_input_is_one_line_and_nothing_is_sent(args: list[str], needle: str)
         ["adaptations", "--model", "3"],
     ],
 )
-@pytest.mark.slow  # each waits out the client's connection retries
 def test_server_down_is_exit_3_naming_the_url(args: list[str]) -> None:
     assert_one_line(invoke(*args, *DOWN), 3, "cannot reach the server at http://127.0.0.1:9")
 
 
-@pytest.mark.slow  # waits out the client's connection retries
 def test_pandr_server_and_token_come_from_the_environment() -> None:
     result = invoke("jobs", env={"PANDR_SERVER": "http://127.0.0.1:9", "PANDR_TOKEN": "t"})
     assert_one_line(result, 3, "http://127.0.0.1:9")
 
 
-@pytest.mark.slow  # waits out the client's connection retries, twice
 def test_debug_shows_the_traceback() -> None:
     for args, env in ((["--debug", "jobs", *DOWN], None), (["jobs", *DOWN], {"PANDR_DEBUG": "1"})):
         result = invoke(*args, env=env)
@@ -220,7 +230,6 @@ def test_plot_without_matplotlib_names_the_extra_in_one_line(tmp_path) -> None:
     assert not png.exists()
 
 
-@pytest.mark.slow  # its last case waits out the client's connection retries
 def test_plot_needs_one_job_and_no_cancel(tmp_path) -> None:
     png = str(tmp_path / "curves.png")
     assert_one_line(invoke("jobs", "--plot", png, *DOWN), 2, "JOB_ID", "--plot")
