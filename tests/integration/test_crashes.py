@@ -9,9 +9,10 @@
   Idempotency-Key is answered from the stored key where the batch is present and stores
   it where it is absent, so the batch ends stored once.
 
-Every test runs on SQLite and on Postgres (`backend`). The jobs train on a copy of the
-session's smoke dataset. A killed collector worker, a client-side crash, is
-tests/integration/test_collector_crash.py's.
+Every test runs on SQLite and on Postgres (`backend`). The jobs train on a small
+synthetic dataset (2 train variants x 2 policies x 3 episodes, no collection), configured
+to train far longer than the tests wait. A killed collector worker, a client-side crash,
+is tests/integration/test_collector_crash.py's.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from collections.abc import Iterator
 import httpx
 import numpy as np
 import pytest
+import safetensors.numpy
 
 from benchmarks.ingest import random_episode
 from client.api import PandrClient
@@ -33,13 +35,14 @@ from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from tests import oneshot
 from tests.conftest import Backend, LiveServer, one_server
-from tests.integration.conftest import copy_dataset, job_files, wait_for_job
+from tests.integration.conftest import job_files, wait_for_job
 from tests.integration.processes import descendants, is_gone, wait_until
 
 pytestmark = pytest.mark.slow
 
 TOKEN = f"crash-{secrets.token_hex(16)}"
 COLLECTED = "crash-collect"
+DOMAIN = "spaceship-charge"
 LONG_CONFIG = {"representation_steps": 200_000}
 
 
@@ -53,9 +56,26 @@ def client_of(server: LiveServer) -> PandrClient:
 
 
 @pytest.fixture(scope="module")
-def collected(server: LiveServer, live_server: LiveServer, smoke_dataset: str) -> str:
-    """The session's smoke dataset, policies and episodes, copied into COLLECTED."""
-    copy_dataset(live_server.client(), smoke_dataset, client_of(server), COLLECTED)
+def collected(server: LiveServer) -> str:
+    """COLLECTED: synthetic episodes of 2 train variants x 2 collector policies x 3 seeds
+    (what a training job needs of a dataset; how it trains on them does not matter here)."""
+    spec = get_domain(DOMAIN)
+    rng = np.random.default_rng(0)
+    weights = safetensors.numpy.save({"w": np.ones(2, np.float32)})
+    client = client_of(server)
+    client.create_dataset(COLLECTED, DOMAIN)
+    variants = spec.train_variants[:2]
+    policies = [
+        client.create_policy(DOMAIN, v, {"hidden": [4]}, weights, name=f"{COLLECTED}/p{v}")
+        for v in variants
+    ]
+    episodes = [
+        random_episode(rng, spec, 40, variant=v, params=spec.variant(v).params, policy=p, seed=s)
+        for v in variants
+        for p in policies
+        for s in range(3)
+    ]
+    client.post_episodes(COLLECTED, episodes)
     return COLLECTED
 
 
@@ -71,10 +91,25 @@ def worker_of(server: LiveServer, job_id: int) -> int:
 def start_long_job(server: LiveServer) -> dict:
     client = client_of(server)
     job = client.submit_job(COLLECTED, "pandr", preset="smoke", config=LONG_CONFIG)
-    assert wait_until(lambda: client.get_job(job["id"])["state"] == "running", 60, 0.2)
+    assert wait_until(lambda: client.get_job(job["id"])["state"] == "running", 60)
     # Past the data load: the worker has reported training progress.
-    assert wait_until(lambda: bool(client.get_job(job["id"])["progress"]), 120, 0.2)
+    assert wait_until(lambda: bool(client.get_job(job["id"])["progress"]), 120)
     return job
+
+
+# First of the training tests: the server's forkserver (which imports torch, seconds) that
+# this job's worker came from is still up for the next test's job; the next two restart
+# the server, and each of their jobs waits for a new one.
+def test_kill_9_of_a_training_worker(server, collected) -> None:
+    job = start_long_job(server)
+    os.kill(worker_of(server, job["id"]), signal.SIGKILL)
+    client = client_of(server)
+    final = wait_for_job(client, job["id"], timeout_s=30)
+    assert final["state"] == "failed", final
+    assert "worker exited with code -9" in final["error"]
+    assert final["model"] is None
+    assert client.list_models(dataset=COLLECTED) == []
+    assert job_files(server, job["id"]) == []
 
 
 @pytest.mark.parametrize("stop", ["kill", "stop"])
@@ -92,18 +127,6 @@ def test_the_server_stopped_during_training_leaves_the_job_interrupted(
     after = client.get_job(job["id"])
     assert after["state"] == "interrupted", after
     assert after["model"] is None
-    assert client.list_models(dataset=COLLECTED) == []
-    assert job_files(server, job["id"]) == []
-
-
-def test_kill_9_of_a_training_worker(server, collected) -> None:
-    job = start_long_job(server)
-    os.kill(worker_of(server, job["id"]), signal.SIGKILL)
-    client = client_of(server)
-    final = wait_for_job(client, job["id"], timeout_s=30)
-    assert final["state"] == "failed", final
-    assert "worker exited with code -9" in final["error"]
-    assert final["model"] is None
     assert client.list_models(dataset=COLLECTED) == []
     assert job_files(server, job["id"]) == []
 

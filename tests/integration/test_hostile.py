@@ -90,6 +90,44 @@ def snapshot(http: httpx.Client) -> dict:
     }
 
 
+@pytest.fixture(scope="module")
+def carried(server: LiveServer) -> dict[str, dict]:
+    """The closing snapshot of the test before on this server (under "counts"), where that
+    test checked that it had changed nothing (`Unchanged.check`)."""
+    return {}
+
+
+@pytest.fixture(autouse=True)
+def counts_before(carried: dict[str, dict]) -> dict | None:
+    """The counts as this test starts where the test before ended by checking them (nothing
+    else writes to this module's server), else None. Every test takes them out, so they
+    reach the next test only through a test that checked them last."""
+    return carried.pop("counts", None)
+
+
+class Unchanged:
+    """`snapshot` before the test's requests and `check()` after: equal. The snapshot before
+    is the previous test's closing one where it carried it (`counts_before`): the same
+    counts, four requests fewer."""
+
+    def __init__(self, http: httpx.Client, carried: dict, before: dict | None) -> None:
+        self.http, self.carried = http, carried
+        self.before = before if before is not None else snapshot(http)
+
+    def check(self, carry: bool = True) -> None:
+        """The counts are as before; `carry`: nothing changes them before the test ends,
+        so the next test starts from them instead of its own snapshot."""
+        after = snapshot(self.http)
+        assert after == self.before
+        if carry:
+            self.carried["counts"] = after
+
+
+@pytest.fixture
+def unchanged(http: httpx.Client, carried: dict, counts_before: dict | None) -> Unchanged:
+    return Unchanged(http, carried, counts_before)
+
+
 # A valid-looking body for each write operation (all fail later for want of a model or
 # training data, which is not what these tests are about).
 WRITES = {
@@ -112,10 +150,11 @@ WRITES = {
 
 
 @pytest.mark.parametrize("path", sorted(WRITES))
-def test_a_body_over_the_limit_gets_413(http: httpx.Client, path: str) -> None:
+def test_a_body_over_the_limit_gets_413(
+    http: httpx.Client, unchanged: Unchanged, path: str
+) -> None:
     padding = "x" * (LIMIT + 1)
     body = json.dumps({**WRITES[path], "padding": padding}).encode()
-    before = snapshot(http)
     declared = http.post(path, content=body, headers={"content-type": JSON})
     chunks = (body[i : i + 65_536] for i in range(0, len(body), 65_536))
     streamed = http.post(path, content=chunks, headers={"content-type": JSON})
@@ -124,19 +163,51 @@ def test_a_body_over_the_limit_gets_413(http: httpx.Client, path: str) -> None:
         assert response.json()["detail"].startswith(
             f"body: the request body exceeds the limit of {LIMIT} bytes"
         )
-    assert snapshot(http) == before
+    unchanged.check()
+
+
+def test_oversized_episode_batches_and_policies_get_413_and_store_nothing(
+    http: httpx.Client,
+) -> None:
+    """Binary and JSON episode batches and a policy over the limit, declared or streamed
+    in chunks without a length: 413, nothing stored; a batch under the limit is stored."""
+    name = "oversized"
+    assert http.post("/datasets", json={"name": name, "domain": DOMAIN}).status_code == 201
+    path, summary = f"/datasets/{name}/episodes", f"/datasets/{name}/summary"
+    rng = np.random.default_rng(4)
+    small = encode_episodes([episode(rng, steps=50)])
+    large = encode_episodes([episode(rng, steps=10_000) for _ in range(3)])
+    large_json = json.dumps({"episodes": [episode_json(steps=50_000)]}).encode()
+    policy = json.dumps({"domain": DOMAIN, "architecture": {}, "weights": "A" * LIMIT}).encode()
+    assert len(small) < LIMIT < min(len(large), len(large_json), len(policy))
+    before = (snapshot(http), http.get(summary).json())
+
+    declared = http.post(path, content=large, headers={"content-type": CONTENT_TYPE})
+    chunks = (large[i : i + 16_384] for i in range(0, len(large), 16_384))
+    streamed = http.post(path, content=chunks, headers={"content-type": CONTENT_TYPE})
+    as_json = http.post(path, content=large_json, headers={"content-type": JSON})
+    policy_chunks = (policy[i : i + 8192] for i in range(0, len(policy), 8192))
+    policy_streamed = http.post("/policies", content=policy_chunks, headers={"content-type": JSON})
+    for response in (declared, streamed, as_json, policy_streamed):
+        assert response.status_code == 413, response.text
+        assert response.json()["detail"].startswith(
+            f"body: the request body exceeds the limit of {LIMIT} bytes"
+        )
+    assert (snapshot(http), http.get(summary).json()) == before
+    assert http.post(path, content=small, headers={"content-type": CONTENT_TYPE}).status_code == 201
 
 
 @pytest.mark.parametrize("path", sorted(WRITES))
 @pytest.mark.parametrize("shape", ["list", "object"])
-def test_deeply_nested_json_gets_422(http: httpx.Client, path: str, shape: str) -> None:
+def test_deeply_nested_json_gets_422(
+    http: httpx.Client, unchanged: Unchanged, path: str, shape: str
+) -> None:
     depth = 100_000
     nested = "[" * depth + "]" * depth if shape == "list" else '{"a":' * depth + "1" + "}" * depth
-    before = snapshot(http)
     response = http.post(path, content=nested, headers={"content-type": JSON})
     assert response.status_code == 422, response.text
     assert response.json()["detail"].startswith("body: "), response.text
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 def nested(depth: int) -> dict:
@@ -149,15 +220,16 @@ def nested(depth: int) -> dict:
 @pytest.mark.parametrize(
     ("path", "field"), [("/policies", "architecture"), ("/policies", "stats"), ("/jobs", "config")]
 )
-def test_free_form_json_fields_cap_their_nesting(http: httpx.Client, path: str, field: str) -> None:
+def test_free_form_json_fields_cap_their_nesting(
+    http: httpx.Client, unchanged: Unchanged, path: str, field: str
+) -> None:
     """A deep object that parses could be stored, and then break every list that shows it."""
-    before = snapshot(http)
     body = {**WRITES[path], field: nested(MAX_JSON_DEPTH + 1)}
     response = http.post(path, json=body)
     assert response.status_code == 422, response.text
     assert response.json()["detail"].startswith(f"{field}: "), response.text
     assert f"nested deeper than {MAX_JSON_DEPTH} levels" in response.json()["detail"]
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 def test_nesting_within_the_cap_is_stored_and_served(http: httpx.Client) -> None:
@@ -219,13 +291,14 @@ NON_FINITE_CASES = {
 
 @pytest.mark.parametrize("token", NON_FINITE)
 @pytest.mark.parametrize("case", sorted(NON_FINITE_CASES))
-def test_nan_and_infinity_get_422(http: httpx.Client, case: str, token: str) -> None:
+def test_nan_and_infinity_get_422(
+    http: httpx.Client, unchanged: Unchanged, case: str, token: str
+) -> None:
     path, template, field = NON_FINITE_CASES[case]
-    before = snapshot(http)
     response = http.post(path, content=template.replace("@", token), headers={"content-type": JSON})
     assert response.status_code == 422, response.text
     assert response.json()["detail"].startswith(f"{field}"), response.text
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 @pytest.mark.parametrize("path", sorted(WRITES))
@@ -233,26 +306,26 @@ def test_nan_and_infinity_get_422(http: httpx.Client, case: str, token: str) -> 
     "body", [b"", b'{"model": 1,', b"{'model': 1}", b'{"model": 1}}', b"\xff\xfe{}"]
 )
 def test_malformed_or_empty_json_gets_422_naming_the_body(
-    http: httpx.Client, path: str, body: bytes
+    http: httpx.Client, unchanged: Unchanged, path: str, body: bytes
 ) -> None:
-    before = snapshot(http)
     response = http.post(path, content=body, headers={"content-type": JSON})
     assert response.status_code == 422, response.text
     assert response.json()["detail"].startswith("body: "), response.text
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 @pytest.mark.parametrize("path", sorted(WRITES))
 @pytest.mark.parametrize("body", ["[1, 2]", '"text"', "null", "17", "{}", '{"episodes": {}}'])
-def test_wrong_shapes_get_422(http: httpx.Client, path: str, body: str) -> None:
-    before = snapshot(http)
+def test_wrong_shapes_get_422(
+    http: httpx.Client, unchanged: Unchanged, path: str, body: str
+) -> None:
     response = http.post(path, content=body, headers={"content-type": JSON})
     assert response.status_code == 422, response.text
     assert ": " in response.json()["detail"]
-    assert snapshot(http) == before
+    unchanged.check()
 
 
-def test_wrong_shapes_inside_a_body_get_422(http: httpx.Client) -> None:
+def test_wrong_shapes_inside_a_body_get_422(http: httpx.Client, unchanged: Unchanged) -> None:
     cases = [
         ("/adapt", {**WRITES["/adapt"], "initial_states": [0.0, 0.0]}, "initial_states[0]"),
         ("/adapt", {**WRITES["/adapt"], "initial_states": []}, "initial_states"),
@@ -268,12 +341,11 @@ def test_wrong_shapes_inside_a_body_get_422(http: httpx.Client) -> None:
             "episodes[0].rewards[0]",
         ),
     ]
-    before = snapshot(http)
     for path, body, field in cases:
         response = http.post(path, json=body)
         assert response.status_code == 422, (path, body, response.text)
         assert response.json()["detail"].startswith(field), (path, response.text)
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 # The JSON-only store routes and the two adaptation POSTs (JSONBodyRoute) check the declared
@@ -302,19 +374,17 @@ CONTENT_TYPE_STATUS = {
     ],
 )
 def test_wrong_content_types_are_refused(
-    http: httpx.Client, path: str, content_type: str | None
+    http: httpx.Client, unchanged: Unchanged, path: str, content_type: str | None
 ) -> None:
-    before = snapshot(http)
     headers = {"content-type": content_type} if content_type else {}
     response = http.post(path, content=json.dumps(WRITES[path]), headers=headers)
     assert response.status_code == CONTENT_TYPE_STATUS[path], response.text
-    assert snapshot(http) == before
+    unchanged.check()
 
 
-def test_binary_and_json_swapped_are_refused(http: httpx.Client) -> None:
+def test_binary_and_json_swapped_are_refused(http: httpx.Client, unchanged: Unchanged) -> None:
     path = f"/datasets/{DATASET}/episodes"
     binary = encode_episodes([episode(np.random.default_rng(1))])
-    before = snapshot(http)
     as_json = http.post(path, content=binary, headers={"content-type": JSON})
     as_binary = http.post(
         path, content=json.dumps(WRITES[path]), headers={"content-type": CONTENT_TYPE}
@@ -322,7 +392,7 @@ def test_binary_and_json_swapped_are_refused(http: httpx.Client) -> None:
     for response in (as_json, as_binary):
         assert response.status_code == 422, response.text
         assert response.json()["detail"].startswith("body: "), response.text
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 def raw_safetensors(header: dict, data: bytes) -> bytes:
@@ -358,7 +428,7 @@ def lying_binaries(batch: bytes) -> dict[str, bytes]:
     }
 
 
-def test_truncated_binary_is_refused_at_every_cut(http: httpx.Client) -> None:
+def test_truncated_binary_is_refused_at_every_cut(http: httpx.Client, unchanged: Unchanged) -> None:
     path = f"/datasets/{DATASET}/episodes"
     rng = np.random.default_rng(2)
     batch = encode_episodes([episode(rng) for _ in range(3)])
@@ -379,7 +449,6 @@ def test_truncated_binary_is_refused_at_every_cut(http: httpx.Client) -> None:
             len(batch) - 1,
         }
     )
-    before = snapshot(http)
     for cut in cuts:
         response = http.post(path, content=batch[:cut], headers={"content-type": CONTENT_TYPE})
         assert response.status_code == 422, (cut, response.text)
@@ -387,7 +456,7 @@ def test_truncated_binary_is_refused_at_every_cut(http: httpx.Client) -> None:
     for case, body in lying_binaries(batch).items():
         response = http.post(path, content=body, headers={"content-type": CONTENT_TYPE})
         assert response.status_code == 422, (case, response.text)
-    assert snapshot(http) == before
+    unchanged.check(carry=False)  # the whole batch is stored next
     whole = http.post(path, content=batch, headers={"content-type": CONTENT_TYPE})
     assert whole.status_code == 201, whole.text
 
@@ -408,15 +477,16 @@ HOSTILE_NAMES = [
 ]
 
 
-def test_dataset_names_with_separators_or_sql_are_refused(http: httpx.Client) -> None:
-    before = snapshot(http)
+def test_dataset_names_with_separators_or_sql_are_refused(
+    http: httpx.Client, unchanged: Unchanged
+) -> None:
     for name in HOSTILE_NAMES:
         response = http.post("/datasets", json={"name": name, "domain": DOMAIN})
         assert response.status_code == 422, (name, response.text)
         assert response.json()["detail"].startswith("name: "), name
         job = http.post("/jobs", json={**WRITES["/jobs"], "dataset": name})
         assert job.status_code == 422, (name, job.text)
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 def test_hostile_names_in_paths_and_queries_find_nothing(http: httpx.Client) -> None:
@@ -461,9 +531,10 @@ def test_sql_fragments_in_free_text_are_stored_as_text(http: httpx.Client) -> No
     assert http.get(f"/datasets/{DATASET}/summary").json()["episodes"] >= 1
 
 
-def test_nul_in_free_text_is_refused_on_every_backend(http: httpx.Client) -> None:
+def test_nul_in_free_text_is_refused_on_every_backend(
+    http: httpx.Client, unchanged: Unchanged
+) -> None:
     """Postgres text cannot hold U+0000 (SQLite's can): refused alike, naming the field."""
-    before = snapshot(http)
     dataset = http.post(
         "/datasets", json={"name": "nul-text", "domain": DOMAIN, "description": "a\x00b"}
     )
@@ -479,7 +550,7 @@ def test_nul_in_free_text_is_refused_on_every_backend(http: httpx.Client) -> Non
     )
     assert policy.status_code == 422 and policy.json()["detail"].startswith("name: ")
     assert http.get("/models", params={"dataset": "a\x00b"}).json() == []
-    assert snapshot(http) == before
+    unchanged.check()
 
 
 def test_the_server_took_it_all_without_a_traceback(

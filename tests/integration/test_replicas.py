@@ -12,8 +12,10 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 import safetensors.numpy
@@ -24,7 +26,7 @@ from shared.domains import get_domain
 from tests import oneshot
 from tests.conftest import LiveServer
 from tests.integration.conftest import FINAL_STATES
-from tests.integration.processes import descendants
+from tests.integration.processes import parent_pid, process_name
 
 pytestmark = pytest.mark.slow
 
@@ -100,6 +102,24 @@ def tiny_dataset(server: LiveServer) -> None:
         client.post_episodes(DATASET, episodes)
 
 
+def named_below(servers: list[LiveServer]) -> dict[str, set[int]]:
+    """Process name -> the indices of the servers with a process of that name below them
+    (processes.descendants' walk, from one read of /proc for all the servers: the watch
+    below polls every 50 ms while the jobs train)."""
+    below: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            below.setdefault(parent_pid(int(entry.name)) or 0, []).append(int(entry.name))
+    found: dict[str, set[int]] = {}
+    for index, server in enumerate(servers):
+        stack = list(below.get(server.process.pid, []))
+        while stack:
+            child = stack.pop()
+            stack.extend(below.get(child, []))
+            found.setdefault(process_name(child), set()).add(index)
+    return found
+
+
 def run_jobs_watching_workers(
     servers: list[LiveServer], timeout_s: float = 300
 ) -> tuple[list[dict], dict[int, set[int]]]:
@@ -113,11 +133,11 @@ def run_jobs_watching_workers(
     deadline = time.monotonic() + timeout_s
     with http_client(timeout=30) as http:
         while time.monotonic() < deadline:
-            for index, server in enumerate(servers):
-                for job_id in ids:
-                    if descendants(server.process.pid, f"pandr-job-{job_id}"):
-                        ran_in[job_id].add(index)
-            jobs = [http.get(f"{servers[0].url}/jobs/{job_id}").json() for job_id in ids]
+            running = named_below(servers)
+            for job_id in ids:
+                ran_in[job_id] |= running.get(f"pandr-job-{job_id}", set())
+            listed = {job["id"]: job for job in http.get(f"{servers[0].url}/jobs").json()}
+            jobs = [listed[job_id] for job_id in ids]
             if all(job["state"] in FINAL_STATES for job in jobs):
                 return jobs, ran_in
             time.sleep(0.05)
@@ -151,6 +171,17 @@ def test_two_replicas_share_one_store(replicas: list[LiveServer]) -> None:
         assert "Traceback" not in server.log(), server.log()
 
 
+def post_to_each(replicas: list[LiveServer], path: str, body: dict) -> list[httpx.Response]:
+    """The same request to every replica, at once: a server's first /adapt loads torch
+    and the model (seconds), and the replicas do that side by side."""
+    with ThreadPoolExecutor(len(replicas)) as pool:
+        futures = [
+            pool.submit(oneshot.post, f"{server.url}{path}", json=body, timeout=60)
+            for server in replicas
+        ]
+        return [future.result() for future in futures]
+
+
 def assert_adapt_answers_alike(replicas: list[LiveServer], model_ids: list[int]) -> None:
     rng = np.random.default_rng(1)
     for model in model_ids:
@@ -163,9 +194,7 @@ def assert_adapt_answers_alike(replicas: list[LiveServer], model_ids: list[int])
             "record_every": 5,
             "seed": 3,
         }
-        answers = [
-            oneshot.post(f"{server.url}/adapt", json=body, timeout=60) for server in replicas
-        ]
+        answers = post_to_each(replicas, "/adapt", body)
         assert [a.status_code for a in answers] == [200, 200], [a.text for a in answers]
         first, second = (answer.json() for answer in answers)
         assert first.pop("adaptation") != second.pop("adaptation")

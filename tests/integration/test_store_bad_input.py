@@ -1,7 +1,7 @@
 """Bad input against a real server: each gets its 4xx naming the field, and nothing changes.
 
 Every bad episode sits in the middle of a batch of three, so a partial insert would show
-up in the counts.
+up in the counts. (Bodies over the size limit: test_hostile.py, whose server has one.)
 """
 
 from __future__ import annotations
@@ -9,13 +9,14 @@ from __future__ import annotations
 import base64
 import json
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import httpx
 import numpy as np
 import pytest
 import safetensors.numpy
 
+from client.api import http_client
 from shared.codec import CONTENT_TYPE, META_FIELDS, METADATA_KEY
 from shared.domains import get_domain
 from tests import oneshot
@@ -27,17 +28,24 @@ SPEC = get_domain(DOMAIN)
 JSON = "application/json"
 
 
-def counts(url: str, dataset: str | None = None) -> dict[str, int]:
+@pytest.fixture(scope="module")
+def reader(store_server) -> Iterator[httpx.Client]:
+    """A keep-alive client for `counts` (the requests under test each go out by oneshot)."""
+    with http_client(base_url=store_server.url, timeout=30) as client:
+        yield client
+
+
+def counts(reader: httpx.Client, dataset: str | None = None) -> dict[str, int]:
     """Every count a bad request could change."""
-    datasets = oneshot.get(f"{url}/datasets").json()
+    datasets = reader.get("/datasets").json()
     result = {
         "datasets": len(datasets),
         "episodes": sum(d["episodes"] for d in datasets),
         "transitions": sum(d["transitions"] for d in datasets),
-        "policies": len(oneshot.get(f"{url}/policies").json()),
+        "policies": len(reader.get("/policies").json()),
     }
     if dataset is not None:
-        summary = oneshot.get(f"{url}/datasets/{dataset}/summary").json()
+        summary = reader.get(f"/datasets/{dataset}/summary").json()
         result.update(
             dataset_episodes=summary["episodes"], dataset_transitions=summary["transitions"]
         )
@@ -214,7 +222,7 @@ EPISODE_CASES = {
 @pytest.mark.parametrize("wire", ["json", "binary"])
 @pytest.mark.parametrize("case", sorted(EPISODE_CASES))
 def test_bad_episode_is_refused_and_nothing_is_stored(
-    store_server, dataset, other_domain_policy, case: str, wire: str
+    store_server, reader, dataset, other_domain_policy, case: str, wire: str
 ) -> None:
     change, change_all, json_detail, binary_detail = EPISODE_CASES[case]
     rng = np.random.default_rng(0)
@@ -224,14 +232,14 @@ def test_bad_episode_is_refused_and_nothing_is_stored(
     body, content_type = (
         (json_body(episodes), JSON) if wire == "json" else (binary_body(episodes), CONTENT_TYPE)
     )
-    before = counts(store_server.url, dataset)
+    before = counts(reader, dataset)
     response = post(store_server.url, dataset, content_type, body)
     assert response.status_code == 422, response.text
     assert (json_detail if wire == "json" else binary_detail) in response.json()["detail"]
-    assert counts(store_server.url, dataset) == before
+    assert counts(reader, dataset) == before
 
 
-def test_the_good_batch_of_the_cases_is_accepted(store_server, dataset) -> None:
+def test_the_good_batch_of_the_cases_is_accepted(store_server, reader, dataset) -> None:
     """The baseline of the cases above: unchanged, the same batch is stored."""
     rng = np.random.default_rng(0)
     for body, content_type in (
@@ -241,7 +249,7 @@ def test_the_good_batch_of_the_cases_is_accepted(store_server, dataset) -> None:
         response = post(store_server.url, dataset, content_type, body)
         assert response.status_code == 201, response.text
         assert len(response.json()["ids"]) == 3
-    assert counts(store_server.url, dataset)["dataset_episodes"] == 6
+    assert counts(reader, dataset)["dataset_episodes"] == 6
 
 
 def empty_binary() -> bytes:
@@ -293,22 +301,24 @@ BODY_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(BODY_CASES))
-def test_bad_body_is_refused_and_nothing_is_stored(store_server, dataset, case: str) -> None:
+def test_bad_body_is_refused_and_nothing_is_stored(
+    store_server, reader, dataset, case: str
+) -> None:
     content_type, body, status, detail = BODY_CASES[case]
-    before = counts(store_server.url, dataset)
+    before = counts(reader, dataset)
     response = post(store_server.url, dataset, content_type, body)
     assert response.status_code == status, response.text
     assert detail in response.json()["detail"]
-    assert counts(store_server.url, dataset) == before
+    assert counts(reader, dataset) == before
 
 
-def test_unknown_dataset_episode_and_bad_paging(store_server, dataset) -> None:
+def test_unknown_dataset_episode_and_bad_paging(store_server, reader, dataset) -> None:
     url = store_server.url
-    before = counts(url)
+    before = counts(reader)
     response = post(url, "no-such-dataset", JSON, json_body([episode(np.random.default_rng(3))]))
     assert response.status_code == 404
     assert "dataset: no dataset named 'no-such-dataset'" in response.json()["detail"]
-    assert counts(url) == before
+    assert counts(reader) == before
     for path in (
         "/datasets/no-such-dataset",
         "/datasets/no-such-dataset/summary",
@@ -344,9 +354,9 @@ DATASET_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(DATASET_CASES))
-def test_bad_dataset_is_refused(store_server, case: str) -> None:
+def test_bad_dataset_is_refused(store_server, reader, case: str) -> None:
     body, content_type, status, detail = DATASET_CASES[case]
-    before = counts(store_server.url)
+    before = counts(reader)
     response = oneshot.post(
         f"{store_server.url}/datasets",
         content=json.dumps(body),
@@ -354,17 +364,17 @@ def test_bad_dataset_is_refused(store_server, case: str) -> None:
     )
     assert response.status_code == status, response.text
     assert detail in response.json()["detail"]
-    assert counts(store_server.url) == before
+    assert counts(reader) == before
 
 
-def test_duplicate_dataset_is_a_conflict(store_server, dataset) -> None:
-    before = counts(store_server.url)
+def test_duplicate_dataset_is_a_conflict(store_server, reader, dataset) -> None:
+    before = counts(reader)
     response = oneshot.post(
         f"{store_server.url}/datasets", json={"name": dataset, "domain": DOMAIN}
     )
     assert response.status_code == 409
     assert response.json()["detail"] == f"name: a dataset named {dataset!r} already exists"
-    assert counts(store_server.url) == before
+    assert counts(reader) == before
 
 
 POLICY_CASES = {
@@ -386,7 +396,7 @@ POLICY_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(POLICY_CASES))
-def test_bad_policy_is_refused(store_server, case: str) -> None:
+def test_bad_policy_is_refused(store_server, reader, case: str) -> None:
     changes, status, detail = POLICY_CASES[case]
     body = {
         "domain": DOMAIN,
@@ -397,41 +407,8 @@ def test_bad_policy_is_refused(store_server, case: str) -> None:
     }
     body.update(changes)
     body = {k: v for k, v in body.items() if v is not None}
-    before = counts(store_server.url)
+    before = counts(reader)
     response = oneshot.post(f"{store_server.url}/policies", json=body)
     assert response.status_code == status, response.text
     assert detail in response.json()["detail"]
-    assert counts(store_server.url) == before
-
-
-def test_oversized_bodies_get_413_and_store_nothing(backend_factory, unique_name) -> None:
-    limit = 100_000
-    server = backend_factory(env={"PANDR_MAX_BODY_BYTES": str(limit)})
-    name = unique_name()
-    oneshot.post(f"{server.url}/datasets", json={"name": name, "domain": DOMAIN}).raise_for_status()
-    rng = np.random.default_rng(4)
-    small = binary_body([episode(rng, steps=50)])
-    large = binary_body([episode(rng, steps=1000) for _ in range(3)])
-    assert len(small) < limit < len(large)
-    before = counts(server.url, name)
-
-    declared = post(server.url, name, CONTENT_TYPE, large)
-    chunks = (large[i : i + 16_384] for i in range(0, len(large), 16_384))
-    streamed = oneshot.post(
-        f"{server.url}/datasets/{name}/episodes",
-        content=chunks,
-        headers={"content-type": CONTENT_TYPE},
-    )
-    as_json = post(server.url, name, JSON, json_body([episode(rng, steps=1000)]))
-    policy = json.dumps({"domain": DOMAIN, "architecture": {}, "weights": "A" * limit}).encode()
-    policy_chunks = (policy[i : i + 8192] for i in range(0, len(policy), 8192))
-    policy_streamed = oneshot.post(
-        f"{server.url}/policies", headers={"content-type": JSON}, content=policy_chunks
-    )
-    for response in (declared, streamed, as_json, policy_streamed):
-        assert response.status_code == 413, response.text
-        assert response.json()["detail"].startswith(
-            f"body: the request body exceeds the limit of {limit} bytes"
-        )
-    assert counts(server.url, name) == before
-    assert post(server.url, name, CONTENT_TYPE, small).status_code == 201
+    assert counts(reader) == before

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import safetensors.numpy
+from typer.testing import CliRunner
 
 from client.api import ApiError
+from client.cli import app as cli_app
 from shared.codec import CONTENT_TYPE
 from shared.domains import catalogue_json, get_domain
 from tests import oneshot
@@ -159,13 +159,10 @@ def test_health_ready_and_domains(store_server) -> None:
         assert ready["status"] == "ready" and ready["schema_revision"] == ready["head_revision"]
         served = client.domains()
     assert served == json.loads(json.dumps(catalogue_json()))
-    printed = subprocess.run(
-        [sys.executable, "-m", "client.cli", "domains", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=True,
-    )
+    # `client domains --json` (the command in this process: what it prints, not how the
+    # interpreter starts, is the point here)
+    printed = CliRunner().invoke(cli_app, ["domains", "--json"])
+    assert printed.exit_code == 0, printed.output
     assert served == json.loads(printed.stdout)
 
 
