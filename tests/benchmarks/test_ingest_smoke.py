@@ -1,5 +1,7 @@
 """benchmarks/ingest.py at tiny sizes: on Postgres, both paths' rows in the table and the
-report; without Postgres binaries, its rows skipped with a one-line note, not a crash."""
+report (the script in a process of its own, as it is run); without Postgres binaries, its
+rows skipped with a one-line note, not a crash (its `main` in this process: a process
+would add only an interpreter's start and imports)."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from benchmarks import ingest
 from benchmarks.postgres import PostgresUnavailable, find_bindir
 from tests.postgres import skip_or_fail
 
@@ -51,10 +54,15 @@ def test_ingest_benchmark_on_postgres(tmp_path: Path) -> None:
     )
 
 
-def test_ingest_benchmark_without_postgres_notes_and_skips(tmp_path: Path) -> None:
+def test_ingest_benchmark_without_postgres_notes_and_skips(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
     output = tmp_path / "ingest.json"
-    done = run_ingest(output, "--backends", "postgres", PANDR_PG_BIN="/nonexistent/pg/bin")
-    assert done.returncode == 0, done.stderr
-    notes = [line for line in done.stderr.splitlines() if line.startswith("postgres: skipped")]
+    monkeypatch.setenv("PANDR_PG_BIN", "/nonexistent/pg/bin")
+    command = ["benchmarks/ingest.py", *TINY, "--output", str(output), "--backends", "postgres"]
+    monkeypatch.setattr(sys, "argv", command)
+    ingest.main()
+    stderr = capsys.readouterr().err
+    notes = [line for line in stderr.splitlines() if line.startswith("postgres: skipped")]
     assert len(notes) == 1 and "no Postgres server binaries" in notes[0]
     assert json.loads(output.read_text())["backends"] == {}

@@ -1,10 +1,13 @@
 """benchmarks/serve.py against a live server, a few requests: the report's structure for
-both HTTP clients, and the breakdown the answers' Server-Timing headers give."""
+both HTTP clients, and the breakdown the answers' Server-Timing headers give.
+
+Its `main` runs in this process (its command line in sys.argv): a process of its own would
+add only an interpreter's start and the imports of torch and the rest, which this one has
+(tests/benchmarks/test_ingest_smoke.py runs a benchmark as the script it is)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -12,15 +15,12 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-REPO = Path(__file__).resolve().parents[2]
-
 
 def test_serve_benchmark_reports_latency_ratio_and_breakdown(
-    live_server, smoke_models, tmp_path: Path
+    live_server, smoke_models, tmp_path: Path, monkeypatch, capsys
 ) -> None:
     output = tmp_path / "serve.json"
     command = [
-        sys.executable,
         "benchmarks/serve.py",
         "--server",
         live_server.url,
@@ -36,9 +36,11 @@ def test_serve_benchmark_reports_latency_ratio_and_breakdown(
         "--output",
         str(output),
     ]
-    done = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    assert "Where an HTTP request's time goes" in done.stdout
+    from benchmarks import serve  # torch and the rest, imported where the test runs
+
+    monkeypatch.setattr(sys, "argv", command)
+    serve.main()
+    assert "Where an HTTP request's time goes" in capsys.readouterr().out
     report = json.loads(output.read_text())
     assert output.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     endpoints = [row["endpoint"] for row in report["rows"]]

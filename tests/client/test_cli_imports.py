@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 
 from client.api import RETRY_ATTEMPTS
+from tests.forked import run_forked
 
 pytestmark = pytest.mark.slow
 
@@ -27,44 +27,22 @@ HEAVY = (
     "jax",
 )
 
-# Runs in a fresh interpreter: imports the CLI, then runs each case in a child forked from
-# that state (so every case starts from a fresh interpreter's modules plus the CLI's, as
-# if it had an interpreter of its own): the commands in-process (the client's retries
-# without their backoff sleeps, stamina's test mode), then the extra imports, and reports
-# the heavy modules in sys.modules. One line of JSON: a result or a traceback per case.
-PROBE = """
-import importlib, json, os, sys, traceback
+# Each case as if in an interpreter of its own (tests/forked.py) that has imported the CLI:
+# the commands in process (the client's retries without their backoff sleeps: stamina's
+# test mode, the client's attempt count), then the extra imports; it prints the heavy
+# modules then in sys.modules, as a line of JSON.
+PRELUDE = "from typer.testing import CliRunner\nfrom client.cli import app\n"
+CASE = """
+import importlib, json, sys
+import stamina
 from typer.testing import CliRunner
 from client.cli import app
-
-cases, attempts = json.loads(sys.argv[1])
-
-def run_case(commands, extra, heavy):
-    import stamina
-    stamina.set_testing(True, attempts=attempts, cap=True)
-    codes = {" ".join(args): CliRunner().invoke(app, args).exit_code for args in commands}
-    for module in extra:
-        importlib.import_module(module)
-    return {"codes": codes, "heavy": [name for name in heavy if name in sys.modules]}
-
-answers = {}
-for name, case in cases.items():
-    read, write = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(read)
-        try:
-            answer, code = {"answer": run_case(*case)}, 0
-        except BaseException:
-            answer, code = {"error": traceback.format_exc()}, 1
-        os.write(write, json.dumps(answer).encode())
-        os._exit(code)
-    os.close(write)
-    with os.fdopen(read, "rb") as pipe:
-        sent = pipe.read()
-    _, status = os.waitpid(pid, 0)
-    answers[name] = json.loads(sent) if sent else {"error": f"wait status {status}"}
-print(json.dumps(answers))
+commands, extra, heavy = {case!r}
+stamina.set_testing(True, attempts={attempts}, cap=True)
+codes = {{" ".join(args): CliRunner().invoke(app, args).exit_code for args in commands}}
+for module in extra:
+    importlib.import_module(module)
+print(json.dumps({{"codes": codes, "heavy": [name for name in heavy if name in sys.modules]}}))
 """
 
 SERVER_COMMANDS = [
@@ -118,23 +96,21 @@ CASES: dict[str, tuple[list[list[str]], tuple[str, ...], tuple[str, ...]]] = {
 
 
 @pytest.fixture(scope="module")
-def probed() -> dict[str, dict]:
+def probed() -> dict[str, subprocess.CompletedProcess[str]]:
     """Every case's answer, from one interpreter (a forked child per case)."""
-    done = subprocess.run(
-        [sys.executable, "-c", PROBE, json.dumps([CASES, RETRY_ATTEMPTS])],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    return run_forked(
+        PRELUDE,
+        {
+            name: (CASE.format(case=list(case), attempts=RETRY_ATTEMPTS), {})
+            for name, case in CASES.items()
+        },
     )
+
+
+def probe(probed: dict[str, subprocess.CompletedProcess[str]], name: str) -> dict:
+    done = probed[name]
     assert done.returncode == 0, done.stderr
-    answers = json.loads(done.stdout.strip().splitlines()[-1])
-    assert answers.keys() == CASES.keys(), answers
-    return answers
-
-
-def probe(probed: dict[str, dict], name: str) -> dict:
-    assert "error" not in probed[name], probed[name]["error"]
-    return probed[name]["answer"]
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def test_help_and_domains_import_nothing_heavy(probed) -> None:

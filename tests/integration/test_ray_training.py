@@ -143,17 +143,23 @@ def test_a_killed_ray_worker_is_retried_then_interrupted(server, ray_head, smoke
 
 def test_cancel_stops_a_running_and_a_waiting_ray_task(server, ray_head, smoke_dataset) -> None:
     client = server.client()
-    running = start_long_job(server, smoke_dataset)
-    worker = ray_worker_of(server, ray_head, running["id"])
-    # The second job is claimed (PANDR_MAX_JOBS=2) but waits in Ray for the only CPU.
+    running = client.submit_job(smoke_dataset, "pandr", preset="smoke", config=LONG_CONFIG)
+    # The second job is claimed (PANDR_MAX_JOBS=2) after the first, so its task goes to Ray
+    # after the first one's (one runner thread claims and hands over in turn, and Ray leases
+    # a function's tasks in order): it waits for the only CPU, which the first holds while
+    # its worker starts and trains. Its cancel and grace run while that worker starts.
     waiting = client.submit_job(smoke_dataset, "pandr", seed=2, preset="smoke", config=LONG_CONFIG)
     assert wait_until(lambda: job_row(server, waiting["id"])[0] == "running", 30, 0.1)
+    assert job_row(server, running["id"])[0] == "running"
     client.cancel_job(waiting["id"])
     cancelled = wait_for_job(client, waiting["id"], timeout_s=CANCEL_GRACE_S + 30)
     assert cancelled["state"] == "cancelled", cancelled
     assert f"stopped {CANCEL_GRACE_S:g} s after the cancel request" in cancelled["error"], (
         cancelled["error"]
     )
+    # the first job trains (the worker obeys the cancel from its training loop)
+    assert wait_until(lambda: bool(client.get_job(running["id"])["progress"]), 180, 0.2)
+    worker = ray_worker_of(server, ray_head, running["id"])
     client.cancel_job(running["id"])
     obeyed = wait_for_job(client, running["id"], timeout_s=30)
     assert obeyed["state"] == "cancelled" and obeyed["error"] is None, obeyed
@@ -162,13 +168,9 @@ def test_cancel_stops_a_running_and_a_waiting_ray_task(server, ray_head, smoke_d
 
 
 def test_a_stopped_or_killed_server_ends_its_ray_task(server, ray_head, smoke_dataset) -> None:
-    """On the module's server (the last test here: it ends with the server started again)."""
-    job = start_long_job(server, smoke_dataset)
-    worker = ray_worker_of(server, ray_head, job["id"])
-    server.stop()
-    assert job_row(server, job["id"])[0] == "interrupted"
-    assert wait_until(lambda: is_gone(worker), 30), "the task outlived its server's stop"
-    server.start(READY_S)
+    """On the module's server (the last test here: it ends with the server stopped). The
+    kill first, as the restart after it shows the job `interrupted`; the stop last, as the
+    stopping server settles its job itself (no restart is needed to read it)."""
     job = start_long_job(server, smoke_dataset)
     worker = ray_worker_of(server, ray_head, job["id"])
     server.kill()
@@ -176,3 +178,8 @@ def test_a_stopped_or_killed_server_ends_its_ray_task(server, ray_head, smoke_da
     server.start(READY_S)
     after = server.client().get_job(job["id"])
     assert after["state"] == "interrupted" and after["model"] is None, after
+    job = start_long_job(server, smoke_dataset)
+    worker = ray_worker_of(server, ray_head, job["id"])
+    server.stop()
+    assert job_row(server, job["id"])[0] == "interrupted"
+    assert wait_until(lambda: is_gone(worker), 30), "the task outlived its server's stop"

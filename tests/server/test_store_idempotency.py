@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -12,7 +13,7 @@ from threading import Barrier
 
 import numpy as np
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.api.jobs import check_training
@@ -29,6 +30,10 @@ from shared.training_schemas import JobIn
 from tests.server.store_helpers import DOMAIN, episode
 
 RACERS = 6
+LOCK_WAITS = text(
+    "SELECT count(*) FROM pg_stat_activity "
+    "WHERE datname = current_database() AND wait_event_type = 'Lock'"
+)
 
 
 @pytest.fixture
@@ -178,6 +183,23 @@ def test_racing_resends_store_one_batch(database_url: str, sessions) -> None:
     assert stored == json.loads(answers[0].content)["ids"]
 
 
+def loser_waits(backend, sessions: sessionmaker[Session], loser: threading.Thread) -> bool:
+    """Whether `loser` is held up by the winner's uncommitted write. On Postgres, seen:
+    a session of the database waits on a lock (the key's unique index) while the loser
+    runs; on SQLite, where the wait (for the write lock) shows nowhere, the loser still
+    runs half a second on (it would have stored its batch in a few milliseconds)."""
+    if backend.cluster is None:
+        loser.join(0.5)
+        return loser.is_alive()
+    deadline = time.monotonic() + 30
+    while loser.is_alive() and time.monotonic() < deadline:
+        with sessions() as session:
+            if session.scalar(LOCK_WAITS):
+                return loser.is_alive()
+        time.sleep(0.01)
+    return False
+
+
 def test_the_loser_of_a_race_past_the_key_check_returns_the_winners_answer(
     backend,
     sessions,
@@ -210,8 +232,7 @@ def test_the_loser_of_a_race_past_the_key_check_returns_the_winners_answer(
 
     loser = threading.Thread(target=lose)
     loser.start()
-    loser.join(1.0)
-    assert loser.is_alive(), "the loser did not wait for the winner"
+    assert loser_waits(backend, sessions, loser), "the loser did not wait for the winner"
     winner.commit()
     winner.close()
     loser.join(30)

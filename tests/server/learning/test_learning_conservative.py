@@ -28,13 +28,12 @@ from server.learning.value import (
     conservative_objective_loss,
     value_ranking_loss,
 )
+from tests.server.learning.budgets import SHORT
 
 
 @pytest.fixture(scope="module")
 def conservative(tiny_data):
-    return train(
-        tiny_data, "pandr-c", make_config("smoke", {"segment_length": 20, "value_heads": 3}), seed=0
-    )
+    return train(tiny_data, "pandr-c", make_config("smoke", {**SHORT, "value_heads": 3}), seed=0)
 
 
 def _ensemble(seed: int = 0) -> ValueEnsemble:
@@ -222,7 +221,7 @@ def test_conservative_adapt_reports_spread_ranked_collector_and_fallback(conserv
 
 @pytest.mark.slow  # trains a model
 def test_excluded_variants_never_reach_training(tiny_data):
-    config = make_config("smoke", {"segment_length": 20, "exclude_variants": [1]})
+    config = make_config("smoke", {**SHORT, "exclude_variants": [1]})
     model = train(tiny_data, "pandr-no-mi", config, seed=0)
     held = [v for v in tiny_data.variant_ids if v != 1]
     assert model.variant_ids == held
@@ -241,7 +240,7 @@ def test_excluded_variants_never_reach_training(tiny_data):
 @pytest.mark.slow  # trains a model
 def test_excluded_policies_never_reach_training(tiny_data):
     dropped = tiny_data.policy_ids[0]
-    config = make_config("smoke", {"segment_length": 20, "exclude_policies": [dropped]})
+    config = make_config("smoke", {**SHORT, "exclude_policies": [dropped]})
     model = train(tiny_data, "pandr-no-mi", config, seed=0)
     assert dropped not in model.policy_ids and len(model.policy_ids) == 2
     assert model.info["excluded_policies"] == [dropped]

@@ -20,11 +20,13 @@ from server.learning.presets import make_config
 from server.learning.trainer import train
 from server.learning.value import ValueEnsemble
 from shared.value import ValueConfig, ValueFunction
+from tests.server.learning.budgets import SHORT
 
 pytestmark = pytest.mark.slow
 
 MEMBERS = 3
-OVERRIDES = {"segment_length": 20, "value_heads": 2, "model_members": MEMBERS}
+# the members differ however short they train: each from its own seed
+OVERRIDES = {**SHORT, "value_heads": 2, "model_members": MEMBERS}
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ from server.learning.data import OfflineData
 from server.learning.presets import make_config
 from server.learning.synthetic import synthetic_arrays
 from server.learning.trainer import Cancelled, train
+from tests.server.learning.budgets import SHORT
 
 pytestmark = pytest.mark.slow
 
@@ -20,7 +21,7 @@ METRICS = ("env_id_accuracy", "policy_id_accuracy", "club_mi", "value_r2", "valu
 
 @pytest.mark.parametrize("algorithm", list(ALGORITHMS))
 def test_every_algorithm_trains_end_to_end(tiny_data, algorithm):
-    model = train(tiny_data, algorithm, make_config("smoke", SMOKE), seed=0)
+    model = train(tiny_data, algorithm, make_config("smoke", SHORT), seed=0)
     assert set(model.metrics) == set(METRICS)
     assert all(math.isfinite(model.metrics[name]) for name in METRICS)
     spec = ALGORITHMS[algorithm]
@@ -43,7 +44,7 @@ def weights(model) -> dict[str, torch.Tensor]:
 
 
 def test_same_seed_same_weights_other_seed_other_weights(tiny_data):
-    config = make_config("smoke", SMOKE)
+    config = make_config("smoke", SHORT)
     first, second = (train(tiny_data, "pandr", config, seed=5) for _ in range(2))
     other = train(tiny_data, "pandr", config, seed=6)
     a, b, c = weights(first), weights(second), weights(other)
@@ -56,13 +57,13 @@ def test_training_leaves_the_global_rng_alone(tiny_data):
     torch.manual_seed(123)
     expected = torch.rand(3)
     torch.manual_seed(123)
-    train(tiny_data, "pandr-no-mi", make_config("smoke", SMOKE), seed=0)
+    train(tiny_data, "pandr-no-mi", make_config("smoke", SHORT), seed=0)
     assert torch.equal(torch.rand(3), expected)
 
 
 def test_progress_reports_every_stage_and_reaches_one(tiny_data):
     events: list[dict] = []
-    train(tiny_data, "pandr", make_config("smoke", SMOKE), seed=0, progress=events.append)
+    train(tiny_data, "pandr", make_config("smoke", SHORT), seed=0, progress=events.append)
     assert {e["stage"] for e in events} == {"joint_pretraining", "representation", "value"}
     assert all(set(e) == {"stage", "step", "total", "fraction", "losses"} for e in events)
     fractions = [e["fraction"] for e in events]
@@ -78,7 +79,7 @@ def test_should_stop_cancels(tiny_data):
         train(
             tiny_data,
             "pandr-no-mi",
-            make_config("smoke", SMOKE),
+            make_config("smoke", SMOKE),  # not SHORT: the 13th step is a representation one
             seed=0,
             should_stop=lambda: next(calls) >= 12,
         )
@@ -101,12 +102,12 @@ def test_unknown_labels_are_left_out(tiny_arrays):
     arrays = dict(tiny_arrays)
     arrays["policy"] = arrays["policy"].copy()
     arrays["policy"][:3] = -1
-    model = train(OfflineData.from_arrays(arrays), "pdvf", make_config("smoke", SMOKE), seed=0)
+    model = train(OfflineData.from_arrays(arrays), "pdvf", make_config("smoke", SHORT), seed=0)
     assert model.info["unusable_episodes"] == 3
     assert np.isfinite(model.metrics["env_id_accuracy"])
 
 
 def test_env_only_club_gradient_trains(tiny_data):
-    config = make_config("smoke", {**SMOKE, "club_gradient": "env"})
+    config = make_config("smoke", {**SHORT, "club_gradient": "env"})
     model = train(tiny_data, "pandr-no-max-mi", config, seed=0)
     assert math.isfinite(model.info["final_losses"]["representation"]["decoupling"])
