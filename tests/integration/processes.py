@@ -34,19 +34,30 @@ def process_name(pid: int) -> str:
         return ""
 
 
-def descendants(pid: int, name: str) -> list[int]:
-    """The processes below `pid` (children, theirs, ...) named `name` (process_name)."""
-    below: dict[int, list[int]] = {}
+def children_by_parent() -> dict[int, list[int]]:
+    """One read of /proc: parent pid -> the pids of its children."""
+    tree: dict[int, list[int]] = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
-            below.setdefault(parent_pid(int(entry.name)) or 0, []).append(int(entry.name))
-    found, stack = [], list(below.get(pid, []))
+            tree.setdefault(parent_pid(int(entry.name)) or 0, []).append(int(entry.name))
+    return tree
+
+
+def below(pid: int, tree: dict[int, list[int]]) -> list[int]:
+    """The processes below `pid` in `tree` (children, theirs, ...)."""
+    found, stack = [], list(tree.get(pid, []))
     while stack:
         child = stack.pop()
-        stack.extend(below.get(child, []))
-        if process_name(child) == name:
-            found.append(child)
-    return sorted(found)
+        stack.extend(tree.get(child, []))
+        found.append(child)
+    return found
+
+
+def descendants(pid: int, name: str) -> list[int]:
+    """The processes below `pid` named `name` (process_name)."""
+    return sorted(
+        child for child in below(pid, children_by_parent()) if process_name(child) == name
+    )
 
 
 def is_gone(pid: int) -> bool:

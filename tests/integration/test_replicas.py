@@ -26,7 +26,7 @@ from shared.domains import get_domain
 from tests import oneshot
 from tests.conftest import LiveServer
 from tests.integration.conftest import FINAL_STATES
-from tests.integration.processes import parent_pid, process_name
+from tests.integration.processes import below, children_by_parent, process_name
 
 pytestmark = pytest.mark.slow
 
@@ -103,19 +103,13 @@ def tiny_dataset(server: LiveServer) -> None:
 
 
 def named_below(servers: list[LiveServer]) -> dict[str, set[int]]:
-    """Process name -> the indices of the servers with a process of that name below them
-    (processes.descendants' walk, from one read of /proc for all the servers: the watch
-    below polls every 50 ms while the jobs train)."""
-    below: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            below.setdefault(parent_pid(int(entry.name)) or 0, []).append(int(entry.name))
+    """Process name -> the indices of the servers with a process of that name below them,
+    from one read of /proc for all the servers (the watch below polls every 50 ms while
+    the jobs train)."""
+    tree = children_by_parent()
     found: dict[str, set[int]] = {}
     for index, server in enumerate(servers):
-        stack = list(below.get(server.process.pid, []))
-        while stack:
-            child = stack.pop()
-            stack.extend(below.get(child, []))
+        for child in below(server.process.pid, tree):
             found.setdefault(process_name(child), set()).add(index)
     return found
 
