@@ -12,13 +12,17 @@ import traceback
 from collections.abc import Mapping
 from pathlib import Path
 
+import numpy as np
 import pytest
+import safetensors.numpy
 from typer.testing import CliRunner
 
+from benchmarks.ingest import random_episode
 from benchmarks.live_server import LiveServer
 from client.api import PandrClient
 from client.cli import app as cli_app
 from client.exchange.transfer import fetch
+from shared.domains import get_domain
 
 DOMAIN = "spaceship-charge"
 SMOKE_DATASET = "e2e-spaceship-smoke"
@@ -93,6 +97,32 @@ def copy_dataset(source: PandrClient, name: str, target: PandrClient, copy: str)
     target.create_dataset(copy, exported.domain, exported.description)
     episodes = [{**e, "policy": new_ids.get(e["policy"])} for e in exported.episodes]
     target.post_episodes(copy, episodes)
+
+
+def post_tiny_dataset(client: PandrClient, name: str, episodes_per_pair: int = 3) -> str:
+    """Dataset `name` of DOMAIN, synthetic (no collection): 2 train variants x a collector
+    policy of each x `episodes_per_pair` seeds of 40 random steps. What a training job
+    needs of a dataset where how it learns does not matter."""
+    spec = get_domain(DOMAIN)
+    rng = np.random.default_rng(0)
+    weights = safetensors.numpy.save({"w": np.ones(2, np.float32)})
+    variants = spec.train_variants[:2]
+    client.create_dataset(name, DOMAIN)
+    policies = [
+        client.create_policy(DOMAIN, v, {"hidden": [4]}, weights, name=f"{name}/p{v}")
+        for v in variants
+    ]
+    params = {v: spec.variant(v).params for v in variants}
+    client.post_episodes(
+        name,
+        [
+            random_episode(rng, spec, 40, variant=v, params=params[v], policy=p, seed=seed)
+            for v in variants
+            for p in policies
+            for seed in range(episodes_per_pair)
+        ],
+    )
+    return name
 
 
 def job_files(server: LiveServer, job_id: int) -> list[str]:

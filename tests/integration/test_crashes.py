@@ -27,7 +27,6 @@ from collections.abc import Iterator
 import httpx
 import numpy as np
 import pytest
-import safetensors.numpy
 
 from benchmarks.ingest import random_episode
 from client.api import PandrClient
@@ -35,14 +34,13 @@ from shared.codec import CONTENT_TYPE, encode_episodes
 from shared.domains import get_domain
 from tests import oneshot
 from tests.conftest import Backend, LiveServer, one_server
-from tests.integration.conftest import job_files, wait_for_job
+from tests.integration.conftest import job_files, post_tiny_dataset, wait_for_job
 from tests.integration.processes import descendants, is_gone, wait_until
 
 pytestmark = pytest.mark.slow
 
 TOKEN = f"crash-{secrets.token_hex(16)}"
 COLLECTED = "crash-collect"
-DOMAIN = "spaceship-charge"
 LONG_CONFIG = {"representation_steps": 200_000}
 
 
@@ -57,26 +55,7 @@ def client_of(server: LiveServer) -> PandrClient:
 
 @pytest.fixture(scope="module")
 def collected(server: LiveServer) -> str:
-    """COLLECTED: synthetic episodes of 2 train variants x 2 collector policies x 3 seeds
-    (what a training job needs of a dataset; how it trains on them does not matter here)."""
-    spec = get_domain(DOMAIN)
-    rng = np.random.default_rng(0)
-    weights = safetensors.numpy.save({"w": np.ones(2, np.float32)})
-    client = client_of(server)
-    client.create_dataset(COLLECTED, DOMAIN)
-    variants = spec.train_variants[:2]
-    policies = [
-        client.create_policy(DOMAIN, v, {"hidden": [4]}, weights, name=f"{COLLECTED}/p{v}")
-        for v in variants
-    ]
-    episodes = [
-        random_episode(rng, spec, 40, variant=v, params=spec.variant(v).params, policy=p, seed=s)
-        for v in variants
-        for p in policies
-        for s in range(3)
-    ]
-    client.post_episodes(COLLECTED, episodes)
-    return COLLECTED
+    return post_tiny_dataset(client_of(server), COLLECTED)
 
 
 def worker_of(server: LiveServer, job_id: int) -> int:

@@ -18,24 +18,18 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import safetensors.numpy
 
 from benchmarks.postgres import PostgresCluster
 from client.api import http_client
-from shared.domains import get_domain
 from tests import oneshot
 from tests.conftest import LiveServer
-from tests.integration.conftest import FINAL_STATES
+from tests.integration.conftest import FINAL_STATES, post_tiny_dataset
 from tests.integration.processes import below, children_by_parent, process_name
 
 pytestmark = pytest.mark.slow
 
-DOMAIN = "spaceship-charge"
-SPEC = get_domain(DOMAIN)
 DATASET = "replicas"
 JOBS = 4
-EPISODES_PER_PAIR = 3
-WEIGHTS = safetensors.numpy.save({"w": np.ones(2, np.float32)})
 
 
 def start_together(servers: list[LiveServer]) -> None:
@@ -70,36 +64,6 @@ def replicas(postgres: PostgresCluster, tmp_path: Path) -> Iterator[list[LiveSer
         for server in servers:
             server.stop()
             server.close_clients()
-
-
-def tiny_dataset(server: LiveServer) -> None:
-    """Synthetic episodes: 2 train variants x 2 policies x EPISODES_PER_PAIR (no collection)."""
-    rng = np.random.default_rng(0)
-    with server.client() as client:
-        client.create_dataset(DATASET, DOMAIN)
-        policies = [
-            client.create_policy(DOMAIN, v, {"hidden": [4]}, WEIGHTS, name=f"p{v}")
-            for v in SPEC.train_variants[:2]
-        ]
-        episodes = []
-        for variant in SPEC.train_variants[:2]:
-            for policy in policies:
-                for seed in range(EPISODES_PER_PAIR):
-                    steps = 40
-                    episodes.append(
-                        {
-                            "variant": variant,
-                            "params": dict(SPEC.variant(variant).params),
-                            "policy": policy,
-                            "seed": seed,
-                            "observations": rng.standard_normal((steps + 1, SPEC.observation_dim)),
-                            "actions": rng.uniform(-1, 1, (steps, SPEC.action_dim)),
-                            "rewards": rng.standard_normal(steps),
-                            "terminated": False,
-                            "truncated": True,
-                        }
-                    )
-        client.post_episodes(DATASET, episodes)
 
 
 def named_below(servers: list[LiveServer]) -> dict[str, set[int]]:
@@ -141,7 +105,8 @@ def run_jobs_watching_workers(
 def test_two_replicas_share_one_store(replicas: list[LiveServer]) -> None:
     first, second = replicas
     started = time.perf_counter()
-    tiny_dataset(first)
+    with first.client() as client:
+        post_tiny_dataset(client, DATASET)
     jobs, ran_in = run_jobs_watching_workers(replicas)
     print(
         f"{JOBS} jobs on two replicas in {time.perf_counter() - started:.1f} s; "
