@@ -61,12 +61,13 @@ MAX_EXAMPLES = 20
 SCENARIOS = 30
 STEPS = 25
 MAX_RUNS = 4
-# Path parameters naming rows the copied data holds (the smoke dataset's first rows).
+# Path parameters naming rows the copied data holds (the smoke dataset's first rows); the
+# job is one queued on the fuzzed server (`existing_rows`): the copied ones have finished,
+# and cancelling a finished job is a 409, so only one still queued can answer DELETE 2xx.
 EXISTING_ROWS = {
     "name": SMOKE_DATASET,
     "episode_id": 1,
     "policy_id": 1,
-    "job_id": 1,
     "model_id": 1,
     "adaptation_id": 1,
 }
@@ -84,6 +85,13 @@ def fuzz_server(
         yield server.start()
     finally:
         factory.stop_all()
+
+
+@pytest.fixture(scope="module")
+def existing_rows(fuzz_server: LiveServer) -> dict[str, Any]:
+    """EXISTING_ROWS and a job queued for them (the fuzzed server's runner is off)."""
+    job = fuzz_server.client(token=TOKEN).submit_job(SMOKE_DATASET, "pandr", preset="smoke")
+    return {**EXISTING_ROWS, "job_id": job["id"]}
 
 
 @dataclass
@@ -186,7 +194,7 @@ OPERATIONS = sorted(
 
 @pytest.mark.parametrize(("method", "path"), OPERATIONS, ids=[f"{m} {p}" for m, p in OPERATIONS])
 def test_no_server_error_and_answers_match_the_schema(
-    api_schema, record: Record, method: str, path: str
+    api_schema, existing_rows: dict[str, Any], record: Record, method: str, path: str
 ) -> None:
     operation = api_schema[path][method]
     # Valid and invalid inputs mixed: some operations (no parameters, or only a string in
@@ -195,7 +203,7 @@ def test_no_server_error_and_answers_match_the_schema(
     cases = operation.as_strategy(generation_mode=GenerationMode.POSITIVE) | operation.as_strategy(
         generation_mode=GenerationMode.NEGATIVE
     )
-    existing = {name: value for name, value in EXISTING_ROWS.items() if f"{{{name}}}" in path}
+    existing = {name: value for name, value in existing_rows.items() if f"{{{name}}}" in path}
     if existing:
         cases |= operation.as_strategy(
             generation_mode=GenerationMode.POSITIVE, path_parameters=existing
