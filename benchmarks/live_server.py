@@ -172,13 +172,10 @@ class LiveServer:
         self.close_clients()
 
 
-def collect_command(url: str, dataset: str, domain: str, preset: str, *extra: str) -> list[str]:
-    """`client collect --quiet` of `domain` at `preset` into `dataset` on the server at
-    `url`, with `extra` options, as a command line for this interpreter."""
+def collect_args(url: str, dataset: str, domain: str, preset: str, *extra: str) -> list[str]:
+    """The arguments of `client collect --quiet` of `domain` at `preset` into `dataset` on
+    the server at `url`, with `extra` options."""
     return [
-        sys.executable,
-        "-m",
-        "client.cli",
         "collect",
         "--domain",
         domain,
@@ -191,6 +188,11 @@ def collect_command(url: str, dataset: str, domain: str, preset: str, *extra: st
         "--quiet",
         *extra,
     ]
+
+
+def collect_command(url: str, dataset: str, domain: str, preset: str, *extra: str) -> list[str]:
+    """`collect_args` as a command line for this interpreter."""
+    return [sys.executable, "-m", "client.cli", *collect_args(url, dataset, domain, preset, *extra)]
 
 
 def smoke_model(url: str, dataset: str, token: str | None = None, timeout_s: float = 900.0) -> int:

@@ -4,10 +4,9 @@ resumption, and the per-model baselines, ranking diagnostics and interval estima
 from __future__ import annotations
 
 import json
+import logging
 import math
-import os
-import subprocess
-import sys
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 
 from benchmarks.paper import scores
+from benchmarks.paper.cli import main as paper_main
 from benchmarks.paper.harness import Seeds
 from client import rollout
 from client.tuning import SMALL_GRID, choose
@@ -24,7 +24,6 @@ from tests.integration.conftest import DOMAIN
 
 pytestmark = pytest.mark.slow
 
-REPO = Path(__file__).resolve().parents[2]
 SPEC = get_domain(DOMAIN)
 VARIANTS = [str(v) for v in SPEC.test_variants]
 ALGORITHMS = {"pandr", "pdvf", "pandr-no-mi", "pandr-c"}
@@ -33,11 +32,10 @@ BOOTSTRAP_REPS = (
 )
 
 
-def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[str]:
-    command = [
-        sys.executable,
-        "-m",
-        "benchmarks.paper",
+def _paper(url: str, dataset: str, root: Path) -> int:
+    """`python -m benchmarks.paper --smoke ...`, in this process (an interpreter's start and
+    imports less per run), its logging setup and SIGTERM handler put back afterwards."""
+    argv = [
         "--domain",
         DOMAIN,
         "--smoke",
@@ -54,8 +52,17 @@ def _paper(url: str, dataset: str, root: Path) -> subprocess.CompletedProcess[st
         "--doc",
         str(root / "docs" / "results.md"),
     ]
-    env = {**os.environ, "PANDR_CACHE_DIR": str(root / "cache")}
-    return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+    logger = logging.getLogger()
+    handlers, level, sigterm = logger.handlers[:], logger.level, signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setenv("PANDR_CACHE_DIR", str(root / "cache"))
+            return paper_main(argv)
+    finally:
+        for handler in set(logger.handlers) - set(handlers):
+            handler.close()
+        logger.handlers[:], logger.level = handlers, level
+        signal.signal(signal.SIGTERM, sigterm)
 
 
 def _finite_stats(entry: dict[str, Any]) -> None:
@@ -68,11 +75,9 @@ def _finite_stats(entry: dict[str, Any]) -> None:
 @pytest.fixture(scope="module")
 def smoke_run(live_server, smoke_dataset, smoke_models, tmp_path_factory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("paper-smoke")
-    first = _paper(live_server.url, smoke_dataset, root)
-    assert first.returncode == 0, first.stderr[-4000:]
+    assert _paper(live_server.url, smoke_dataset, root) == 0
     results = json.loads((root / "results" / f"{DOMAIN}.json").read_text())
-    second = _paper(live_server.url, smoke_dataset, root)
-    assert second.returncode == 0, second.stderr[-4000:]
+    assert _paper(live_server.url, smoke_dataset, root) == 0
     again = json.loads((root / "results" / f"{DOMAIN}.json").read_text())
     return {"root": root, "first": results, "second": again}
 

@@ -12,10 +12,11 @@ import time
 
 import pytest
 
-from benchmarks.live_server import collect_command
+from benchmarks.live_server import collect_args, collect_command
 from client.api import PandrClient
 from client.collect.presets import get_preset
 from shared.domains import get_domain
+from tests.integration.conftest import invoke_client
 
 pytestmark = pytest.mark.slow
 
@@ -29,6 +30,12 @@ def run_collect(url: str, dataset: str, *extra: str, timeout: float = 600) -> st
     done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, done.stdout + done.stderr
     return done.stdout + done.stderr
+
+
+def collect_here(url: str, dataset: str, preset: str = "smoke") -> subprocess.CompletedProcess:
+    """`client collect` in this process: for runs that find their work done or refuse it
+    (no interpreter to start; a run with work to do keeps its own process, `run_collect`)."""
+    return invoke_client(*collect_args(url, dataset, DOMAIN, preset))
 
 
 def collectors(client: PandrClient, dataset: str) -> dict[int, dict]:
@@ -79,7 +86,9 @@ def test_a_second_run_adds_nothing(live_server, smoke_dataset) -> None:
     dataset = smoke_dataset
     before_ids = {v: p["id"] for v, p in collectors(client, dataset).items()}
     before = client.dataset_summary(dataset)
-    output = run_collect(live_server.url, dataset)
+    done = collect_here(live_server.url, dataset)
+    assert done.returncode == 0, done.stdout + done.stderr
+    output = done.stdout + done.stderr
     after = client.dataset_summary(dataset)
     assert (after["episodes"], after["transitions"]) == (before["episodes"], before["transitions"])
     assert after["episodes"] == len(SPEC.train_variants) ** 2 * SMOKE.episodes_per_pair
@@ -88,8 +97,7 @@ def test_a_second_run_adds_nothing(live_server, smoke_dataset) -> None:
 
 
 def test_a_rerun_with_another_preset_is_refused(live_server, smoke_dataset) -> None:
-    command = collect_command(live_server.url, smoke_dataset, DOMAIN, "quick")
-    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    done = collect_here(live_server.url, smoke_dataset, "quick")
     assert done.returncode == 1
     message = " ".join((done.stdout + done.stderr).split())  # rich wraps long lines
     assert "trained with another preset ('smoke', not 'quick')" in message
@@ -114,15 +122,30 @@ def test_ray_executor_gives_the_same_returns(live_server, smoke_dataset) -> None
     assert ray_stats == local_stats
 
 
-def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
-    """Ctrl-C once the pair stage has begun. spaceship's 225 smoke pairs go up one request
-    each, over seconds (about 9 s here under load), and the loop below polls every 50 ms,
-    so the interrupt lands well inside the stage. (A halfcheetah-mass collection stood in
-    here for a while, 3x dearer, after a CI run whose collection finished before the Ctrl-C:
-    the cause was the SIGINT that a `nohup ... &` shell hands its jobs ignored, which
-    _default_sigint now resets.)"""
+def copy_collectors(client: PandrClient, source: str, target: str) -> None:
+    """`source`'s collectors as `target`'s (same weights and stats): what a run of `target`
+    interrupted after its collector stage left, so the next one begins with the pairs."""
+    for variant, policy in collectors(client, source).items():
+        client.create_policy(
+            DOMAIN,
+            variant,
+            policy["architecture"],
+            client.get_policy_weights(policy["id"]),
+            policy["stats"],
+            name=f"{target}/collector-v{variant}",
+        )
+
+
+def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server, smoke_dataset) -> None:
+    """Ctrl-C once the pair stage has begun, on a dataset whose collectors are stored (the
+    smoke dataset's), so the run goes straight to its pairs. spaceship's 225 smoke pairs go
+    up one request each, over seconds, and the loop below polls every 50 ms, so the
+    interrupt lands well inside the stage. The child gets SIGINT's default disposition
+    (_default_sigint): a shell's background job (`nohup ... &`) inherits it ignored, and
+    Python then installs no Ctrl-C handler."""
     client = live_server.client()
     dataset = "collect-interrupted"
+    copy_collectors(client, smoke_dataset, dataset)
     command = collect_command(live_server.url, dataset, DOMAIN, "smoke")
     # A shell starting a job in the background (`cmd &`) hands it SIGINT ignored, and Python
     # then installs no Ctrl-C handler: give the child the terminal's default, as a user has.
@@ -155,7 +178,7 @@ def test_ctrl_c_leaves_no_partial_pair_and_a_rerun_resumes(live_server) -> None:
     first = client.list_episodes(dataset, limit=1)["episodes"][0]
     episode = client.get_episode(first["id"], binary=True)
     client.post_episodes(dataset, [{k: v for k, v in episode.items() if k != "id"}])
-    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    done = collect_here(live_server.url, dataset)
     message = " ".join((done.stdout + done.stderr).split())
     assert done.returncode == 1, message
     assert f"holds {SMOKE.episodes_per_pair + 1} episodes, not {SMOKE.episodes_per_pair}" in message

@@ -1,6 +1,7 @@
 """Training jobs as Ray tasks: real `server serve` processes with PANDR_RAY_ADDRESS on a
 Ray head that the module starts (benchmarks/ray_cluster.py: 1 CPU, its own ports, token
-and temp dir), on a copy of the session server's data (the smoke dataset).
+and temp dir), training on a small synthetic dataset (no collection: how the jobs learn
+does not matter here).
 
 - a job trains in a Ray worker (a process of the head's session, not of the server) and
   succeeds, its progress, losses and history in the job row while it runs and after;
@@ -21,7 +22,7 @@ import pytest
 
 from benchmarks.ray_cluster import RayHead, session_members
 from tests.conftest import LiveServer, ServerFactory
-from tests.integration.conftest import copy_data_dir, job_files, wait_for_job
+from tests.integration.conftest import job_files, post_tiny_dataset, wait_for_job
 from tests.integration.processes import command_line, descendants, is_gone, wait_until
 
 pytest.importorskip("ray")
@@ -51,21 +52,20 @@ def factory(tmp_path_factory: pytest.TempPathFactory, ray_head: RayHead) -> Iter
         servers.stop_all()
 
 
-def ray_server(factory: ServerFactory, head: RayHead, source: LiveServer) -> LiveServer:
+@pytest.fixture(scope="module")
+def server(factory: ServerFactory, ray_head: RayHead) -> LiveServer:
     env = {
-        "PANDR_RAY_ADDRESS": head.address,
+        "PANDR_RAY_ADDRESS": ray_head.address,
         "PANDR_MAX_JOBS": "2",
         "PANDR_CANCEL_GRACE_S": str(CANCEL_GRACE_S),
-        **head.client_env(),
+        **ray_head.client_env(),
     }
-    server = factory(env=env, start=False)
-    copy_data_dir(source.data_dir, server.data_dir)
-    return server.start(READY_S)
+    return factory(env=env, start=False).start(READY_S)
 
 
 @pytest.fixture(scope="module")
-def server(factory, ray_head, live_server, smoke_dataset) -> LiveServer:
-    return ray_server(factory, ray_head, live_server)
+def dataset(server: LiveServer) -> str:
+    return post_tiny_dataset(server.client(), "ray-training")
 
 
 def job_row(server: LiveServer, job_id: int) -> tuple[str, int | None]:
@@ -93,16 +93,17 @@ def ray_worker_of(server: LiveServer, head: RayHead, job_id: int, not_pid: int =
     return pid
 
 
-def start_long_job(server: LiveServer, dataset: str) -> dict:
-    client = server.client()
-    job = client.submit_job(dataset, "pandr", preset="smoke", config=LONG_CONFIG)
-    assert wait_until(lambda: bool(client.get_job(job["id"])["progress"]), 180, 0.2)
-    return job
+def start_long_job(server: LiveServer, head: RayHead, dataset: str) -> tuple[dict, int]:
+    """A job far longer than the test, and its Ray worker's pid once the worker has begun
+    the job (recorded itself in the row): a kill from then on lands mid-job, and waiting
+    for its training to report would only add the worker's data load and first steps."""
+    job = server.client().submit_job(dataset, "pandr", preset="smoke", config=LONG_CONFIG)
+    return job, ray_worker_of(server, head, job["id"])
 
 
-def test_a_job_trains_as_a_ray_task(server, ray_head, smoke_dataset) -> None:
+def test_a_job_trains_as_a_ray_task(server, ray_head, dataset) -> None:
     client = server.client()
-    job = client.submit_job(smoke_dataset, "pandr", seed=1, preset="smoke")
+    job = client.submit_job(dataset, "pandr", seed=1, preset="smoke")
     worker = ray_worker_of(server, ray_head, job["id"])
     seen: list[dict] = []
 
@@ -126,9 +127,8 @@ def test_a_job_trains_as_a_ray_task(server, ray_head, smoke_dataset) -> None:
     assert wait_until(lambda: is_gone(worker), 30), "the Ray worker outlived its task"
 
 
-def test_a_killed_ray_worker_is_retried_then_interrupted(server, ray_head, smoke_dataset) -> None:
-    job = start_long_job(server, smoke_dataset)
-    first = ray_worker_of(server, ray_head, job["id"])
+def test_a_killed_ray_worker_is_retried_then_interrupted(server, ray_head, dataset) -> None:
+    job, first = start_long_job(server, ray_head, dataset)
     os.kill(first, signal.SIGKILL)
     second = ray_worker_of(server, ray_head, job["id"], not_pid=first)
     assert job_row(server, job["id"])[0] == "running", "the retry should carry the job on"
@@ -141,14 +141,14 @@ def test_a_killed_ray_worker_is_retried_then_interrupted(server, ray_head, smoke
     assert job_files(server, job["id"]) == []
 
 
-def test_cancel_stops_a_running_and_a_waiting_ray_task(server, ray_head, smoke_dataset) -> None:
+def test_cancel_stops_a_running_and_a_waiting_ray_task(server, ray_head, dataset) -> None:
     client = server.client()
-    running = client.submit_job(smoke_dataset, "pandr", preset="smoke", config=LONG_CONFIG)
+    running = client.submit_job(dataset, "pandr", preset="smoke", config=LONG_CONFIG)
     # The second job is claimed (PANDR_MAX_JOBS=2) after the first, so its task goes to Ray
     # after the first one's (one runner thread claims and hands over in turn, and Ray leases
     # a function's tasks in order): it waits for the only CPU, which the first holds while
     # its worker starts and trains. Its cancel and grace run while that worker starts.
-    waiting = client.submit_job(smoke_dataset, "pandr", seed=2, preset="smoke", config=LONG_CONFIG)
+    waiting = client.submit_job(dataset, "pandr", seed=2, preset="smoke", config=LONG_CONFIG)
     assert wait_until(lambda: job_row(server, waiting["id"])[0] == "running", 30, 0.1)
     assert job_row(server, running["id"])[0] == "running"
     client.cancel_job(waiting["id"])
@@ -167,19 +167,17 @@ def test_cancel_stops_a_running_and_a_waiting_ray_task(server, ray_head, smoke_d
     assert job_row(server, waiting["id"])[1] is None, "the cancelled waiting task ran"
 
 
-def test_a_stopped_or_killed_server_ends_its_ray_task(server, ray_head, smoke_dataset) -> None:
+def test_a_stopped_or_killed_server_ends_its_ray_task(server, ray_head, dataset) -> None:
     """On the module's server (the last test here: it ends with the server stopped). The
     kill first, as the restart after it shows the job `interrupted`; the stop last, as the
     stopping server settles its job itself (no restart is needed to read it)."""
-    job = start_long_job(server, smoke_dataset)
-    worker = ray_worker_of(server, ray_head, job["id"])
+    job, worker = start_long_job(server, ray_head, dataset)
     server.kill()
     assert wait_until(lambda: is_gone(worker), 60), "the task outlived its killed server"
     server.start(READY_S)
     after = server.client().get_job(job["id"])
     assert after["state"] == "interrupted" and after["model"] is None, after
-    job = start_long_job(server, smoke_dataset)
-    worker = ray_worker_of(server, ray_head, job["id"])
+    job, worker = start_long_job(server, ray_head, dataset)
     server.stop()
     assert job_row(server, job["id"])[0] == "interrupted"
     assert wait_until(lambda: is_gone(worker), 30), "the task outlived its server's stop"
