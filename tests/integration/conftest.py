@@ -21,7 +21,6 @@ from benchmarks.ingest import random_episode
 from benchmarks.live_server import LiveServer
 from client.api import PandrClient
 from client.cli import app as cli_app
-from client.exchange.transfer import fetch
 from shared.domains import get_domain
 
 DOMAIN = "spaceship-charge"
@@ -77,26 +76,6 @@ def copy_data_dir(source: Path, target: Path) -> None:
     ):
         src.backup(dst)
     shutil.copytree(source / "checkpoints", target / "checkpoints")
-
-
-def copy_dataset(source: PandrClient, name: str, target: PandrClient, copy: str) -> None:
-    """Dataset `name` on `source` as dataset `copy` on `target`: its collector policies
-    (new ids there, same weights and stats), then its episodes pointing at them."""
-    exported = fetch(source, name)
-    new_ids = {}
-    for policy in source.list_policies(exported.domain):
-        if policy["id"] in exported.policy_names:
-            new_ids[policy["id"]] = target.create_policy(
-                exported.domain,
-                policy["variant"],
-                policy["architecture"],
-                source.get_policy_weights(policy["id"]),
-                policy["stats"],
-                name=(policy["name"] or "").replace(f"{name}/", f"{copy}/", 1) or None,
-            )
-    target.create_dataset(copy, exported.domain, exported.description)
-    episodes = [{**e, "policy": new_ids.get(e["policy"])} for e in exported.episodes]
-    target.post_episodes(copy, episodes)
 
 
 def post_tiny_dataset(client: PandrClient, name: str, episodes_per_pair: int = 3) -> str:
